@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Create .venv and install torchik with its test and benchmark extras.
+# The CPU build of torch is installed first so that the permissive torch range in
+# pyproject.toml is already satisfied and no multi-GB CUDA build is downloaded.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+.venv/bin/python -m pip install --quiet "torch==${TORCH_VERSION:-2.13.0}"
+.venv/bin/python -m pip install --quiet -e ".[test,bench]"
