@@ -1,0 +1,147 @@
+"""Least squares for the local models: the one module that calls ``torch.linalg``.
+
+Every closed-form fit in torchik (the output layer of the RBF network, the per-unit maps of LMN and LLM,
+the per-query maps of KSOM and LWR) reduces to a batch of small, possibly weighted, least-squares problems
+``min_X ||W^(1/2) (A X - B)||²``. They are solved here through the normal equations
+``(Aᵀ W A) X = Aᵀ W B`` with a Cholesky factorization; a problem whose Gram matrix is singular or badly
+conditioned (an empty or tiny cell, collinear samples) is re-solved with a truncated eigen-decomposition,
+which gives the minimum-norm least-squares solution instead of NaN or a crash, and a warning is issued.
+Well-posed problems therefore get plain least squares, untouched by any ridge.
+
+Problems given in a lower precision are solved in float64 and the solution is returned in the input's
+dtype: squaring the condition number in the Gram matrix would cost float32 most of its digits.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias"]
+
+
+class LstsqResult(NamedTuple):
+    """Solution of a batch of least-squares problems.
+
+    Attributes:
+        solution: The coefficients ``X``. Shape ``[..., p, n]``.
+        deficient: True where the problem was rank deficient and the minimum-norm solution was used.
+            Shape ``[...]``.
+    """
+
+    solution: Tensor
+    deficient: Tensor
+
+
+def _rcond(dtype: torch.dtype, p: int) -> float:
+    # Relative eigenvalue floor below which a direction of the Gram matrix counts as absent. The Gram
+    # matrix squares the condition number, so the floor sits well above machine epsilon.
+    return torch.finfo(dtype).eps * p * 1e3
+
+
+def _work_dtype(dtype: torch.dtype) -> torch.dtype:
+    return torch.float64 if dtype in (torch.float16, torch.bfloat16, torch.float32) else dtype
+
+
+def solve_normal_equations(
+    gram: Tensor, rhs: Tensor, *, warn: bool = True, what: str = "least-squares problem"
+) -> LstsqResult:
+    """Solve a batch of normal equations ``G X = R`` with symmetric positive semi-definite ``G``.
+
+    Cholesky is used where ``G`` is well conditioned; elsewhere the minimum-norm solution through a
+    truncated eigen-decomposition of ``G`` (zero for an all-zero ``G``, for example an empty cell).
+
+    Args:
+        gram: Gram matrices ``AᵀWA``. Shape ``[..., p, p]``.
+        rhs: Right-hand sides ``AᵀWB``. Shape ``[..., p, n]``.
+        warn: Issue a ``RuntimeWarning`` when any problem is rank deficient.
+        what: Name of the problems for the warning message.
+
+    Returns:
+        The solution ``[..., p, n]`` and the rank-deficiency mask ``[...]``.
+    """
+    p = gram.shape[-1]
+    if gram.shape[-2:] != (p, p) or rhs.shape[-2] != p:
+        raise ValueError(
+            f"solve_normal_equations: expected gram [..., p, p] and rhs [..., p, n], "
+            f"got {tuple(gram.shape)} and {tuple(rhs.shape)}"
+        )
+    out_dtype = rhs.dtype
+    gram = gram.to(_work_dtype(gram.dtype))
+    rhs = rhs.to(gram.dtype)
+    diag = gram.diagonal(dim1=-2, dim2=-1)
+    scale = diag.amax(dim=-1).clamp_min(torch.finfo(gram.dtype).tiny)
+    chol, info = torch.linalg.cholesky_ex(gram)
+    # Cholesky succeeding does not mean the system is well posed: the smallest pivot of L bounds the
+    # smallest eigenvalue from above, so a tiny pivot flags a near-singular Gram matrix.
+    pivots = chol.diagonal(dim1=-2, dim2=-1)
+    min_pivot_sq = (pivots.amin(dim=-1) ** 2).nan_to_num(0.0)
+    deficient = (info != 0) | (min_pivot_sq <= _rcond(gram.dtype, p) * scale)
+    eye = torch.eye(p, dtype=gram.dtype, device=gram.device)
+    safe_chol = torch.where(deficient[..., None, None], eye, chol)
+    solution = torch.cholesky_solve(rhs, safe_chol)
+    if bool(deficient.any()):
+        bad = deficient.nonzero(as_tuple=True)
+        evals, evecs = torch.linalg.eigh(gram[bad])
+        keep = evals > _rcond(gram.dtype, p) * scale[bad][..., None]
+        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
+        pinv = (evecs * inv[..., None, :]) @ evecs.transpose(-1, -2)
+        solution = solution.index_put(bad, pinv @ rhs[bad])
+        if warn:
+            warnings.warn(
+                f"{int(deficient.sum())} of {deficient.numel()} {what}s are rank deficient (empty or tiny "
+                "cells, or collinear samples); their minimum-norm least-squares solution is used.",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+    return LstsqResult(solution.to(out_dtype), deficient)
+
+
+def lstsq(
+    a: Tensor,
+    b: Tensor,
+    weights: Tensor | None = None,
+    *,
+    warn: bool = True,
+    what: str = "least-squares problem",
+) -> LstsqResult:
+    """Solve a batch of (weighted) linear least-squares problems ``min_X Σ_k w_k ||a_k X - b_k||²``.
+
+    Args:
+        a: Design matrices. Shape ``[..., N, p]``.
+        b: Targets. Shape ``[..., N, n]``.
+        weights: Non-negative sample weights, or None for ordinary least squares. A zero weight removes a
+            sample (used to mask samples outside a Voronoi cell). Shape ``[..., N]``.
+        warn: Issue a ``RuntimeWarning`` when any problem is rank deficient.
+        what: Name of the problems for the warning message.
+
+    Returns:
+        The solution ``[..., p, n]`` and the rank-deficiency mask ``[...]``.
+
+    Example:
+        >>> a = torch.randn(50, 3, dtype=torch.float64)
+        >>> x = torch.randn(3, 2, dtype=torch.float64)
+        >>> torch.allclose(lstsq(a, a @ x).solution, x)
+        True
+    """
+    if a.ndim < 2 or b.ndim < 2 or a.shape[-2] != b.shape[-2]:
+        raise ValueError(
+            f"lstsq: expected a [..., N, p] and b [..., N, n] with the same N, "
+            f"got {tuple(a.shape)} and {tuple(b.shape)}"
+        )
+    work = _work_dtype(a.dtype)
+    out_dtype = b.dtype
+    a, b = a.to(work), b.to(work)
+    aw = a if weights is None else a * weights[..., None].to(work)
+    gram = aw.transpose(-1, -2) @ a
+    rhs = aw.transpose(-1, -2) @ b
+    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
+    return LstsqResult(solution.to(out_dtype), deficient)
+
+
+def add_bias(x: Tensor) -> Tensor:
+    """Prepend a constant 1 to the last dimension: ``[..., m] -> [..., 1 + m]``."""
+    return torch.cat([torch.ones_like(x[..., :1]), x], dim=-1)
