@@ -1,0 +1,85 @@
+"""Command-line interface: ``torchik <subcommand>``.
+
+Subcommands:
+    data      Summary table of the study's three data sets.
+    figures   PNG figures of the data sets and trajectories (``--out DIR``).
+
+Each subcommand is registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a callable taking
+the parsed ``argparse.Namespace`` and returning an exit status) as the parser default. To add a subcommand
+(``study``, the Lightning ``fit``/``validate``/``test``/``predict``), write such a function, import heavy
+dependencies inside its ``func`` only (so ``torchik data`` stays light), and append it to ``_SUBCOMMANDS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+
+def _run_data(args: argparse.Namespace) -> int:
+    from torchik.data import make_dataset, split
+    from torchik.robots import BUILTIN_ROBOTS
+
+    header = f"{'robot':<9} {'samples':>7} {'train/val/test':>14}  {'x range (m)':<44} joint range seen (rad)"
+    print(header)
+    print("-" * len(header))
+    for name in BUILTIN_ROBOTS:
+        data = make_dataset(name)
+        train, val, test = split(data, seed=args.seed)
+        lo, hi = data.x.min(dim=0).values, data.x.max(dim=0).values
+        x_range = " ".join(f"[{a:+.3f},{b:+.3f}]" for a, b in zip(lo.tolist(), hi.tolist()))
+        tlo, thi = data.theta.min(dim=0).values, data.theta.max(dim=0).values
+        theta_range = " ".join(f"[{a:+.2f},{b:+.2f}]" for a, b in zip(tlo.tolist(), thi.tolist()))
+        sizes = f"{len(train)}/{len(val)}/{len(test)}"
+        print(f"{name:<9} {len(data):>7} {sizes:>14}  {x_range:<44} {theta_range}")
+    return 0
+
+
+def _add_data(subparsers) -> None:
+    parser = subparsers.add_parser("data", help="summary table of the study's three data sets")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the train/val/test split (default 0)")
+    parser.set_defaults(func=_run_data)
+
+
+def _run_figures(args: argparse.Namespace) -> int:
+    from torchik.data import plot_datasets
+
+    for path in plot_datasets(args.out):
+        print(path)
+    return 0
+
+
+def _add_figures(subparsers) -> None:
+    parser = subparsers.add_parser("figures", help="PNG figures of the data sets and their trajectories")
+    parser.add_argument("--out", required=True, help="output folder (created if missing)")
+    parser.set_defaults(func=_run_figures)
+
+
+_SUBCOMMANDS = [_add_data, _add_figures]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``torchik`` argument parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(prog="torchik", description="Learning robot inverse kinematics with local models.")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in _SUBCOMMANDS:
+        add(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``torchik`` console script.
+
+    Args:
+        argv: Arguments without the program name; ``None`` reads ``sys.argv``.
+
+    Returns:
+        The exit status.
+    """
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

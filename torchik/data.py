@@ -1,0 +1,370 @@
+"""The study's data sets, trajectories and train/validation/test splits (pure torch).
+
+* :func:`make_dataset`: the three data sets of the reference study (planar joint grid, PUMA 560 and HP6
+  Cartesian grids through closed-form IK), or joint-uniform samples of any robot through forward kinematics.
+* :func:`trajectory`: the study's test trajectories in the task space, with the desired joint angles.
+* :func:`split`: the 60/20/20 protocol, a test set fixed by ``seed`` and a train/validation re-split per run.
+* :func:`plot_datasets`: figures of the data sets and trajectories (matplotlib is imported only there).
+
+Grids are built from integer indices times the step, so the counts are exact: planar 2016 samples, PUMA 560
+1066 (the study's count), HP6 1272 with our fixed orientation (the study reports 1018 with an unstated one).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
+
+__all__ = [
+    "GRID_STEP",
+    "IKData",
+    "TRAJECTORIES",
+    "make_dataset",
+    "plot_datasets",
+    "split",
+    "trajectory",
+]
+
+GRID_STEP = 0.05
+"""Step of the study's grids: rad for the planar joint grid, m for the Cartesian grids."""
+
+# Cartesian grid bounds (lower, upper) per axis, in metres, from the spec (study.md, section 3).
+_CARTESIAN_GRID = {
+    "puma560": ((0.25, 0.75), (-0.25, 0.25), (0.25, 0.75)),
+    "hp6": ((0.5, 1.25), (-0.25, 0.25), (0.5, 1.25)),
+}
+# Planar joint grid: theta1 in [0, pi/2], theta2 in [0, pi]; 32 x 63 points with step 0.05.
+_PLANAR_GRID = (math.pi / 2, math.pi)
+
+TRAJECTORIES: dict[str, tuple[str, ...]] = {"planar2r": ("circle", "spiral"), "puma560": ("helix", "sine"),
+                                           "hp6": ("helix", "sine")}
+"""Trajectory kinds per built-in robot."""
+
+
+@dataclass
+class IKData:
+    """Samples (x, theta) of an inverse kinematic map.
+
+    Attributes:
+        x: End-effector positions in metres.
+        theta: Joint angles in radians.
+        robot: Name of the robot the samples belong to.
+        name: What the samples are (``"grid"``, ``"joint"``, ``"circle"``, ``"train"``, ...).
+
+    Shape:
+        - x: ``(N, task_dim)``
+        - theta: ``(N, dof)``
+    """
+
+    x: torch.Tensor
+    theta: torch.Tensor
+    robot: str = ""
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.x.ndim != 2 or self.theta.ndim != 2 or self.x.shape[0] != self.theta.shape[0]:
+            raise ValueError(
+                f"IKData: x and theta must have shapes [N, task_dim] and [N, dof] with the same N, "
+                f"got {tuple(self.x.shape)} and {tuple(self.theta.shape)}"
+            )
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    def __getitem__(self, index) -> IKData | tuple[torch.Tensor, torch.Tensor]:
+        """``data[i]`` gives ``(x[i], theta[i])``; a slice, index tensor or mask gives an :class:`IKData`."""
+        if isinstance(index, int):
+            return self.x[index], self.theta[index]
+        return IKData(self.x[index], self.theta[index], self.robot, self.name)
+
+    @property
+    def task_dim(self) -> int:
+        """Dimension of x."""
+        return self.x.shape[1]
+
+    @property
+    def dof(self) -> int:
+        """Dimension of theta."""
+        return self.theta.shape[1]
+
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> IKData:
+        """Return a copy with ``x`` and ``theta`` in ``dtype`` / on ``device`` (``None`` keeps them)."""
+        return IKData(self.x.to(dtype=dtype, device=device), self.theta.to(dtype=dtype, device=device),
+                      self.robot, self.name)
+
+
+def _as_robot(robot: str | Robot, dtype: torch.dtype, device) -> Robot:
+    if isinstance(robot, Robot):
+        return robot
+    return load_robot(robot, dtype=dtype, device=device)
+
+
+def _cartesian_grid(bounds, dtype, device) -> torch.Tensor:
+    axes = []
+    for lo, hi in bounds:
+        n = round((hi - lo) / GRID_STEP) + 1
+        axes.append(lo + torch.arange(n, dtype=torch.float64) * GRID_STEP)
+    grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, len(bounds))
+    return grid.to(dtype=dtype, device=device)
+
+
+def make_dataset(
+    robot: str | Robot,
+    *,
+    sampling: str | None = None,
+    n: int | None = None,
+    seed: int | None = None,
+    joint_ranges: torch.Tensor | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+) -> IKData:
+    """Build a data set of (x, theta) samples.
+
+    ``sampling="grid"`` (default for the built-ins) gives the study's sets:
+
+    * planar2r: joint grid theta1 in [0, pi/2], theta2 in [0, pi], step 0.05 rad -> 2016 samples;
+    * puma560: Cartesian grid x in [0.25, 0.75], y in [-0.25, 0.25], z in [0.25, 0.75] m, step 0.05, through
+      :meth:`Robot.ik` at the fixed orientation, unreachable points removed -> 1066 samples;
+    * hp6: grid x in [0.5, 1.25], y in [-0.25, 0.25], z in [0.5, 1.25] m, step 0.05 (2816 points) -> 1272.
+
+    Samples are in grid order (the first coordinate varies slowest).
+
+    ``sampling="joint"`` (default for other URDFs) draws ``n`` joint vectors uniformly within
+    ``joint_ranges`` (default: the robot's ``joint_limits``) and maps them through forward kinematics.
+    Restrict ``joint_ranges`` to one IK branch for the map to be a function.
+
+    Args:
+        robot: A built-in name, a URDF path or a :class:`Robot`.
+        sampling: ``"grid"`` or ``"joint"``.
+        n: Number of samples (``"joint"`` only).
+        seed: Seed of the ``torch.Generator`` (``"joint"`` only).
+        joint_ranges: Tensor ``[dof, 2]`` of (lower, upper) bounds (``"joint"`` only).
+        dtype: dtype of the returned tensors (the grids are computed in float64 first).
+        device: device of the returned tensors.
+
+    Returns:
+        The data set; ``name`` is the sampling.
+
+    Raises:
+        ValueError: For an unknown sampling, ``"grid"`` on a robot without one, missing ``n``/``seed`` or a
+            ``joint_ranges`` of the wrong shape.
+    """
+    robot = _as_robot(robot, torch.float64, "cpu")
+    builtin = robot.name in BUILTIN_ROBOTS and robot.has_ik
+    if sampling is None:
+        sampling = "grid" if builtin else "joint"
+    if sampling == "grid":
+        if not builtin:
+            raise ValueError(
+                f"make_dataset: sampling='grid' exists only for {list(BUILTIN_ROBOTS)}, got robot {robot.name!r}"
+            )
+        x, theta = _grid_dataset(robot)
+    elif sampling == "joint":
+        x, theta = _joint_dataset(robot, n, seed, joint_ranges)
+    else:
+        raise ValueError(f"make_dataset: sampling must be 'grid' or 'joint', got {sampling!r}")
+    return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), robot.name, sampling)
+
+
+def _grid_dataset(robot: Robot) -> tuple[torch.Tensor, torch.Tensor]:
+    if robot.name == "planar2r":
+        theta = _cartesian_grid(((0.0, 1.55), (0.0, 3.10)), torch.float64, "cpu")
+        return robot.fk(theta), theta
+    x = _cartesian_grid(_CARTESIAN_GRID[robot.name], torch.float64, "cpu")
+    theta, reachable = robot.ik(x)
+    return x[reachable], theta[reachable]
+
+
+def _joint_dataset(robot: Robot, n, seed, joint_ranges) -> tuple[torch.Tensor, torch.Tensor]:
+    if n is None or seed is None:
+        raise ValueError(f"make_dataset: sampling='joint' needs n and seed, got n={n!r}, seed={seed!r}")
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"make_dataset: n must be a positive int, got {n!r}")
+    ranges = robot.joint_limits.to(torch.float64) if joint_ranges is None else joint_ranges.to(torch.float64)
+    if tuple(ranges.shape) != (robot.dof, 2):
+        raise ValueError(
+            f"make_dataset: joint_ranges must have shape [{robot.dof}, 2], got {tuple(ranges.shape)}"
+        )
+    if not torch.isfinite(ranges).all() or (ranges[:, 1] < ranges[:, 0]).any():
+        raise ValueError(f"make_dataset: joint_ranges must be finite with lower <= upper, got {ranges.tolist()}")
+    generator = torch.Generator().manual_seed(seed)
+    u = torch.rand(n, robot.dof, generator=generator, dtype=torch.float64)
+    theta = ranges[:, 0] + u * (ranges[:, 1] - ranges[:, 0])
+    return robot.fk(theta), theta
+
+
+def trajectory(robot: str | Robot, kind: str, *, dtype: torch.dtype = torch.float64,
+               device: torch.device | str = "cpu") -> IKData:
+    """A test trajectory of the study, with the desired joint angles from closed-form IK.
+
+    Open parameters are fixed here (all points lie inside the training grid and are reachable on the
+    data set's branch; tests check it):
+
+    * planar2r ``"circle"``: centre (0.005, 0.10) m, radius 0.02 m, 1001 points, counter-clockwise from angle 0,
+      first point = last point.
+    * planar2r ``"spiral"``: Archimedes spiral r = 0.015 m * phi / (4 pi) centred (0, 0.10) m, two turns
+      (phi in [0, 4 pi]), 501 points, counter-clockwise.
+    * puma560 / hp6 ``"helix"``: vertical axis through the centre ((0.5, 0, 0.5) / (0.65, 0, 0.65) m), radius
+      0.125 m, pitch 0.1 m per turn, two turns from centre z - 0.1 to z + 0.1 starting at angle 0 (+x side),
+      100 points.
+    * puma560 ``"sine"``: along y in [-0.2, 0.2] m at x = 0.5, z = 0.5 + 0.1 sin(2 pi y / 0.2), 28 points (the
+      study's "30 rad/s" has no spatial meaning; wavelength 0.2 m is ours).
+    * hp6 ``"sine"``: along y in [-0.15, 0.15] m at x = 0.65, z = 0.65 + 0.1 sin(2 pi y / 0.3), 28 points
+      (one wavelength of 0.3 m).
+
+    Args:
+        robot: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or such a :class:`Robot`.
+        kind: One of ``TRAJECTORIES[robot]``.
+        dtype: dtype of the returned tensors.
+        device: device of the returned tensors.
+
+    Returns:
+        The trajectory; ``name`` is ``kind``.
+
+    Raises:
+        ValueError: For an unknown robot or kind.
+    """
+    name = robot.name if isinstance(robot, Robot) else str(robot)
+    if name not in TRAJECTORIES:
+        raise ValueError(f"trajectory: robot must be one of {list(TRAJECTORIES)}, got {name!r}")
+    if kind not in TRAJECTORIES[name]:
+        raise ValueError(f"trajectory: kind for {name!r} must be one of {list(TRAJECTORIES[name])}, got {kind!r}")
+    robot = _as_robot(name if not isinstance(robot, Robot) else robot, torch.float64, "cpu")
+    f64 = torch.float64
+    if kind == "circle":
+        t = 2 * math.pi * torch.arange(1001, dtype=f64) / 1000
+        x = torch.stack([0.005 + 0.02 * torch.cos(t), 0.10 + 0.02 * torch.sin(t)], dim=-1)
+    elif kind == "spiral":
+        phi = 4 * math.pi * torch.arange(501, dtype=f64) / 500
+        r = 0.015 * phi / (4 * math.pi)
+        x = torch.stack([r * torch.cos(phi), 0.10 + r * torch.sin(phi)], dim=-1)
+    elif kind == "helix":
+        cx, cy, cz = (0.5, 0.0, 0.5) if name == "puma560" else (0.65, 0.0, 0.65)
+        turns = 2.0
+        s = torch.arange(100, dtype=f64) / 99
+        phi = 2 * math.pi * turns * s
+        z = cz - 0.1 * turns / 2 + 0.1 * turns * s
+        x = torch.stack([cx + 0.125 * torch.cos(phi), cy + 0.125 * torch.sin(phi), z], dim=-1)
+    else:
+        x0, half, wavelength = (0.5, 0.2, 0.2) if name == "puma560" else (0.65, 0.15, 0.3)
+        y = -half + 2 * half * torch.arange(28, dtype=f64) / 27
+        z = x0 + 0.1 * torch.sin(2 * math.pi * y / wavelength)
+        x = torch.stack([torch.full_like(y, x0), y, z], dim=-1)
+    theta, _ = robot.ik(x)
+    return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), name, kind)
+
+
+def _fraction_count(n: int, fraction: float) -> int:
+    # floor(fraction * n) without the float surprise of e.g. 0.2 * 1015 = 202.99999999999997
+    return math.floor(round(fraction * n, 9))
+
+
+def _run_seed(seed: int, run: int) -> int:
+    # A fixed injective-enough mix of (seed, run) so each run's re-split is reproducible and distinct.
+    return (seed * 1_000_003 + 7919 * (run + 1)) % (2**63 - 1)
+
+
+def split(
+    data: IKData,
+    *,
+    seed: int,
+    run: int | None = None,
+    test_fraction: float = 0.2,
+    val_fraction: float = 0.2,
+) -> tuple[IKData, IKData, IKData]:
+    """Train / validation / test split of the study's protocol (60 / 20 / 20).
+
+    The test set (⌊test_fraction N⌋ samples) depends on ``seed`` only and stays fixed across runs. Validation
+    has ⌊val_fraction N⌋ samples, training the rest (planar: 1210 / 403 / 403; PUMA: 640 / 213 / 213).
+    With ``run=None`` the remaining pool is split in the order of the same permutation; with ``run=r`` the
+    pool (train + validation) is reshuffled by a generator seeded from ``(seed, r)`` and re-split, as in the
+    study's repeated runs. Everything is a deterministic function of ``(seed, run)``.
+
+    Args:
+        data: The data set.
+        seed: Seed of the ``torch.Generator``.
+        run: Run index for the per-run re-split of the pool, or ``None``.
+        test_fraction: Fraction of samples in the test set.
+        val_fraction: Fraction of samples in the validation set.
+
+    Returns:
+        ``(train, val, test)`` with ``name`` set to ``"train"``, ``"val"``, ``"test"``.
+
+    Raises:
+        ValueError: If the fractions are not in [0, 1) or leave no training sample.
+    """
+    n = len(data)
+    n_test, n_val = _fraction_count(n, test_fraction), _fraction_count(n, val_fraction)
+    if not (0 <= test_fraction < 1 and 0 <= val_fraction < 1) or n_test + n_val >= n:
+        raise ValueError(
+            f"split: need 0 <= fractions < 1 and at least one training sample, got test_fraction={test_fraction}, "
+            f"val_fraction={val_fraction} for N={n}"
+        )
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed))
+    test_idx, pool = perm[:n_test], perm[n_test:]
+    if run is not None:
+        pool = pool[torch.randperm(len(pool), generator=torch.Generator().manual_seed(_run_seed(seed, run)))]
+    device = data.x.device
+    val_idx, train_idx = pool[:n_val].to(device), pool[n_val:].to(device)
+    test_idx = test_idx.to(device)
+    parts = []
+    for idx, part in ((train_idx, "train"), (val_idx, "val"), (test_idx, "test")):
+        parts.append(IKData(data.x[idx], data.theta[idx], data.robot, part))
+    return parts[0], parts[1], parts[2]
+
+
+def plot_datasets(out_dir: str | Path, *, robots: tuple[str, ...] = BUILTIN_ROBOTS) -> list[Path]:
+    """Draw each built-in data set with its trajectories in the task space into PNG files.
+
+    Like the study's Figures 19-21: a 2-D scatter for the planar arm, 3-D scatters for the 6R arms, the
+    trajectories overlaid as lines. Uses matplotlib's Agg backend, imported here only.
+
+    Args:
+        out_dir: Output folder (created if missing).
+        robots: Built-in robot names to draw.
+
+    Returns:
+        The paths of the written files, ``<out_dir>/dataset_<robot>.png``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    colours = ("tab:red", "tab:green")
+    for name in robots:
+        data = make_dataset(name)
+        fig = plt.figure(figsize=(6.4, 5.6))
+        if data.task_dim == 2:
+            ax = fig.add_subplot()
+            ax.scatter(data.x[:, 0] * 100, data.x[:, 1] * 100, s=3, c="tab:blue", label=f"data set ({len(data)})")
+            for colour, kind in zip(colours, TRAJECTORIES[name]):
+                traj = trajectory(name, kind)
+                ax.plot(traj.x[:, 0] * 100, traj.x[:, 1] * 100, c=colour, lw=1.5, label=f"{kind} ({len(traj)})")
+            ax.set_xlabel("x (cm)")
+            ax.set_ylabel("y (cm)")
+            ax.set_aspect("equal")
+        else:
+            ax = fig.add_subplot(projection="3d")
+            ax.scatter(*data.x.T.numpy(), s=4, c="tab:blue", alpha=0.5, label=f"data set ({len(data)})")
+            for colour, kind in zip(colours, TRAJECTORIES[name]):
+                traj = trajectory(name, kind)
+                ax.plot(*traj.x.T.numpy(), c=colour, lw=2, marker=".", ms=4, label=f"{kind} ({len(traj)})")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+            ax.set_zlabel("z (m)")
+        ax.set_title(f"{name}: data set and trajectories")
+        ax.legend(loc="upper left", fontsize=8)
+        path = out / f"dataset_{name}.png"
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(path)
+    return paths
