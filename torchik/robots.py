@@ -1,7 +1,8 @@
 """Robots: forward kinematics from URDF and closed-form inverse kinematics for the study's three arms.
 
-This is the only module of torchik that imports ``pytorch_kinematics`` and ``yourdfpy``. Everything it returns
-is a plain :class:`torch.Tensor`.
+This is the only module of torchik that imports ``pytorch_kinematics`` and ``yourdfpy``, lazily in
+:func:`load_robot` (pytorch-kinematics imports matplotlib and takes seconds to import), so ``import torchik.robots``
+and ``import torchik.data`` stay light. Everything it returns is a plain :class:`torch.Tensor`.
 
 The three built-in robots of the reference study ship as URDF files in ``torchik/urdf``:
 
@@ -29,12 +30,14 @@ import math
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pytorch_kinematics as pk
-import pytorch_kinematics.transforms as pk_tf
 import torch
-import yourdfpy
+
+if TYPE_CHECKING:
+    import pytorch_kinematics as pk
+    import yourdfpy
 
 __all__ = ["BUILTIN_ROBOTS", "IK_BRANCHES", "Robot", "load_robot", "builtin_urdf_path"]
 
@@ -435,6 +438,8 @@ _IK_SOLVERS = {"planar2r": _ik_planar, "puma560": _ik_puma560, "hp6": _ik_hp6}
 
 
 def _parse_urdf(path: Path) -> yourdfpy.URDF:
+    import yourdfpy
+
     try:
         return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
     except Exception as err:  # lxml, yourdfpy and OS errors all mean: this file is not a usable URDF
@@ -480,6 +485,9 @@ def _limits(joint, path: Path) -> tuple[float, float]:
 
 
 def _build_chain(text: str, path_joints: list, end_link: str, path: Path) -> pk.SerialChain:
+    import pytorch_kinematics as pk
+    import pytorch_kinematics.transforms as pk_tf
+
     try:
         chain = pk.build_chain_from_urdf(text)
     except Exception as err:
