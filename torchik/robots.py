@@ -532,8 +532,8 @@ def load_robot(
     Example:
         >>> robot = load_robot("puma560")
         >>> theta, ok = robot.ik(torch.tensor([[0.5, 0.0, 0.5]], dtype=torch.float64))
-        >>> robot.fk(theta)
-        tensor([[5.0000e-01, ..., 5.0000e-01]], dtype=torch.float64)
+        >>> bool(ok.all()), robot.fk(theta).shape
+        (True, torch.Size([1, 3]))
     """
     name_str = os.fspath(name_or_path)
     builtin = name_str in BUILTIN_ROBOTS
