@@ -68,7 +68,7 @@ class TimingCallback(pl.Callback):
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self.fit_seconds = time.perf_counter() - self._t0
         for logger in trainer.loggers:
-            logger.log_metrics({"time/fit_s": self.fit_seconds}, step=trainer.fit_loop.epoch_loop._batches_that_stepped)
+            logger.log_metrics({"time/fit_s": self.fit_seconds}, step=trainer.global_step)
             logger.save()
 
 
@@ -105,7 +105,7 @@ class FigureCallback(pl.Callback):
         pred = torch.cat([p for _, p in self._outputs]).double().numpy()
         self._outputs = []
         figure = _scatter_figure(theta, pred)
-        step = trainer.fit_loop.epoch_loop._batches_that_stepped
+        step = trainer.global_step
         logged = False
         for logger in trainer.loggers:
             add_figure = getattr(getattr(logger, "experiment", None), "add_figure", None)

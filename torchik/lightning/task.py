@@ -16,7 +16,9 @@ selection metric ``test/ms`` (the mean of the per-joint MSE, §6.3).
 Checkpoints hold only tensors and plain Python values: the model is recorded as
 ``{"class_path": ..., "init_args": {...}}`` and rebuilt unfitted on load, and the base class resizes its
 buffers to the saved shapes, so ``torch.load(path, weights_only=True)`` and
-``LocalModelTask.load_from_checkpoint(path)`` both work.
+``LocalModelTask.load_from_checkpoint(path)`` both work. Resuming ``fit`` from a checkpoint restarts the
+model's training (``start`` runs again on the first epoch of every ``fit``): the quantizers' random state is
+not a buffer, and the models train in seconds.
 """
 
 from __future__ import annotations
@@ -49,13 +51,22 @@ def _is_plain(value: Any) -> bool:
     return False
 
 
+def _as_yaml(value: Any) -> Any:
+    # Tuples become lists, as in a YAML config, so the logged hparams.yaml loads with yaml.safe_load.
+    if isinstance(value, (list, tuple)):
+        return [_as_yaml(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _as_yaml(v) for k, v in value.items()}
+    return value
+
+
 def model_spec(model: LocalModel) -> dict[str, Any]:
     """The ``{"class_path", "init_args"}`` record that rebuilds an unfitted copy of ``model``.
 
     Following the scikit-learn convention, every ``__init__`` argument of a local model is stored under
     its own name, so the hyper-parameters are read back from the instance: from the model itself or, for
     models that delegate them to a sub-module (the SOM models keep the schedule on ``model.som``), from its
-    direct children.
+    direct children. Tuples are recorded as lists (the models accept either, as they do from YAML).
 
     Raises:
         TypeError: If ``model`` is not a ``LocalModel``, or a hyper-parameter is not a plain value
@@ -81,7 +92,7 @@ def model_spec(model: LocalModel) -> dict[str, Any]:
                 f"LocalModelTask: {cls.__name__}.{name} = {value!r} is not a plain value "
                 "(bool, int, float, str, None or lists of them) and cannot go into a weights-only checkpoint"
             )
-        init_args[name] = value
+        init_args[name] = _as_yaml(value)
     return {"class_path": f"{cls.__module__}.{cls.__qualname__}", "init_args": init_args}
 
 

@@ -1,0 +1,15 @@
+# Motoman HP6, local model network (LMN): Q = 91 centres, the study's selected value (study.md §7); K-means stops at convergence.
+# torchik fit --config configs/hp6/lmn.yaml
+trainer:
+  accelerator: cpu  # float64 closed-form fits on ~1000 samples; also MPS has no float64
+  max_epochs: 100
+model:
+  model:
+    class_path: torchik.models.lmn.LMN
+    init_args:
+      n_centers: 91
+      seed: 0
+data:
+  robot: hp6
+  seed: 0
+  run: 0

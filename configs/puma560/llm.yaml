@@ -1,0 +1,16 @@
+# PUMA 560, local linear mapping (LLM): 8×8 = 64 SOM units, the study's selection (study.md §7); one epoch per step.
+# torchik fit --config configs/puma560/llm.yaml
+trainer:
+  accelerator: cpu  # float64 closed-form fits on ~1000 samples; also MPS has no float64
+  max_epochs: 50
+model:
+  model:
+    class_path: torchik.models.llm.LLM
+    init_args:
+      grid: [8, 8]
+      epochs: 50
+      seed: 0
+data:
+  robot: puma560
+  seed: 0
+  run: 0

@@ -1,0 +1,15 @@
+# PUMA 560, local model network (LMN): Q = 100 centres, the study's selected value (study.md §7); K-means stops at convergence.
+# torchik fit --config configs/puma560/lmn.yaml
+trainer:
+  accelerator: cpu  # float64 closed-form fits on ~1000 samples; also MPS has no float64
+  max_epochs: 100
+model:
+  model:
+    class_path: torchik.models.lmn.LMN
+    init_args:
+      n_centers: 100
+      seed: 0
+data:
+  robot: puma560
+  seed: 0
+  run: 0
