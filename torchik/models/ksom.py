@@ -1,0 +1,115 @@
+"""KSOM: local linear mapping over the K nearest units of a SOM trained on ``[x; theta]``, study §5."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchik.linalg import lstsq
+from torchik.models._som_model import SOMModel
+from torchik.models.base import check_positive_int
+from torchik.quantizers.som import sq_distances
+
+__all__ = ["KSOM"]
+
+
+class KSOM(SOMModel):
+    """Local linear mapping over K winners: a lazy linear fit to the K prototypes nearest to each query.
+
+    A SOM is trained on the augmented vectors ``[x; theta]`` (each part scaled by one scalar, see
+    ``torchik.models._som_model``); nothing is stored per unit. For a query ``x`` the ``k`` units whose
+    x-parts ``w_x`` are nearest are taken, and ``theta`` is predicted by the least-squares map through their
+    pairs ``(w_x, w_theta)`` (study §5, ``M = W_out W_inᵀ (W_in W_inᵀ)⁻¹``)::
+
+        theta = mean(w_theta) + M (x - mean(w_x))     (bias=True, the default: the affine fit θ = M [1; x])
+        theta = M x                                   (bias=False: the study's equation)
+
+    Centring on the neighbours' means is the affine least-squares fit itself, written so that it stays
+    sensible when it is rank deficient: with ``k < m + 1`` (affine) or ``k < m`` (linear) prototypes, or
+    collinear ones, ``M`` is the minimum-norm solution (``torchik.linalg.lstsq``), so ``k = 1`` predicts
+    the nearest prototype's ``theta`` and ``k = 2`` interpolates along the line through two prototypes.
+    All queries are solved in one batched least-squares call.
+
+    Args:
+        grid: SOM grid ``(P1, P2)``; the study selected 529 units / K = 100 (planar), 121 / 4 (PUMA 560)
+            and 36 / 16 (HP6).
+        k: Number of nearest units per query, ``1 <= k <= P1 * P2``. Settable after fit, so that several
+            values can be evaluated on one trained map.
+        bias: Fit the affine map (True) or the study's linear ``theta = M x`` (False).
+        epochs, eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        seed: Seed of the model's generator; None draws one.
+        domain_factor: See ``LocalModel.in_domain``.
+
+    Attributes:
+        som: The trained map, in scaled units; ``prototypes`` gives them in original units ``[Q, m + n]``.
+
+    Shape:
+        - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
+        - forward: ``x [..., m] -> theta [..., n]``.
+
+    Raises:
+        ValueError: If ``k`` is not in ``1 .. P1 * P2``.
+
+    Example:
+        >>> x = torch.rand(400, 2, dtype=torch.float64)
+        >>> theta = x @ torch.tensor([[1.0, 2.0], [3.0, -1.0]], dtype=torch.float64) + 0.5
+        >>> model = KSOM((5, 5), k=6, epochs=5, seed=0).fit(x, theta)
+        >>> bool(torch.allclose(model(x), theta))
+        True
+    """
+
+    _augmented = True
+
+    def __init__(
+        self,
+        grid: tuple[int, int] = (10, 10),
+        k: int = 8,
+        *,
+        bias: bool = True,
+        epochs: int = 50,
+        eta0: float = 0.5,
+        eta_f: float = 0.01,
+        sigma0: float | None = None,
+        sigma_f: float = 0.5,
+        mode: str = "online",
+        seed: int | None = None,
+        domain_factor: float = 1.5,
+    ) -> None:
+        if not isinstance(bias, bool):
+            raise TypeError(f"KSOM: bias must be a bool, got {type(bias).__name__}")
+        super().__init__(
+            grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode, seed=seed,
+            domain_factor=domain_factor,
+        )
+        self.bias = bias
+        self.k = k
+
+    @property
+    def k(self) -> int:
+        """Number of nearest units each query's map is fitted to."""
+        return self._k
+
+    @k.setter
+    def k(self, value: int) -> None:
+        check_positive_int("KSOM", "k", value)
+        if value > self.som.num_units:
+            raise ValueError(f"KSOM: k must be <= the number of units {self.som.num_units} (grid {self.grid}), got {value}")
+        self._k = value
+
+    def _model_options(self) -> tuple:
+        return (self.bias,)
+
+    def _predict(self, x: Tensor) -> Tensor:
+        m = x.shape[-1]
+        protos = self.prototypes
+        px, pt = protos[:, :m], protos[:, m:]
+        idx = sq_distances(x[None], px[None])[0].topk(self.k, dim=-1, largest=False).indices
+        nx, nt = px[idx], pt[idx]
+        # A system that is rank deficient by construction (too few neighbours) is documented, not warned.
+        warn = self.k > m if self.bias else self.k >= m
+        if self.bias:
+            mx, mt = nx.mean(1), nt.mean(1)
+            coef = lstsq(nx - mx[:, None], nt - mt[:, None], warn=warn, what="KSOM query").solution
+            return mt + ((x - mx)[:, None, :] @ coef)[:, 0]
+        coef = lstsq(nx, nt, warn=warn, what="KSOM query").solution
+        return (x[:, None, :] @ coef)[:, 0]

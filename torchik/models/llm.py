@@ -1,0 +1,126 @@
+"""LLM: the local linear mapping (Walter and Ritter's SOM with one linear model per unit), study §5."""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import Tensor
+
+from torchik.linalg import add_bias, lstsq
+from torchik.models._som_model import SOMModel
+from torchik.quantizers.som import sq_distances
+
+__all__ = ["LLM"]
+
+
+class LLM(SOMModel):
+    """Local linear mapping: a SOM quantizes the input space and each unit holds its own linear map.
+
+    A SOM with ``Q = P1 * P2`` units is trained on the positions ``x``. Unit ``i`` owns a coefficient
+    matrix ``A_i`` fitted by least squares on the samples of its Voronoi cell, and a query is answered by
+    its winner ``i* = argmin_i ||x - w_i||``::
+
+        theta = A_i* [1; x - w_i*]      (bias=True, the default: an affine map centred on the prototype)
+        theta = A_i* x                  (bias=False: the study's equation, no constant term)
+
+    (study §5, "Known issue": torchik fits affine local maps by default.) All ``Q`` cell problems are solved
+    in one batched weighted least-squares call (0/1 weights). The maps are refitted after every SOM epoch.
+    A unit whose cell is empty or too small (fewer samples than coefficients, or collinear samples) has no
+    well-posed fit: it takes the map of the nearest unit (in input space) whose fit is well posed,
+    re-centred on its own prototype, or the global fit if there is none; a ``RuntimeWarning`` says so once,
+    for the final map (cells of the early, still contracted maps are often empty, which is expected).
+
+    Args:
+        grid: SOM grid ``(P1, P2)``; the study selected 121 units (planar) and 64 (PUMA 560, HP6).
+        bias: Fit affine maps ``A_i [1; x - w_i]`` (True) or the study's linear ``A_i x`` (False).
+        epochs: SOM epochs (training steps).
+        eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        seed: Seed of the model's generator (SOM initialization and sample order); None draws one.
+        domain_factor: See ``LocalModel.in_domain``.
+
+    Attributes:
+        som: The trained map; ``som.prototypes`` ``[Q, m]`` are the ``in_domain`` anchors.
+        coef_: The units' maps ``A_i``. Shape ``[Q, 1 + m, n]`` (bias) or ``[Q, m, n]``.
+
+    Shape:
+        - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
+        - forward: ``x [..., m] -> theta [..., n]``.
+
+    Example:
+        >>> x = torch.rand(400, 2, dtype=torch.float64)
+        >>> theta = x @ torch.tensor([[1.0, 2.0], [3.0, -1.0]], dtype=torch.float64) + 0.5
+        >>> model = LLM((3, 3), epochs=5, seed=0).fit(x, theta)
+        >>> bool(torch.allclose(model(x), theta))
+        True
+    """
+
+    def __init__(
+        self,
+        grid: tuple[int, int] = (8, 8),
+        *,
+        bias: bool = True,
+        epochs: int = 50,
+        eta0: float = 0.5,
+        eta_f: float = 0.01,
+        sigma0: float | None = None,
+        sigma_f: float = 0.5,
+        mode: str = "online",
+        seed: int | None = None,
+        domain_factor: float = 1.5,
+    ) -> None:
+        if not isinstance(bias, bool):
+            raise TypeError(f"LLM: bias must be a bool, got {type(bias).__name__}")
+        super().__init__(
+            grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode, seed=seed,
+            domain_factor=domain_factor,
+        )
+        self.bias = bias
+        self._warned = False
+        self.register_buffer("coef_", torch.empty(0))
+
+    def _model_options(self) -> tuple:
+        return (self.bias,)
+
+    def _refit(self, x: Tensor, theta: Tensor) -> None:
+        w = self.som.prototypes.to(x.dtype)
+        q = w.shape[0]
+        win = self.som.winner(x)
+        weights = (win[None, :] == torch.arange(q, device=x.device)[:, None]).to(x.dtype)
+        a = add_bias(x[None] - w[:, None]) if self.bias else x.expand(q, *x.shape)
+        res = lstsq(a, theta.expand(q, *theta.shape), weights, warn=False, what="LLM cell")
+        coef, bad = res.solution, res.deficient
+        if bool(bad.any()):
+            coef = self._borrow(coef, bad, w, x, theta)
+            if self.som.done and not self._warned:
+                self._warned = True
+                warnings.warn(
+                    f"LLM: {int(bad.sum())} of {q} units have an empty or too small Voronoi cell (fewer than "
+                    f"{a.shape[-1]} independent samples); they use the map of the nearest well-posed unit",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        self.coef_ = coef
+
+    def _borrow(self, coef: Tensor, bad: Tensor, w: Tensor, x: Tensor, theta: Tensor) -> Tensor:
+        good = (~bad).nonzero().squeeze(-1)
+        bad_idx = bad.nonzero().squeeze(-1)
+        if good.numel() > 0:
+            src = good[sq_distances(w[bad_idx][None], w[good][None])[0].argmin(-1)]
+            borrowed, origin = coef[src], w[src]
+        else:
+            center = x.mean(0) if self.bias else torch.zeros_like(x[0])
+            design = add_bias(x - center) if self.bias else x
+            borrowed = lstsq(design, theta, what="LLM global fit").solution.expand(bad_idx.numel(), -1, -1)
+            origin = center.expand(bad_idx.numel(), -1)
+        if self.bias:
+            # Re-centre the borrowed affine map b + B (x - origin) on the unit's own prototype.
+            shift = torch.einsum("um,umn->un", w[bad_idx] - origin, borrowed[:, 1:])
+            borrowed = torch.cat([(borrowed[:, 0] + shift)[:, None], borrowed[:, 1:]], dim=1)
+        return coef.index_put((bad_idx,), borrowed)
+
+    def _predict(self, x: Tensor) -> Tensor:
+        win = self.som.winner(x)
+        w = self.som.prototypes[win]
+        design = add_bias(x - w) if self.bias else x
+        return torch.einsum("bp,bpn->bn", design, self.coef_[win])
