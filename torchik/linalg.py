@@ -20,7 +20,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias"]
+__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias", "damped_least_squares"]
 
 
 class LstsqResult(NamedTuple):
@@ -145,3 +145,30 @@ def lstsq(
 def add_bias(x: Tensor) -> Tensor:
     """Prepend a constant 1 to the last dimension: ``[..., m] -> [..., 1 + m]``."""
     return torch.cat([torch.ones_like(x[..., :1]), x], dim=-1)
+
+
+def damped_least_squares(jac: Tensor, err: Tensor, damping: float) -> Tensor:
+    """Damped least-squares step ``Δ = Jᵀ (J Jᵀ + λ I)⁻¹ e`` for a batch of Jacobians.
+
+    The damping keeps the step bounded near singular configurations; with ``λ = 0`` and a full-rank square
+    ``J`` it is the Newton step ``J⁻¹ e``. A singular undamped system falls back to the minimum-norm step.
+
+    Args:
+        jac: Jacobians. Shape ``[B, r, d]``.
+        err: Task-space errors. Shape ``[B, r]``.
+        damping: λ ≥ 0.
+
+    Returns:
+        Joint steps. Shape ``[B, d]``.
+    """
+    if jac.ndim != 3 or err.shape != jac.shape[:2]:
+        raise ValueError(
+            f"damped_least_squares: expected jac [B, r, d] and err [B, r], got {tuple(jac.shape)} and {tuple(err.shape)}"
+        )
+    out_dtype = jac.dtype
+    work = _work_dtype(jac.dtype)
+    j = jac.to(work)
+    gram = j @ j.transpose(-1, -2)
+    gram = gram + damping * torch.eye(gram.shape[-1], dtype=work, device=gram.device)
+    y = solve_normal_equations(gram, err.to(work)[..., None], warn=False, what="DLS step").solution
+    return (j.transpose(-1, -2) @ y)[..., 0].to(out_dtype)

@@ -278,6 +278,33 @@ class Robot:
         jac = self._chain(theta).jacobian_tensor(flat)
         return jac.reshape(*theta.shape[:-1], 6, self.dof)
 
+    def pose_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """End-effector pose and geometric Jacobian from one forward-kinematics pass.
+
+        Iterative IK needs both at every step; computing them together halves the FK work.
+
+        Args:
+            theta: Joint angles in radians.
+
+        Returns:
+            ``(pose, jacobian)`` as returned by :meth:`fk_pose` and :meth:`jacobian`.
+
+        Shape:
+            - theta: ``(..., dof)``
+            - pose: ``(..., 4, 4)``
+            - jacobian: ``(..., 6, dof)``
+
+        Raises:
+            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+        """
+        self._check_theta(theta, "pose_and_jacobian")
+        flat = theta.reshape(-1, self.dof)
+        chain = self._chain(theta)
+        transforms = chain.forward_kinematics_tensor(flat)
+        jac = chain.jacobian_tensor(flat, all_transforms=transforms)
+        pose = transforms[self._end_index]
+        return pose.reshape(*theta.shape[:-1], 4, 4), jac.reshape(*theta.shape[:-1], 6, self.dof)
+
     def position_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
         """Jacobian of :meth:`fk` (the first ``task_dim`` rows of :meth:`jacobian`).
 

@@ -1,0 +1,105 @@
+"""Hybrid IK: damped-least-squares refinement and the learned seed + refinement solver."""
+
+import math
+
+import pytest
+import torch
+
+from torchik.data import make_dataset, split, trajectory
+from torchik.ik import LearnedIK, refine
+from torchik.robots import load_robot
+
+ROBOTS = ("planar2r", "puma560", "hp6")
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def robot_data(request):
+    robot = load_robot(request.param)
+    return robot, make_dataset(robot)
+
+
+def _rotation_angle(r_a: torch.Tensor, r_b: torch.Tensor) -> torch.Tensor:
+    # Angle of the relative rotation, from its trace: cos(angle) = (tr(Aᵀ B) - 1) / 2.
+    trace = (r_a.transpose(-1, -2) @ r_b).diagonal(dim1=-2, dim2=-1).sum(-1)
+    return torch.arccos(((trace - 1) / 2).clamp(-1, 1))
+
+
+def test_refine_converges_from_perturbed_seeds(robot_data):
+    robot, data = robot_data
+    gen = torch.Generator().manual_seed(0)
+    seed = data.theta + 0.05 * torch.randn(data.theta.shape, generator=gen, dtype=data.theta.dtype)
+    theta, converged = refine(robot, seed, data.x, tol=1e-9)
+    assert converged.all()
+    error = (robot.fk(theta) - data.x).norm(dim=-1)
+    assert error.max() < 1e-9
+    if robot.orientation is not None:
+        assert _rotation_angle(robot.fk_pose(theta)[..., :3, :3], robot.orientation).max() < 1e-6
+
+
+def test_refine_keeps_batch_shape_and_dtype():
+    robot = load_robot("puma560")
+    data = make_dataset(robot)
+    theta0 = (data.theta[:12] + 0.02).reshape(3, 4, 6).float()
+    theta, converged = refine(robot, theta0, data.x[:12].reshape(3, 4, 3).float(), tol=1e-4, rot_tol=1e-4)
+    assert theta.shape == (3, 4, 6) and theta.dtype == torch.float32
+    assert converged.shape == (3, 4) and converged.all()
+
+
+def test_refine_bad_input():
+    robot = load_robot("puma560")
+    x = torch.zeros(5, 3, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"\[\.\.\., 6\]"):
+        refine(robot, torch.zeros(5, 5, dtype=torch.float64), x)
+    with pytest.raises(ValueError, match=r"\[\.\.\., 3\]"):
+        refine(robot, torch.zeros(5, 6, dtype=torch.float64), torch.zeros(5, 2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="NaN"):
+        refine(robot, torch.zeros(5, 6, dtype=torch.float64), x.clone().fill_(math.nan))
+    with pytest.raises(ValueError, match="leading"):
+        refine(robot, torch.zeros(4, 6, dtype=torch.float64), x)
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def learned(request):
+    rbfn = pytest.importorskip("torchik.models.rbfn")
+    robot = load_robot(request.param)
+    train, _, test = split(make_dataset(robot), seed=0)
+    model = rbfn.RBFN(40, seed=0).fit(train.x, train.theta)
+    return robot, LearnedIK(model, robot), test
+
+
+def test_learned_ik_reaches_1e6_on_in_grid_targets(learned):
+    robot, solver, test = learned
+    sol = solver.solve(test.x)
+    assert sol.in_domain.all()
+    assert sol.converged.all()
+    assert (robot.fk(sol.theta) - test.x).norm(dim=-1).max() < 1e-6
+
+
+def test_learned_ik_trajectories_are_in_domain(learned):
+    robot, solver, _ = learned
+    kinds = ("circle", "spiral") if robot.name == "planar2r" else ("helix", "sine")
+    for kind in kinds:
+        path = trajectory(robot, kind)
+        sol = solver.solve(path.x)
+        assert sol.in_domain.all(), kind
+        assert (robot.fk(sol.theta) - path.x).norm(dim=-1).max() < 1e-6, kind
+
+
+def test_learned_ik_flags_out_of_domain_targets(learned):
+    robot, solver, test = learned
+    far = test.x[:5] + 5.0  # metres away from every training sample
+    sol = solver.solve(torch.cat([test.x[:3], far]))
+    assert sol.in_domain.tolist() == [True] * 3 + [False] * 5
+    assert torch.isnan(sol.theta[3:]).all() and not sol.converged[3:].any()
+    assert torch.isfinite(sol.theta[:3]).all() and sol.converged[:3].all()
+
+
+def test_learned_ik_rejects_mismatched_model():
+    rbfn = pytest.importorskip("torchik.models.rbfn")
+    planar = load_robot("planar2r")
+    data = make_dataset(planar)
+    model = rbfn.RBFN(5, seed=0).fit(data.x, data.theta)
+    with pytest.raises(ValueError, match="needs 3 -> 6"):
+        LearnedIK(model, load_robot("puma560"))
+    with pytest.raises(TypeError):
+        LearnedIK(object(), planar)
