@@ -49,6 +49,11 @@ def test_trajectory_distance():
     assert float(metrics.trajectory_distance(robot, theta, shifted)) == pytest.approx(0.5)
 
 
+def test_task_distance_shape_error():
+    with pytest.raises(ValueError, match="equal shape"):
+        metrics.task_distance(torch.zeros(4, 2), torch.zeros(4, 3))
+
+
 def test_ks_matches_scipy():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=300), rng.normal(0.2, size=200)

@@ -12,7 +12,7 @@ from typing import Protocol
 import torch
 from torch import Tensor
 
-__all__ = ["joint_mse", "mse", "selection_metric", "trajectory_distance", "ks_test", "acf"]
+__all__ = ["joint_mse", "mse", "selection_metric", "task_distance", "trajectory_distance", "ks_test", "acf"]
 
 
 class _ForwardKinematics(Protocol):
@@ -81,6 +81,24 @@ def selection_metric(joint_mse: Tensor) -> Tensor:
     return joint_mse.mean(dim=-1)
 
 
+def task_distance(x_estimated: Tensor, x_desired: Tensor) -> Tensor:
+    """Mean Euclidean distance (1/N) Σ ‖x_d(t) − x(t)‖ between two task-space paths.
+
+    Args:
+        x_estimated: Reached positions, e.g. forward kinematics of predicted angles. Shape ``[N, task_dim]``.
+        x_desired: Desired positions. Shape ``[N, task_dim]``.
+
+    Returns:
+        d, a scalar in the positions' unit.
+    """
+    if x_estimated.shape != x_desired.shape or x_estimated.ndim != 2:
+        raise ValueError(
+            f"task_distance: expected two tensors of equal shape [N, task_dim], got {tuple(x_estimated.shape)} "
+            f"and {tuple(x_desired.shape)}"
+        )
+    return (x_estimated - x_desired.to(x_estimated.dtype)).norm(dim=-1).mean()
+
+
 def trajectory_distance(robot: _ForwardKinematics, theta_pred: Tensor, x_desired: Tensor) -> Tensor:
     """Mean Euclidean task-space distance d = (1/N) Σ ‖x_d(t) − fk(θ̂(t))‖ (§6.4).
 
@@ -99,12 +117,7 @@ def trajectory_distance(robot: _ForwardKinematics, theta_pred: Tensor, x_desired
             "trajectory_distance: expected theta_pred [N, n] and x_desired [N, task_dim] with the same N, "
             f"got {tuple(theta_pred.shape)} and {tuple(x_desired.shape)}"
         )
-    x = robot.fk(theta_pred)
-    if x.shape != x_desired.shape:
-        raise ValueError(
-            f"trajectory_distance: fk returned shape {tuple(x.shape)}, x_desired has {tuple(x_desired.shape)}"
-        )
-    return (x - x_desired.to(x.dtype)).norm(dim=-1).mean()
+    return task_distance(robot.fk(theta_pred), x_desired)
 
 
 def ks_test(a: Tensor, b: Tensor) -> tuple[float, float]:

@@ -1,0 +1,162 @@
+"""End-to-end tests of ``torchik study``: outputs, resume after an interruption, determinism, CLI errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import torchik.study as study
+from torchik.study import grids, runner
+
+RESULT_KEYS = {"robot", "n_samples", "split", "models", "ranking", "ks", "acf"}
+MODEL_KEYS = {"grid", "val_mse_mean", "val_mse_std", "selected", "best_run", "test_joint_mse", "test_ms",
+              "trajectories", "ms_traj", "fit_seconds"}
+
+
+def _strip_timings(results: dict) -> dict:
+    out = json.loads(json.dumps(results))
+    for m in out["models"].values():
+        m.pop("fit_seconds")
+    return out
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    code = study.main(["--robot", "planar2r", "--quick", "--runs", "2", "--seed", "3", "--out", str(out),
+                       "--input-noise", "0.001", "--no-progress"])
+    return code, out / "planar2r"
+
+
+def test_quick_study_outputs(quick_run):
+    code, root = quick_run
+    assert code == 0
+    results = json.loads((root / "results.json").read_text())
+    assert RESULT_KEYS <= set(results)
+    assert set(results["split"]) == {"train", "val", "test"}
+    assert results["n_samples"] == 2016 and results["split"]["test"] == 403
+    assert set(results["models"]) == set(grids.MODEL_NAMES)
+    for name, m in results["models"].items():
+        assert MODEL_KEYS <= set(m), name
+        assert len(m["grid"]) == len(m["val_mse_mean"]) == len(m["val_mse_std"])
+        assert len(m["test_joint_mse"]) == 2 and m["test_ms"] > 0
+        assert set(m["trajectories"]) == {"circle", "spiral"}
+        assert 0 <= m["best_run"] < 2
+    assert sorted(results["ranking"]) == sorted(grids.MODEL_NAMES)
+    ms = [results["models"][n]["test_ms"] for n in results["ranking"]]
+    assert ms == sorted(ms)
+    assert set(results["ks"]) >= {"models", "statistic", "pvalue", "rejected"}
+    assert results["ks"]["models"] == results["ranking"][:2]
+    acf = results["acf"]
+    assert set(acf) >= {"model", "lags", "values", "bound"} and acf["values"][0] == pytest.approx(1.0)
+    assert len(results["noise"]["test_ms"]["RBFN"]) == 1
+    report = (root / "report.md").read_text()
+    for heading in ("Selected hyper-parameters", "Test errors and ranking", "Trajectory distances", "Kolmogorov"):
+        assert heading in report
+    figures = {p.name for p in (root / "figures").glob("*.png")}
+    best = results["ranking"][0]
+    assert {"ecdf.png", "acf.png", f"joints_{best}.png", f"scatter_{best}.png", f"cartesian_{best}.png"} <= figures
+    assert {f"val_mse_{n}.png" for n in grids.MODEL_NAMES} <= figures
+    assert list((root / "tensorboard").glob("events.out.tfevents.*"))
+
+
+def test_tensorboard_has_run_curves_and_figures(quick_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    _, root = quick_run
+    acc = EventAccumulator(str(root / "tensorboard"), size_guidance={"images": 0, "scalars": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    assert "RBFN/val_mse/run00" in tags["scalars"] and "RBFN/val_mse/run01" in tags["scalars"]
+    assert any(t.endswith("selected/val/mse") for t in tags["scalars"])
+    assert "figures/ecdf" in tags["images"]
+
+
+def _tiny_cfg(out, **kw):
+    tiny = {
+        "RBFN": grids.model_grid("RBFN", 2, quick=True)[:2],
+        "LLM": grids.model_grid("LLM", 2, quick=True)[:1],
+        "KSOM": grids.model_grid("KSOM", 2, quick=True)[:1],
+    }
+    return runner.StudyConfig(robot="planar2r", models=("RBFN", "LWR", "LLM", "KSOM"), runs=2, quick=True, seed=5,
+                              out=out, progress=False, figures=False, tensorboard=False, grid_override=tiny, **kw)
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_resume_after_interruption_and_determinism(tmp_path):
+    fresh, _ = runner.run_study(_tiny_cfg(tmp_path / "a"))
+
+    seen = []
+
+    def stop_after_two(model, key, cached):
+        seen.append((model, key))
+        if len(seen) == 2:
+            raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        runner.run_study(_tiny_cfg(tmp_path / "b", on_cell=stop_after_two))
+    cache = tmp_path / "b" / "planar2r" / "cache"
+    assert len(list(cache.rglob("*.pt"))) == 2
+    assert not list(cache.rglob("*.tmp"))
+
+    resumed, stats = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    assert stats.cached == seen  # the two finished cells were read, not refitted
+    assert set(stats.fitted).isdisjoint(seen) and len(stats.fitted) == 5 - 2
+    assert _strip_timings(resumed) == _strip_timings(fresh)
+
+    again, stats = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    assert stats.fitted == [] and _strip_timings(again) == _strip_timings(fresh)
+
+
+def test_corrupt_cache_entry_is_refitted(tmp_path):
+    cfg = _tiny_cfg(tmp_path)
+    first, _ = runner.run_study(cfg)
+    entry = next((tmp_path / "planar2r" / "cache" / "RBFN").glob("*.pt"))
+    entry.write_bytes(b"not a torch file")
+    second, stats = runner.run_study(cfg)
+    assert ("RBFN", entry.stem) in stats.fitted
+    assert _strip_timings(second) == _strip_timings(first)
+
+
+def test_other_seed_other_numbers(tmp_path):
+    a, _ = runner.run_study(_tiny_cfg(tmp_path / "a"))
+    cfg = _tiny_cfg(tmp_path / "b")
+    cfg.seed = 6
+    b, _ = runner.run_study(cfg)
+    assert a["models"]["RBFN"]["val_mse_mean"] != b["models"]["RBFN"]["val_mse_mean"]
+
+
+def test_derive_seed_is_stable():
+    assert runner.derive_seed(0, "RBFN", "Q025", 3) == runner.derive_seed(0, "RBFN", "Q025", 3)
+    assert runner.derive_seed(0, "RBFN", "Q025", 3) != runner.derive_seed(0, "RBFN", "Q025", 4)
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--robot", "kuka"], "unknown robot"),
+        (["--models", "RBFN,MLP"], "unknown model"),
+        (["--runs", "0"], "--runs"),
+        (["--input-noise", "abc"], "--input-noise"),
+        (["--bogus"], "unrecognized"),
+    ],
+)
+def test_cli_errors(argv, needle, capsys, tmp_path):
+    assert study.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+    assert not any(tmp_path.iterdir())
+
+
+def test_grids():
+    assert [p.hp["Q"] for p in grids.model_grid("RBFN", 2)] == list(range(2, 101))
+    assert [p.hp["units"] for p in grids.model_grid("LLM", 3)] == [p * p for p in range(4, 12)]
+    ksom = grids.model_grid("KSOM", 3)
+    assert all(p.variants[0]["K"] == 4 and p.variants[-1]["K"] == p.hp["units"] for p in ksom)
+    assert [v["K"] for v in grids.model_grid("LWR", 2)[0].variants] == list(range(-5, 6))
+    with pytest.raises(ValueError, match="unknown model"):
+        grids.model_grid("MLP", 2)

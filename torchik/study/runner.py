@@ -1,0 +1,438 @@
+"""The comparative study's protocol (§6 of the reference) for one robot.
+
+For every model and every column j of its grid, nr runs are trained (one ``fit_ensemble`` call per fit
+point, the runs batched), each on its own re-split of the train+validation pool, giving the matrix ξ
+[nr × nq] of validation MSE. The column j* = argmin μj and its best run i* are selected; that fitted model
+is tested: per-joint test MSE, MS, trajectory distances through forward kinematics. The models are ranked
+by test MS; the two best are compared with a two-sample KS test of their residuals, and the ACF of the
+best model's θ1 residuals is computed.
+
+Every fit point's runs are cached as one file ``cache/<model>/<key>.pt`` (validation MSE of every variant
+and the fitted state of every run), written atomically, so a killed study resumes where it stopped and
+the selected model is reloaded, not refitted. Seeds are derived from the study seed, the model, the fit
+point and the run, so the same seed gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from torchik import metrics
+from torchik.study.grids import MODEL_NAMES, FitPoint, columns, model_grid
+
+__all__ = ["StudyConfig", "StudyStats", "run_study", "derive_seed", "build_model", "apply_variant"]
+
+#: Significance level of the KS test.
+KS_ALPHA = 0.05
+#: Largest lag of the residual ACF.
+ACF_MAX_LAG = 20
+#: Bump when the cache layout or the meaning of a cached number changes.
+CACHE_VERSION = 1
+
+
+@dataclass
+class StudyConfig:
+    """Settings of one study run (see :func:`torchik.study.main` for the command line)."""
+
+    robot: str
+    models: tuple[str, ...] = MODEL_NAMES
+    runs: int = 10
+    quick: bool = False
+    seed: int = 0
+    out: Path = Path("results")
+    input_noise: tuple[float, ...] = ()
+    progress: bool = True
+    tensorboard: bool = True
+    figures: bool = True
+    #: Replaces the grid of the named models (tests use tiny grids).
+    grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
+    #: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
+    #: simulate an interruption.
+    on_cell: Callable[[str, str, bool], None] | None = None
+
+
+@dataclass
+class StudyStats:
+    """What a study run did: fit points fitted now and fit points read from the cache."""
+
+    fitted: list[tuple[str, str]] = field(default_factory=list)
+    cached: list[tuple[str, str]] = field(default_factory=list)
+
+
+def derive_seed(seed: int, *parts: object) -> int:
+    """A deterministic 31-bit seed from the study seed and the parts naming a cell (model, hp, run)."""
+    text = "|".join([str(seed), *map(str, parts)])
+    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") % (2**31 - 1)
+
+
+# ---------------------------------------------------------------------------------------------- models
+def _model_class(name: str):
+    import torchik.models as tm
+
+    module = __import__(f"torchik.models.{name.lower()}", fromlist=[name])
+    return getattr(module, name, None) or getattr(tm, name)
+
+
+def build_model(name: str, kwargs: dict, seed: int):
+    """A fresh, unfitted model ``name(**kwargs, seed=seed)`` (LWR takes no seed: it is deterministic)."""
+    cls = _model_class(name)
+    if name == "LWR":
+        return cls(**kwargs)
+    return cls(**kwargs, seed=seed)
+
+
+def apply_variant(name: str, model, variant: dict, x_val: Tensor) -> dict:
+    """Set a variant's hyper-parameter on a fitted model; return what the report shows for it.
+
+    KSOM: the number of winners K. LWR: the cutoff w_cut = mean(W) + 0.1 K with W the weights of the
+    validation queries ``x_val`` (a cutoff at or below zero cuts nothing, the study's "no cut").
+    """
+    if name == "KSOM" and "K" in variant:
+        model.k = int(variant["K"])
+        return {"K": int(variant["K"])}
+    if name == "LWR" and "K" in variant:
+        w_mean = float(model.mean_weight(x_val))
+        w_cut = w_mean + 0.1 * variant["K"]
+        model.cutoff = max(w_cut, 0.0)
+        return {"K": int(variant["K"]), "w_cut": w_cut, "mean_W": w_mean}
+    return {}
+
+
+# ---------------------------------------------------------------------------------------------- data
+@dataclass
+class _Splits:
+    train_x: list[Tensor]
+    train_theta: list[Tensor]
+    val_x: list[Tensor]
+    val_theta: list[Tensor]
+    test_x: Tensor
+    test_theta: Tensor
+    n_samples: int
+    sizes: dict
+
+
+def _make_splits(robot, runs: int, seed: int) -> _Splits:
+    from torchik import data as tdata
+
+    dataset = tdata.make_dataset(robot)
+    per_run = [tdata.split(dataset, seed=seed, run=r) for r in range(runs)]
+    train, val, test = per_run[0]
+    return _Splits(
+        train_x=[t.x for t, _, _ in per_run],
+        train_theta=[t.theta for t, _, _ in per_run],
+        val_x=[v.x for _, v, _ in per_run],
+        val_theta=[v.theta for _, v, _ in per_run],
+        test_x=test.x,
+        test_theta=test.theta,
+        n_samples=int(dataset.x.shape[0]),
+        sizes={"train": int(train.x.shape[0]), "val": int(val.x.shape[0]), "test": int(test.x.shape[0])},
+    )
+
+
+def _trajectories(robot) -> dict[str, tuple[Tensor, Tensor | None]]:
+    """``kind -> (x_desired [N, m], theta_desired [N, n] or None)`` for the robot's two trajectories."""
+    from torchik import data as tdata
+    from torchik.study.reference import TRAJ_KINDS
+
+    out = {}
+    for kind in TRAJ_KINDS.get(robot.name, ()):
+        traj = tdata.trajectory(robot, kind)
+        x = traj.x if hasattr(traj, "x") else traj
+        theta = getattr(traj, "theta", None)
+        if theta is None:
+            try:
+                theta, _ = robot.ik(x)
+            except ValueError:
+                theta = None
+        out[kind] = (x, theta)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- cache
+def _atomic_save(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _load_cell(path: Path, meta: dict):
+    if not path.is_file():
+        return None
+    try:
+        entry = torch.load(path, weights_only=True)
+    except Exception:  # a foreign or truncated file is refitted, not trusted
+        return None
+    return entry if entry.get("meta") == meta else None
+
+
+# ---------------------------------------------------------------------------------------------- protocol
+class _Progress:
+    def __init__(self, total: int, enabled: bool, desc: str) -> None:
+        self._bar = None
+        if enabled:
+            try:
+                from tqdm.auto import tqdm
+
+                self._bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr, leave=False)
+            except ImportError:
+                self._bar = None
+
+    def update(self, n: int, postfix: str = "") -> None:
+        if self._bar is not None:
+            self._bar.set_postfix_str(postfix, refresh=False)
+            self._bar.update(n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _fit_point(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
+    """Fit ``runs`` models of one fit point (one ``fit_ensemble`` call) and score every variant."""
+    cls = _model_class(name)
+    seeds = [derive_seed(cfg.seed, name, point.key, r) for r in range(cfg.runs)]
+    models = [build_model(name, point.kwargs, s) for s in seeds]
+    n_var = len(point.variants)
+    val = torch.full((cfg.runs, n_var), math.inf, dtype=torch.float64)
+    shown: list[list[dict]] = [[{} for _ in range(n_var)] for _ in range(cfg.runs)]
+    states = []
+    failed = None
+    with warnings.catch_warnings(record=True) as caught:
+        # Rank-deficient cells are expected in a grid sweep (tiny Voronoi cells, large K); they are recorded
+        # in the cache entry instead of flooding the terminal.
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        try:
+            models = cls.fit_ensemble(models, splits.train_x, splits.train_theta)
+        except ValueError as exc:  # e.g. more units than samples: the column is infeasible, not the study
+            failed = str(exc)
+        seconds = time.perf_counter() - t0
+        if failed is None:
+            for r, model in enumerate(models):
+                for v, variant in enumerate(point.variants):
+                    shown[r][v] = apply_variant(name, model, variant, splits.val_x[r])
+                    with torch.no_grad():
+                        pred = model(splits.val_x[r])
+                    err = float(metrics.mse(pred, splits.val_theta[r]))
+                    val[r, v] = err if math.isfinite(err) else math.inf
+                states.append({k: t.detach().clone() for k, t in model.state_dict().items()})
+    return {"val_mse": val, "shown": shown, "states": states, "seconds": seconds, "error": failed, "seeds": seeds,
+            "warnings": sorted({str(w.message) for w in caught})[:5]}
+
+
+def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, bar: _Progress, root: Path) -> dict:
+    points = cfg.grid_override.get(name) or model_grid(name, splits.test_x.shape[-1], quick=cfg.quick)
+    entries = []
+    for point in points:
+        path = root / "cache" / name / f"{point.key}.pt"
+        meta = {
+            "version": CACHE_VERSION,
+            "seed": cfg.seed,
+            "runs": cfg.runs,
+            "kwargs": repr(sorted(point.kwargs.items())),
+            "variants": repr(point.variants),
+            "sizes": repr(splits.sizes),
+        }
+        entry = _load_cell(path, meta)
+        cached = entry is not None
+        if cached:
+            stats.cached.append((name, point.key))
+        else:
+            entry = _fit_point(name, point, splits, cfg)
+            entry["meta"] = meta
+            _atomic_save(entry, path)
+            stats.fitted.append((name, point.key))
+        entries.append(entry)
+        bar.update(cfg.runs, f"{name} {point.key}")
+        if cfg.on_cell is not None:
+            cfg.on_cell(name, point.key, cached)
+    cols = columns(points)
+    xi = torch.stack([entries[i]["val_mse"][:, v] for i, v, _ in cols], dim=1)  # [nr, nq]
+    finite = torch.where(torch.isfinite(xi), xi, torch.nan)
+    mu = finite.nanmean(dim=0)
+    sigma = torch.stack([c[torch.isfinite(c)].std() if int(torch.isfinite(c).sum()) > 1 else torch.tensor(0.0, dtype=xi.dtype)
+                         for c in xi.T]) if xi.shape[1] else xi.new_zeros(0)
+    if not bool(torch.isfinite(mu).any()):
+        raise ValueError(f"study: every grid point of {name} failed to fit: {entries[0]['error']}")
+    j_star = int(torch.where(torch.isfinite(mu), mu, torch.inf).argmin())
+    i_star = int(xi[:, j_star].argmin())
+    fi, vi, hp = cols[j_star]
+    point, entry = points[fi], entries[fi]
+    model = build_model(name, point.kwargs, entry["seeds"][i_star])
+    model.load_state_dict(entry["states"][i_star])
+    shown = apply_variant(name, model, point.variants[vi], splits.val_x[i_star])
+    return {
+        "points": points,
+        "columns": cols,
+        "xi": xi,
+        "mu": mu,
+        "sigma": sigma,
+        "j_star": j_star,
+        "i_star": i_star,
+        "selected": {**hp, **shown},
+        "model": model,
+        "point": point,
+        "variant": point.variants[vi],
+        "fit_seconds": float(sum(e["seconds"] for e in entries)),
+    }
+
+
+def _clean(v: float) -> float | None:
+    return float(v) if math.isfinite(float(v)) else None
+
+
+def _test_model(name: str, sel: dict, robot, splits: _Splits, trajs: dict) -> dict:
+    model = sel["model"]
+    with torch.no_grad():
+        pred = model(splits.test_x)
+    jm = metrics.joint_mse(pred, splits.test_theta)
+    out = {"pred": pred, "residuals": pred - splits.test_theta, "joint_mse": jm, "ms": float(metrics.selection_metric(jm))}
+    d, share, traj_pred, traj_x = {}, {}, {}, {}
+    for kind, (x, _) in trajs.items():
+        with torch.no_grad():
+            th = model(x)
+            share[kind] = float(model.in_domain(x).to(torch.float64).mean())
+            traj_x[kind] = robot.fk(th)  # kept for the figures: FK is the slow part here
+        traj_pred[kind] = th
+        d[kind] = float(metrics.task_distance(traj_x[kind], x))
+    out.update(d=d, in_domain=share, traj_pred=traj_pred, traj_x=traj_x, ms_traj=sum(d.values()) / len(d) if d else None)
+    return out
+
+
+def _noise_study(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> list[float]:
+    """Test MS of the selected configuration refitted on noisy training inputs, one per noise level."""
+    cls = _model_class(name)
+    i_star = sel["i_star"]
+    out = []
+    for sigma in cfg.input_noise:
+        g = torch.Generator().manual_seed(derive_seed(cfg.seed, "noise", name, sigma))
+        x = splits.train_x[i_star]
+        noisy = x + sigma * torch.randn(x.shape, generator=g, dtype=x.dtype)
+        model = build_model(name, sel["point"].kwargs, derive_seed(cfg.seed, name, sel["point"].key, i_star))
+        try:
+            model = cls.fit_ensemble([model], [noisy], [splits.train_theta[i_star]])[0]
+        except ValueError:
+            out.append(None)
+            continue
+        apply_variant(name, model, sel["variant"], splits.val_x[i_star])
+        with torch.no_grad():
+            jm = metrics.joint_mse(model(splits.test_x), splits.test_theta)
+        out.append(_clean(metrics.selection_metric(jm)))
+    return out
+
+
+def _step_curves(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> list[tuple[float, float]]:
+    """Per-step train/validation MSE of the selected cell, refitted with start/step (iterative models)."""
+    i_star = sel["i_star"]
+    model = build_model(name, sel["point"].kwargs, derive_seed(cfg.seed, name, sel["point"].key, i_star))
+    if model.max_steps <= 1:
+        return []
+    x, th = splits.train_x[i_star], splits.train_theta[i_star]
+    model.start(x, th)
+    curves = []
+    for _ in range(model.max_steps):
+        done = model.step(x, th)
+        if sel["variant"]:
+            apply_variant(name, model, sel["variant"], splits.val_x[i_star])
+        with torch.no_grad():
+            curves.append((float(metrics.mse(model(x), th)), float(metrics.mse(model(splits.val_x[i_star]), splits.val_theta[i_star]))))
+        if done:
+            break
+    return curves
+
+
+def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
+    """Run the protocol for one robot, write its outputs under ``cfg.out/<robot>/`` and return them.
+
+    Args:
+        cfg: The study settings.
+
+    Returns:
+        ``(results, stats)``: the content of ``results.json`` and which fit points were fitted or cached.
+    """
+    from torchik.robots import load_robot
+    from torchik.study import report
+
+    robot = load_robot(cfg.robot)
+    root = Path(cfg.out) / robot.name
+    root.mkdir(parents=True, exist_ok=True)
+    splits = _make_splits(robot, cfg.runs, cfg.seed)
+    trajs = _trajectories(robot)
+    stats = StudyStats()
+    total = sum(
+        len(cfg.grid_override.get(n) or model_grid(n, splits.test_x.shape[-1], quick=cfg.quick)) * cfg.runs for n in cfg.models
+    )
+    bar = _Progress(total, cfg.progress, robot.name)
+    selections, tests = {}, {}
+    try:
+        for name in cfg.models:
+            selections[name] = _run_model(name, splits, cfg, stats, bar, root)
+            tests[name] = _test_model(name, selections[name], robot, splits, trajs)
+    finally:
+        bar.close()
+
+    ranking = sorted(cfg.models, key=lambda n: (not math.isfinite(tests[n]["ms"]), tests[n]["ms"]))
+    results = {
+        "robot": robot.name,
+        "n_samples": splits.n_samples,
+        "split": dict(splits.sizes),
+        "models": {},
+        "ranking": ranking,
+    }
+    for name in cfg.models:
+        sel, tst = selections[name], tests[name]
+        results["models"][name] = {
+            "grid": [hp for _, _, hp in sel["columns"]],
+            "val_mse_mean": [_clean(v) for v in sel["mu"]],
+            "val_mse_std": [_clean(v) for v in sel["sigma"]],
+            "selected": sel["selected"],
+            "best_run": sel["i_star"],
+            "test_joint_mse": [float(v) for v in tst["joint_mse"]],
+            "test_ms": _clean(tst["ms"]),
+            "trajectories": tst["d"],
+            "ms_traj": tst["ms_traj"],
+            "fit_seconds": sel["fit_seconds"],
+            "selected_val_mse": _clean(sel["xi"][sel["i_star"], sel["j_star"]]),
+            "trajectory_in_domain": tst["in_domain"],
+        }
+    if len(ranking) >= 2:
+        a, b = ranking[:2]
+        stat, p = metrics.ks_test(tests[a]["residuals"], tests[b]["residuals"])
+        stat1, p1 = metrics.ks_test(tests[a]["residuals"][:, 0], tests[b]["residuals"][:, 0])
+        results["ks"] = {"models": [a, b], "statistic": stat, "pvalue": p, "rejected": bool(p < KS_ALPHA),
+                         "pooled": "all joints", "alpha": KS_ALPHA,
+                         "theta1": {"statistic": stat1, "pvalue": p1, "rejected": bool(p1 < KS_ALPHA)}}
+    else:
+        results["ks"] = {"models": ranking, "statistic": None, "pvalue": None, "rejected": None}
+    best = ranking[0]
+    res1 = tests[best]["residuals"][:, 0]
+    lag = min(ACF_MAX_LAG, res1.shape[0] - 1)
+    values, bound = metrics.acf(res1, lag)
+    results["acf"] = {"model": best, "lags": list(range(lag + 1)), "values": [float(v) for v in values], "bound": bound,
+                      "series": "theta1 test residuals, test-set order"}
+    if trajs:
+        kind = next(iter(trajs))
+        x, th = trajs[kind]
+        if th is not None:
+            r_traj = tests[best]["traj_pred"][kind][:, 0] - th[:, 0]
+            v_traj, b_traj = metrics.acf(r_traj, min(ACF_MAX_LAG, r_traj.shape[0] - 1))
+            results["acf_trajectory"] = {"kind": kind, "values": [float(v) for v in v_traj], "bound": b_traj}
+    if cfg.input_noise:
+        results["noise"] = {"levels_m": list(cfg.input_noise),
+                            "test_ms": {n: _noise_study(n, selections[n], splits, cfg) for n in cfg.models}}
+
+    curves = {n: _step_curves(n, selections[n], splits, cfg) for n in cfg.models} if cfg.tensorboard else {}
+    report.write_outputs(root, results, selections, tests, splits, trajs, robot, cfg, curves)
+    return results, stats
