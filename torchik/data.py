@@ -23,11 +23,13 @@ from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
 __all__ = [
     "GRID_STEP",
     "IKData",
+    "JOINT_PATH",
     "TRAJECTORIES",
     "make_dataset",
     "plot_datasets",
     "split",
     "trajectory",
+    "trajectory_kinds",
 ]
 
 GRID_STEP = 0.05
@@ -44,6 +46,17 @@ _PLANAR_GRID = (math.pi / 2, math.pi)
 TRAJECTORIES: dict[str, tuple[str, ...]] = {"planar2r": ("circle", "spiral"), "puma560": ("helix", "sine"),
                                            "hp6": ("helix", "sine")}
 """Trajectory kinds per built-in robot."""
+
+JOINT_PATH = "joint_path"
+"""The trajectory kind of robots without a study trajectory (any URDF): a smooth closed joint-space path."""
+
+
+def trajectory_kinds(robot: str | Robot) -> tuple[str, ...]:
+    """Trajectory kinds available for a robot: the study's for the built-ins, ``("joint_path",)`` otherwise."""
+    name = robot.name if isinstance(robot, Robot) else str(robot)
+    if name in TRAJECTORIES and (not isinstance(robot, Robot) or robot.has_ik):
+        return TRAJECTORIES[name]
+    return (JOINT_PATH,)
 
 
 @dataclass
@@ -185,22 +198,22 @@ def _joint_dataset(robot: Robot, n, seed, joint_ranges) -> tuple[torch.Tensor, t
         raise ValueError(f"make_dataset: sampling='joint' needs n and seed, got n={n!r}, seed={seed!r}")
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"make_dataset: n must be a positive int, got {n!r}")
-    ranges = robot.joint_limits.to(torch.float64) if joint_ranges is None else joint_ranges.to(torch.float64)
-    if tuple(ranges.shape) != (robot.dof, 2):
-        raise ValueError(
-            f"make_dataset: joint_ranges must have shape [{robot.dof}, 2], got {tuple(ranges.shape)}"
-        )
-    if not torch.isfinite(ranges).all() or (ranges[:, 1] < ranges[:, 0]).any():
-        raise ValueError(f"make_dataset: joint_ranges must be finite with lower <= upper, got {ranges.tolist()}")
+    ranges = _check_joint_ranges(robot, joint_ranges, "make_dataset")
     generator = torch.Generator().manual_seed(seed)
     u = torch.rand(n, robot.dof, generator=generator, dtype=torch.float64)
     theta = ranges[:, 0] + u * (ranges[:, 1] - ranges[:, 0])
     return robot.fk(theta), theta
 
 
-def trajectory(robot: str | Robot, kind: str, *, dtype: torch.dtype = torch.float64,
-               device: torch.device | str = "cpu") -> IKData:
+def trajectory(robot: str | Robot, kind: str, *, joint_ranges: torch.Tensor | None = None, n: int = 100,
+               dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> IKData:
     """A test trajectory of the study, with the desired joint angles from closed-form IK.
+
+    Robots without a study trajectory (any URDF) have ``kind="joint_path"``: a closed Lissajous path in joint
+    space, ``theta_j(s) = mid_j + 0.8 half_j sin(2 pi s + 2 pi j / dof)`` for ``s`` in [0, 1] over ``n`` points
+    (mid and half-width of ``joint_ranges``, default the joint limits; joints with a zero-width range stay
+    fixed), mapped through forward kinematics. It lies inside the ranges a joint-space data set samples, so
+    it is reachable and inside the training region on the same branch.
 
     Open parameters are fixed here (all points lie inside the training grid and are reachable on the
     data set's branch; tests check it):
@@ -219,7 +232,9 @@ def trajectory(robot: str | Robot, kind: str, *, dtype: torch.dtype = torch.floa
 
     Args:
         robot: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or such a :class:`Robot`.
-        kind: One of ``TRAJECTORIES[robot]``.
+        kind: One of :func:`trajectory_kinds` of the robot.
+        joint_ranges: ``"joint_path"`` only: tensor ``[dof, 2]`` of (lower, upper) joint bounds.
+        n: ``"joint_path"`` only: number of points.
         dtype: dtype of the returned tensors.
         device: device of the returned tensors.
 
@@ -229,9 +244,13 @@ def trajectory(robot: str | Robot, kind: str, *, dtype: torch.dtype = torch.floa
     Raises:
         ValueError: For an unknown robot or kind.
     """
+    if kind == JOINT_PATH:
+        return _joint_path(_as_robot(robot, torch.float64, "cpu"), joint_ranges, n, dtype, device)
     name = robot.name if isinstance(robot, Robot) else str(robot)
     if name not in TRAJECTORIES:
-        raise ValueError(f"trajectory: robot must be one of {list(TRAJECTORIES)}, got {name!r}")
+        raise ValueError(
+            f"trajectory: robot must be one of {list(TRAJECTORIES)} or use kind={JOINT_PATH!r}, got {name!r}"
+        )
     if kind not in TRAJECTORIES[name]:
         raise ValueError(f"trajectory: kind for {name!r} must be one of {list(TRAJECTORIES[name])}, got {kind!r}")
     robot = _as_robot(name if not isinstance(robot, Robot) else robot, torch.float64, "cpu")
@@ -257,6 +276,27 @@ def trajectory(robot: str | Robot, kind: str, *, dtype: torch.dtype = torch.floa
         x = torch.stack([torch.full_like(y, x0), y, z], dim=-1)
     theta, _ = robot.ik(x)
     return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), name, kind)
+
+
+def _check_joint_ranges(robot: Robot, joint_ranges: torch.Tensor | None, owner: str) -> torch.Tensor:
+    ranges = robot.joint_limits.to(torch.float64) if joint_ranges is None else torch.as_tensor(joint_ranges).to(torch.float64)
+    if tuple(ranges.shape) != (robot.dof, 2):
+        raise ValueError(f"{owner}: joint_ranges must have shape [{robot.dof}, 2], got {tuple(ranges.shape)}")
+    if not torch.isfinite(ranges).all() or (ranges[:, 1] < ranges[:, 0]).any():
+        raise ValueError(f"{owner}: joint_ranges must be finite with lower <= upper, got {ranges.tolist()}")
+    return ranges
+
+
+def _joint_path(robot: Robot, joint_ranges, n: int, dtype, device) -> IKData:
+    if not isinstance(n, int) or n < 2:
+        raise ValueError(f"trajectory: n must be an int >= 2, got {n!r}")
+    ranges = _check_joint_ranges(robot, joint_ranges, "trajectory")
+    mid, half = ranges.mean(dim=-1), (ranges[:, 1] - ranges[:, 0]) / 2
+    s = torch.arange(n, dtype=torch.float64)[:, None] / (n - 1)
+    phase = 2 * math.pi * torch.arange(robot.dof, dtype=torch.float64) / robot.dof
+    theta = mid + 0.8 * half * torch.sin(2 * math.pi * s + phase)
+    return IKData(robot.fk(theta).to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device),
+                  robot.name, JOINT_PATH)
 
 
 def _fraction_count(n: int, fraction: float) -> int:
