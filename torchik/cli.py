@@ -1,8 +1,14 @@
 """Command-line interface: ``torchik <subcommand>``.
 
 Subcommands:
+    study     The reference study's whole comparative protocol, report and figures (:mod:`torchik.study`).
+    fit, validate, test, predict
+              One model on one robot from a YAML config, through the LightningCLI (:mod:`torchik.lightning.cli`).
     data      Summary table of the study's three data sets.
     figures   PNG figures of the data sets and trajectories (``--out DIR``).
+
+``study`` and the Lightning subcommands own their argument parsing; :func:`main` hands them the rest of the
+command line.
 
 Each subcommand is registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a callable taking
 the parsed ``argparse.Namespace`` and returning an exit status) as the parser default. To add a subcommand
@@ -56,7 +62,17 @@ def _add_figures(subparsers) -> None:
     parser.set_defaults(func=_run_figures)
 
 
-_SUBCOMMANDS = [_add_data, _add_figures]
+_LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
+
+
+def _add_delegated(subparsers) -> None:
+    # Listed for ``torchik --help``; main() hands these command lines over before argparse sees them.
+    subparsers.add_parser("study", help="the reference study's protocol, report and figures (torchik study -h)")
+    for name in _LIGHTNING_SUBCOMMANDS:
+        subparsers.add_parser(name, help=f"LightningCLI {name} from a YAML config (torchik {name} -h)")
+
+
+_SUBCOMMANDS = [_add_delegated, _add_data, _add_figures]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,6 +93,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit status.
     """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "study":
+        from torchik.study import main as study_main
+
+        return study_main(argv[1:])
+    if argv and argv[0] in _LIGHTNING_SUBCOMMANDS:
+        from torchik.lightning.cli import main as lightning_main
+
+        return lightning_main(argv)
     args = build_parser().parse_args(argv)
     return args.func(args)
 
