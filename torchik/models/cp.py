@@ -35,6 +35,7 @@ class CP(SOMModel):
         - forward: ``x [..., m] -> theta [..., n]``.
 
     Example:
+        >>> import torch
         >>> x = torch.rand(400, 2, dtype=torch.float64)
         >>> model = CP((6, 6), epochs=5, seed=0).fit(x, 2 * x)
         >>> model(x).shape
