@@ -1,0 +1,155 @@
+"""LMN: local model network, the RBF network with a linear model per unit (study §5).
+
+``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]`` with the normalized Gaussian responses ``z_i`` of the RBF network
+(K-means centres, common width). Each ``M_i`` is fitted by least squares on the samples whose largest basis
+response is i, that is on the Voronoi cell of ``c_i`` (the width is common, so the largest response is the
+nearest centre). All cells are solved in one batched weighted least-squares problem with 0/1 weights (one
+``solve_normal_equations`` call).
+
+**Known issue** (study §5): the study writes the local models without a constant, ``M_i x``; that form is
+``bias=False``. The affine form centred on the unit is the default.
+
+A cell with too few samples (or collinear ones) does not determine its local map. Its map is taken as the
+global least-squares map (affine, or linear for ``bias=False``) corrected by the minimum-norm least-squares
+fit of the cell's residuals: an empty cell gets the global map, a tiny one fits its samples where it can
+and follows the global map in the directions they leave open. A ``RuntimeWarning`` counts such cells.
+Well-posed cells get their plain least-squares map (the correction of an exact fit is the fit itself).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import Tensor
+
+from torchik.linalg import add_bias, lstsq, solve_normal_equations
+from torchik.models.base import LocalModel
+from torchik.models.rbfn import check_n_centers, check_width, default_width, make_kmeans, normalized_mixture
+
+__all__ = ["LMN"]
+
+
+class LMN(LocalModel):
+    """Local model network: normalized Gaussian units, each with its own linear map (study §5, LMN).
+
+    ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]`` (``bias=True``) or ``Σ_i z_i(x) M_i x`` (``bias=False``, the
+    study's literal form). With one centre it is the global affine least-squares fit.
+
+    Args:
+        n_centers: Number of centres Q (>= 1, at most the number of training samples).
+        width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)`` (see
+            ``torchik.models.rbfn.default_width``).
+        bias: Fit affine local maps on ``[1; x − c_i]`` (True) or linear maps on ``x`` (False).
+        max_iter: Most K-means iterations (training steps).
+        tol: K-means relative tolerance on the quantization error.
+        seed: Seed of the model's generator (initial centres).
+        domain_factor: See ``LocalModel``.
+
+    Attributes:
+        centers_: The centres, the K-means prototypes. Shape ``[Q, m]``.
+        width_: The width γ in use (a scalar buffer).
+        coef_: Local maps ``M_iᵀ``: ``θ_i = [1; x − c_i]ᵀ coef_[i]``. Shape ``[Q, 1 + m, n]``
+            (``[Q, m, n]`` with ``θ_i = xᵀ coef_[i]`` for ``bias=False``).
+
+    Shape:
+        ``forward``: ``[..., m] -> [..., n]``.
+
+    Example:
+        >>> x = torch.rand(200, 2, dtype=torch.float64)
+        >>> theta = torch.stack([x.sum(-1), x[:, 0] * x[:, 1]], dim=-1)
+        >>> model = LMN(10, seed=0).fit(x, theta)
+        >>> model(x[:5]).shape
+        torch.Size([5, 2])
+    """
+
+    def __init__(
+        self,
+        n_centers: int,
+        *,
+        width: float | None = None,
+        bias: bool = True,
+        max_iter: int = 100,
+        tol: float = 1e-4,
+        seed: int | None = None,
+        domain_factor: float = 1.5,
+    ) -> None:
+        super().__init__(seed=seed, domain_factor=domain_factor)
+        if not isinstance(bias, bool):
+            raise TypeError(f"LMN: bias must be a bool, got {type(bias).__name__}")
+        self.kmeans = make_kmeans("LMN", n_centers, max_iter, tol, seed)
+        self.n_centers = n_centers
+        self.width = check_width("LMN", width)
+        self.bias = bias
+        self.register_buffer("width_", torch.empty(0))
+        self.register_buffer("coef_", torch.empty(0))
+
+    @property
+    def centers_(self) -> Tensor:
+        return self.kmeans.prototypes_
+
+    @property
+    def max_steps(self) -> int:
+        return self.kmeans.max_iter
+
+    def _start(self, x: Tensor, theta: Tensor) -> None:
+        check_n_centers("LMN", self.n_centers, x)
+        self.kmeans.start(x, generator=self._generator)
+
+    def _step(self, x: Tensor, theta: Tensor) -> bool:
+        converged = self.kmeans.iteration(x)
+        final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
+        if self.width is None:
+            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
+        else:
+            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+        self.coef_ = self._fit_cells(x, theta, self.kmeans.labels_, warn=final)
+        return converged
+
+    def _fit_cells(self, x: Tensor, theta: Tensor, labels: Tensor, *, warn: bool) -> Tensor:
+        c = self.centers_
+        q, n = c.shape[0], theta.shape[1]
+        if self.bias:
+            design = add_bias(x - c[labels])  # row [1; x_k − c_i] of sample k in its cell i
+            glob = lstsq(add_bias(x), theta, what="LMN global affine fit").solution
+            # The global map θ = g0 + xᵀ G1 written in cell i's coordinates: [g0 + c_iᵀ G1; G1].
+            prior = torch.cat([(glob[:1] + c @ glob[1:])[:, None], glob[1:].expand(q, -1, -1)], dim=1)
+        else:
+            design = x
+            glob = lstsq(x, theta, what="LMN global linear fit").solution
+            prior = glob.expand(q, -1, -1)
+        p = design.shape[1]
+        # The cells' weighted problems (0/1 weights: a sample belongs to its own cell only) share one batched
+        # solve; their Gram matrices are accumulated sample by sample instead of over a [Q, N, p] design.
+        work = torch.promote_types(x.dtype, torch.float64)
+        a = design.to(work)
+        residual = (theta - torch.einsum("kp,kpn->kn", design, prior[labels])).to(work)
+        gram = a.new_zeros(q, p * p).index_add_(0, labels, (a[:, :, None] * a[:, None, :]).reshape(-1, p * p))
+        rhs = a.new_zeros(q, p * n).index_add_(0, labels, (a[:, :, None] * residual[:, None, :]).reshape(-1, p * n))
+        delta, deficient = solve_normal_equations(gram.reshape(q, p, p), rhs.reshape(q, p, n), warn=False)
+        n_bad = int(deficient.sum())
+        if warn and n_bad:
+            warnings.warn(
+                f"LMN: {n_bad} of {q} cells have too few (or collinear) samples to determine their local "
+                f"map; they follow the global {'affine' if self.bias else 'linear'} fit where their samples "
+                "leave it open.",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        return prior + delta.to(x.dtype)
+
+    def _predict(self, x: Tensor) -> Tensor:
+        c, coef = self.centers_, self.coef_
+        q, n, m = c.shape[0], coef.shape[-1], x.shape[-1]
+        bias = coef.shape[1] == m + 1  # from the state, so a loaded model needs no matching constructor flag
+        slopes = coef[:, 1:] if bias else coef  # [Q, m, n]
+        # Σ z_i (o_i + xᵀ A_i) = (z @ o) + xᵀ (Σ z_i A_i): one mixture of [o_i | A_i] and m multiply-adds.
+        offsets = coef[:, 0] - torch.einsum("qm,qmn->qn", c, slopes) if bias else slopes.new_zeros(q, n)
+        mixed = normalized_mixture(x, c, self.width_, torch.cat([offsets, slopes.reshape(q, m * n)], dim=1))
+        out = mixed[:, :n]
+        for j in range(m):
+            out = torch.addcmul(out, x[:, j : j + 1], mixed[:, n * (j + 1) : n * (j + 2)])
+        return out
+
+    def _anchors(self) -> Tensor:
+        return self.centers_

@@ -1,0 +1,253 @@
+"""LWR: locally weighted regression (Schaal, Atkeson and Vijayakumar), a lazy local model (study §5).
+
+For a query ``x_q`` every stored sample gets the weight ``w_k = exp(−½ (x_k − x_q)ᵀ D (x_k − x_q))`` with
+``D = diag(1/σ_j²)``; samples with ``w_k ≤ w_cut`` are dropped; an affine map is fitted on the rows
+``[1; x_k − x_q]`` and the prediction is its constant term, the map's value at ``x_q``.
+
+**Known issue** (study §5): the study's formula fits the kept samples by plain least squares; Schaal's LWR
+weights the fit by ``w``. ``weighted=True`` (default) is Schaal's, ``weighted=False`` the study's.
+
+Speed: no loop over queries. The weights of a chunk of queries are one ``[B, N]`` matrix and every
+per-query normal equation is built from weighted moments of the stored samples (one matrix product of the
+weights with ``[1, x, x xᵀ, θ, x θᵀ]``). The intercept is eliminated first, which leaves the weighted
+covariance system ``C A = S`` of size m per query, solved for all queries in one ``solve_normal_equations``
+call; the prediction is then ``θ̄_w + (x_q − x̄_w)ᵀ A``, algebraically the constant term of the fit on
+``[1; x_k − x_q]``. Moments are taken in coordinates centred on the training mean and scaled by σ, which keeps
+the covariance free of cancellation; predictions do not depend on that choice.
+
+Fallbacks: a query whose weights all fall at or below the cutoff keeps its most heavily weighted
+sample(s), so it is never left without data; a query whose kept samples do not determine the slope (fewer
+than m + 1, or collinear) gets the minimum-norm slope, and with a single kept sample the prediction is that
+sample's θ. Weights are normalized by each query's largest weight before the fit (a common factor does not
+change a weighted least-squares solution), so queries far from the data give no 0/0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+import torch
+from torch import Tensor
+
+from torchik.linalg import solve_normal_equations
+from torchik.models.base import LocalModel
+
+__all__ = ["LWR"]
+
+# Elements of the [chunk, N] weight matrix processed at once.
+_CHUNK_ELEMENTS = 1 << 20
+
+
+class LWR(LocalModel):
+    """Locally weighted regression: a weighted affine fit around every query (study §5, LWR).
+
+    ``θ(x_q) = b_q`` where ``[b_q; A_q] = argmin Σ_{k: w_k > w_cut} ω_k ‖θ_k − b − A (x_k − x_q)‖²`` with
+    ``w_k = exp(−½ Σ_j (x_kj − x_qj)² / σ_j²)`` and ``ω_k = w_k`` (``weighted=True``) or 1 (``weighted=False``).
+    Fitting only stores the samples; all work happens at prediction.
+
+    Args:
+        bandwidth: σ, one scalar for all inputs or one per input (> 0, finite); None uses the per-input
+            standard deviation of the training inputs (the study's ``D = diag(1/σ_j²)``).
+        cutoff: Weight threshold ``w_cut`` in [0, 1); samples with ``w_k ≤ w_cut`` are dropped. Can be changed
+            after fitting (``model.cutoff = ...``); see ``mean_weight`` and ``cutoff_grid``.
+        weighted: Weight the local fit by ``w`` (Schaal) or not (the study's plain least squares).
+        seed: Unused by the algorithm (it is deterministic); kept for the common interface.
+        domain_factor: See ``LocalModel``.
+
+    Attributes:
+        x_: Stored training inputs. Shape ``[N, m]``.
+        theta_: Stored training outputs. Shape ``[N, n]``.
+        bandwidth_: σ per input. Shape ``[m]``.
+
+    Shape:
+        ``forward``: ``[..., m] -> [..., n]``.
+
+    Example:
+        >>> x = torch.rand(300, 2, dtype=torch.float64)
+        >>> theta = torch.stack([x.sum(-1), x[:, 0] * x[:, 1]], dim=-1)
+        >>> model = LWR(bandwidth=0.1).fit(x, theta)
+        >>> model(x[:5]).shape
+        torch.Size([5, 2])
+    """
+
+    _anchors_are_samples = True
+
+    def __init__(
+        self,
+        *,
+        bandwidth: float | Sequence[float] | None = None,
+        cutoff: float = 0.0,
+        weighted: bool = True,
+        seed: int | None = None,
+        domain_factor: float = 1.5,
+    ) -> None:
+        super().__init__(seed=seed, domain_factor=domain_factor)
+        self.bandwidth = self._check_bandwidth(bandwidth)
+        self.cutoff = cutoff
+        if not isinstance(weighted, bool):
+            raise TypeError(f"LWR: weighted must be a bool, got {type(weighted).__name__}")
+        self.weighted = weighted
+        self.register_buffer("x_", torch.empty(0))
+        self.register_buffer("theta_", torch.empty(0))
+        self.register_buffer("bandwidth_", torch.empty(0))
+
+    # ------------------------------------------------------------------ hyper-parameters
+    @property
+    def cutoff(self) -> float:
+        """Weight threshold ``w_cut`` in [0, 1); may be changed after fitting."""
+        return self._cutoff
+
+    @cutoff.setter
+    def cutoff(self, value: float) -> None:
+        if isinstance(value, Tensor) and value.numel() == 1:
+            value = float(value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"LWR: cutoff must be a number, got {type(value).__name__}")
+        if not (0.0 <= value < 1.0):
+            raise ValueError(f"LWR: cutoff must be in [0, 1), got {value}")
+        self._cutoff = float(value)
+
+    @staticmethod
+    def _check_bandwidth(bandwidth: float | Sequence[float] | None) -> tuple[float, ...] | None:
+        if bandwidth is None:
+            return None
+        values = (bandwidth,) if isinstance(bandwidth, (int, float)) else tuple(bandwidth)
+        if not values or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
+            raise TypeError(f"LWR: bandwidth must be a number, a sequence of numbers or None, got {bandwidth!r}")
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise ValueError(f"LWR: bandwidth must be positive and finite, got {bandwidth!r}")
+        return tuple(float(v) for v in values)
+
+    def get_extra_state(self) -> dict:
+        # The cutoff and the weighting decide the predictions, so a saved model carries them.
+        return {"cutoff": self._cutoff, "weighted": self.weighted}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.cutoff = state["cutoff"]
+        self.weighted = bool(state["weighted"])
+
+    # ------------------------------------------------------------------ study helpers
+    def mean_weight(self, x: Tensor) -> Tensor:
+        """Mean of the weights ``w_k(x_q)`` over the queries and all stored samples (the study's mean(W)).
+
+        Args:
+            x: Queries, e.g. the validation inputs. Shape ``[..., m]``.
+
+        Returns:
+            Scalar tensor in the model's dtype.
+        """
+        flat = self._check_query(x)
+        total = flat.new_zeros(())
+        u, _ = self._scaled_samples()
+        for logits in self._chunks(flat, u):
+            total = total + logits.exp().sum()
+        return total / max(flat.shape[0] * self.x_.shape[0], 1)
+
+    def cutoff_grid(self, x: Tensor, ks: Iterable[int] = range(-5, 6), step: float = 0.1) -> list[float]:
+        """The study's cutoff grid ``w_cut = mean(W) + step·K``, kept inside [0, 1) and without repeats.
+
+        Args:
+            x: Queries the mean weight is taken over (the validation inputs). Shape ``[..., m]``.
+            ks: The values of K.
+            step: Grid step.
+
+        Returns:
+            Sorted cutoffs, each valid for ``model.cutoff``.
+        """
+        mean = float(self.mean_weight(x))
+        top = math.nextafter(1.0, 0.0)
+        return sorted({min(max(mean + step * k, 0.0), top) for k in ks})
+
+    # ------------------------------------------------------------------ LocalModel hooks
+    def _start(self, x: Tensor, theta: Tensor) -> None:
+        if self.bandwidth is not None and len(self.bandwidth) not in (1, x.shape[1]):
+            raise ValueError(
+                f"LWR.fit: bandwidth has {len(self.bandwidth)} values, expected 1 or one per input ({x.shape[1]})"
+            )
+
+    def _step(self, x: Tensor, theta: Tensor) -> bool:
+        if self.bandwidth is None:
+            sigma = x.std(dim=0) if x.shape[0] > 1 else torch.zeros_like(x[0])
+            # A constant input carries no distance information; a unit σ keeps D finite.
+            sigma = torch.where(sigma > 0, sigma, torch.ones_like(sigma))
+        else:
+            sigma = torch.tensor(self.bandwidth, dtype=x.dtype, device=x.device).expand(x.shape[1]).clone()
+        self.bandwidth_ = sigma
+        self.x_ = x.clone()
+        self.theta_ = theta.clone()
+        return True
+
+    def _predict(self, x: Tensor) -> Tensor:
+        m, n = x.shape[1], self.theta_.shape[1]
+        u, centre = self._scaled_samples()
+        features = torch.cat(
+            [
+                torch.ones_like(u[:, :1]),
+                u,
+                (u[:, :, None] * u[:, None, :]).reshape(-1, m * m),
+                self.theta_,
+                (u[:, :, None] * self.theta_[:, None, :]).reshape(-1, m * n),
+            ],
+            dim=1,
+        )
+        q = (x - centre) / self.bandwidth_
+        right = _log_weight_factor(u)
+        rows = max(1, _CHUNK_ELEMENTS // max(u.shape[0], 1))
+        mom = torch.cat([self._moments(q[i : i + rows], right, features) for i in range(0, q.shape[0], rows)])
+        # Rows whose kept weights are all zero or underflowed get the same fit with weights relative to the
+        # largest one, keeping that sample at least when the cutoff drops everything.
+        weak = (mom[:, 0] < math.sqrt(torch.finfo(mom.dtype).tiny)).nonzero().squeeze(1)
+        if weak.numel():
+            mom = mom.index_put((weak,), self._moments(q[weak], right, features, relative=True))
+        s0 = mom[:, :1]
+        mean_u = mom[:, 1 : 1 + m] / s0
+        o = 1 + m + m * m
+        mean_t = mom[:, o : o + n] / s0
+        cov = mom[:, 1 + m : o].reshape(-1, m, m) / s0[:, :, None] - mean_u[:, :, None] * mean_u[:, None, :]
+        cross = mom[:, o + n :].reshape(-1, m, n) / s0[:, :, None] - mean_u[:, :, None] * mean_t[:, None, :]
+        slope = solve_normal_equations(cov, cross, what="LWR local fit").solution
+        offset = q - mean_u
+        out = mean_t
+        for j in range(m):
+            out = out + offset[:, j : j + 1] * slope[:, j]
+        return out
+
+    def _moments(self, q: Tensor, right: Tensor, features: Tensor, *, relative: bool = False) -> Tensor:
+        """Weighted moments ``Σ_k ω_k f_k`` of the stored samples for scaled queries ``[B, m] -> [B, F]``."""
+        logits = _log_weight_factor(q, query=True) @ right.t()
+        if relative:
+            top = logits.detach().amax(dim=1, keepdim=True)
+            log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
+            keep = (logits > log_cut) | (logits == top)
+            w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
+            return torch.where(keep, w, torch.zeros_like(w)) @ features
+        w = logits.exp_()
+        if self.weighted:
+            # threshold keeps w where w > cutoff and zeroes the rest, in one fused pass.
+            return (torch.nn.functional.threshold(w, self._cutoff, 0.0) if self._cutoff > 0 else w) @ features
+        return (w > self._cutoff).to(w.dtype) @ features
+
+    def _anchors(self) -> Tensor:
+        return self.x_
+
+    # ------------------------------------------------------------------ helpers
+    def _scaled_samples(self) -> tuple[Tensor, Tensor]:
+        """Stored inputs centred on their mean and divided by σ ``[N, m]``, and that mean ``[m]``."""
+        centre = self.x_.mean(dim=0)
+        return (self.x_ - centre) / self.bandwidth_, centre
+
+    def _chunks(self, x: Tensor, u: Tensor) -> Iterable[Tensor]:
+        """Log-weights ``−½ ‖(x_k − x_q)/σ‖²`` for chunks of queries ``[B_chunk, N]`` (u: ``_scaled_samples``)."""
+        q = (x - self.x_.mean(dim=0)) / self.bandwidth_
+        right = _log_weight_factor(u)
+        rows = max(1, _CHUNK_ELEMENTS // max(u.shape[0], 1))
+        for start in range(0, q.shape[0], rows):
+            yield _log_weight_factor(q[start : start + rows], query=True) @ right.t()
+
+
+def _log_weight_factor(v: Tensor, *, query: bool = False) -> Tensor:
+    """One side of ``−½ ‖q − u‖² = [q, −½‖q‖², 1] · [u, 1, −½‖u‖²]``, so log-weights are one matrix product."""
+    half = -0.5 * v.pow(2).sum(-1, keepdim=True)
+    ones = torch.ones_like(half)
+    return torch.cat([v, half, ones] if query else [v, ones, half], dim=-1)

@@ -1,0 +1,197 @@
+"""RBFN: radial basis function network with normalized Gaussian units and K-means centres (study §5).
+
+The centres ``c_i`` are the prototypes of a batch K-means quantizer; the basis responses
+``z_i(x) = exp(−‖x − c_i‖² / (2γ²))`` are normalized to sum 1 and the output layer is linear,
+``θ = M [1; z]``, fitted by ordinary least squares.
+
+Because the normalized responses sum to 1, the constant row of ``[1; z]`` is the sum of the others and the
+study's design matrix is rank deficient by exactly one: every least-squares solution gives the same
+predictions. torchik therefore folds the bias into the unit weights, ``θ = Σ_i z_i w_i`` with
+``w_i = b + m_i``, whose least-squares problem is well posed and gives the study's predictions.
+
+The normalized basis is a softmax of ``−‖x − c_i‖² / (2γ²)``; ``‖x‖²`` is the same for every unit and drops
+out, so the logits are one affine map of x (one matrix product) and a query far from every centre gets the
+nearest centre's weight instead of 0/0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchik.linalg import lstsq
+from torchik.models.base import LocalModel, check_positive_int
+from torchik.quantizers.kmeans import KMeans
+
+__all__ = ["RBFN", "default_width", "normalized_mixture"]
+
+_CHUNK = 8192
+
+
+def default_width(centers: Tensor, distortion: Tensor) -> Tensor:
+    """The study's common width ``γ = d_max / √(2Q)``, ``d_max`` the largest distance between centres.
+
+    With a single centre (or coincident centres) ``d_max = 0``; the width then falls back to the root
+    mean squared distance of the training samples to their centre (``√D``), or 1 if that is zero too. With
+    one centre the normalized response is 1 everywhere, so this fallback does not change any prediction.
+
+    Args:
+        centers: The centres. Shape ``[Q, m]``.
+        distortion: K-means quantization error D (mean squared distance to the nearest centre). Shape ``[]``.
+
+    Returns:
+        The width γ. Shape ``[]``.
+    """
+    q = centers.shape[0]
+    dmax = torch.pdist(centers).amax() if q > 1 else centers.new_zeros(())
+    if float(dmax) > 0:
+        return dmax / math.sqrt(2 * q)
+    fallback = distortion.to(centers.dtype).sqrt()
+    return fallback if float(fallback) > 0 else torch.ones((), dtype=centers.dtype, device=centers.device)
+
+
+def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor) -> Tensor:
+    """``Σ_i z_i(x) v_i`` with the normalized Gaussian responses ``z(x)`` (a kernel of RBFN and LMN).
+
+    Computed chunk by chunk as ``(e @ [V | 1])`` divided by its last column, ``e`` the exponentials shifted
+    by their row maximum, so normalization costs no extra pass over the ``[B, Q]`` responses.
+
+    Args:
+        x: Queries. Shape ``[B, m]``.
+        centers: Centres. Shape ``[Q, m]``.
+        width: Common width γ. Shape ``[]``.
+        values: Per-unit values to mix. Shape ``[Q, k]``.
+
+    Returns:
+        The mixtures. Shape ``[B, k]``.
+    """
+    inv = width.to(x.dtype).pow(-2)
+    weight = (centers * inv).t()
+    offset = centers.pow(2).sum(-1) * (-0.5 * inv)
+    extended = torch.cat([values, torch.ones_like(values[:, :1])], dim=1)
+    k = values.shape[1]
+    out = []
+    for start in range(0, x.shape[0], _CHUNK):
+        logits = torch.addmm(offset, x[start : start + _CHUNK], weight)
+        # The shift cancels in the ratio, so it needs no gradient.
+        logits = logits - logits.detach().amax(-1, keepdim=True)
+        mixed = logits.exp_() @ extended
+        out.append(mixed[:, :k] / mixed[:, k:])
+    return torch.cat(out) if len(out) != 1 else out[0]
+
+
+def normalized_basis(x: Tensor, centers: Tensor, width: Tensor) -> Tensor:
+    """The normalized Gaussian responses ``z(x)`` (rows sum to 1). Shapes ``[N, m] -> [N, Q]``."""
+    inv = width.to(x.dtype).pow(-2)
+    logits = torch.addmm(centers.pow(2).sum(-1) * (-0.5 * inv), x, (centers * inv).t())
+    return torch.softmax(logits, dim=-1)
+
+
+def make_kmeans(owner: str, n_centers: int, max_iter: int, tol: float, seed: int | None) -> KMeans:
+    """Validate the K-means options of ``owner`` and build its quantizer."""
+    check_positive_int(owner, "n_centers", n_centers)
+    try:
+        return KMeans(n_centers, max_iter=max_iter, tol=tol, seed=seed)
+    except (TypeError, ValueError) as err:
+        raise type(err)(f"{owner}: {err}") from None
+
+
+def check_width(owner: str, width: float | None) -> float | None:
+    """Validate an optional positive, finite width."""
+    if width is None:
+        return None
+    if isinstance(width, bool) or not isinstance(width, (int, float)):
+        raise TypeError(f"{owner}: width must be a number or None, got {type(width).__name__}")
+    if not (math.isfinite(width) and width > 0):
+        raise ValueError(f"{owner}: width must be a positive finite number, got {width}")
+    return float(width)
+
+
+def check_n_centers(owner: str, n_centers: int, x: Tensor) -> None:
+    """Raise ``ValueError`` at fit when there are fewer samples than centres."""
+    if n_centers > x.shape[0]:
+        raise ValueError(
+            f"{owner}.fit: n_centers={n_centers} must be <= the number of training samples, got N={x.shape[0]}"
+        )
+
+
+class RBFN(LocalModel):
+    """Radial basis function network: normalized Gaussian units on K-means centres (study §5, RBFN).
+
+    ``θ(x) = M [1; z(x)]`` with ``z_i(x) = exp(−‖x − c_i‖² / (2γ²)) / Σ_j exp(−‖x − c_j‖² / (2γ²))``;
+    the bias is folded into the unit weights (see the module docstring), so ``θ(x) = Σ_i z_i(x) w_i``.
+    One training step is one K-means iteration followed by the least-squares refit of the output layer.
+
+    Args:
+        n_centers: Number of centres Q (>= 1, at most the number of training samples).
+        width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)``, recomputed as the
+            centres move (see ``default_width`` for Q = 1).
+        max_iter: Most K-means iterations (training steps).
+        tol: K-means relative tolerance on the quantization error.
+        seed: Seed of the model's generator (initial centres).
+        domain_factor: See ``LocalModel``.
+
+    Attributes:
+        centers_: The centres, the K-means prototypes. Shape ``[Q, m]``.
+        width_: The width γ in use (a scalar buffer).
+        coef_: Output weights ``w_i``. Shape ``[Q, n]``.
+
+    Shape:
+        ``forward``: ``[..., m] -> [..., n]``.
+
+    Example:
+        >>> x = torch.rand(200, 2, dtype=torch.float64)
+        >>> theta = torch.stack([x.sum(-1), x[:, 0] * x[:, 1]], dim=-1)
+        >>> model = RBFN(20, seed=0).fit(x, theta)
+        >>> model(x[:5]).shape
+        torch.Size([5, 2])
+    """
+
+    def __init__(
+        self,
+        n_centers: int,
+        *,
+        width: float | None = None,
+        max_iter: int = 100,
+        tol: float = 1e-4,
+        seed: int | None = None,
+        domain_factor: float = 1.5,
+    ) -> None:
+        super().__init__(seed=seed, domain_factor=domain_factor)
+        self.kmeans = make_kmeans("RBFN", n_centers, max_iter, tol, seed)
+        self.n_centers = n_centers
+        self.width = check_width("RBFN", width)
+        self.register_buffer("width_", torch.empty(0))
+        self.register_buffer("coef_", torch.empty(0))
+
+    @property
+    def centers_(self) -> Tensor:
+        return self.kmeans.prototypes_
+
+    @property
+    def max_steps(self) -> int:
+        return self.kmeans.max_iter
+
+    def _start(self, x: Tensor, theta: Tensor) -> None:
+        check_n_centers("RBFN", self.n_centers, x)
+        self.kmeans.start(x, generator=self._generator)
+
+    def _step(self, x: Tensor, theta: Tensor) -> bool:
+        converged = self.kmeans.iteration(x)
+        final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
+        if self.width is None:
+            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
+        else:
+            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+        z = normalized_basis(x, self.centers_, self.width_)
+        # Rank-deficiency warnings only for the final refit, not for every intermediate K-means step.
+        self.coef_ = lstsq(z, theta, warn=final, what="RBFN output layer").solution
+        return converged
+
+    def _predict(self, x: Tensor) -> Tensor:
+        return normalized_mixture(x, self.centers_, self.width_, self.coef_)
+
+    def _anchors(self) -> Tensor:
+        return self.centers_

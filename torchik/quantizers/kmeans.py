@@ -1,0 +1,259 @@
+"""Batch K-means (Lloyd's algorithm), the quantizer behind the RBF network and the local model network.
+
+The study (§4) initializes the Q prototypes with Q random data points, assigns every sample to its nearest
+prototype (its Voronoi cell), moves each prototype to the mean of its cell and stops when the relative
+change of the quantization error ``|D(k+1) − D(k)| / D(k+1)`` falls below ``tol`` or after ``max_iter``
+iterations; it also stops as soon as no sample changes cell (a fixed point, where every further iteration
+would change nothing). One iteration here is one prototype update followed by the re-assignment, so that after every
+iteration ``prototypes_``, the cell labels and ``distortion_`` describe the same state.
+
+An empty cell is re-seeded on the sample that is farthest from its own prototype (several empty cells take
+the farthest samples in turn); the distortion still never increases, since re-seeding only adds candidates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from torchik.exceptions import NotFittedError
+
+__all__ = ["KMeans", "nearest", "squared_distances"]
+
+
+def squared_distances(x: Tensor, c: Tensor) -> Tensor:
+    """Squared Euclidean distances ``‖x_k − c_i‖²`` through one matrix product.
+
+    Args:
+        x: Points. Shape ``[N, d]``.
+        c: Prototypes. Shape ``[Q, d]``.
+
+    Returns:
+        Non-negative squared distances. Shape ``[N, Q]``.
+    """
+    d2 = torch.addmm(c.pow(2).sum(-1), x, c.t(), alpha=-2.0)
+    d2 += x.pow(2).sum(-1, keepdim=True)
+    return d2.clamp_min_(0.0)
+
+
+def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """Nearest prototype of every point and the squared distance to it.
+
+    ``‖x‖²`` is the same for every prototype, so the arg-min runs on ``‖c‖² − 2 x·c`` and ``‖x‖²`` is added
+    to the N minima only, which saves two passes over the ``[N, Q]`` matrix.
+
+    Args:
+        x: Points. Shape ``[N, d]``.
+        c: Prototypes. Shape ``[Q, d]``.
+
+    Returns:
+        Squared distances ``[N]`` and winner indices ``[N]`` (long).
+    """
+    score, index = torch.addmm(c.pow(2).sum(-1), x, c.t(), alpha=-2.0).min(-1)
+    return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
+
+
+class KMeans(nn.Module):
+    """Batch K-means quantizer (Lloyd's algorithm, study §4).
+
+    Args:
+        n_clusters: Number of prototypes Q.
+        max_iter: Most iterations ``fit`` runs.
+        tol: Relative tolerance ε on the change of the quantization error.
+        seed: Seed of the quantizer's own ``torch.Generator`` (initial prototypes). None draws a fresh seed.
+
+    Attributes:
+        prototypes_: The prototypes (a buffer). Shape ``[Q, d]``.
+        distortion_: Quantization error D of the current prototypes: mean squared distance of the training
+            samples to their nearest prototype (a scalar buffer).
+        n_iter_: Iterations run since ``start`` (a scalar buffer).
+
+    Example:
+        >>> x = torch.cat([torch.randn(50, 2) - 5, torch.randn(50, 2) + 5])
+        >>> km = KMeans(2, seed=0).fit(x)
+        >>> km.prototypes_.shape
+        torch.Size([2, 2])
+    """
+
+    def __init__(self, n_clusters: int, *, max_iter: int = 100, tol: float = 1e-4, seed: int | None = None) -> None:
+        super().__init__()
+        for name, value in (("n_clusters", n_clusters), ("max_iter", max_iter)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"KMeans: {name} must be an int, got {type(value).__name__}")
+            if value < 1:
+                raise ValueError(f"KMeans: {name} must be >= 1, got {value}")
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)):
+            raise TypeError(f"KMeans: tol must be a number, got {type(tol).__name__}")
+        if not (math.isfinite(tol) and tol >= 0):
+            raise ValueError(f"KMeans: tol must be a finite number >= 0, got {tol}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise TypeError(f"KMeans: seed must be an int or None, got {type(seed).__name__}")
+        self.n_clusters = n_clusters
+        self.max_iter = max_iter
+        self.tol = float(tol)
+        self.seed = seed
+        self.register_buffer("prototypes_", torch.empty(0))
+        self.register_buffer("distortion_", torch.empty(0))
+        self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
+        self._labels: Tensor | None = None
+        self._d2: Tensor | None = None
+
+    @property
+    def is_fitted(self) -> bool:
+        return self.prototypes_.ndim == 2
+
+    @property
+    def labels_(self) -> Tensor:
+        """Cell of every training sample after the last iteration (training-time state). Shape ``[N]``."""
+        if self._labels is None:
+            raise NotFittedError("KMeans: call start(x) or fit(x) before reading labels_")
+        return self._labels
+
+    def fit(self, x: Tensor) -> "KMeans":
+        """Run ``start`` and then ``iteration`` until convergence or ``max_iter``.
+
+        Args:
+            x: Training samples. Shape ``[N, d]``.
+
+        Returns:
+            self, fitted.
+        """
+        self.start(x)
+        for _ in range(self.max_iter):
+            if self.iteration(x):
+                break
+        return self
+
+    def start(self, x: Tensor, *, generator: torch.Generator | None = None) -> "KMeans":
+        """Initialize the prototypes with Q distinct random samples and assign the samples to them.
+
+        Args:
+            x: Training samples. Shape ``[N, d]``.
+            generator: Generator to draw the samples with (a model passes its own); None uses a new
+                generator seeded with ``seed``.
+
+        Returns:
+            self, ready for ``iteration``.
+
+        Raises:
+            ValueError: If x is not a finite ``[N, d]`` tensor with N >= n_clusters.
+        """
+        x = self._check_training(x)
+        if generator is None:
+            generator = torch.Generator(device=x.device)
+            if self.seed is None:
+                generator.seed()
+            else:
+                generator.manual_seed(self.seed)
+        index = torch.randperm(x.shape[0], generator=generator, device=x.device)[: self.n_clusters]
+        self.prototypes_ = x[index].clone()
+        self.n_iter_ = torch.zeros((), dtype=torch.long, device=x.device)
+        self._assign(x)
+        return self
+
+    def iteration(self, x: Tensor) -> bool:
+        """One Lloyd iteration: prototypes ← cell means (empty cells re-seeded), then re-assignment.
+
+        Args:
+            x: The training samples given to ``start``. Shape ``[N, d]``.
+
+        Returns:
+            True when ``|D(k+1) − D(k)| / D(k+1) < tol`` (or D no longer changes).
+
+        Raises:
+            NotFittedError: If ``start`` was not called first.
+        """
+        if self._labels is None or self._d2 is None:
+            raise NotFittedError("KMeans: call start(x) (or fit) before iteration()")
+        # x was checked by start(); only its shape is re-checked here, since a model calls this every step.
+        if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (self._labels.shape[0], self.prototypes_.shape[1]):
+            raise ValueError(
+                f"KMeans.iteration: expected the samples given to start(), of shape "
+                f"{(self._labels.shape[0], self.prototypes_.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
+            )
+        q = self.n_clusters
+        sums = x.new_zeros(q, x.shape[1]).index_add_(0, self._labels, x)
+        counts = torch.bincount(self._labels, minlength=q)
+        empty = counts == 0
+        prototypes = sums / counts.clamp_min(1).to(x.dtype)[:, None]
+        if bool(empty.any()):
+            # N >= Q, so there are always enough samples to re-seed every empty cell.
+            cells = empty.nonzero().squeeze(1)
+            prototypes[cells] = x[self._d2.topk(cells.numel()).indices]
+        previous, labels = float(self.distortion_), self._labels
+        self.prototypes_ = prototypes
+        self._assign(x)
+        self.n_iter_ += 1
+        if bool(torch.equal(labels, self._labels)):
+            return True  # a fixed point: further iterations would change nothing
+        current = float(self.distortion_)
+        change = abs(previous - current)
+        return change == 0.0 or change < self.tol * current
+
+    def winner(self, x: Tensor) -> Tensor:
+        """Index of the nearest prototype.
+
+        Args:
+            x: Points. Shape ``[..., d]``.
+
+        Returns:
+            Winner indices (long). Shape ``[...]``.
+        """
+        x = self._check_query(x)
+        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes_.dtype)
+        return nearest(flat, self.prototypes_)[1].reshape(x.shape[:-1])
+
+    def quantization_error(self, x: Tensor) -> Tensor:
+        """Mean squared distance of ``x`` to the nearest prototype (D on other data).
+
+        Args:
+            x: Points. Shape ``[..., d]``.
+
+        Returns:
+            Scalar tensor.
+        """
+        x = self._check_query(x)
+        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes_.dtype)
+        return nearest(flat, self.prototypes_)[0].mean()
+
+    # ------------------------------------------------------------------ helpers
+    def _assign(self, x: Tensor) -> None:
+        self._d2, self._labels = nearest(x, self.prototypes_)
+        self.distortion_ = self._d2.mean()
+
+    def _check_training(self, x: Tensor) -> Tensor:
+        if not isinstance(x, Tensor):
+            raise TypeError(f"KMeans: x must be a torch.Tensor, got {type(x).__name__}")
+        if x.ndim != 2 or not x.is_floating_point():
+            raise ValueError(f"KMeans: expected a floating-point x of shape [N, d], got {tuple(x.shape)} {x.dtype}")
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError("KMeans: x contains NaN or inf; expected finite values")
+        if x.shape[0] < self.n_clusters:
+            raise ValueError(f"KMeans: n_samples={x.shape[0]} should be >= n_clusters={self.n_clusters}")
+        return x
+
+    def _check_query(self, x: Tensor) -> Tensor:
+        if not self.is_fitted:
+            raise NotFittedError("KMeans is not fitted yet: call fit(x) first")
+        if not isinstance(x, Tensor):
+            raise TypeError(f"KMeans: x must be a torch.Tensor, got {type(x).__name__}")
+        d = self.prototypes_.shape[1]
+        if x.ndim < 1 or x.shape[-1] != d:
+            raise ValueError(f"KMeans: expected x of shape [..., {d}], got {tuple(x.shape)}")
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError("KMeans: x contains NaN or inf; expected finite values")
+        return x
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        # The prototypes' shape depends on the data; an unfitted quantizer holds empty placeholders.
+        for name, buf in self._buffers.items():
+            key = prefix + name
+            if key in state_dict and buf is not None:
+                saved = state_dict[key]
+                if saved.shape != buf.shape or saved.dtype != buf.dtype:
+                    self._buffers[name] = torch.empty_like(saved, device=buf.device)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
