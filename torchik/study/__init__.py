@@ -12,6 +12,7 @@ See :mod:`torchik.study.runner` for the protocol, :mod:`torchik.study.grids` for
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("results"), help="output directory (default results/)")
     p.add_argument("--input-noise", default="", help="comma-separated std devs in metres of Gaussian noise added "
                    "to the training inputs, e.g. 0.001,0.005")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes for the fits (default: the CPU count, "
+                   "at most 8; 1 with --quick, where starting workers costs more than it saves)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -61,13 +64,16 @@ def _parse(argv: list[str]):
     runs = args.runs if args.runs is not None else (3 if args.quick else 10)
     if runs < 1:
         raise _UsageError(f"--runs: must be >= 1, got {runs}")
+    jobs = args.jobs if args.jobs is not None else (1 if args.quick else max(1, min(os.cpu_count() or 1, 8)))
+    if jobs < 1:
+        raise _UsageError(f"--jobs: must be >= 1, got {jobs}")
     try:
         noise = tuple(float(s) for s in args.input_noise.split(",") if s.strip())
     except ValueError:
         raise _UsageError(f"--input-noise: expected comma-separated numbers, got {args.input_noise!r}") from None
     if any(not (s > 0) for s in noise):
         raise _UsageError(f"--input-noise: noise levels must be positive, got {args.input_noise!r}")
-    return args, robots, models, runs, noise
+    return args, robots, models, runs, noise, jobs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     from torchik.study.runner import StudyConfig, run_study
 
     try:
-        args, robots, models, runs, noise = _parse(sys.argv[1:] if argv is None else list(argv))
+        args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
     except _UsageError as exc:
         print(f"torchik study: error: {exc}", file=sys.stderr)
         return 2
@@ -90,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     for robot in robots:
         cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                          input_noise=noise, progress=not args.no_progress)
+                          input_noise=noise, progress=not args.no_progress, jobs=jobs)
         results, _ = run_study(cfg)
         best = results["ranking"][0]
         print(f"{robot}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "

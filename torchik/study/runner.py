@@ -53,6 +53,8 @@ class StudyConfig:
     out: Path = Path("results")
     input_noise: tuple[float, ...] = ()
     progress: bool = True
+    #: Worker processes for the fits (1: everything in this process). Each worker runs torch single-threaded.
+    jobs: int = 1
     tensorboard: bool = True
     figures: bool = True
     #: Replaces the grid of the named models (tests use tiny grids).
@@ -72,6 +74,10 @@ class StudyStats:
 
 def derive_seed(seed: int, *parts: object) -> int:
     """A deterministic 31-bit seed from the study seed and the parts naming a cell (model, hp, run)."""
+    if parts and parts[0] in ("RBFN", "LMN"):
+        # RBFN and LMN with the same Q and run draw the same K-means initialization (so the same centres):
+        # their comparison is then about the output layer alone.
+        parts = ("KMEANS", *parts[1:])
     text = "|".join([str(seed), *map(str, parts)])
     return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") % (2**31 - 1)
 
@@ -104,7 +110,9 @@ def apply_variant(name: str, model, variant: dict, x_val: Tensor) -> dict:
     if name == "LWR" and "K" in variant:
         w_mean = float(model.mean_weight(x_val))
         w_cut = w_mean + 0.1 * variant["K"]
-        model.cutoff = max(w_cut, 0.0)
+        # LWR accepts cutoffs in [0, 1): below 0 nothing is cut, at 1 or above everything would be (LWR then
+        # keeps each query's heaviest sample), so the rule's value is clamped into that range.
+        model.cutoff = min(max(w_cut, 0.0), 1.0 - 1e-12)
         return {"K": int(variant["K"]), "w_cut": w_cut, "mean_W": w_mean}
     return {}
 
@@ -216,8 +224,10 @@ def _fit_point(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig) ->
         t0 = time.perf_counter()
         try:
             models = cls.fit_ensemble(models, splits.train_x, splits.train_theta)
-        except ValueError as exc:  # e.g. more units than samples: the column is infeasible, not the study
-            failed = str(exc)
+        except (ValueError, RuntimeError) as exc:
+            # ValueError: e.g. more units than samples, the column is infeasible. RuntimeError: a numerical
+            # failure inside a model's kernel. Either way the column is scored inf rather than ending the study.
+            failed = f"{type(exc).__name__}: {exc}"
         seconds = time.perf_counter() - t0
         if failed is None:
             for r, model in enumerate(models):
@@ -227,35 +237,95 @@ def _fit_point(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig) ->
                         pred = model(splits.val_x[r])
                     err = float(metrics.mse(pred, splits.val_theta[r]))
                     val[r, v] = err if math.isfinite(err) else math.inf
-                states.append({k: t.detach().clone() for k, t in model.state_dict().items()})
+                states.append({k: t.detach().clone() if isinstance(t, Tensor) else t for k, t in model.state_dict().items()})
     return {"val_mse": val, "shown": shown, "states": states, "seconds": seconds, "error": failed, "seeds": seeds,
             "warnings": sorted({str(w.message) for w in caught})[:5]}
 
 
-def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, bar: _Progress, root: Path) -> dict:
-    points = cfg.grid_override.get(name) or model_grid(name, splits.test_x.shape[-1], quick=cfg.quick)
+def _points(name: str, cfg: StudyConfig, task_dim: int) -> list[FitPoint]:
+    return cfg.grid_override.get(name) or model_grid(name, task_dim, quick=cfg.quick)
+
+
+def _meta(point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
+    return {
+        "version": CACHE_VERSION,
+        "seed": cfg.seed,
+        "runs": cfg.runs,
+        "kwargs": repr(sorted(point.kwargs.items())),
+        "variants": repr(point.variants),
+        "sizes": repr(splits.sizes),
+    }
+
+
+def _worker_init() -> None:
+    torch.set_num_threads(1)
+    warnings.simplefilter("ignore")
+
+
+def _worker_fit(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig, path: Path, meta: dict) -> dict | None:
+    entry = _fit_point(name, point, splits, cfg)
+    entry["meta"] = meta
+    if entry["error"] is None:
+        _atomic_save(entry, path)
+        return None
+    return entry
+
+
+def _prefit_parallel(cfg: StudyConfig, splits: _Splits, root: Path, bar: _Progress) -> dict[tuple[str, str], dict | None]:
+    """Fit every uncached fit point in ``cfg.jobs`` worker processes; each writes its own cache entry.
+
+    Returns ``(model, key) -> None`` for the points fitted and cached, or the (uncached) entry of a failed one.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    todo = []
+    for name in cfg.models:
+        for point in _points(name, cfg, splits.test_x.shape[-1]):
+            path = root / "cache" / name / f"{point.key}.pt"
+            meta = _meta(point, splits, cfg)
+            if _load_cell(path, meta) is None:
+                todo.append((name, point, path, meta))
+    if not todo:
+        return {}
+    # Big maps and many centres first, so that the last jobs to finish are short ones.
+    todo.sort(key=lambda t: -(t[1].hp.get("units", 0) * 10 + t[1].hp.get("Q", 0)))
+    light = StudyConfig(robot=cfg.robot, models=cfg.models, runs=cfg.runs, quick=cfg.quick, seed=cfg.seed)
+    done = {}
+    ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads can hang
+    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = {pool.submit(_worker_fit, n, p, splits, light, path, meta): (n, p.key) for n, p, path, meta in todo}
+        for fut in as_completed(futures):
+            done[futures[fut]] = fut.result()
+            bar.update(cfg.runs, " ".join(futures[fut]))
+    return done
+
+
+def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, bar: _Progress, root: Path,
+               prefitted: dict[tuple[str, str], dict | None] | None = None) -> dict:
+    prefitted = prefitted or {}
+    points = _points(name, cfg, splits.test_x.shape[-1])
     entries = []
     for point in points:
         path = root / "cache" / name / f"{point.key}.pt"
-        meta = {
-            "version": CACHE_VERSION,
-            "seed": cfg.seed,
-            "runs": cfg.runs,
-            "kwargs": repr(sorted(point.kwargs.items())),
-            "variants": repr(point.variants),
-            "sizes": repr(splits.sizes),
-        }
-        entry = _load_cell(path, meta)
-        cached = entry is not None
-        if cached:
+        meta = _meta(point, splits, cfg)
+        entry = prefitted.get((name, point.key)) or _load_cell(path, meta)
+        cached = entry is not None and (name, point.key) not in prefitted
+        if (name, point.key) in prefitted:
+            stats.fitted.append((name, point.key))
+        elif cached:
             stats.cached.append((name, point.key))
         else:
             entry = _fit_point(name, point, splits, cfg)
             entry["meta"] = meta
-            _atomic_save(entry, path)
+            if entry["error"] is None:  # a failure is retried on the next run, never cached
+                _atomic_save(entry, path)
             stats.fitted.append((name, point.key))
+        if entry is None:
+            raise RuntimeError(f"study: the worker's cache entry {path} could not be read back")
         entries.append(entry)
-        bar.update(cfg.runs, f"{name} {point.key}")
+        if (name, point.key) not in prefitted:
+            bar.update(cfg.runs, f"{name} {point.key}")
         if cfg.on_cell is not None:
             cfg.on_cell(name, point.key, cached)
     cols = columns(points)
@@ -286,6 +356,7 @@ def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, 
         "point": point,
         "variant": point.variants[vi],
         "fit_seconds": float(sum(e["seconds"] for e in entries)),
+        "failed": {p.key: e["error"] for p, e in zip(points, entries) if e["error"] is not None},
     }
 
 
@@ -371,14 +442,13 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
     splits = _make_splits(robot, cfg.runs, cfg.seed)
     trajs = _trajectories(robot)
     stats = StudyStats()
-    total = sum(
-        len(cfg.grid_override.get(n) or model_grid(n, splits.test_x.shape[-1], quick=cfg.quick)) * cfg.runs for n in cfg.models
-    )
+    total = sum(len(_points(n, cfg, splits.test_x.shape[-1])) * cfg.runs for n in cfg.models)
     bar = _Progress(total, cfg.progress, robot.name)
     selections, tests = {}, {}
     try:
+        prefitted = _prefit_parallel(cfg, splits, root, bar) if cfg.jobs > 1 else {}
         for name in cfg.models:
-            selections[name] = _run_model(name, splits, cfg, stats, bar, root)
+            selections[name] = _run_model(name, splits, cfg, stats, bar, root, prefitted)
             tests[name] = _test_model(name, selections[name], robot, splits, trajs)
     finally:
         bar.close()
@@ -406,6 +476,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             "fit_seconds": sel["fit_seconds"],
             "selected_val_mse": _clean(sel["xi"][sel["i_star"], sel["j_star"]]),
             "trajectory_in_domain": tst["in_domain"],
+            "failed_points": sel["failed"],
         }
     if len(ranking) >= 2:
         a, b = ranking[:2]

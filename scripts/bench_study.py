@@ -1,0 +1,76 @@
+"""Benchmark: the full study (three robots, full grids, 10 runs) from an empty cache.
+
+Prints the wall time per robot and model (the models' fit time, summed over their grids, and each robot's
+total including testing, figures and TensorBoard) and the three robots' best test MS next to the study's.
+Writes the table as JSON.
+
+    python scripts/bench_study.py [--runs 10] [--quick] [--jobs 2] [--json bench_study.json] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from torchik.study import ROBOTS, reference
+from torchik.study.grids import MODEL_NAMES
+from torchik.study.runner import StudyConfig, run_study
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the study's default)")
+    p.add_argument("--robots", default=",".join(ROBOTS))
+    p.add_argument("--json", type=Path, default=Path("bench_study.json"))
+    p.add_argument("--keep", type=Path, default=None, help="write the study here instead of a deleted tmp dir")
+    args = p.parse_args(argv)
+
+    out = args.keep or Path(tempfile.mkdtemp(prefix="torchik-bench-"))
+    rows, best = {}, {}
+    t_all = time.perf_counter()
+    try:
+        for robot in args.robots.split(","):
+            extra = {} if args.jobs is None else {"jobs": args.jobs}
+            cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, **extra)
+            t0 = time.perf_counter()
+            results, stats = run_study(cfg)
+            total = time.perf_counter() - t0
+            rows[robot] = {"total_s": total, "cells_fitted": len(stats.fitted),
+                           **{m: results["models"][m]["fit_seconds"] for m in MODEL_NAMES}}
+            name = results["ranking"][0]
+            ref = reference.TEST_MS[robot]
+            ref_best = min(ref, key=ref.get)
+            best[robot] = {"ours": name, "ours_ms": results["models"][name]["test_ms"],
+                           "study": ref_best, "study_ms": ref[ref_best],
+                           "ranking": results["ranking"], "study_ranking": sorted(ref, key=ref.get)}
+            print(f"{robot}: {total:.1f} s", file=sys.stderr)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(out, ignore_errors=True)
+    wall = time.perf_counter() - t_all
+
+    print(f"\nwall time per robot and model (s; model columns = fit time summed over the grid"
+          f"{', in worker processes' if (args.jobs or 0) > 1 else ''})")
+    print(f"{'robot':<10}" + "".join(f"{m:>8}" for m in MODEL_NAMES) + f"{'total':>9}")
+    for robot, r in rows.items():
+        print(f"{robot:<10}" + "".join(f"{r[m]:8.1f}" for m in MODEL_NAMES) + f"{r['total_s']:9.1f}")
+    print(f"{'all':<10}" + " " * 8 * len(MODEL_NAMES) + f"{wall:9.1f}")
+    print("\nbest test MS (rad²), ours vs the study's")
+    for robot, b in best.items():
+        print(f"{robot:<10} ours {b['ours']:<5} {b['ours_ms']:.4e}   study {b['study']:<5} {b['study_ms']:.4e}   "
+              f"ratio {b['ours_ms'] / b['study_ms']:.3g}")
+        print(f"{'':<10} ranking ours {','.join(b['ranking'])}  study {','.join(b['study_ranking'])}")
+    args.json.write_text(json.dumps({"runs": args.runs, "quick": args.quick, "wall_s": wall, "robots": rows,
+                                     "best": best}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
