@@ -1,0 +1,116 @@
+"""Batch K-means (Lloyd): monotone distortion, obvious clusters, winners, seeding, validation."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from torchik.exceptions import NotFittedError
+from torchik.quantizers.kmeans import KMeans
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(5, 60),
+    d=st.integers(1, 4),
+    q=st.integers(1, 5),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_distortion_never_increases(n, d, q, seed):
+    x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    km = KMeans(q, seed=seed).start(x)
+    history = [float(km.distortion_)]
+    for _ in range(20):
+        done = km.iteration(x)
+        history.append(float(km.distortion_))
+        if done:
+            break
+    assert all(b <= a * (1 + 1e-12) + 1e-15 for a, b in zip(history, history[1:]))
+    # distortion_ describes the current prototypes
+    brute = torch.cdist(x, km.prototypes_).pow(2).amin(-1).mean()
+    torch.testing.assert_close(km.distortion_, brute)
+
+
+def test_two_obvious_clusters():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(40, 2, generator=g, dtype=torch.float64) * 0.1 + torch.tensor([-5.0, 0.0], dtype=torch.float64)
+    b = torch.randn(60, 2, generator=g, dtype=torch.float64) * 0.1 + torch.tensor([5.0, 1.0], dtype=torch.float64)
+    x = torch.cat([a, b])
+    km = KMeans(2, seed=3).fit(x)
+    found = km.prototypes_[km.prototypes_[:, 0].argsort()]
+    torch.testing.assert_close(found, torch.stack([a.mean(0), b.mean(0)]))
+    labels = km.winner(x)
+    assert (labels[:40] == labels[0]).all() and (labels[40:] == labels[40]).all() and labels[0] != labels[40]
+
+
+def test_winner_is_brute_force_argmin():
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(300, 3, generator=g, dtype=torch.float64)
+    km = KMeans(7, seed=0).fit(x)
+    queries = torch.randn(4, 5, 3, generator=g, dtype=torch.float64)
+    c = km.prototypes_
+    expected = torch.empty(4, 5, dtype=torch.long)
+    for i in range(4):
+        for j in range(5):
+            dists = [float(((queries[i, j] - c[k]) ** 2).sum()) for k in range(c.shape[0])]
+            expected[i, j] = min(range(len(dists)), key=dists.__getitem__)
+    assert torch.equal(km.winner(queries), expected)
+
+
+def test_same_seed_same_result():
+    x = torch.rand(200, 2, generator=torch.Generator().manual_seed(2))
+    a = KMeans(10, seed=5).fit(x).prototypes_
+    b = KMeans(10, seed=5).fit(x).prototypes_
+    assert torch.equal(a, b)
+
+
+def test_initial_prototypes_are_distinct_samples():
+    x = torch.arange(20, dtype=torch.float64)[:, None]
+    km = KMeans(20, seed=0).start(x)
+    assert torch.equal(km.prototypes_.sort(0).values, x)
+
+
+def test_empty_cells_do_not_produce_nan():
+    # Two distinct points, three prototypes: one cell stays empty.
+    x = torch.tensor([[0.0, 0.0]] * 5 + [[1.0, 1.0]] * 5, dtype=torch.float64)
+    km = KMeans(3, seed=0).fit(x)
+    assert torch.isfinite(km.prototypes_).all()
+    assert float(km.distortion_) == 0.0
+
+
+def test_state_dict_round_trip():
+    x = torch.rand(50, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    km = KMeans(4, seed=0).fit(x)
+    fresh = KMeans(4)
+    fresh.load_state_dict(km.state_dict())
+    assert torch.equal(fresh.prototypes_, km.prototypes_)
+    assert torch.equal(fresh.winner(x), km.winner(x))
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"n_clusters": 0}, "n_clusters"),
+        ({"n_clusters": 2, "max_iter": 0}, "max_iter"),
+        ({"n_clusters": 2, "tol": -1.0}, "tol"),
+        ({"n_clusters": 2, "tol": float("nan")}, "tol"),
+    ],
+)
+def test_bad_hyper_parameters(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        KMeans(**kwargs)
+
+
+def test_bad_types_and_data():
+    with pytest.raises(TypeError, match="n_clusters"):
+        KMeans(2.5)
+    with pytest.raises(ValueError, match="n_clusters=5"):
+        KMeans(5).fit(torch.rand(3, 2))
+    with pytest.raises(ValueError, match="NaN"):
+        KMeans(1).fit(torch.tensor([[float("nan")]]))
+    with pytest.raises(NotFittedError, match="fit"):
+        KMeans(2).winner(torch.rand(3, 2))
+    with pytest.raises(NotFittedError):
+        KMeans(2).iteration(torch.rand(3, 2))
