@@ -49,8 +49,8 @@ def _online_epoch_impl(
 
 @functools.cache
 def _online_epoch():
-    # TorchScript takes the Python interpreter out of the per-update loop: about 2x more updates per second
-    # on CPU (measured in scripts/bench_som.py). It is deprecated in favour of torch.compile, which cannot
+    # TorchScript takes the Python interpreter out of the per-update loop: about 1.3-2x more updates per second
+    # on CPU (measured against the same loop run eagerly). It is deprecated in favour of torch.compile, which cannot
     # compile a sequential loop of tiny ops without unrolling it, so its deprecation warning is silenced
     # here; should scripting ever be removed, the same loop runs eagerly. Compiled on first use.
     try:
