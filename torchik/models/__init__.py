@@ -1,0 +1,22 @@
+"""The six local models of the reference study, as ``nn.Module`` s fitted in closed form.
+
+* :class:`RBFN`: radial basis function network (K-means centres, normalized Gaussians, OLS output layer).
+* :class:`LMN`: local model network (RBFN with one local affine map per centre).
+* :class:`LLM`: local linear mapping over a Kohonen SOM (one affine map per unit, the winner's is used).
+* :class:`KSOM`: local linear mapping over the K SOM winners (lazy least squares on K prototypes).
+* :class:`LWR`: locally weighted regression (lazy, one weighted least-squares fit per query).
+* :class:`CP`: counterpropagation (SOM on [x; theta], the winner's theta-part).
+
+All derive from :class:`LocalModel`: ``fit(x, theta) -> self``, ``forward(x)``, ``in_domain(x)``, and the
+step-wise ``start`` / ``step`` pair. Importing this package imports neither Lightning nor matplotlib.
+"""
+
+from torchik.models.base import LocalModel
+from torchik.models.cp import CP
+from torchik.models.ksom import KSOM
+from torchik.models.llm import LLM
+from torchik.models.lmn import LMN
+from torchik.models.lwr import LWR
+from torchik.models.rbfn import RBFN
+
+__all__ = ["LocalModel", "RBFN", "LMN", "LLM", "KSOM", "LWR", "CP"]
