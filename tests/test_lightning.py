@@ -27,8 +27,8 @@ from torchik.models.base import LocalModel
 
 # Tiny hyper-parameters: the point is the loop, not the accuracy.
 SPECS = {
-    "rbfn": {"class_path": "torchik.models.rbfn.RBFN", "init_args": {"n_centers": 6, "seed": 0}},
-    "lmn": {"class_path": "torchik.models.lmn.LMN", "init_args": {"n_centers": 6, "seed": 0}},
+    "rbfn": {"class_path": "torchik.models.rbfn.RBFN", "init_args": {"n_centers": 6, "max_iter": 3, "seed": 0}},
+    "lmn": {"class_path": "torchik.models.lmn.LMN", "init_args": {"n_centers": 6, "max_iter": 3, "seed": 0}},
     "llm": {"class_path": "torchik.models.llm.LLM", "init_args": {"grid": (3, 3), "epochs": 3, "seed": 0}},
     "ksom": {"class_path": "torchik.models.ksom.KSOM", "init_args": {"grid": (3, 3), "k": 4, "epochs": 3, "seed": 0}},
     "cp": {"class_path": "torchik.models.cp.CP", "init_args": {"grid": (3, 3), "epochs": 3, "seed": 0}},

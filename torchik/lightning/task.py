@@ -174,8 +174,8 @@ class LocalModelTask(pl.LightningModule):
         if max_epochs is not None and max_epochs >= 0 and max_epochs < self.model.max_steps:
             warnings.warn(
                 f"LocalModelTask: trainer max_epochs={max_epochs} is below {type(self.model).__name__}.max_steps="
-                f"{self.model.max_steps}; training stops before the model's schedule ends (SOM learning rate and "
-                "neighbourhood decay over max_steps epochs)",
+                f"{self.model.max_steps}: training may stop before the model converges (for the SOM models, "
+                "before their learning-rate and neighbourhood schedule ends)",
                 UserWarning,
                 stacklevel=2,
             )
