@@ -143,13 +143,10 @@ class LMN(LocalModel):
         q, n, m = c.shape[0], coef.shape[-1], x.shape[-1]
         bias = coef.shape[1] == m + 1  # from the state, so a loaded model needs no matching constructor flag
         slopes = coef[:, 1:] if bias else coef  # [Q, m, n]
-        # Σ z_i (o_i + xᵀ A_i) = (z @ o) + xᵀ (Σ z_i A_i): one mixture of [o_i | A_i] and m multiply-adds.
+        # Σ z_i (o_i + xᵀ A_i): one mixture of [o_i | A_i], contracted with x before normalizing.
         offsets = coef[:, 0] - torch.einsum("qm,qmn->qn", c, slopes) if bias else slopes.new_zeros(q, n)
-        mixed = normalized_mixture(x, c, self.width_, torch.cat([offsets, slopes.reshape(q, m * n)], dim=1))
-        out = mixed[:, :n]
-        for j in range(m):
-            out = torch.addcmul(out, x[:, j : j + 1], mixed[:, n * (j + 1) : n * (j + 2)])
-        return out
+        values = torch.cat([offsets, slopes.reshape(q, m * n)], dim=1)
+        return normalized_mixture(x, c, self.width_, values, linear=True)
 
     def _anchors(self) -> Tensor:
         return self.centers_

@@ -52,17 +52,20 @@ def default_width(centers: Tensor, distortion: Tensor) -> Tensor:
     return fallback if float(fallback) > 0 else torch.ones((), dtype=centers.dtype, device=centers.device)
 
 
-def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor) -> Tensor:
-    """``Σ_i z_i(x) v_i`` with the normalized Gaussian responses ``z(x)`` (a kernel of RBFN and LMN).
+def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor, *, linear: bool = False) -> Tensor:
+    """``Σ_i z_i(x) v_i`` with the normalized Gaussian responses ``z(x)`` (the kernel of RBFN and LMN).
 
-    Computed chunk by chunk as ``(e @ [V | 1])`` divided by its last column, ``e`` the exponentials shifted
-    by their row maximum, so normalization costs no extra pass over the ``[B, Q]`` responses.
+    Computed chunk by chunk as ``e @ [V | 1]`` divided by its last column, ``e`` the exponentials shifted
+    by their row maximum, so normalization costs no extra pass over the ``[B, Q]`` responses. With
+    ``linear=True`` the values are ``[o | A_1 | … | A_m]`` (k columns each) and the result is
+    ``Σ_i z_i (o_i + Σ_j x_j A_ij)`` (LMN), contracted before the single division.
 
     Args:
         x: Queries. Shape ``[B, m]``.
         centers: Centres. Shape ``[Q, m]``.
         width: Common width γ. Shape ``[]``.
-        values: Per-unit values to mix. Shape ``[Q, k]``.
+        values: Per-unit values to mix. Shape ``[Q, k]`` (``[Q, (1 + m) k]`` with ``linear``).
+        linear: Contract the mixed values with x as above.
 
     Returns:
         The mixtures. Shape ``[B, k]``.
@@ -71,14 +74,20 @@ def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor
     weight = (centers * inv).t()
     offset = centers.pow(2).sum(-1) * (-0.5 * inv)
     extended = torch.cat([values, torch.ones_like(values[:, :1])], dim=1)
-    k = values.shape[1]
+    m = x.shape[1]
+    k = values.shape[1] // (1 + m) if linear else values.shape[1]
     out = []
     for start in range(0, x.shape[0], _CHUNK):
-        logits = torch.addmm(offset, x[start : start + _CHUNK], weight)
+        chunk = x[start : start + _CHUNK]
+        logits = torch.addmm(offset, chunk, weight)
         # The shift cancels in the ratio, so it needs no gradient.
         logits = logits - logits.detach().amax(-1, keepdim=True)
         mixed = logits.exp_() @ extended
-        out.append(mixed[:, :k] / mixed[:, k:])
+        numerator = mixed[:, :k]
+        if linear:
+            for j in range(m):
+                numerator = torch.addcmul(numerator, chunk[:, j : j + 1], mixed[:, k * (j + 1) : k * (j + 2)])
+        out.append(numerator / mixed[:, -1:])
     return torch.cat(out) if len(out) != 1 else out[0]
 
 
