@@ -55,6 +55,27 @@ def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
 
 
+def _lloyd_step(
+    x: Tensor, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
+) -> tuple[Tensor, Tensor, Tensor, float, bool]:
+    """One Lloyd iteration on plain tensors: cell means (empty cells re-seeded), re-assignment, test."""
+    q = prototypes.shape[0]
+    sums = x.new_zeros(q, x.shape[1]).index_add_(0, labels, x)
+    counts = torch.bincount(labels, minlength=q)
+    empty = counts == 0
+    new = sums / counts.clamp_min(1).to(x.dtype)[:, None]
+    if bool(empty.any()):
+        # N >= Q, so there are always enough samples to re-seed every empty cell.
+        cells = empty.nonzero().squeeze(1)
+        new[cells] = x[d2.topk(cells.numel()).indices]
+    new_d2, new_labels = nearest(x, new)
+    current = float(new_d2.mean())
+    if bool(torch.equal(labels, new_labels)):
+        return new, new_d2, new_labels, current, True  # a fixed point: nothing would change any more
+    change = abs(distortion - current)
+    return new, new_d2, new_labels, current, change == 0.0 or change < tol * current
+
+
 class KMeans(nn.Module):
     """Batch K-means quantizer (Lloyd's algorithm, study §4).
 
@@ -121,9 +142,18 @@ class KMeans(nn.Module):
             self, fitted.
         """
         self.start(x)
-        for _ in range(self.max_iter):
-            if self.iteration(x):
+        # The loop runs on local tensors and writes the buffers once: per-iteration module attribute
+        # traffic is a noticeable share of an iteration at the study's sizes.
+        prototypes, d2, labels = self.prototypes_, self._d2, self._labels
+        distortion, n_iter = float(self.distortion_), 0
+        while n_iter < self.max_iter:
+            prototypes, d2, labels, distortion, done = _lloyd_step(x, prototypes, d2, labels, distortion, self.tol)
+            n_iter += 1
+            if done:
                 break
+        self.prototypes_, self._d2, self._labels = prototypes, d2, labels
+        self.distortion_ = d2.mean()
+        self.n_iter_ = torch.tensor(n_iter, device=x.device)
         return self
 
     def start(self, x: Tensor, *, generator: torch.Generator | None = None) -> "KMeans":
@@ -173,24 +203,13 @@ class KMeans(nn.Module):
                 f"KMeans.iteration: expected the samples given to start(), of shape "
                 f"{(self._labels.shape[0], self.prototypes_.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
             )
-        q = self.n_clusters
-        sums = x.new_zeros(q, x.shape[1]).index_add_(0, self._labels, x)
-        counts = torch.bincount(self._labels, minlength=q)
-        empty = counts == 0
-        prototypes = sums / counts.clamp_min(1).to(x.dtype)[:, None]
-        if bool(empty.any()):
-            # N >= Q, so there are always enough samples to re-seed every empty cell.
-            cells = empty.nonzero().squeeze(1)
-            prototypes[cells] = x[self._d2.topk(cells.numel()).indices]
-        previous, labels = float(self.distortion_), self._labels
-        self.prototypes_ = prototypes
-        self._assign(x)
+        prototypes, d2, labels, _, done = _lloyd_step(
+            x, self.prototypes_, self._d2, self._labels, float(self.distortion_), self.tol
+        )
+        self.prototypes_, self._d2, self._labels = prototypes, d2, labels
+        self.distortion_ = d2.mean()
         self.n_iter_ += 1
-        if bool(torch.equal(labels, self._labels)):
-            return True  # a fixed point: further iterations would change nothing
-        current = float(self.distortion_)
-        change = abs(previous - current)
-        return change == 0.0 or change < self.tol * current
+        return done
 
     def winner(self, x: Tensor) -> Tensor:
         """Index of the nearest prototype.
