@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -26,7 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the study's default)")
+    p.add_argument("--jobs", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
+                   help="worker processes (default: the CPU count, at most 8, as torchik study)")
     p.add_argument("--robots", default=",".join(ROBOTS))
     p.add_argument("--json", type=Path, default=Path("bench_study.json"))
     p.add_argument("--keep", type=Path, default=None, help="write the study here instead of a deleted tmp dir")
@@ -37,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     try:
         for robot in args.robots.split(","):
-            extra = {} if args.jobs is None else {"jobs": args.jobs}
-            cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, **extra)
+            cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, jobs=args.jobs)
             t0 = time.perf_counter()
             results, stats = run_study(cfg)
             total = time.perf_counter() - t0
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t_all
 
     print(f"\nwall time per robot and model (s; model columns = fit time summed over the grid"
-          f"{', in worker processes' if (args.jobs or 0) > 1 else ''})")
+          f"{f', in {args.jobs} worker processes' if args.jobs > 1 else ''})")
     print(f"{'robot':<10}" + "".join(f"{m:>8}" for m in MODEL_NAMES) + f"{'total':>9}")
     for robot, r in rows.items():
         print(f"{robot:<10}" + "".join(f"{r[m]:8.1f}" for m in MODEL_NAMES) + f"{r['total_s']:9.1f}")

@@ -210,6 +210,14 @@ def render_markdown(results: dict) -> str:
     lines += ["", "## Discussion of large gaps (ratio outside 0.1–10)", ""]
     gaps = [s for s in (_gap_sentence(n, models[n]["test_ms"], ref_ms.get(n), robot) for n in models) if s]
     lines += gaps or ["No model's test MS differs from the study's by more than a factor of 10."]
+    edge = [n for n, m in models.items() if len(m["grid"]) > 1 and m.get("selected_index") in (0, len(m["grid"]) - 1)]
+    if edge:
+        lines.append(f"- Selected at an edge of its grid: {', '.join(edge)}. The validation error was still falling "
+                     "there, so a wider grid (more centres or units, another LWR bandwidth) would likely lower it.")
+    failed = {n: list(m.get("failed_points", {})) for n, m in models.items() if m.get("failed_points")}
+    for n, keys in failed.items():
+        lines.append(f"- {n}: {len(keys)} grid point(s) failed to fit and were scored inf ({', '.join(keys)}); "
+                     "see failed_points in results.json for the error.")
     if ranking and study_order and ranking[0] != study_order[0]:
         lines.append(f"- The best model differs: ours {ranking[0]}, the study's {study_order[0]}.")
     if robot == "planar2r":

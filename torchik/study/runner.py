@@ -411,6 +411,13 @@ def _step_curves(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> lis
     if model.max_steps <= 1:
         return []
     x, th = splits.train_x[i_star], splits.train_theta[i_star]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the grid sweep already recorded this cell's warnings
+        return _run_steps(name, model, sel, x, th, splits)
+
+
+def _run_steps(name: str, model, sel: dict, x: Tensor, th: Tensor, splits: _Splits) -> list[tuple[float, float]]:
+    i_star = sel["i_star"]
     model.start(x, th)
     curves = []
     for _ in range(model.max_steps):
@@ -475,6 +482,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             "ms_traj": tst["ms_traj"],
             "fit_seconds": sel["fit_seconds"],
             "selected_val_mse": _clean(sel["xi"][sel["i_star"], sel["j_star"]]),
+            "selected_index": sel["j_star"],
             "trajectory_in_domain": tst["in_domain"],
             "failed_points": sel["failed"],
         }
