@@ -70,8 +70,10 @@ def solve_normal_equations(
             f"got {tuple(gram.shape)} and {tuple(rhs.shape)}"
         )
     out_dtype = rhs.dtype
-    gram = gram.to(_work_dtype(gram.dtype))
-    rhs = rhs.to(gram.dtype)
+    # An unbatched problem is solved as a batch of one, so the fallback below indexes problems, not rows.
+    unbatched = gram.ndim == 2
+    gram = gram.to(_work_dtype(gram.dtype)).reshape(-1, p, p) if unbatched else gram.to(_work_dtype(gram.dtype))
+    rhs = rhs.to(gram.dtype)[None] if unbatched else rhs.to(gram.dtype)
     diag = gram.diagonal(dim1=-2, dim2=-1)
     scale = diag.amax(dim=-1).clamp_min(torch.finfo(gram.dtype).tiny)
     chol, info = torch.linalg.cholesky_ex(gram)
@@ -97,6 +99,8 @@ def solve_normal_equations(
                 RuntimeWarning,
                 stacklevel=3,
             )
+    if unbatched:
+        solution, deficient = solution[0], deficient[0]
     return LstsqResult(solution.to(out_dtype), deficient)
 
 
