@@ -15,6 +15,7 @@ from torchik.exceptions import NotFittedError
 SPECS = [
     ("RBFN", "torchik.models.rbfn", "RBFN", (8,), {}),
     ("LMN", "torchik.models.lmn", "LMN", (6,), {}),
+    ("LMN-global", "torchik.models.lmn", "LMN", (6,), {"fitting": "global"}),
     ("LWR", "torchik.models.lwr", "LWR", (), {"bandwidth": 0.05}),
     ("LLM", "torchik.models.llm", "LLM", ((3, 3),), {"epochs": 4}),
     ("KSOM", "torchik.models.ksom", "KSOM", ((3, 3), 4), {"epochs": 4}),

@@ -14,6 +14,12 @@ global least-squares map (affine, or linear for ``bias=False``) corrected by the
 fit of the cell's residuals: an empty cell gets the global map, a tiny one fits its samples where it can
 and follows the global map in the directions they leave open. A ``RuntimeWarning`` counts such cells.
 Well-posed cells get their plain least-squares map (the correction of an exact fit is the fit itself).
+
+``fitting="global"`` (beyond the study) fits all local maps jointly, by one least-squares problem through the
+blended output ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]``, which is linear in the stacked ``M_i`` (the training
+of local model networks by Murray-Smith and Johansen). The local (study) fit ignores the blending: with the
+default width each prediction mixes several neighbours' maps extrapolated out of their cells, which on the
+planar arm makes it ten times worse than using the winner's map alone; the global fit removes that error.
 """
 
 from __future__ import annotations
@@ -25,7 +31,14 @@ from torch import Tensor
 
 from torchik.linalg import add_bias, lstsq, solve_normal_equations
 from torchik.models.base import LocalModel
-from torchik.models.rbfn import check_n_centers, check_width, default_width, make_kmeans, normalized_mixture
+from torchik.models.rbfn import (
+    check_n_centers,
+    check_width,
+    default_width,
+    make_kmeans,
+    normalized_basis,
+    normalized_mixture,
+)
 
 __all__ = ["LMN"]
 
@@ -41,6 +54,9 @@ class LMN(LocalModel):
         width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)`` (see
             ``torchik.models.rbfn.default_width``).
         bias: Fit affine local maps on ``[1; x − c_i]`` (True) or linear maps on ``x`` (False).
+        fitting: ``"local"`` (the study: each map by least squares on its own cell) or ``"global"`` (all maps
+            jointly through the normalized-Gaussian blend; ``Q (1 + m)`` coefficients per joint, so keep
+            ``Q (1 + m)`` well below the number of samples).
         max_iter: Most K-means iterations (training steps).
         tol: K-means relative tolerance on the quantization error.
         seed: Seed of the model's generator (initial centres).
@@ -69,6 +85,7 @@ class LMN(LocalModel):
         *,
         width: float | None = None,
         bias: bool = True,
+        fitting: str = "local",
         max_iter: int = 100,
         tol: float = 1e-4,
         seed: int | None = None,
@@ -77,10 +94,13 @@ class LMN(LocalModel):
         super().__init__(seed=seed, domain_factor=domain_factor)
         if not isinstance(bias, bool):
             raise TypeError(f"LMN: bias must be a bool, got {type(bias).__name__}")
+        if fitting not in ("local", "global"):
+            raise ValueError(f"LMN: fitting must be 'local' or 'global', got {fitting!r}")
         self.kmeans = make_kmeans("LMN", n_centers, max_iter, tol, seed)
         self.n_centers = n_centers
         self.width = check_width("LMN", width)
         self.bias = bias
+        self.fitting = fitting
         self.register_buffer("width_", torch.empty(0))
         self.register_buffer("coef_", torch.empty(0))
 
@@ -103,8 +123,28 @@ class LMN(LocalModel):
             self.width_ = default_width(self.centers_, self.kmeans.distortion_)
         else:
             self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
-        self.coef_ = self._fit_cells(x, theta, self.kmeans.labels_, warn=final)
+        if self.fitting == "global":
+            self.coef_ = self._fit_global(x, theta, warn=final)
+        else:
+            self.coef_ = self._fit_cells(x, theta, self.kmeans.labels_, warn=final)
         return converged
+
+    def _fit_global(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
+        c = self.centers_
+        q, m, n = c.shape[0], x.shape[1], theta.shape[1]
+        z = normalized_basis(x, c, self.width_)  # [N, Q]
+        local = add_bias(x[:, None, :] - c) if self.bias else x[:, None, :].expand(-1, q, -1)  # [N, Q, p]
+        features = (z[:, :, None] * local).reshape(x.shape[0], -1)
+        solution, deficient = lstsq(features, theta, warn=False)
+        if warn and bool(deficient):
+            warnings.warn(
+                f"LMN: the global fit of {q} local maps ({features.shape[1]} coefficients per joint from "
+                f"{x.shape[0]} samples) is rank deficient; its minimum-norm solution is used. Fewer centres "
+                "or a wider width make it well posed.",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        return solution.reshape(q, -1, n)
 
     def _fit_cells(self, x: Tensor, theta: Tensor, labels: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_
