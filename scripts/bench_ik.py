@@ -12,7 +12,7 @@ figures (0.2-0.7 ms per query on a single core, C++, from its authors' paper) ar
 for reference; TRAC-IK is not run here.
 
 Usage:
-    python scripts/bench_ik.py [--targets 1000] [--model RBFN] [--centers 60] [--out results/bench_ik.json]
+    python scripts/bench_ik.py [--targets 1000] [--model LMN-global] [--centers 60] [--out results/bench_ik.json]
 """
 
 from __future__ import annotations
@@ -67,9 +67,16 @@ def error_stats(robot, theta: torch.Tensor, targets: torch.Tensor) -> dict:
     }
 
 
+SEED_MODELS = {
+    "LMN-global": lambda q, seed: models.LMN(q, seed=seed, fitting="global"),
+    "LMN": lambda q, seed: models.LMN(q, seed=seed),
+    "RBFN": lambda q, seed: models.RBFN(q, seed=seed),
+}
+
+
 def torchik_solver(robot, model_name: str, centers: int, seed: int):
     train, _, _ = split(make_dataset(robot), seed=seed)
-    model = getattr(models, model_name)(centers, seed=seed).fit(train.x, train.theta)
+    model = SEED_MODELS[model_name](centers, seed).fit(train.x, train.theta)
     return LearnedIK(model, robot)
 
 
@@ -102,7 +109,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--targets", type=int, default=1000)
     parser.add_argument("--single", type=int, default=50, help="targets timed one at a time (batch size 1)")
-    parser.add_argument("--model", default="RBFN", choices=["RBFN", "LMN"])
+    parser.add_argument("--model", default="LMN-global", choices=list(SEED_MODELS), help="the seed model")
     parser.add_argument("--centers", type=int, default=60)
     parser.add_argument("--retries", type=int, default=10, help="pytorch-kinematics random restarts")
     parser.add_argument("--max-iterations", type=int, default=100)
