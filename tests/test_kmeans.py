@@ -29,7 +29,7 @@ def test_distortion_never_increases(n, d, q, seed):
             break
     assert all(b <= a * (1 + 1e-12) + 1e-15 for a, b in zip(history, history[1:]))
     # distortion_ describes the current prototypes
-    brute = torch.cdist(x, km.prototypes_).pow(2).amin(-1).mean()
+    brute = torch.cdist(x, km.prototypes).pow(2).amin(-1).mean()
     torch.testing.assert_close(km.distortion_, brute)
 
 
@@ -39,7 +39,7 @@ def test_two_obvious_clusters():
     b = torch.randn(60, 2, generator=g, dtype=torch.float64) * 0.1 + torch.tensor([5.0, 1.0], dtype=torch.float64)
     x = torch.cat([a, b])
     km = KMeans(2, seed=3).fit(x)
-    found = km.prototypes_[km.prototypes_[:, 0].argsort()]
+    found = km.prototypes[km.prototypes[:, 0].argsort()]
     torch.testing.assert_close(found, torch.stack([a.mean(0), b.mean(0)]))
     labels = km.winner(x)
     assert (labels[:40] == labels[0]).all() and (labels[40:] == labels[40]).all() and labels[0] != labels[40]
@@ -50,7 +50,7 @@ def test_winner_is_brute_force_argmin():
     x = torch.randn(300, 3, generator=g, dtype=torch.float64)
     km = KMeans(7, seed=0).fit(x)
     queries = torch.randn(4, 5, 3, generator=g, dtype=torch.float64)
-    c = km.prototypes_
+    c = km.prototypes
     expected = torch.empty(4, 5, dtype=torch.long)
     for i in range(4):
         for j in range(5):
@@ -61,22 +61,22 @@ def test_winner_is_brute_force_argmin():
 
 def test_same_seed_same_result():
     x = torch.rand(200, 2, generator=torch.Generator().manual_seed(2))
-    a = KMeans(10, seed=5).fit(x).prototypes_
-    b = KMeans(10, seed=5).fit(x).prototypes_
+    a = KMeans(10, seed=5).fit(x).prototypes
+    b = KMeans(10, seed=5).fit(x).prototypes
     assert torch.equal(a, b)
 
 
 def test_initial_prototypes_are_distinct_samples():
     x = torch.arange(20, dtype=torch.float64)[:, None]
     km = KMeans(20, seed=0).start(x)
-    assert torch.equal(km.prototypes_.sort(0).values, x)
+    assert torch.equal(km.prototypes.sort(0).values, x)
 
 
 def test_empty_cells_do_not_produce_nan():
     # Two distinct points, three prototypes: one cell stays empty.
     x = torch.tensor([[0.0, 0.0]] * 5 + [[1.0, 1.0]] * 5, dtype=torch.float64)
     km = KMeans(3, seed=0).fit(x)
-    assert torch.isfinite(km.prototypes_).all()
+    assert torch.isfinite(km.prototypes).all()
     assert float(km.distortion_) == 0.0
 
 
@@ -85,7 +85,7 @@ def test_state_dict_round_trip():
     km = KMeans(4, seed=0).fit(x)
     fresh = KMeans(4)
     fresh.load_state_dict(km.state_dict())
-    assert torch.equal(fresh.prototypes_, km.prototypes_)
+    assert torch.equal(fresh.prototypes, km.prototypes)
     assert torch.equal(fresh.winner(x), km.winner(x))
 
 

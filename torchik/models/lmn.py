@@ -106,7 +106,7 @@ class LMN(LocalModel):
 
     @property
     def centers_(self) -> Tensor:
-        return self.kmeans.prototypes_
+        return self.kmeans.prototypes
 
     @property
     def max_steps(self) -> int:

@@ -177,7 +177,7 @@ class RBFN(LocalModel):
 
     @property
     def centers_(self) -> Tensor:
-        return self.kmeans.prototypes_
+        return self.kmeans.prototypes
 
     @property
     def max_steps(self) -> int:

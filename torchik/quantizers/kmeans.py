@@ -5,7 +5,7 @@ prototype (its Voronoi cell), moves each prototype to the mean of its cell and s
 change of the quantization error ``|D(k+1) − D(k)| / D(k+1)`` falls below ``tol`` or after ``max_iter``
 iterations; it also stops as soon as no sample changes cell (a fixed point, where every further iteration
 would change nothing). One iteration here is one prototype update followed by the re-assignment, so that after every
-iteration ``prototypes_``, the cell labels and ``distortion_`` describe the same state.
+iteration ``prototypes``, the cell labels and ``distortion_`` describe the same state.
 
 An empty cell is re-seeded on the sample that is farthest from its own prototype (several empty cells take
 the farthest samples in turn); the distortion still never increases, since re-seeding only adds candidates.
@@ -86,7 +86,7 @@ class KMeans(nn.Module):
         seed: Seed of the quantizer's own ``torch.Generator`` (initial prototypes). None draws a fresh seed.
 
     Attributes:
-        prototypes_: The prototypes (a buffer). Shape ``[Q, d]``.
+        prototypes: The prototypes (a buffer). Shape ``[Q, d]``.
         distortion_: Quantization error D of the current prototypes: mean squared distance of the training
             samples to their nearest prototype (a scalar buffer).
         n_iter_: Iterations run since ``start`` (a scalar buffer).
@@ -94,7 +94,7 @@ class KMeans(nn.Module):
     Example:
         >>> x = torch.cat([torch.randn(50, 2) - 5, torch.randn(50, 2) + 5])
         >>> km = KMeans(2, seed=0).fit(x)
-        >>> km.prototypes_.shape
+        >>> km.prototypes.shape
         torch.Size([2, 2])
     """
 
@@ -115,7 +115,7 @@ class KMeans(nn.Module):
         self.max_iter = max_iter
         self.tol = float(tol)
         self.seed = seed
-        self.register_buffer("prototypes_", torch.empty(0))
+        self.register_buffer("prototypes", torch.empty(0))
         self.register_buffer("distortion_", torch.empty(0))
         self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
         self._labels: Tensor | None = None
@@ -123,7 +123,7 @@ class KMeans(nn.Module):
 
     @property
     def is_fitted(self) -> bool:
-        return self.prototypes_.ndim == 2
+        return self.prototypes.ndim == 2
 
     @property
     def labels_(self) -> Tensor:
@@ -144,14 +144,14 @@ class KMeans(nn.Module):
         self.start(x)
         # The loop runs on local tensors and writes the buffers once: per-iteration module attribute
         # traffic is a noticeable share of an iteration at the study's sizes.
-        prototypes, d2, labels = self.prototypes_, self._d2, self._labels
+        prototypes, d2, labels = self.prototypes, self._d2, self._labels
         distortion, n_iter = float(self.distortion_), 0
         while n_iter < self.max_iter:
             prototypes, d2, labels, distortion, done = _lloyd_step(x, prototypes, d2, labels, distortion, self.tol)
             n_iter += 1
             if done:
                 break
-        self.prototypes_, self._d2, self._labels = prototypes, d2, labels
+        self.prototypes, self._d2, self._labels = prototypes, d2, labels
         self.distortion_ = d2.mean()
         self.n_iter_ = torch.tensor(n_iter, device=x.device)
         return self
@@ -178,7 +178,7 @@ class KMeans(nn.Module):
             else:
                 generator.manual_seed(self.seed)
         index = torch.randperm(x.shape[0], generator=generator, device=x.device)[: self.n_clusters]
-        self.prototypes_ = x[index].clone()
+        self.prototypes = x[index].clone()
         self.n_iter_ = torch.zeros((), dtype=torch.long, device=x.device)
         self._assign(x)
         return self
@@ -198,15 +198,15 @@ class KMeans(nn.Module):
         if self._labels is None or self._d2 is None:
             raise NotFittedError("KMeans: call start(x) (or fit) before iteration()")
         # x was checked by start(); only its shape is re-checked here, since a model calls this every step.
-        if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (self._labels.shape[0], self.prototypes_.shape[1]):
+        if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (self._labels.shape[0], self.prototypes.shape[1]):
             raise ValueError(
                 f"KMeans.iteration: expected the samples given to start(), of shape "
-                f"{(self._labels.shape[0], self.prototypes_.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
+                f"{(self._labels.shape[0], self.prototypes.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
             )
         prototypes, d2, labels, _, done = _lloyd_step(
-            x, self.prototypes_, self._d2, self._labels, float(self.distortion_), self.tol
+            x, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
         )
-        self.prototypes_, self._d2, self._labels = prototypes, d2, labels
+        self.prototypes, self._d2, self._labels = prototypes, d2, labels
         self.distortion_ = d2.mean()
         self.n_iter_ += 1
         return done
@@ -221,8 +221,8 @@ class KMeans(nn.Module):
             Winner indices (long). Shape ``[...]``.
         """
         x = self._check_query(x)
-        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes_.dtype)
-        return nearest(flat, self.prototypes_)[1].reshape(x.shape[:-1])
+        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes.dtype)
+        return nearest(flat, self.prototypes)[1].reshape(x.shape[:-1])
 
     def quantization_error(self, x: Tensor) -> Tensor:
         """Mean squared distance of ``x`` to the nearest prototype (D on other data).
@@ -234,12 +234,12 @@ class KMeans(nn.Module):
             Scalar tensor.
         """
         x = self._check_query(x)
-        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes_.dtype)
-        return nearest(flat, self.prototypes_)[0].mean()
+        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes.dtype)
+        return nearest(flat, self.prototypes)[0].mean()
 
     # ------------------------------------------------------------------ helpers
     def _assign(self, x: Tensor) -> None:
-        self._d2, self._labels = nearest(x, self.prototypes_)
+        self._d2, self._labels = nearest(x, self.prototypes)
         self.distortion_ = self._d2.mean()
 
     def _check_training(self, x: Tensor) -> Tensor:
@@ -258,7 +258,7 @@ class KMeans(nn.Module):
             raise NotFittedError("KMeans is not fitted yet: call fit(x) first")
         if not isinstance(x, Tensor):
             raise TypeError(f"KMeans: x must be a torch.Tensor, got {type(x).__name__}")
-        d = self.prototypes_.shape[1]
+        d = self.prototypes.shape[1]
         if x.ndim < 1 or x.shape[-1] != d:
             raise ValueError(f"KMeans: expected x of shape [..., {d}], got {tuple(x.shape)}")
         if not bool(torch.isfinite(x).all()):
