@@ -6,14 +6,20 @@ the real data sets from ``torchik.data`` when available, synthetic ones of the s
 * K-means fit, torchik against scikit-learn (same data, same Q, ``init="random"``, ``n_init=1``, same
   ``max_iter`` and ``tol``; note that scikit-learn's ``tol`` bounds the centre shift, torchik's the relative
   change of the distortion, and both stop when no label changes);
-* online SOM updates per second, torchik against MiniSom (same grid, epochs x N updates);
+* online SOM updates per second, torchik against MiniSom: same data (the SOM models' standardized
+  ``[x, theta]``, d = m + n), same grid (10x10 and 11x11), same number of online updates (epochs x N per
+  map), ``sigma0 = max(P1, P2) / 2``, ``eta0 = 0.5``, seed 0. torchik runs R = 1 map and R = 10 maps as one
+  batched tensor (how the study trains its 10 repeated runs, ``fit_ensemble``), its updates per second
+  counting all R maps. MiniSom's decay is its own ``asymptotic_decay`` (``eta0 / (1 + 2 t / T)``), not the
+  study's exponential decay to ``eta_f``; an update costs the same either way. Both timings include building
+  and initializing the map;
 * fit time and queries per second of RBFN, LMN, LWR, LLM, KSOM and CP in float32 and float64.
 
 Every job runs once per round and keeps its best time (warm-up round first), so a burst of load elsewhere on
 a shared machine does not favour either side. Prints a table and the ratios against the targets; writes JSON.
 Nothing is asserted.
 
-    python scripts/bench_models.py [--out results/bench_models.json] [--repeats 5]
+    python scripts/bench_models.py [--out results/bench_models.json] [--repeats 5] [--quantizers-only]
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ TARGETS = {
     "lmn_q100_f32_qps": 2e6,
     "lwr_640_qps": 1e5,
 }
+SOM_GRIDS = ((10, 10), (11, 11))
+SOM_MAPS = (1, 10)  # R = 10: the study's repeated runs of a grid cell, trained as one batched map
 
 
 def datasets() -> dict[str, tuple[torch.Tensor, torch.Tensor, str]]:
@@ -97,6 +105,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--queries", type=int, default=200_000)
     parser.add_argument("--som-epochs", type=int, default=2)
+    parser.add_argument("--quantizers-only", action="store_true", help="skip the six models' fit and query timings")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)  # tiny-cell notices are not what is measured here
     from sklearn.cluster import KMeans as SkKMeans
@@ -118,22 +127,31 @@ def main() -> None:
 
     # ---- K-means against scikit-learn, and the online SOM against MiniSom
     jobs, meta = {}, {}
-    for robot, (x, _, kind) in data.items():
+    for robot, (x, theta, kind) in data.items():
         xn = x.numpy()
         for q in (25, 100):
             jobs[("kmeans", robot, q, "torchik")] = lambda x=x, q=q: KMeans(q, max_iter=100, tol=1e-4, seed=0).fit(x)
             jobs[("kmeans", robot, q, "sklearn")] = lambda xn=xn, q=q: SkKMeans(
                 q, init="random", n_init=1, max_iter=100, tol=1e-4, random_state=0
             ).fit(xn)
-        grid = (10, 10)
-        updates = args.som_epochs * x.shape[0]
-        meta[robot] = updates
-        if SOM is not None:
-            jobs[("som", robot, grid, "torchik")] = lambda x=x: SOM(grid, epochs=args.som_epochs, seed=0).fit(x)
-        if MiniSom is not None:
-            jobs[("som", robot, grid, "minisom")] = lambda xn=xn: MiniSom(
-                *grid, xn.shape[1], sigma=5.0, learning_rate=0.5, random_seed=0
-            ).train_random(xn, updates)
+        # The SOM models' input: standardized [x, theta], d = m + n.
+        z = torch.cat([x, theta], dim=-1)
+        sd = z.std(0)
+        z = ((z - z.mean(0)) / torch.where(sd > 0, sd, torch.ones_like(sd))).contiguous()  # a constant column stays 0
+        zn = z.numpy()
+        updates = args.som_epochs * z.shape[0]
+        meta[robot] = (z.shape[0], z.shape[1], updates, str(z.dtype)[6:])
+        for grid in SOM_GRIDS:
+            if SOM is not None:
+                for r in SOM_MAPS:
+                    zr = z if r == 1 else z.expand(r, -1, -1).contiguous()
+                    jobs[("som", robot, grid, f"torchik R={r}")] = lambda zr=zr, grid=grid: SOM(
+                        grid, epochs=args.som_epochs, seed=0
+                    ).fit(zr)
+            if MiniSom is not None:
+                jobs[("som", robot, grid, "minisom")] = lambda zn=zn, grid=grid, updates=updates: MiniSom(
+                    *grid, zn.shape[1], sigma=max(grid) / 2, learning_rate=0.5, random_seed=0
+                ).train_random(zn, updates)
     best = best_times(jobs, args.repeats)
     print(f"\n{'quantizer':<34}{'torchik s':>12}{'peer s':>12}{'ratio':>9}")
     for robot in data:
@@ -142,20 +160,36 @@ def main() -> None:
             print(f"{'K-means ' + robot + ' Q=' + str(q):<34}{t:>12.5f}{p:>12.5f}{p / t:>8.2f}x")
             report["rows"].append({"what": "kmeans_fit", "robot": robot, "Q": q, "torchik_s": t, "sklearn_s": p,
                                    "speedup": p / t, "target": TARGETS["kmeans_vs_sklearn"]})
-        key_t, key_p = ("som", robot, (10, 10), "torchik"), ("som", robot, (10, 10), "minisom")
-        if key_t in best and key_p in best:
-            ups_t, ups_p = meta[robot] / best[key_t], meta[robot] / best[key_p]
-            print(f"{'SOM online ' + robot + ' 10x10 upd/s':<34}{ups_t:>12.3g}{ups_p:>12.3g}{ups_t / ups_p:>8.2f}x")
-            report["rows"].append({"what": "som_online_updates_per_s", "robot": robot, "torchik": ups_t,
-                                   "minisom": ups_p, "speedup": ups_t / ups_p, "target": TARGETS["som_vs_minisom"]})
-        else:
-            print(f"{'SOM online ' + robot:<34}  not available (torchik SOM: {SOM is not None}, MiniSom: {MiniSom is not None})")
-            report["rows"].append({"what": "som_online_updates_per_s", "robot": robot, "status": "not available"})
+    print(f"\n{'online SOM, updates/s (all maps)':<34}{'grid':<6}{'d':>3}{'N':>6}{'updates':>8}"
+          f"{'MiniSom':>11}{'torchik R=1':>13}{'ratio':>7}{'torchik R=10':>14}{'ratio':>7}")
+    for robot in data:
+        n, d, updates, dtype = meta[robot]
+        for grid in SOM_GRIDS:
+            key_p = ("som", robot, grid, "minisom")
+            keys_t = {r: ("som", robot, grid, f"torchik R={r}") for r in SOM_MAPS}
+            label = f"{robot} {grid[0]}x{grid[1]}"
+            glabel = f"{grid[0]}x{grid[1]}"
+            if key_p not in best or any(k not in best for k in keys_t.values()):
+                print(f"{label:<34}  not available (torchik SOM: {SOM is not None}, MiniSom: {MiniSom is not None})")
+                report["rows"].append({"what": "som_online_updates_per_s", "robot": robot, "grid": list(grid),
+                                       "status": "not available"})
+                continue
+            ups_p = updates / best[key_p]
+            ups_t = {r: r * updates / best[k] for r, k in keys_t.items()}
+            cells = "".join(f"{ups_t[r]:>{13 if r == 1 else 14},.0f}{ups_t[r] / ups_p:>6.1f}x" for r in SOM_MAPS)
+            print(f"{robot:<34}{glabel:<6}{d:>3}{n:>6}{updates:>8}{ups_p:>11,.0f}{cells}")
+            for r in SOM_MAPS:
+                report["rows"].append({
+                    "what": "som_online_updates_per_s", "robot": robot, "grid": list(grid), "d": d, "N": n,
+                    "epochs": args.som_epochs, "updates_per_map": updates, "maps": r, "dtype": dtype,
+                    "torchik": ups_t[r], "minisom": ups_p, "speedup": ups_t[r] / ups_p,
+                    "target": TARGETS["som_vs_minisom"],
+                })
 
     # ---- the six models: fit time and queries per second
     print(f"\n{'model':<28}{'robot':<10}{'dtype':<9}{'fit s':>10}{'queries/s':>12}")
     for robot, (x, theta, kind) in data.items():
-        for label, factory in model_specs(robot):
+        for label, factory in model_specs(robot) if not args.quantizers_only else ():
             if factory is None:
                 print(f"{label:<28}{robot:<10}not available")
                 report["rows"].append({"what": "model", "model": label, "robot": robot, "status": "not available"})
@@ -194,11 +228,12 @@ def main() -> None:
         ("LWR N=640 float32 (PUMA)", qps("LWR", "puma560", "float32"), TARGETS["lwr_640_qps"]),
         ("LWR N=640 float64 (PUMA)", qps("LWR", "puma560", "float64"), TARGETS["lwr_640_qps"]),
     ]
-    for name, value, target in checks:
+    for name, value, target in checks if not args.quantizers_only else ():
         print(f"  {name:<30} {value:>10.3g} q/s  target {target:.3g}  ({value / target:.2f}x)")
     for row in report["rows"]:
         if "speedup" in row:
-            print(f"  {row['what']:<24} {row['robot']:<9} {row.get('Q', '')!s:<4} {row['speedup']:.2f}x  target {row['target']}x")
+            tag = f"Q={row['Q']}" if "Q" in row else f"{row['grid'][0]}x{row['grid'][1]} R={row['maps']}"
+            print(f"  {row['what']:<24} {row['robot']:<9} {tag:<11} {row['speedup']:.2f}x  target {row['target']}x")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as fh:
         json.dump(report, fh, indent=2)

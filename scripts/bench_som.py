@@ -2,9 +2,12 @@
 
 Same grid, same data size and the same number of online updates (epochs x N per map); torchik also trains
 R independent maps at once (one sample per map per update, as the study's repeated runs are trained), and
-its updates per second count all R maps. Prints the ratios; nothing is asserted.
+its updates per second count all R maps. MiniSom keeps its own ``asymptotic_decay`` of eta and sigma (the study's
+exponential decay is not among its options); an update costs the same either way. A warm-up round first, then
+every configuration runs once per round and keeps its best time. Prints the ratios; nothing is asserted.
+``scripts/bench_models.py`` measures the same at the study's data sets.
 
-    python scripts/bench_som.py [--grid 10 10] [--n 1200] [--epochs 2] [--dims 5 7 9] [--maps 1 10]
+    python scripts/bench_som.py [--grid 10 10] [--n 1200] [--epochs 2] [--dims 4 5 9] [--maps 1 10]
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ def main() -> None:
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 10))
     parser.add_argument("--n", type=int, default=1200)
     parser.add_argument("--epochs", type=int, default=2)
-    parser.add_argument("--dims", type=int, nargs="+", default=(5, 7, 9))
+    parser.add_argument("--dims", type=int, nargs="+", default=(4, 5, 9))
     parser.add_argument("--maps", type=int, nargs="+", default=(1, 10))
     parser.add_argument("--repeats", type=int, default=10)
     args = parser.parse_args()
@@ -47,11 +50,12 @@ def main() -> None:
                 x = x[0] if r == 1 else x
                 jobs[(d, f"torchik {str(dtype)[6:]}", r)] = lambda x=x: SOM((p1, p2), epochs=args.epochs, seed=0).fit(x)
     best = dict.fromkeys(jobs, float("inf"))
-    for _ in range(args.repeats):
+    for round_ in range(args.repeats + 1):
         for key, job in jobs.items():
             t0 = time.perf_counter()
             job()
-            best[key] = min(best[key], time.perf_counter() - t0)
+            if round_:  # round 0 is the warm-up
+                best[key] = min(best[key], time.perf_counter() - t0)
     for d in args.dims:
         peer = updates / best[(d, "MiniSom", 1)]
         print(f"d={d}: MiniSom {peer:,.0f} updates/s")
@@ -59,6 +63,7 @@ def main() -> None:
             if dd == d and name != "MiniSom":
                 ups = r * updates / t
                 print(f"    {name} R={r:>2}: {ups:>11,.0f} updates/s  ({ups / peer:.1f}x MiniSom)")
+
 
 if __name__ == "__main__":
     main()

@@ -10,11 +10,15 @@ with ``r_i`` the unit's integer coordinates on the ``P1 x P2`` grid. An epoch is
 an order drawn from the map's own ``torch.Generator``. Kohonen's batch map (``mode="batch"``) replaces an
 epoch of updates by ``w_i = Σ_k h(i*(k), i) x_k / Σ_k h(i*(k), i)`` with ``sigma`` decaying per epoch.
 
-The online rule is sequential, so its speed is set by the per-update overhead. Two things keep it low:
-the per-update schedule, the grid distances and the sample order are precomputed per epoch, and the inner
-loop (a TorchScript function, prototypes stored ``[R, d, Q]`` so that the distance reduction is
-contiguous) runs ``R`` independent maps as one tensor, one sample per map per update. ``R`` maps are how
-the study's repeated runs are trained at once (``x`` of shape ``[R, N, d]``, or ``SOM.run_together``).
+The online rule is sequential, so its speed is set by the per-update overhead. Three things keep it low:
+the per-update schedule is precomputed per epoch as a table of ``eta(k) h`` over the integer squared grid
+distances (so an update does a lookup, not an ``exp``), along with the sample order; the inner loop is a
+TorchScript function of seven tiny ops writing into buffers allocated once (prototypes stored ``[R, d, Q]``
+so that the distance reduction is contiguous); and it runs ``R`` independent maps as one tensor, one sample
+per map per update. ``R`` maps are how the study's repeated runs are trained at once (``x`` of shape
+``[R, N, d]``, or ``SOM.run_together``). Every op is elementwise, a per-map reduction or a gather, so ``R``
+maps trained together equal each map trained alone bit for bit. Intra-op threads are left alone: no tensor
+of the loop reaches the size at which ATen splits work (measured: one thread or two, the same speed).
 """
 
 from __future__ import annotations
@@ -34,23 +38,35 @@ __all__ = ["SOM", "sq_distances"]
 _MODES = ("online", "batch")
 
 
-def _online_epoch_impl(
-    grid_d2: Tensor, xs: Tensor, w: Tensor, neg_inv_2sigma2: list[float], eta: list[float]
-) -> Tensor:
-    # xs [R, N, d] in visiting order, w [R, d, Q] updated in place, grid_d2 [Q, Q].
-    xs = xs.unsqueeze(3)
-    for t in range(xs.shape[1]):
-        diff = xs[:, t] - w
-        win = diff.square().sum(1).argmin(-1)
-        h = grid_d2.index_select(0, win).mul_(neg_inv_2sigma2[t]).exp_()
-        w.addcmul_(h.unsqueeze(1), diff, value=eta[t])
+def _online_epoch_impl(grid_index: Tensor, kernel: Tensor, xs: Tensor, w: Tensor) -> Tensor:
+    # xs [R, N, d] in visiting order; w [R, d, Q], updated in place; grid_index [Q, Q] (long) the squared grid
+    # distances; kernel [N, G], row t the step's eta(k) h as a function of the squared grid distance.
+    # Every op writes into a buffer allocated once: at these sizes (R Q d of 100 to 10^4 elements) allocation
+    # is a good part of an op's cost, and the loop is nothing but tiny ops.
+    r, q = w.shape[0], w.shape[2]
+    diff = torch.empty_like(w)
+    sq = torch.empty_like(w)
+    dist = torch.empty((r, q), dtype=w.dtype, device=w.device)
+    win = torch.empty((r,), dtype=torch.long, device=w.device)
+    cell = torch.empty((r, q), dtype=torch.long, device=w.device)
+    h = torch.empty((r, 1, q), dtype=w.dtype, device=w.device)
+    h_rows = h.view(r, q)
+    rows = kernel.unbind(0)
+    for t, xt in enumerate(xs.unsqueeze(3).unbind(1)):
+        torch.sub(xt, w, out=diff)
+        torch.mul(diff, diff, out=sq)
+        torch.sum(sq, 1, out=dist)
+        torch.argmin(dist, -1, out=win)
+        torch.index_select(grid_index, 0, win, out=cell)
+        torch.take(rows[t], cell, out=h_rows)
+        w.addcmul_(h, diff)
     return w
 
 
 @functools.cache
 def _online_epoch():
-    # TorchScript takes the Python interpreter out of the per-update loop: about 1.3-2x more updates per second
-    # on CPU (measured against the same loop run eagerly). It is deprecated in favour of torch.compile, which cannot
+    # TorchScript takes the Python interpreter out of the per-update loop, which is most of an update's cost at
+    # R = 1 (measured against the same loop run eagerly). It is deprecated in favour of torch.compile, which cannot
     # compile a sequential loop of tiny ops without unrolling it, so its deprecation warning is silenced
     # here; should scripting ever be removed, the same loop runs eagerly. Compiled on first use.
     try:
@@ -296,25 +312,29 @@ class SOM(nn.Module):
         w = self.prototypes if self._batched else self.prototypes[None]
         w = w.to(x3.dtype)
         e = int(self.n_epochs_)
-        d2 = self.grid_d2.to(device=x3.device, dtype=x3.dtype)
         with torch.no_grad():
             if self.mode == "online":
-                w = self._online(x3.detach(), w, d2, e)
+                w = self._online(x3.detach(), w, e)
             else:
-                w = self._batch(x3.detach(), w, d2, e)
+                w = self._batch(x3.detach(), w, self.grid_d2.to(device=x3.device, dtype=x3.dtype), e)
         self.prototypes = w if self._batched else w[0]
         self.n_epochs_ = self.n_epochs_ + 1
         return self
 
-    def _online(self, x: Tensor, w: Tensor, d2: Tensor, e: int) -> Tensor:
+    def _online(self, x: Tensor, w: Tensor, e: int) -> Tensor:
         r, n, d = x.shape
         order = torch.stack([torch.randperm(n, generator=g, device=x.device) for g in self._generators])
         xs = torch.gather(x, 1, order[..., None].expand(r, n, d))
         k = torch.arange(e * n, (e + 1) * n, dtype=torch.float64)
         eta, sigma = self.schedule(k, self.epochs * n)
-        neg_inv = (-0.5 / sigma.square()).tolist()
+        # The grid's squared distances are integers 0 .. G-1, so the step's eta(k) h(i*, i; k) is a lookup in
+        # a table of G values per update, computed here for the whole epoch: no exp or multiply per update.
+        grid_index = self.grid_d2.to(device=x.device, dtype=torch.long)
+        g = torch.arange(int(grid_index.max()) + 1, dtype=torch.float64)
+        kernel = eta[:, None] * torch.exp(g * (-0.5 / sigma.square())[:, None])
+        kernel = kernel.to(device=x.device, dtype=x.dtype)
         wt = w.transpose(1, 2).contiguous()
-        wt = _online_epoch()(d2, xs, wt, neg_inv, eta.tolist())
+        wt = _online_epoch()(grid_index, kernel, xs, wt)
         return wt.transpose(1, 2).contiguous()
 
     def _batch(self, x: Tensor, w: Tensor, d2: Tensor, e: int) -> Tensor:
