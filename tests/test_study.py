@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
+from pathlib import Path
 
 import pytest
+import torch
 
 import torchik.study as study
 from torchik.study import grids, runner
@@ -160,3 +163,90 @@ def test_grids():
     assert [v["K"] for v in grids.model_grid("LWR", 2)[0].variants] == list(range(-5, 6))
     with pytest.raises(ValueError, match="unknown model"):
         grids.model_grid("MLP", 2)
+
+
+# ---------------------------------------------------------------------------------------------- any URDF
+UR5 = str(Path(__file__).resolve().parents[1] / "urdf" / "ur5.urdf")
+UR5_RANGES = "-0.8:0.8,-1.3:-0.3,0.5:2.0,-pi/2:-pi/2,pi/2:pi/2,0:0"
+
+
+def test_urdf_quick_study(tmp_path):
+    code = study.main(["--robot", UR5, "--quick", "--runs", "2", "--samples", "400", "--joint-ranges", UR5_RANGES,
+                       "--models", "RBFN,LMN,LWR,LLM", "--input-noise", "0.001,0.01", "--out", str(tmp_path),
+                       "--no-progress"])
+    assert code == 0
+    root = tmp_path / "ur5"
+    results = json.loads((root / "results.json").read_text())
+    assert RESULT_KEYS <= set(results) and results["robot"] == "ur5"
+    assert results["n_samples"] == 400 and results["split"] == {"train": 240, "val": 80, "test": 80}
+    assert results["data_set"]["sampling"] == "joint"
+    assert results["data_set"]["joint_ranges"][3] == pytest.approx([-math.pi / 2, -math.pi / 2])
+    for name, m in results["models"].items():
+        assert MODEL_KEYS <= set(m), name
+        assert set(m["trajectories"]) == {"joint_path"} and len(m["test_joint_mse"]) == 6
+        assert m["shifted_trajectory_flagged"]["share"]["joint_path"] == 1.0
+    assert len(results["noise"]["test_ms"]["LLM"]) == 2
+    report = (root / "report.md").read_text()
+    assert "did not cover ur5" in report and "| — |" in report
+    assert {"noise.png", "ecdf.png"} <= {p.name for p in (root / "figures").glob("*.png")}
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--robot", "missing/robot.urdf"], "--robot"),
+        (["--robot", UR5, "--joint-ranges", "0:1,0:1"], "6 joints"),
+        (["--robot", UR5, "--joint-ranges", "1:0,0:1,0:1,0:1,0:1,0:1"], "lo <= hi"),
+        (["--robot", UR5, "--joint-ranges", "a:1,0:1,0:1,0:1,0:1,0:1"], "multiple of pi"),
+        (["--robot", UR5, "--joint-ranges", "0-1,0:1,0:1,0:1,0:1,0:1"], "lo:hi"),
+        (["--robot", "planar2r", "--joint-ranges", "0:1,0:1"], "URDF robots only"),
+    ],
+)
+def test_urdf_cli_errors(argv, needle, capsys, tmp_path):
+    assert study.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+    assert not any(tmp_path.iterdir())
+
+
+def test_joint_range_angles():
+    ranges = study._joint_ranges("-pi/2:pi, 0:2*pi/3 ,-1.5:.5")
+    assert [v for r in ranges for v in r] == pytest.approx([-math.pi / 2, math.pi, 0.0, 2 * math.pi / 3, -1.5, 0.5])
+
+
+# ---------------------------------------------------------------------------------------------- noise
+def test_noise_changes_the_training_inputs_only():
+    from torchik.robots import load_robot
+
+    dataset, _ = runner._make_dataset(load_robot("planar2r"), runner.StudyConfig(robot="planar2r"))
+    clean = runner._make_splits(dataset, runs=3, seed=0)
+    sigma = 0.005
+    noisy = runner.noisy_training_inputs(clean, sigma, seed=0)
+    assert torch.equal(noisy.test_x, clean.test_x) and torch.equal(noisy.test_theta, clean.test_theta)
+    for r in range(3):
+        assert torch.equal(noisy.val_x[r], clean.val_x[r]) and torch.equal(noisy.val_theta[r], clean.val_theta[r])
+        assert torch.equal(noisy.train_theta[r], clean.train_theta[r])
+        delta = noisy.train_x[r] - clean.train_x[r]
+        assert delta.shape == clean.train_x[r].shape
+        assert float(delta.std()) == pytest.approx(sigma, rel=0.05) and abs(float(delta.mean())) < sigma / 10
+    again = runner.noisy_training_inputs(clean, sigma, seed=0)
+    assert all(torch.equal(a, b) for a, b in zip(again.train_x, noisy.train_x))
+    assert not torch.equal(runner.noisy_training_inputs(clean, sigma, seed=1).train_x[0], noisy.train_x[0])
+
+
+def test_report_shows_noise_domain_and_boundary(quick_run):
+    from torchik.study import report
+
+    _, root = quick_run
+    results = json.loads((root / "results.json").read_text())
+    text = (root / "report.md").read_text()
+    assert "Input noise" in text and "validation set" in text and (root / "figures" / "noise.png").is_file()
+    assert "Out-of-domain flags" in text and "No trajectory point is flagged" in text
+    for m in results["models"].values():
+        assert m["trajectory_out_of_domain_points"]["circle"]["count"] == 0
+        assert m["shifted_trajectory_flagged"]["share"] == {"circle": 1.0, "spiral": 1.0}
+    b = results["diagnostics"]["boundary"]
+    assert 0 < b["sample_share"] < 1 and set(b["error_share"]) == set(grids.MODEL_NAMES)
+    assert "Where the test error is" in text and "winner's map alone" in text
+    results["models"]["LLM"]["trajectory_out_of_domain_points"]["circle"] = {"count": 2, "n": 1001, "first": [7, 8]}
+    assert "**LLM** flags 2 of 1001 circle points" in report.render_markdown(results)

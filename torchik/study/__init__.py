@@ -5,6 +5,12 @@ Run it from the command line (``torchik study --robot planar2r --quick``) or fro
     from torchik.study import main
     main(["--robot", "planar2r", "--quick", "--out", "results"])
 
+Any serial-chain URDF runs through the same protocol and grids, on joint-uniform samples and a joint-space
+path (the study's comparison columns then read "—")::
+
+    torchik study --robot urdf/ur5.urdf --samples 2000 \\
+        --joint-ranges "-0.8:0.8,-1.3:-0.3,0.5:2.0,-pi/2:-pi/2,pi/2:pi/2,0:0"
+
 See :mod:`torchik.study.runner` for the protocol, :mod:`torchik.study.grids` for the grids and
 :mod:`torchik.study.report` for the outputs.
 """
@@ -12,7 +18,9 @@ See :mod:`torchik.study.runner` for the protocol, :mod:`torchik.study.grids` for
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -35,7 +43,11 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torchik study", description="Run the reference study's protocol and write its report.")
-    p.add_argument("--robot", default="planar2r", help=f"one of {', '.join(ROBOTS)} or 'all'")
+    p.add_argument("--robot", default="planar2r", help=f"one of {', '.join(ROBOTS)}, 'all' or the path of a URDF file")
+    p.add_argument("--samples", type=int, default=2000, help="URDF robots: joint-uniform samples (default 2000)")
+    p.add_argument("--joint-ranges", default=None, help='URDF robots: "lo:hi,lo:hi,..." in radians, one per '
+                   "joint (numbers or multiples of pi such as -pi/2); default the URDF limits")
+    p.add_argument("--end-link", default=None, help="URDF robots: the end-effector link (default the chain's leaf)")
     p.add_argument("--models", default=",".join(MODEL_NAMES), help="comma-separated subset of " + ",".join(MODEL_NAMES))
     p.add_argument("--runs", type=int, default=None, help="runs per grid point (default 10; 3 with --quick)")
     p.add_argument("--quick", action="store_true", help="small grids and few runs, for a smoke run")
@@ -49,11 +61,84 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+_PI_TERM = re.compile(r"^([+-]?)(\d*\.?\d*)\*?pi(?:/(\d*\.?\d+))?$")
+
+
+def _angle(text: str) -> float:
+    """A number, or ``[-][k*]pi[/d]`` (radians)."""
+    text = text.strip().replace(" ", "")
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    m = _PI_TERM.match(text)
+    if m is None:
+        raise ValueError(text)
+    sign, k, d = m.groups()
+    value = (float(k) if k not in ("", ".") else 1.0) * math.pi / (float(d) if d else 1.0)
+    return -value if sign == "-" else value
+
+
+def _joint_ranges(text: str) -> tuple[tuple[float, float], ...]:
+    ranges = []
+    for part in text.split(","):
+        bounds = part.split(":")
+        if len(bounds) != 2:
+            raise _UsageError(f"--joint-ranges: expected 'lo:hi' per joint, got {part.strip()!r} in {text!r}")
+        try:
+            lo, hi = _angle(bounds[0]), _angle(bounds[1])
+        except ValueError as exc:
+            raise _UsageError(f"--joint-ranges: {str(exc)!r} is not a number or multiple of pi") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+            raise _UsageError(f"--joint-ranges: need finite lo <= hi, got {part.strip()!r}")
+        ranges.append((lo, hi))
+    return tuple(ranges)
+
+
+def _urdf_robot(args) -> str:
+    """Check a URDF ``--robot`` (loadable, ranges one per joint) before anything is written."""
+    from torchik.robots import load_robot
+
+    try:
+        robot = load_robot(args.robot, end_link=args.end_link)
+    except ValueError as exc:
+        raise _UsageError(f"--robot: {' '.join(str(exc).split())}") from None
+    if args.joint_ranges is not None:
+        ranges = _joint_ranges(args.joint_ranges)
+        if len(ranges) != robot.dof:
+            raise _UsageError(f"--joint-ranges: {robot.name} has {robot.dof} joints "
+                              f"({', '.join(robot.joint_names)}), got {len(ranges)} ranges")
+        args.joint_ranges = ranges
+    if args.samples < 10:
+        raise _UsageError(f"--samples: need at least 10 samples, got {args.samples}")
+    return args.robot
+
+
+def _glue_values(argv: list[str]) -> list[str]:
+    # "--joint-ranges -0.8:0.8,..." would read the value as an unknown option (it starts with "-").
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--joint-ranges" and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            out.append(f"--joint-ranges={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def _parse(argv: list[str]):
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_glue_values(argv))
     robots = list(ROBOTS) if args.robot == "all" else [args.robot]
-    if args.robot != "all" and args.robot not in ROBOTS:
-        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(ROBOTS)}, all")
+    is_urdf = args.robot not in (*ROBOTS, "all") and (args.robot.lower().endswith(".urdf") or os.path.exists(args.robot))
+    if args.robot != "all" and args.robot not in ROBOTS and not is_urdf:
+        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(ROBOTS)}, all, "
+                          "or the path of a URDF file")
+    if is_urdf:
+        _urdf_robot(args)
+    elif args.joint_ranges is not None or args.end_link is not None:
+        raise _UsageError("--joint-ranges and --end-link apply to URDF robots only; the built-ins use the study's "
+                          "data sets")
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     unknown = [m for m in models if m not in MODEL_NAMES]
     if unknown or not models:
@@ -96,9 +181,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     for robot in robots:
         cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                          input_noise=noise, progress=not args.no_progress, jobs=jobs)
+                          input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
+                          joint_ranges=args.joint_ranges, end_link=args.end_link)
         results, _ = run_study(cfg)
         best = results["ranking"][0]
-        print(f"{robot}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
+        print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
               f"{Path(args.out) / results['robot']}")
     return 0

@@ -63,40 +63,178 @@ def _ref_hp(sel: dict | None) -> str:
     return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in sel.items())
 
 
-def _gap_sentence(name: str, ours: float | None, theirs: float | None, robot: str) -> str | None:
-    if ours is None or theirs is None or theirs <= 0:
+_UNRELIABLE = {
+    "hp6": "the study's HP6 test MS column repeats its planar values (LMN 1.1851e-07, LWR 3.7442e-06 and KSOM "
+           "3.7007e-03 appear in both; study.md §7 known issue), so the HP6 ratios compare against numbers that "
+           "are most likely not HP6 measurements",
+    "puma560": "the study's PUMA test MS (~3e-2 rad², about 0.17 rad per joint) cannot give its 1e-5 m "
+               "trajectory errors (study.md §7 known issue); one of the two is wrong, so the PUMA ratios say "
+               "little. torchik's data set uses one IK branch with unwrapped angles (study.md §3)",
+}
+
+
+def _definition(b: dict) -> str:
+    return b["definition"].replace("theta", "θ").replace("pi - ", "π − ")
+
+
+def _boundary_clause(name: str, ours: float, theirs: float, diag: dict) -> str | None:
+    b = diag.get("boundary")
+    if not b or b["error_share"].get(name) is None:
         return None
-    r = ours / theirs
-    if 0.1 <= r <= 10:
-        return None
-    direction = "lower" if r < 1 else "higher"
-    why = []
-    if robot == "hp6":
-        why.append("the study's HP6 MS column repeats its planar values (LMN 1.1851e-07, LWR 3.7442e-06, KSOM "
-                   "3.7007e-03 appear in both), so its HP6 figures are not a reliable target")
-    if robot == "puma560":
-        why.append("the study's PUMA test MS (~3e-2 rad², i.e. ~0.17 rad per joint) is inconsistent with its "
-                   "1e-5 m trajectory errors; our data set uses one continuous IK branch with unwrapped angles "
-                   "(study.md §3), which removes the discontinuities such a large joint error suggests")
-    if robot == "planar2r" and name in ("RBFN", "LMN", "LWR") and r > 1:
-        why.append("the planar map θ2 = acos(·) has a square-root singularity on the outer boundary θ2 = 0 of "
-                   "the data set, which limits every smooth fit near the boundary")
-    if name in ("LLM", "LMN") and r < 1:
-        why.append("torchik's local maps are affine [1; x] (study.md §5 known issue; the study omits the "
-                   "constant term), which fits each cell far better")
-    if name == "LWR" and r < 1:
-        why.append("torchik weights the local fit by W (Schaal's LWR) where the study used plain OLS on the kept "
-                   "samples")
-    if name == "KSOM":
-        why.append("KSOM's error depends strongly on K and the map size; the study selected a 23×23 map for the "
-                   "planar arm, outside its stated 16..121 grid, which torchik keeps")
-    if name == "CP" and r > 1:
-        why.append("CP's prediction is piecewise constant, so its error depends on map size and SOM annealing "
-                   "schedule, which the study does not fully state")
-    text = f"- **{name}**: our test MS is {1 / r if r < 1 else r:.3g}× {direction} than the study's."
-    if why:
-        text += " Likely causes: " + "; ".join(why) + "."
+    share, frac = b["error_share"][name], b["sample_share"]
+    where = f"the {frac:.0%} of test samples near the data set's boundary ({_definition(b)})"
+    rest = ours * (1 - share)
+    if share > 3 * frac:
+        text = (f"its error concentrates at the boundary, where dθ/dx is unbounded (θ2 → 0 outer reach, θ2 → π "
+                f"folded arm): {where} carry {share:.0%} of its squared test error")
+    elif share > 1.5 * frac:
+        text = f"{where} carry {share:.0%} of its squared test error, somewhat more than their share"
+    else:
+        text = f"its error is spread over the domain ({where} carry {share:.0%} of it)"
+    if rest / theirs > 10:
+        text += (f"; without them its MS would still be about {rest:.2e}, {rest / theirs:.3g}× the study's, so the "
+                 "boundary does not explain the gap")
     return text
+
+
+def _model_causes(name: str, ours: float, theirs: float, diag: dict, robot: str) -> list[str]:
+    """Measured (or explicitly unmeasured) reasons for one model's gap, the model-specific ones first."""
+    why = []
+    r = ours / theirs
+    lmn = diag.get("LMN") if name == "LMN" else None
+    if lmn and lmn.get("ms_winner_only") and lmn.get("ms_blended"):
+        k = lmn["ms_blended"] / lmn["ms_winner_only"]
+        if k > 2:
+            spacing = lmn.get("centre_spacing")
+            text = (f"the blended prediction (MS {lmn['ms_blended']:.2e}) is {k:.3g}× worse than the winner's local "
+                    f"map alone ({lmn['ms_winner_only']:.2e}): the study's LMN fits each map on its hard Voronoi "
+                    f"cell and blends them afterwards with width γ = {lmn['width']:.3g} m")
+            if spacing is not None:
+                text += (f"{' >' if lmn['width'] > spacing else ','} the median centre spacing {spacing:.3g} m, so "
+                         "each prediction mixes neighbours' affine maps extrapolated outside their cells")
+            why.append(text)
+        if lmn.get("ms_global_fit") is not None:
+            why.append(f"fitting all local maps jointly through the blend (LMN(fitting='global'), beyond the study) "
+                       f"gives MS {lmn['ms_global_fit']:.2e}")
+    lwr = diag.get("LWR") if name == "LWR" else None
+    if lwr and lwr.get("ms_sigma") and lwr.get("ms_0.1sigma"):
+        if lwr["ms_0.1sigma"] < lwr["ms_sigma"] / 3:
+            why.append(f"the study's bandwidth σ_j = std of input j is wide: without cutoff the test MS is "
+                       f"{lwr['ms_sigma']:.2e} at σ_j and {lwr['ms_0.1sigma']:.2e} at 0.1 σ_j, and the grid varies "
+                       "only the cutoff, not the bandwidth")
+    if name in ("LLM", "LMN") and r < 1:
+        why.append("torchik's local maps are affine [1; x] where the study's have no constant term (study.md §5 "
+                   "known issue); not measured here")
+    clause = _boundary_clause(name, ours, theirs, diag) if r > 1 else None
+    if clause:
+        why.append(clause)
+    if clause and "does not explain" in clause and len(why) == 1:
+        why.append("torchik has isolated no other cause")
+    if name == "KSOM" and robot == "planar2r":
+        why.append("the study's planar KSOM selection (23×23 units) lies outside its stated 16..121 grid, which "
+                   "torchik keeps, so the selected maps differ")
+    return why
+
+
+def _discussion(results: dict, ref_ms: dict) -> list[str]:
+    robot, models = results["robot"], results["models"]
+    diag = results.get("diagnostics", {})
+    lines = []
+    if not ref_ms:
+        lines.append(f"The reference study did not cover {robot}; there are no published figures to compare with.")
+    if robot in _UNRELIABLE and ref_ms:
+        lines.append(f"Known issue: {_UNRELIABLE[robot]}.")
+    gaps = 0
+    for name, m in models.items():
+        ours, theirs = m["test_ms"], ref_ms.get(name)
+        if ours is None or theirs is None or theirs <= 0:
+            continue
+        r = ours / theirs
+        if 0.1 <= r <= 10:
+            continue
+        gaps += 1
+        text = (f"- **{name}**: our test MS {ours:.2e} is {1 / r if r < 1 else r:.3g}× "
+                f"{'lower' if r < 1 else 'higher'} than the study's {theirs:.2e}.")
+        why = _model_causes(name, ours, theirs, diag, robot)
+        if robot in _UNRELIABLE:
+            why.append("see the known issue above")
+        joined = "; ".join(why)
+        text += f" {joined[0].upper()}{joined[1:]}." if why else " No measured explanation: torchik has not isolated a cause for this gap."
+        lines.append(text)
+    if ref_ms and not gaps:
+        lines.append("No model's test MS differs from the study's by more than a factor of 10.")
+    return lines
+
+
+def _where_errors(results: dict) -> list[str]:
+    diag = results.get("diagnostics", {})
+    lines = []
+    b = diag.get("boundary")
+    if b:
+        lines += ["", f"Share of each model's squared test error from the {b['sample_share']:.0%} of test samples "
+                  f"near the data set's boundary ({_definition(b)}):", "",
+                  "| model | test MS | boundary share of squared error |", "|---|---|---|"]
+        for name in results["ranking"]:
+            share = b["error_share"].get(name)
+            lines.append(f"| {name} | {_e(results['models'][name]['test_ms'])} | "
+                         f"{'—' if share is None else f'{share:.0%}'} |")
+    lmn = diag.get("LMN")
+    if lmn:
+        parts = [f"Q = {lmn['Q']}, γ = {lmn['width']:.3g} m"]
+        if "centre_spacing" in lmn:
+            parts.append(f"median centre spacing {lmn['centre_spacing']:.3g} m")
+        parts.append(f"test MS blended {_e(lmn.get('ms_blended'))}")
+        if "ms_winner_only" in lmn:
+            parts.append(f"winner's map alone {_e(lmn['ms_winner_only'])}")
+        if "ms_global_fit" in lmn:
+            parts.append(f"maps fitted through the blend (fitting='global') {_e(lmn['ms_global_fit'])}")
+        lines += ["", "- LMN (selected): " + ", ".join(parts) + "."]
+    lwr = diag.get("LWR")
+    if lwr:
+        lines.append(f"- LWR without cutoff: test MS {_e(lwr.get('ms_sigma'))} at the study's bandwidth σ_j = std "
+                     f"of input j, {_e(lwr.get('ms_0.1sigma'))} at 0.1 σ_j.")
+    return (["", "## Where the test error is"] + lines) if lines else []
+
+
+def _out_of_domain(results: dict) -> list[str]:
+    models = results["models"]
+    kinds = list(next(iter(models.values()))["trajectories"]) if models else []
+    if not kinds or "trajectory_out_of_domain_points" not in next(iter(models.values())):
+        return []
+    shift = next(iter(models.values()))["shifted_trajectory_flagged"]["shift_m"]
+    lines = ["", "## Out-of-domain flags (in_domain)", "",
+             "Share of trajectory points each selected model flags as out of its domain. The trajectories lie inside "
+             "the training region, so none should be flagged there; the same trajectories shifted by "
+             f"{shift:g} m along the first axis lie far outside it and should be flagged 100 %.", "",
+             "| model | " + " | ".join(f"{k}: flagged | {k} + {shift:g} m: flagged" for k in kinds) + " |",
+             "|---|" + "---|---|" * len(kinds)]
+    notes = []
+    for name, m in models.items():
+        cells = []
+        for k in kinds:
+            pts = m["trajectory_out_of_domain_points"][k]
+            cells.append(f"{pts['count'] / pts['n']:.1%} ({pts['count']}/{pts['n']}) | "
+                         f"{m['shifted_trajectory_flagged']['share'][k]:.1%}")
+            if pts["count"]:
+                notes.append(f"- **{name}** flags {pts['count']} of {pts['n']} {k} points inside the training region "
+                             f"(first indices {', '.join(map(str, pts['first']))}).")
+            if m["shifted_trajectory_flagged"]["share"][k] < 1:
+                notes.append(f"- **{name}** misses {1 - m['shifted_trajectory_flagged']['share'][k]:.1%} of the "
+                             f"shifted {k} points.")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines + ([""] + notes if notes else ["", "No trajectory point is flagged inside the grid; every shifted "
+                                                "point is flagged."])
+
+
+def _data_set_lines(results: dict) -> list[str]:
+    ds = results.get("data_set")
+    if not ds or ds.get("sampling") != "joint":
+        return []
+    ranges = ", ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in ds["joint_ranges"])
+    return [f"Data set: {results['n_samples']} joint vectors drawn uniformly in the ranges {ranges} rad"
+            f"{' (the URDF limits)' if ds.get('ranges_from') == 'urdf' else ''}, mapped through forward kinematics; "
+            f"trajectory: {', '.join(ds['trajectories'])} inside the same ranges. "
+            "The reference study did not cover this robot: its columns read —.", ""]
 
 
 def render_markdown(results: dict) -> str:
@@ -114,6 +252,7 @@ def render_markdown(results: dict) -> str:
         "Study figures are the dissertation's published numbers (torchik.study.reference); ratio = ours / "
         "theirs. Joint errors in rad².",
         "",
+        *_data_set_lines(results),
         "## Selected hyper-parameters (study Tables 3–5)",
         "",
         "| model | ours | best run | ξ_i*j* ours | study | ξ_i*j* study | ratio |",
@@ -141,7 +280,7 @@ def render_markdown(results: dict) -> str:
         lines.append(f"| {rank} | {name} | {joints} | {_e(m['test_ms'])} | {_e(ref_ms.get(name))} | "
                      f"{_ratio(m['test_ms'], ref_ms.get(name))} |")
     study_order = sorted(ref_ms, key=ref_ms.get)
-    lines += ["", f"Study ranking: {', '.join(study_order)}. Ours: {', '.join(ranking)}.", ""]
+    lines += ["", f"Study ranking: {', '.join(study_order) or '— (not covered)'}. Ours: {', '.join(ranking)}.", ""]
 
     kinds = list(next(iter(models.values()))["trajectories"]) if models else []
     unit_name = "cm" if unit == 0.01 else "m"
@@ -202,14 +341,19 @@ def render_markdown(results: dict) -> str:
     if "noise" in results:
         noise = results["noise"]
         lines += ["", "## Input noise (training inputs only; test MS, rad²)", "",
+                  "Gaussian noise of std σ (metres, seeded) is added to the training positions x of every run; the "
+                  "training targets θ, the validation set (used for LWR's and KSOM's variants) and the test set stay "
+                  "clean. Each model keeps its noise-free selection (hyper-parameters, run and seed) and is refitted; "
+                  "nothing is re-selected under noise. Figure: `figures/noise.png`.", "",
                   "| model | σ = 0 | " + " | ".join(f"σ = {s:g} m" for s in noise["levels_m"]) + " |",
                   "|---|---|" + "---|" * len(noise["levels_m"])]
         for name, vals in noise["test_ms"].items():
             lines.append(f"| {name} | {_e(models[name]['test_ms'])} | " + " | ".join(_e(v) for v in vals) + " |")
 
+    lines += _out_of_domain(results)
+    lines += _where_errors(results)
     lines += ["", "## Discussion of large gaps (ratio outside 0.1–10)", ""]
-    gaps = [s for s in (_gap_sentence(n, models[n]["test_ms"], ref_ms.get(n), robot) for n in models) if s]
-    lines += gaps or ["No model's test MS differs from the study's by more than a factor of 10."]
+    lines += _discussion(results, ref_ms)
     edge = [n for n, m in models.items() if len(m["grid"]) > 1 and m.get("selected_index") in (0, len(m["grid"]) - 1)]
     if edge:
         lines.append(f"- Selected at an edge of its grid: {', '.join(edge)}. The validation error was still falling "
@@ -311,6 +455,19 @@ def _figures(root: Path, results, selections, tests, splits, trajs, robot) -> di
     ax.set(title="ECDF of test residuals (all joints)", xlabel="residual (rad)", ylabel="F(e)")
     ax.legend()
     save(fig, "ecdf")
+
+    if "noise" in results:
+        noise = results["noise"]
+        levels = [0.0, *noise["levels_m"]]
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for name, vals in noise["test_ms"].items():
+            ys = [results["models"][name]["test_ms"], *vals]
+            pts = [(lv, y) for lv, y in zip(levels, ys) if y is not None and y > 0]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", label=name)
+        ax.set(title="Test MS vs training-input noise", xlabel="noise std σ (m)", ylabel="test MS (rad²)", yscale="log")
+        ax.legend(fontsize=7)
+        save(fig, "noise")
 
     acf_ = results["acf"]
     fig, ax = plt.subplots(figsize=(5, 3.2))

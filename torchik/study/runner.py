@@ -31,7 +31,8 @@ from torch import Tensor
 from torchik import metrics
 from torchik.study.grids import MODEL_NAMES, FitPoint, columns, model_grid
 
-__all__ = ["StudyConfig", "StudyStats", "run_study", "derive_seed", "build_model", "apply_variant"]
+__all__ = ["StudyConfig", "StudyStats", "run_study", "derive_seed", "build_model", "apply_variant",
+           "noisy_training_inputs", "FAR_SHIFT_M", "BOUNDARY_MARGIN"]
 
 #: Significance level of the KS test.
 KS_ALPHA = 0.05
@@ -39,13 +40,27 @@ KS_ALPHA = 0.05
 ACF_MAX_LAG = 20
 #: Bump when the cache layout or the meaning of a cached number changes.
 CACHE_VERSION = 1
+#: Shift (metres, along the first task axis) of the trajectories used to check the out-of-domain flag: every
+#: shifted point lies far outside the training region and should be flagged.
+FAR_SHIFT_M = 1.0
+#: Planar arm: test samples with θ2 < margin or θ2 > π − margin are "near the data set's boundary", where
+#: dθ/dx is unbounded (θ2 → 0 outer reach, θ2 → π folded arm).
+BOUNDARY_MARGIN = 0.2
 
 
 @dataclass
 class StudyConfig:
-    """Settings of one study run (see :func:`torchik.study.main` for the command line)."""
+    """Settings of one study run (see :func:`torchik.study.main` for the command line).
+
+    ``robot`` is a built-in name or a URDF path. A robot without the study's grid data set (any URDF, or a
+    built-in with another ``end_link``) gets ``samples`` joint vectors drawn uniformly in ``joint_ranges``
+    (``[dof, 2]`` radians, default its joint limits) and the ``joint_path`` trajectory inside those ranges.
+    """
 
     robot: str
+    samples: int = 2000
+    joint_ranges: tuple[tuple[float, float], ...] | None = None
+    end_link: str | None = None
     models: tuple[str, ...] = MODEL_NAMES
     runs: int = 10
     quick: bool = False
@@ -128,12 +143,46 @@ class _Splits:
     test_theta: Tensor
     n_samples: int
     sizes: dict
+    #: Digest of a sampled (non-grid) data set, part of the cache key; "" for the study's fixed grids.
+    fingerprint: str = ""
 
 
-def _make_splits(robot, runs: int, seed: int) -> _Splits:
+def _has_study_grid(robot) -> bool:
+    from torchik.study.reference import TRAJ_KINDS
+
+    return robot.name in TRAJ_KINDS and robot.has_ik
+
+
+def _joint_ranges(robot, cfg: StudyConfig) -> Tensor | None:
+    return None if cfg.joint_ranges is None else torch.tensor(cfg.joint_ranges, dtype=torch.float64)
+
+
+def _make_dataset(robot, cfg: StudyConfig):
     from torchik import data as tdata
 
-    dataset = tdata.make_dataset(robot)
+    if _has_study_grid(robot):
+        return tdata.make_dataset(robot), ""
+    dataset = tdata.make_dataset(robot, sampling="joint", n=cfg.samples, seed=cfg.seed,
+                                 joint_ranges=_joint_ranges(robot, cfg))
+    digest = hashlib.blake2b(digest_size=8)
+    for t in (dataset.x, dataset.theta):
+        digest.update(t.contiguous().numpy().tobytes())
+    return dataset, digest.hexdigest()
+
+
+def _data_set_info(robot, cfg: StudyConfig, trajs: dict) -> dict:
+    if _has_study_grid(robot):
+        return {"sampling": "grid", "trajectories": list(trajs)}
+    ranges = _joint_ranges(robot, cfg)
+    return {"sampling": "joint", "samples": cfg.samples,
+            "joint_ranges": (robot.joint_limits if ranges is None else ranges).tolist(),
+            "ranges_from": "urdf" if ranges is None else "user", "trajectories": list(trajs),
+            "urdf": str(robot.urdf_path), "end_link": robot.end_link}
+
+
+def _make_splits(dataset, runs: int, seed: int, fingerprint: str = "") -> _Splits:
+    from torchik import data as tdata
+
     per_run = [tdata.split(dataset, seed=seed, run=r) for r in range(runs)]
     train, val, test = per_run[0]
     return _Splits(
@@ -145,14 +194,44 @@ def _make_splits(robot, runs: int, seed: int) -> _Splits:
         test_theta=test.theta,
         n_samples=int(dataset.x.shape[0]),
         sizes={"train": int(train.x.shape[0]), "val": int(val.x.shape[0]), "test": int(test.x.shape[0])},
+        fingerprint=fingerprint,
     )
 
 
-def _trajectories(robot) -> dict[str, tuple[Tensor, Tensor | None]]:
-    """``kind -> (x_desired [N, m], theta_desired [N, n] or None)`` for the robot's two trajectories."""
+def noisy_training_inputs(splits: _Splits, sigma: float, seed: int) -> _Splits:
+    """The splits with Gaussian noise of std ``sigma`` (metres) added to every run's training inputs.
+
+    Only the training positions x change: the training targets θ, the validation sets (used to apply a
+    variant such as LWR's cutoff) and the test set stay clean, so the test MS measures how noise in the
+    *training* data degrades the learned map. The noise of run r is drawn from a generator seeded by
+    ``(seed, sigma, r)``, the same for every model.
+
+    Args:
+        splits: The clean splits.
+        sigma: Standard deviation of the noise, in metres (> 0).
+        seed: The study seed.
+
+    Returns:
+        A new splits object; the untouched tensors are shared with ``splits``.
+    """
+    noisy = []
+    for r, x in enumerate(splits.train_x):
+        g = torch.Generator().manual_seed(derive_seed(seed, "noise", sigma, r))
+        noisy.append(x + sigma * torch.randn(x.shape, generator=g, dtype=x.dtype).to(x.device))
+    return _Splits(train_x=noisy, train_theta=splits.train_theta, val_x=splits.val_x, val_theta=splits.val_theta,
+                   test_x=splits.test_x, test_theta=splits.test_theta, n_samples=splits.n_samples,
+                   sizes=dict(splits.sizes), fingerprint=splits.fingerprint)
+
+
+def _trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[Tensor, Tensor | None]]:
+    """``kind -> (x_desired [N, m], theta_desired [N, n] or None)``: the study's two trajectories of a
+    built-in robot, the ``joint_path`` inside ``joint_ranges`` of any other."""
     from torchik import data as tdata
     from torchik.study.reference import TRAJ_KINDS
 
+    if not _has_study_grid(robot):
+        traj = tdata.trajectory(robot, tdata.JOINT_PATH, joint_ranges=joint_ranges)
+        return {tdata.JOINT_PATH: (traj.x, traj.theta)}
     out = {}
     for kind in TRAJ_KINDS.get(robot.name, ()):
         traj = tdata.trajectory(robot, kind)
@@ -247,7 +326,7 @@ def _points(name: str, cfg: StudyConfig, task_dim: int) -> list[FitPoint]:
 
 
 def _meta(point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
-    return {
+    meta = {
         "version": CACHE_VERSION,
         "seed": cfg.seed,
         "runs": cfg.runs,
@@ -255,6 +334,9 @@ def _meta(point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
         "variants": repr(point.variants),
         "sizes": repr(splits.sizes),
     }
+    if splits.fingerprint:  # a sampled data set changes with --samples and --joint-ranges
+        meta["data"] = splits.fingerprint
+    return meta
 
 
 def _worker_init() -> None:
@@ -351,6 +433,7 @@ def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, 
         "sigma": sigma,
         "j_star": j_star,
         "i_star": i_star,
+        "seed": entry["seeds"][i_star],
         "selected": {**hp, **shown},
         "model": model,
         "point": point,
@@ -370,31 +453,36 @@ def _test_model(name: str, sel: dict, robot, splits: _Splits, trajs: dict) -> di
         pred = model(splits.test_x)
     jm = metrics.joint_mse(pred, splits.test_theta)
     out = {"pred": pred, "residuals": pred - splits.test_theta, "joint_mse": jm, "ms": float(metrics.selection_metric(jm))}
-    d, share, traj_pred, traj_x = {}, {}, {}, {}
+    d, share, traj_pred, traj_x, flagged, far = {}, {}, {}, {}, {}, {}
     for kind, (x, _) in trajs.items():
         with torch.no_grad():
             th = model(x)
-            share[kind] = float(model.in_domain(x).to(torch.float64).mean())
+            inside = model.in_domain(x)
+            share[kind] = float(inside.to(torch.float64).mean())
+            flagged[kind] = [int(i) for i in torch.nonzero(~inside).reshape(-1)]
+            shifted = x.clone()
+            shifted[:, 0] += FAR_SHIFT_M
+            far[kind] = float((~model.in_domain(shifted)).to(torch.float64).mean())
             traj_x[kind] = robot.fk(th)  # kept for the figures: FK is the slow part here
         traj_pred[kind] = th
         d[kind] = float(metrics.task_distance(traj_x[kind], x))
-    out.update(d=d, in_domain=share, traj_pred=traj_pred, traj_x=traj_x, ms_traj=sum(d.values()) / len(d) if d else None)
+    out.update(d=d, in_domain=share, flagged=flagged, far=far, traj_pred=traj_pred, traj_x=traj_x, ms_traj=sum(d.values()) / len(d) if d else None)
     return out
 
 
-def _noise_study(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> list[float]:
-    """Test MS of the selected configuration refitted on noisy training inputs, one per noise level."""
+def _noise_study(name: str, sel: dict, noisy: list[_Splits]) -> list[float | None]:
+    """Test MS of the selected configuration (same hyper-parameters, same run and seed) refitted on each
+    noisy training set; the hyper-parameters are not re-selected under noise."""
     cls = _model_class(name)
     i_star = sel["i_star"]
     out = []
-    for sigma in cfg.input_noise:
-        g = torch.Generator().manual_seed(derive_seed(cfg.seed, "noise", name, sigma))
-        x = splits.train_x[i_star]
-        noisy = x + sigma * torch.randn(x.shape, generator=g, dtype=x.dtype)
-        model = build_model(name, sel["point"].kwargs, derive_seed(cfg.seed, name, sel["point"].key, i_star))
+    for splits in noisy:
+        model = build_model(name, sel["point"].kwargs, sel["seed"])
         try:
-            model = cls.fit_ensemble([model], [noisy], [splits.train_theta[i_star]])[0]
-        except ValueError:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # rank warnings of the clean sweep repeat here
+                model = cls.fit_ensemble([model], [splits.train_x[i_star]], [splits.train_theta[i_star]])[0]
+        except (ValueError, RuntimeError):
             out.append(None)
             continue
         apply_variant(name, model, sel["variant"], splits.val_x[i_star])
@@ -402,6 +490,81 @@ def _noise_study(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> lis
             jm = metrics.joint_mse(model(splits.test_x), splits.test_theta)
         out.append(_clean(metrics.selection_metric(jm)))
     return out
+
+
+def _test_ms(model, splits: _Splits) -> float | None:
+    with torch.no_grad():
+        return _clean(metrics.selection_metric(metrics.joint_mse(model(splits.test_x), splits.test_theta)))
+
+
+def _diagnostics(robot, selections: dict, tests: dict, splits: _Splits, cfg: StudyConfig) -> dict:
+    """Measurements behind the report's discussion of gaps (test set, selected models).
+
+    * ``boundary`` (planar arm only): the share of each model's squared test error carried by the test samples
+      near the data set's boundary, θ2 < BOUNDARY_MARGIN (outer reach) or θ2 > π − BOUNDARY_MARGIN (folded),
+      where the inverse map's derivative is unbounded.
+    * ``LMN``: the study's blended prediction against the winner's local map alone, the width γ against the
+      median spacing of the centres and, where torchik's LMN offers it, the maps fitted jointly through the
+      blend (``fitting="global"``).
+    * ``LWR``: test MS with the study's bandwidth σ_j = std of input j and with 0.1 σ_j, both without cutoff.
+    """
+    out: dict = {}
+    if robot.name == "planar2r" and _has_study_grid(robot):
+        th2 = splits.test_theta[:, 1]
+        near = (th2 < BOUNDARY_MARGIN) | (th2 > math.pi - BOUNDARY_MARGIN)
+        shares = {}
+        for name, tst in tests.items():
+            sq = tst["residuals"].pow(2).sum(-1)
+            total = float(sq.sum())
+            shares[name] = float(sq[near].sum()) / total if total > 0 else None
+        out["boundary"] = {"definition": f"theta2 < {BOUNDARY_MARGIN} or theta2 > pi - {BOUNDARY_MARGIN}",
+                           "sample_share": float(near.to(torch.float64).mean()), "error_share": shares}
+    i = {n: sel["i_star"] for n, sel in selections.items()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if "LMN" in selections:
+            out["LMN"] = _lmn_diagnostics(selections["LMN"], splits)
+        if "LWR" in selections:
+            sel = selections["LWR"]
+            model = sel["model"]
+            sigma = model.bandwidth_.tolist()
+            row = {"bandwidth": sigma}
+            for label, factor in (("ms_sigma", 1.0), ("ms_0.1sigma", 0.1)):
+                lwr = build_model("LWR", {**sel["point"].kwargs, "bandwidth": [factor * v for v in sigma]}, 0)
+                try:
+                    lwr.fit(splits.train_x[i["LWR"]], splits.train_theta[i["LWR"]])
+                    row[label] = _test_ms(lwr, splits)
+                except (ValueError, RuntimeError):
+                    row[label] = None
+            out["LWR"] = row
+    return out
+
+
+def _lmn_diagnostics(sel: dict, splits: _Splits) -> dict:
+    import inspect
+
+    model = sel["model"]
+    c, coef, x = model.centers_, model.coef_, splits.test_x
+    row: dict = {"Q": int(c.shape[0]), "width": float(model.width_)}
+    if c.shape[0] > 1:
+        d = torch.cdist(c, c)
+        d.fill_diagonal_(math.inf)
+        row["centre_spacing"] = float(d.min(dim=-1).values.median())
+    if coef.dim() == 3 and coef.shape[1] == c.shape[1] + 1:  # affine maps θ_i = [1; x − c_i]ᵀ coef_[i]
+        win = torch.cdist(x, c).argmin(dim=-1)
+        local = torch.cat([torch.ones_like(x[:, :1]), x - c[win]], dim=-1)
+        pred = torch.einsum("kp,kpn->kn", local, coef[win])
+        row["ms_winner_only"] = _clean(metrics.selection_metric(metrics.joint_mse(pred, splits.test_theta)))
+    row["ms_blended"] = _test_ms(model, splits)
+    cls = _model_class("LMN")
+    if "fitting" in inspect.signature(cls.__init__).parameters:
+        glob = build_model("LMN", {**sel["point"].kwargs, "fitting": "global"}, sel["seed"])
+        try:
+            glob.fit(splits.train_x[sel["i_star"]], splits.train_theta[sel["i_star"]])
+            row["ms_global_fit"] = _test_ms(glob, splits)
+        except (ValueError, RuntimeError):
+            row["ms_global_fit"] = None
+    return row
 
 
 def _step_curves(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> list[tuple[float, float]]:
@@ -443,11 +606,12 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
     from torchik.robots import load_robot
     from torchik.study import report
 
-    robot = load_robot(cfg.robot)
+    robot = load_robot(cfg.robot, end_link=cfg.end_link)
+    dataset, fingerprint = _make_dataset(robot, cfg)
+    trajs = _trajectories(robot, _joint_ranges(robot, cfg))
     root = Path(cfg.out) / robot.name
     root.mkdir(parents=True, exist_ok=True)
-    splits = _make_splits(robot, cfg.runs, cfg.seed)
-    trajs = _trajectories(robot)
+    splits = _make_splits(dataset, cfg.runs, cfg.seed, fingerprint)
     stats = StudyStats()
     total = sum(len(_points(n, cfg, splits.test_x.shape[-1])) * cfg.runs for n in cfg.models)
     bar = _Progress(total, cfg.progress, robot.name)
@@ -465,6 +629,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
         "robot": robot.name,
         "n_samples": splits.n_samples,
         "split": dict(splits.sizes),
+        "data_set": _data_set_info(robot, cfg, trajs),
         "models": {},
         "ranking": ranking,
     }
@@ -485,6 +650,9 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             "selected_index": sel["j_star"],
             "trajectory_in_domain": tst["in_domain"],
             "failed_points": sel["failed"],
+            "trajectory_out_of_domain_points": {k: {"count": len(v), "n": int(trajs[k][0].shape[0]), "first": v[:10]}
+                                                for k, v in tst["flagged"].items()},
+            "shifted_trajectory_flagged": {"shift_m": FAR_SHIFT_M, "share": tst["far"]},
         }
     if len(ranking) >= 2:
         a, b = ranking[:2]
@@ -508,9 +676,12 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             r_traj = tests[best]["traj_pred"][kind][:, 0] - th[:, 0]
             v_traj, b_traj = metrics.acf(r_traj, min(ACF_MAX_LAG, r_traj.shape[0] - 1))
             results["acf_trajectory"] = {"kind": kind, "values": [float(v) for v in v_traj], "bound": b_traj}
+    results["diagnostics"] = _diagnostics(robot, selections, tests, splits, cfg)
     if cfg.input_noise:
+        noisy = [noisy_training_inputs(splits, s, cfg.seed) for s in cfg.input_noise]
         results["noise"] = {"levels_m": list(cfg.input_noise),
-                            "test_ms": {n: _noise_study(n, selections[n], splits, cfg) for n in cfg.models}}
+                            "test_ms": {n: _noise_study(n, selections[n], noisy) for n in cfg.models},
+                            "applied_to": "training inputs x only (validation and test clean)"}
 
     curves = {n: _step_curves(n, selections[n], splits, cfg) for n in cfg.models} if cfg.tensorboard else {}
     report.write_outputs(root, results, selections, tests, splits, trajs, robot, cfg, curves)
