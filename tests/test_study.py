@@ -241,7 +241,7 @@ def test_report_shows_noise_domain_and_boundary(quick_run):
     results = json.loads((root / "results.json").read_text())
     text = (root / "report.md").read_text()
     assert "Input noise" in text and "validation set" in text and (root / "figures" / "noise.png").is_file()
-    assert "Out-of-domain flags" in text and "No trajectory point is flagged" in text
+    assert "Out-of-domain flags" in text and "No trajectory point is flagged inside the training region" in text
     for m in results["models"].values():
         assert m["trajectory_out_of_domain_points"]["circle"]["count"] == 0
         assert m["shifted_trajectory_flagged"]["share"] == {"circle": 1.0, "spiral": 1.0}

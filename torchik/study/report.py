@@ -3,8 +3,12 @@
 The figures mirror the reference study's Figures 22–41: mean and standard deviation of the validation MSE
 over each model's grid, desired vs estimated joint trajectories, desired vs estimated scatter plots, the
 Cartesian trajectories (desired vs forward kinematics of the prediction), the residual ECDFs of the two best
-models and the ACF of the best model's θ1 residuals with 95 % bounds. matplotlib is imported lazily, with
-the Agg backend.
+models, the ACF of the best model's θ1 residuals with 95 % bounds and, with input noise, the test MS against
+the noise level. matplotlib is imported lazily, with the Agg backend.
+
+The discussion of gaps is generated from measured numbers (``results["diagnostics"]``): where the test error
+sits, what blending costs the LMN, what the bandwidth costs the LWR, and the study's known issues where they
+concern a model's published figure.
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ def _ref_hp(sel: dict | None) -> str:
 
 _UNRELIABLE = {
     "hp6": "the study's HP6 test MS column repeats its planar values (LMN 1.1851e-07, LWR 3.7442e-06 and KSOM "
-           "3.7007e-03 appear in both; study.md §7 known issue), so the HP6 ratios compare against numbers that "
+           "3.7007e-03 appear in both; study.md §7 known issue), so those three ratios compare against numbers that "
            "are most likely not HP6 measurements",
     "puma560": "the study's PUMA test MS (~3e-2 rad², about 0.17 rad per joint) cannot give its 1e-5 m "
                "trajectory errors (study.md §7 known issue); one of the two is wrong, so the PUMA ratios say "
@@ -101,7 +105,7 @@ def _model_causes(name: str, ours: float, theirs: float, diag: dict, robot: str)
     """Measured (or explicitly unmeasured) reasons for one model's gap, the model-specific ones first."""
     why = []
     r = ours / theirs
-    lmn = diag.get("LMN") if name == "LMN" else None
+    lmn = diag.get("LMN") if name == "LMN" and r > 1 else None
     if lmn and lmn.get("ms_winner_only") and lmn.get("ms_blended"):
         k = lmn["ms_blended"] / lmn["ms_winner_only"]
         if k > 2:
@@ -116,15 +120,15 @@ def _model_causes(name: str, ours: float, theirs: float, diag: dict, robot: str)
         if lmn.get("ms_global_fit") is not None:
             why.append(f"fitting all local maps jointly through the blend (LMN(fitting='global'), beyond the study) "
                        f"gives MS {lmn['ms_global_fit']:.2e}")
-    lwr = diag.get("LWR") if name == "LWR" else None
+    lwr = diag.get("LWR") if name == "LWR" and r > 1 else None
     if lwr and lwr.get("ms_sigma") and lwr.get("ms_0.1sigma"):
         if lwr["ms_0.1sigma"] < lwr["ms_sigma"] / 3:
             why.append(f"the study's bandwidth σ_j = std of input j is wide: without cutoff the test MS is "
                        f"{lwr['ms_sigma']:.2e} at σ_j and {lwr['ms_0.1sigma']:.2e} at 0.1 σ_j, and the grid varies "
                        "only the cutoff, not the bandwidth")
     if name in ("LLM", "LMN") and r < 1:
-        why.append("torchik's local maps are affine [1; x] where the study's have no constant term (study.md §5 "
-                   "known issue); not measured here")
+        why.append("our local maps are affine [1; x] where the study's have no constant term (study.md §5 "
+                   "known issue), a difference that can lower the error; not measured here")
     clause = _boundary_clause(name, ours, theirs, diag) if r > 1 else None
     if clause:
         why.append(clause)
@@ -136,10 +140,21 @@ def _model_causes(name: str, ours: float, theirs: float, diag: dict, robot: str)
     return why
 
 
+def _affected(robot: str, name: str) -> bool:
+    """Whether the robot's known issue concerns this model's published test MS."""
+    if robot != "hp6":
+        return True  # the PUMA inconsistency concerns its whole MS column
+    return reference.TEST_MS["hp6"].get(name) == reference.TEST_MS["planar2r"].get(name)
+
+
 def _discussion(results: dict, ref_ms: dict) -> list[str]:
     robot, models = results["robot"], results["models"]
     diag = results.get("diagnostics", {})
     lines = []
+    proto = results.get("protocol", {})
+    if proto.get("quick"):
+        lines.append(f"This is a --quick run (small grids, {proto.get('runs')} runs, short SOM training): its gaps "
+                     "show the method, not the study's comparison.")
     if not ref_ms:
         lines.append(f"The reference study did not cover {robot}; there are no published figures to compare with.")
     if robot in _UNRELIABLE and ref_ms:
@@ -156,7 +171,7 @@ def _discussion(results: dict, ref_ms: dict) -> list[str]:
         text = (f"- **{name}**: our test MS {ours:.2e} is {1 / r if r < 1 else r:.3g}× "
                 f"{'lower' if r < 1 else 'higher'} than the study's {theirs:.2e}.")
         why = _model_causes(name, ours, theirs, diag, robot)
-        if robot in _UNRELIABLE:
+        if robot in _UNRELIABLE and _affected(robot, name):
             why.append("see the known issue above")
         joined = "; ".join(why)
         text += f" {joined[0].upper()}{joined[1:]}." if why else " No measured explanation: torchik has not isolated a cause for this gap."
@@ -188,11 +203,18 @@ def _where_errors(results: dict) -> list[str]:
             parts.append(f"winner's map alone {_e(lmn['ms_winner_only'])}")
         if "ms_global_fit" in lmn:
             parts.append(f"maps fitted through the blend (fitting='global') {_e(lmn['ms_global_fit'])}")
-        lines += ["", "- LMN (selected): " + ", ".join(parts) + "."]
+        text = "- LMN (selected): " + ", ".join(parts) + "."
+        if lmn.get("ms_winner_only") and lmn.get("ms_blended") and lmn["ms_blended"] > 2 * lmn["ms_winner_only"]:
+            text += (f" Blending the hard-cell maps costs a factor {lmn['ms_blended'] / lmn['ms_winner_only']:.3g}: "
+                     "each prediction mixes neighbours' maps extrapolated outside their cells.")
+        lines += ["", text]
     lwr = diag.get("LWR")
     if lwr:
         lines.append(f"- LWR without cutoff: test MS {_e(lwr.get('ms_sigma'))} at the study's bandwidth σ_j = std "
-                     f"of input j, {_e(lwr.get('ms_0.1sigma'))} at 0.1 σ_j.")
+                     f"of input j, {_e(lwr.get('ms_0.1sigma'))} at 0.1 σ_j."
+                     + (" The study's bandwidth is too wide for this data set; its grid varies only the cutoff."
+                        if lwr.get("ms_sigma") and lwr.get("ms_0.1sigma") and lwr["ms_0.1sigma"] < lwr["ms_sigma"] / 3
+                        else ""))
     return (["", "## Where the test error is"] + lines) if lines else []
 
 
@@ -222,8 +244,8 @@ def _out_of_domain(results: dict) -> list[str]:
                 notes.append(f"- **{name}** misses {1 - m['shifted_trajectory_flagged']['share'][k]:.1%} of the "
                              f"shifted {k} points.")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return lines + ([""] + notes if notes else ["", "No trajectory point is flagged inside the grid; every shifted "
-                                                "point is flagged."])
+    return lines + ([""] + notes if notes else ["", "No trajectory point is flagged inside the training region; "
+                                                "every shifted point is flagged."])
 
 
 def _data_set_lines(results: dict) -> list[str]:

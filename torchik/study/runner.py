@@ -11,6 +11,12 @@ Every fit point's runs are cached as one file ``cache/<model>/<key>.pt`` (valida
 and the fitted state of every run), written atomically, so a killed study resumes where it stopped and
 the selected model is reloaded, not refitted. Seeds are derived from the study seed, the model, the fit
 point and the run, so the same seed gives the same numbers.
+
+Beyond the study: any URDF robot runs through the same protocol on joint-uniform samples and its
+``joint_path`` trajectory; ``input_noise`` refits each selected model on noisy training inputs
+(:func:`noisy_training_inputs`); every selected model's out-of-domain flag is checked on the trajectories and on
+them shifted by ``FAR_SHIFT_M``; ``results["diagnostics"]`` holds the measurements behind the report's
+discussion of gaps (boundary share of the planar error, LMN blending, LWR bandwidth).
 """
 
 from __future__ import annotations
@@ -630,6 +636,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
         "n_samples": splits.n_samples,
         "split": dict(splits.sizes),
         "data_set": _data_set_info(robot, cfg, trajs),
+        "protocol": {"quick": cfg.quick, "runs": cfg.runs, "seed": cfg.seed},
         "models": {},
         "ranking": ranking,
     }
