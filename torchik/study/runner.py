@@ -454,7 +454,15 @@ def _clean(v: float) -> float | None:
 
 
 def _test_model(name: str, sel: dict, robot, splits: _Splits, trajs: dict) -> dict:
-    model = sel["model"]
+    with warnings.catch_warnings(record=True) as caught:
+        # e.g. LWR's rank-deficient local fits at a few queries: kept in results.json, not on the terminal.
+        warnings.simplefilter("always")
+        out = _test_model_kernel(sel["model"], robot, splits, trajs)
+    out["warnings"] = sorted({str(w.message) for w in caught})[:5]
+    return out
+
+
+def _test_model_kernel(model, robot, splits: _Splits, trajs: dict) -> dict:
     with torch.no_grad():
         pred = model(splits.test_x)
     jm = metrics.joint_mse(pred, splits.test_theta)
@@ -482,19 +490,17 @@ def _noise_study(name: str, sel: dict, noisy: list[_Splits]) -> list[float | Non
     cls = _model_class(name)
     i_star = sel["i_star"]
     out = []
-    for splits in noisy:
-        model = build_model(name, sel["point"].kwargs, sel["seed"])
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # rank warnings of the clean sweep repeat here
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the rank warnings of the clean sweep and test repeat here
+        for splits in noisy:
+            model = build_model(name, sel["point"].kwargs, sel["seed"])
+            try:
                 model = cls.fit_ensemble([model], [splits.train_x[i_star]], [splits.train_theta[i_star]])[0]
-        except (ValueError, RuntimeError):
-            out.append(None)
-            continue
-        apply_variant(name, model, sel["variant"], splits.val_x[i_star])
-        with torch.no_grad():
-            jm = metrics.joint_mse(model(splits.test_x), splits.test_theta)
-        out.append(_clean(metrics.selection_metric(jm)))
+            except (ValueError, RuntimeError):
+                out.append(None)
+                continue
+            apply_variant(name, model, sel["variant"], splits.val_x[i_star])
+            out.append(_test_ms(model, splits))
     return out
 
 
@@ -660,6 +666,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             "trajectory_out_of_domain_points": {k: {"count": len(v), "n": int(trajs[k][0].shape[0]), "first": v[:10]}
                                                 for k, v in tst["flagged"].items()},
             "shifted_trajectory_flagged": {"shift_m": FAR_SHIFT_M, "share": tst["far"]},
+            "test_warnings": tst["warnings"],
         }
     if len(ranking) >= 2:
         a, b = ranking[:2]
