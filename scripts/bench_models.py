@@ -140,7 +140,7 @@ def main() -> None:
         z = ((z - z.mean(0)) / torch.where(sd > 0, sd, torch.ones_like(sd))).contiguous()  # a constant column stays 0
         zn = z.numpy()
         updates = args.som_epochs * z.shape[0]
-        meta[robot] = (z.shape[0], z.shape[1], updates, str(z.dtype)[6:])
+        meta[robot] = (z.shape[0], z.shape[1], updates, str(z.dtype)[6:], kind)
         for grid in SOM_GRIDS:
             if SOM is not None:
                 for r in SOM_MAPS:
@@ -163,7 +163,7 @@ def main() -> None:
     print(f"\n{'online SOM, updates/s (all maps)':<34}{'grid':<6}{'d':>3}{'N':>6}{'updates':>8}"
           f"{'MiniSom':>11}{'torchik R=1':>13}{'ratio':>7}{'torchik R=10':>14}{'ratio':>7}")
     for robot in data:
-        n, d, updates, dtype = meta[robot]
+        n, d, updates, dtype, kind = meta[robot]
         for grid in SOM_GRIDS:
             key_p = ("som", robot, grid, "minisom")
             keys_t = {r: ("som", robot, grid, f"torchik R={r}") for r in SOM_MAPS}
@@ -180,7 +180,7 @@ def main() -> None:
             print(f"{robot:<34}{glabel:<6}{d:>3}{n:>6}{updates:>8}{ups_p:>11,.0f}{cells}")
             for r in SOM_MAPS:
                 report["rows"].append({
-                    "what": "som_online_updates_per_s", "robot": robot, "grid": list(grid), "d": d, "N": n,
+                    "what": "som_online_updates_per_s", "robot": robot, "data": kind, "grid": list(grid), "d": d, "N": n,
                     "epochs": args.som_epochs, "updates_per_map": updates, "maps": r, "dtype": dtype,
                     "torchik": ups_t[r], "minisom": ups_p, "speedup": ups_t[r] / ups_p,
                     "target": TARGETS["som_vs_minisom"],

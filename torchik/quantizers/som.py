@@ -358,6 +358,10 @@ class SOM(nn.Module):
         g = torch.arange(int(grid_index.max()) + 1, dtype=torch.float64)
         kernel = eta[:, None] * torch.exp(g * (-0.5 / sigma.square())[:, None])
         kernel = kernel.to(device=x.device, dtype=x.dtype)
+        # A weight below the smallest normal number moves a prototype by less than tiny |x - w|, lost in the
+        # rounding of any w not itself within ~1e-30 of zero; but subnormal arithmetic is slow on CPUs (float32
+        # maps ran 15-20 % slower than float64 ones): flush such weights to zero.
+        kernel.masked_fill_(kernel < torch.finfo(x.dtype).tiny, 0.0)
         wt = w.transpose(1, 2).contiguous()
         # Inference mode skips the dispatcher's view and version-counter bookkeeping of every tiny op (10-15 %
         # more updates per second than no_grad alone); wt is updated in place, so no inference tensor escapes.
