@@ -187,7 +187,7 @@ def test_urdf_quick_study(tmp_path):
         assert m["shifted_trajectory_flagged"]["share"]["joint_path"] == 1.0
     assert len(results["noise"]["test_ms"]["LLM"]) == 2
     report = (root / "report.md").read_text()
-    assert "did not cover ur5" in report and "| — |" in report
+    assert "did not cover ur5" in report and "| — |" in report and "Study ranking: — (not covered)" in report
     assert {"noise.png", "ecdf.png"} <= {p.name for p in (root / "figures").glob("*.png")}
 
 

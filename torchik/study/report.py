@@ -152,10 +152,13 @@ def _discussion(results: dict, ref_ms: dict) -> list[str]:
     diag = results.get("diagnostics", {})
     lines = []
     proto = results.get("protocol", {})
-    if proto.get("quick"):
+    if proto.get("quick") and ref_ms:
         lines.append(f"This is a --quick run (small grids, {proto.get('runs')} runs, short SOM training): its gaps "
                      "show the method, not the study's comparison.")
-    if not ref_ms:
+    if not ref_ms and robot in reference.TEST_MS:
+        lines.append(f"This {robot} data set is sampled in joint space, not the study's; its published figures are "
+                     "not comparable and are left out.")
+    elif not ref_ms:
         lines.append(f"The reference study did not cover {robot}; there are no published figures to compare with.")
     if robot in _UNRELIABLE and ref_ms:
         lines.append(f"Known issue: {_UNRELIABLE[robot]}.")
@@ -256,7 +259,7 @@ def _data_set_lines(results: dict) -> list[str]:
     return [f"Data set: {results['n_samples']} joint vectors drawn uniformly in the ranges {ranges} rad"
             f"{' (the URDF limits)' if ds.get('ranges_from') == 'urdf' else ''}, mapped through forward kinematics; "
             f"trajectory: {', '.join(ds['trajectories'])} inside the same ranges. "
-            "The reference study did not cover this robot: its columns read —.", ""]
+            "The study's comparison columns read — (it did not cover this data set).", ""]
 
 
 def render_markdown(results: dict) -> str:
@@ -264,8 +267,10 @@ def render_markdown(results: dict) -> str:
     robot = results["robot"]
     models = results["models"]
     ranking = results["ranking"]
-    unit = reference.TRAJ_UNIT_M.get(robot, 1.0)
-    ref_ms = reference.TEST_MS.get(robot, {})
+    # A built-in loaded from its URDF path is sampled in joint space, not the study's data set: no comparison.
+    ref = robot if results.get("data_set", {}).get("sampling", "grid") == "grid" else None
+    unit = reference.TRAJ_UNIT_M.get(robot, 1.0) if ref else 1.0
+    ref_ms = reference.TEST_MS.get(ref, {})
     lines = [
         f"# Comparative study — {robot}",
         "",
@@ -281,10 +286,10 @@ def render_markdown(results: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for name, m in models.items():
-        ref_xi = reference.SELECTION_XI.get(robot, {}).get(name)
+        ref_xi = reference.SELECTION_XI.get(ref, {}).get(name)
         lines.append(
             f"| {name} | {_hp(m['selected'])} | {m['best_run']} | {_e(m.get('selected_val_mse'))} | "
-            f"{_ref_hp(reference.SELECTED.get(robot, {}).get(name))} | {_e(ref_xi)} | "
+            f"{_ref_hp(reference.SELECTED.get(ref, {}).get(name))} | {_e(ref_xi)} | "
             f"{_ratio(m.get('selected_val_mse'), ref_xi)} |"
         )
     n_joints = len(next(iter(models.values()))["test_joint_mse"]) if models else 0
@@ -306,7 +311,7 @@ def render_markdown(results: dict) -> str:
 
     kinds = list(next(iter(models.values()))["trajectories"]) if models else []
     unit_name = "cm" if unit == 0.01 else "m"
-    ref_traj = reference.TRAJECTORY.get(robot, {})
+    ref_traj = reference.TRAJECTORY.get(ref, {})
     lines += [
         f"## Trajectory distances d, {unit_name} (study Tables 7, 9, 11)",
         "",
@@ -328,7 +333,7 @@ def render_markdown(results: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {_e(mst)} | {_e(ref_mst)} | {share} |")
 
     ks = results["ks"]
-    ref_ks = reference.KS.get(robot)
+    ref_ks = reference.KS.get(ref)
     lines += ["", "## Kolmogorov–Smirnov test of the two best models' residuals (study Table 12)", ""]
     if ks.get("pvalue") is not None:
         verdict = "rejected" if ks["rejected"] else "accepted"
@@ -386,7 +391,7 @@ def render_markdown(results: dict) -> str:
                      "see failed_points in results.json for the error.")
     if ranking and study_order and ranking[0] != study_order[0]:
         lines.append(f"- The best model differs: ours {ranking[0]}, the study's {study_order[0]}.")
-    if robot == "planar2r":
+    if ref == "planar2r":
         lines.append("- Planar trajectory distances are compared in cm, the study's unit (ours are computed in m).")
     lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/`.", ""]
     return "\n".join(lines)
