@@ -492,7 +492,7 @@ def _figures(root: Path, results, selections, tests, splits, trajs, robot) -> di
             pts = [(lv, y) for lv, y in zip(levels, ys) if y is not None and y > 0]
             if pts:
                 ax.plot(*zip(*pts), marker="o", label=name)
-        ax.set(title="Test MS vs training-input noise", xlabel="noise std σ (m)", ylabel="test MS (rad²)", yscale="log")
+        ax.set(title="Test MS (rad²) vs training-input noise", xlabel="noise std σ (m)", ylabel="rad²", yscale="log")
         ax.legend(fontsize=7)
         save(fig, "noise")
 
