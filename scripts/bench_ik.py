@@ -113,7 +113,7 @@ def main() -> None:
     parser.add_argument("--centers", type=int, default=60)
     parser.add_argument("--retries", type=int, default=10, help="pytorch-kinematics random restarts")
     parser.add_argument("--max-iterations", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="results/bench_ik.json")
     args = parser.parse_args()

@@ -148,23 +148,30 @@ def refine(
     lead = theta0.shape[:-1]
     theta = theta0.reshape(-1, robot.dof).clone()
     goal = target.reshape(-1, robot.task_dim).to(theta.dtype)
-    rows = list(range(robot.task_dim)) + ([3, 4, 5] if orientation is not None else [])
+    # Error rows: position, then orientation; they are the Jacobian's leading rows (a 3-D task space with
+    # orientation uses all six, a planar or position-only task its first task_dim).
+    rows = robot.task_dim + (3 if orientation is not None else 0)
     converged = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device)
-    active = torch.arange(theta.shape[0], device=theta.device)
+    # The unconverged queries are worked on as compact tensors; converged ones are written back and dropped.
+    index = torch.arange(theta.shape[0], device=theta.device)
+    work, work_goal = theta, goal
     for iteration in range(max_iter + 1):
-        pose, jac = robot.pose_and_jacobian(theta[active])
-        err = pose_error(robot, pose, goal[active], orientation)
+        pose, jac = robot.pose_and_jacobian(work)
+        err = pose_error(robot, pose, work_goal, orientation)
         done = err[:, : robot.task_dim].norm(dim=-1) <= tol
         if orientation is not None:
             done &= err[:, robot.task_dim :].norm(dim=-1) <= rot_tol
-        converged[active[done]] = True
-        active = active[~done]
-        if active.numel() == 0 or iteration == max_iter:
+        if bool(done.any()):
+            theta[index[done]] = work[done]
+            converged[index[done]] = True
+            keep = ~done
+            work, work_goal, index, jac, err = work[keep], work_goal[keep], index[keep], jac[keep], err[keep]
+        if index.numel() == 0 or iteration == max_iter:
             break
-        step = damped_least_squares(jac[~done][:, rows, :], err[~done], damping)
+        step = damped_least_squares(jac[:, :rows], err, damping)
         norm = step.norm(dim=-1, keepdim=True)
-        step = step * (max_step / norm.clamp_min(max_step))
-        theta[active] = theta[active] + step
+        work = work + step * (max_step / norm.clamp_min(max_step))
+    theta[index] = work
     return theta.reshape(*lead, robot.dof), converged.reshape(lead)
 
 
