@@ -4,7 +4,9 @@ Both solvers get the same in-grid targets of the PUMA 560 and the Motoman HP6 (u
 inside the data set's Cartesian grid box, reachable at the data set's fixed orientation, not training
 samples) and solve the same problem: reach the position with the end effector at the fixed orientation.
 pytorch-kinematics starts from random restarts (``num_retries`` uniform configurations within the joint
-limits); torchik from a local model fitted on the training split, refined by damped least squares.
+limits); torchik from a local model fitted on the training split, refined by damped least squares. torchik
+is timed at the peer's tolerances (1e-5 m, 1e-4 rad: the like-for-like comparison) and at its own default
+(1e-9 m, 1e-7 rad).
 
 Reported per solver and robot: share of targets within 0.1 mm and within 1e-5 m, median and p95 position
 error, and microseconds per query at batch sizes 1 and 1000 (best of ``--repeats``). TRAC-IK's published
@@ -74,18 +76,22 @@ SEED_MODELS = {
 }
 
 
-def torchik_solver(robot, model_name: str, centers: int, seed: int):
+def torchik_solver(robot, model_name: str, centers: int, seed: int, **tolerances):
     train, _, _ = split(make_dataset(robot), seed=seed)
     model = SEED_MODELS[model_name](centers, seed).fit(train.x, train.theta)
-    return LearnedIK(model, robot)
+    return LearnedIK(model, robot, **tolerances)
+
+
+# The peer's tolerances; torchik is timed at the same ones (the like-for-like row) and at its defaults.
+POS_TOL, ROT_TOL = 1e-5, 1e-4
 
 
 def pk_solver(robot, retries: int, max_iterations: int):
     chain = pk.build_serial_chain_from_urdf(Path(robot.urdf_path).read_text(), robot.end_link).to(dtype=torch.float64)
     return pk.PseudoInverseIK(
         chain,
-        pos_tolerance=1e-5,
-        rot_tolerance=1e-4,
+        pos_tolerance=POS_TOL,
+        rot_tolerance=ROT_TOL,
         num_retries=retries,
         max_iterations=max_iterations,
         joint_limits=robot.joint_limits,
@@ -122,11 +128,13 @@ def main() -> None:
     for name in ("puma560", "hp6"):
         robot = load_robot(name)
         targets = in_grid_targets(robot, args.targets, args.seed)
-        learned = torchik_solver(robot, args.model, args.centers, args.seed)
+        same_tol = torchik_solver(robot, args.model, args.centers, args.seed, tol=POS_TOL, rot_tol=ROT_TOL)
+        default_tol = torchik_solver(robot, args.model, args.centers, args.seed)
         peer = pk_solver(robot, args.retries, args.max_iterations)
         solvers = {
-            f"torchik LearnedIK ({args.model} Q={args.centers} + DLS)": lambda x: learned.solve(x).theta,
-            f"pytorch-kinematics PseudoInverseIK ({args.retries} restarts)": lambda x: pk_solve(peer, robot, x),
+            f"torchik LearnedIK ({args.model} Q={args.centers}), tol 1e-5 m": lambda x: same_tol.solve(x).theta,
+            f"torchik LearnedIK ({args.model} Q={args.centers}), tol 1e-9 m": lambda x: default_tol.solve(x).theta,
+            f"pytorch-kinematics PseudoInverseIK ({args.retries} restarts), tol 1e-5 m": lambda x: pk_solve(peer, robot, x),
         }
         for label, solve in solvers.items():
             theta = solve(targets)
@@ -145,25 +153,27 @@ def main() -> None:
             )
             print(f"  {name}: {label} done", flush=True)
 
-    header = f"{'robot':8s} {'solver':52s} {'<=0.1mm':>8s} {'<=1e-5m':>8s} {'median m':>9s} {'p95 m':>9s} {'us/q b1':>9s} {'us/q b1000':>10s}"
+    header = f"{'robot':8s} {'solver':62s} {'<=0.1mm':>8s} {'<=1e-5m':>8s} {'median m':>9s} {'p95 m':>9s} {'us/q b1':>9s} {'us/q b1000':>10s}"
     print(header)
     print("-" * len(header))
     for r in rows:
         print(
-            f"{r['robot']:8s} {r['solver']:52s} {r['within_0.1mm']:8.2%} {r['within_1e-5m']:8.2%} "
+            f"{r['robot']:8s} {r['solver']:62s} {r['within_0.1mm']:8.2%} {r['within_1e-5m']:8.2%} "
             f"{r['median_error_m']:9.1e} {r['p95_error_m']:9.1e} {r['us_per_query_batch1']:9.0f} "
             f"{r['us_per_query_batch1000']:10.1f}"
         )
     speedups = {}
     for name in ("puma560", "hp6"):
-        ours, peer = [r for r in rows if r["robot"] == name]
+        ours, ours_tight, peer = [r for r in rows if r["robot"] == name]
         speedups[name] = {
             "batch1000": peer["us_per_query_batch1000"] / ours["us_per_query_batch1000"],
             "batch1": peer["us_per_query_batch1"] / ours["us_per_query_batch1"],
+            "batch1000_tol_1e-9": peer["us_per_query_batch1000"] / ours_tight["us_per_query_batch1000"],
         }
         print(
-            f"{name}: torchik is {speedups[name]['batch1000']:.1f}x faster per query at batch 1000 "
-            f"(target >= 20x), {speedups[name]['batch1']:.1f}x at batch 1"
+            f"{name}: at the same tolerance torchik is {speedups[name]['batch1000']:.1f}x faster per query at "
+            f"batch 1000 (target >= 20x), {speedups[name]['batch1']:.1f}x at batch 1; at tol 1e-9 m "
+            f"{speedups[name]['batch1000_tol_1e-9']:.1f}x at batch 1000"
         )
     lo, hi = TRAC_IK_PUBLISHED_MS
     print(f"TRAC-IK (published, C++, single query): {lo}-{hi} ms per query = {1e3 * lo:.0f}-{1e3 * hi:.0f} us")
