@@ -4,7 +4,7 @@ Prints the wall time per robot and model (the models' fit time, summed over thei
 total including testing, figures and TensorBoard) and the three robots' best test MS next to the study's.
 Writes the table as JSON.
 
-    python scripts/bench_study.py [--runs 10] [--quick] [--jobs 2] [--json bench_study.json] [--keep DIR]
+    python scripts/bench_study.py [--runs 10] [--quick] [--jobs 2] [--json results/bench_study.json] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
                    help="worker processes (default: the CPU count, at most 8, as torchik study)")
     p.add_argument("--robots", default=",".join(ROBOTS))
-    p.add_argument("--json", type=Path, default=Path("bench_study.json"))
+    p.add_argument("--json", type=Path, default=Path("results/bench_study.json"))
     p.add_argument("--keep", type=Path, default=None, help="write the study here instead of a deleted tmp dir")
     args = p.parse_args(argv)
 
@@ -68,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{robot:<10} ours {b['ours']:<5} {b['ours_ms']:.4e}   study {b['study']:<5} {b['study_ms']:.4e}   "
               f"ratio {b['ours_ms'] / b['study_ms']:.3g}")
         print(f"{'':<10} ranking ours {','.join(b['ranking'])}  study {','.join(b['study_ranking'])}")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"runs": args.runs, "quick": args.quick, "wall_s": wall, "robots": rows,
                                      "best": best}, indent=2) + "\n")
     return 0
