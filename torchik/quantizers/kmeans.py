@@ -38,7 +38,7 @@ def squared_distances(x: Tensor, c: Tensor) -> Tensor:
     return d2.clamp_min_(0.0)
 
 
-def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+def nearest(x: Tensor, c: Tensor, x_sq: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Nearest prototype of every point and the squared distance to it.
 
     ``‖x‖²`` is the same for every prototype, so the arg-min runs on ``‖c‖² − 2 x·c`` and ``‖x‖²`` is added
@@ -47,16 +47,19 @@ def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     Args:
         x: Points. Shape ``[N, d]``.
         c: Prototypes. Shape ``[Q, d]``.
+        x_sq: ``‖x‖²`` if already known (K-means iterates over fixed samples). Shape ``[N]``.
 
     Returns:
         Squared distances ``[N]`` and winner indices ``[N]`` (long).
     """
     score, index = torch.addmm(c.pow(2).sum(-1), x, c.t(), alpha=-2.0).min(-1)
-    return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
+    if x_sq is None:
+        x_sq = x.pow(2).sum(-1)
+    return score.add_(x_sq).clamp_min_(0.0), index
 
 
 def _lloyd_step(
-    x: Tensor, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
+    x: Tensor, x_sq: Tensor, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
 ) -> tuple[Tensor, Tensor, Tensor, float, bool]:
     """One Lloyd iteration on plain tensors: cell means (empty cells re-seeded), re-assignment, test."""
     q = prototypes.shape[0]
@@ -68,7 +71,7 @@ def _lloyd_step(
         # N >= Q, so there are always enough samples to re-seed every empty cell.
         cells = empty.nonzero().squeeze(1)
         new[cells] = x[d2.topk(cells.numel()).indices]
-    new_d2, new_labels = nearest(x, new)
+    new_d2, new_labels = nearest(x, new, x_sq)
     current = float(new_d2.mean())
     if bool(torch.equal(labels, new_labels)):
         return new, new_d2, new_labels, current, True  # a fixed point: nothing would change any more
@@ -120,6 +123,7 @@ class KMeans(nn.Module):
         self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
         self._labels: Tensor | None = None
         self._d2: Tensor | None = None
+        self._x_sq: Tensor | None = None
 
     @property
     def is_fitted(self) -> bool:
@@ -147,7 +151,9 @@ class KMeans(nn.Module):
         prototypes, d2, labels = self.prototypes, self._d2, self._labels
         distortion, n_iter = float(self.distortion_), 0
         while n_iter < self.max_iter:
-            prototypes, d2, labels, distortion, done = _lloyd_step(x, prototypes, d2, labels, distortion, self.tol)
+            prototypes, d2, labels, distortion, done = _lloyd_step(
+                x, self._x_sq, prototypes, d2, labels, distortion, self.tol
+            )
             n_iter += 1
             if done:
                 break
@@ -204,7 +210,7 @@ class KMeans(nn.Module):
                 f"{(self._labels.shape[0], self.prototypes.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
             )
         prototypes, d2, labels, _, done = _lloyd_step(
-            x, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
+            x, self._x_sq, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
         )
         self.prototypes, self._d2, self._labels = prototypes, d2, labels
         self.distortion_ = d2.mean()
@@ -239,7 +245,8 @@ class KMeans(nn.Module):
 
     # ------------------------------------------------------------------ helpers
     def _assign(self, x: Tensor) -> None:
-        self._d2, self._labels = nearest(x, self.prototypes)
+        self._x_sq = x.pow(2).sum(-1)  # training-time state, like the labels: the samples do not change
+        self._d2, self._labels = nearest(x, self.prototypes, self._x_sq)
         self.distortion_ = self._d2.mean()
 
     def _check_training(self, x: Tensor) -> Tensor:
