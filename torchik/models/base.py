@@ -19,6 +19,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchik._state import adopt_saved_buffers
 from torchik.exceptions import NotFittedError
 
 __all__ = ["LocalModel", "check_finite", "check_positive_int"]
@@ -288,14 +289,7 @@ class LocalModel(nn.Module):
         return x.reshape(-1, self.in_features).to(self._buffer_dtype())
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-        # Learned buffers' shapes depend on the data (e.g. LWR's stored samples); an unfitted instance holds
-        # empty placeholders, so adopt the saved shapes and dtypes before the copy.
-        for name, buf in self._buffers.items():
-            key = prefix + name
-            if key in state_dict and buf is not None:
-                saved = state_dict[key]
-                if saved.shape != buf.shape or saved.dtype != buf.dtype:
-                    self._buffers[name] = torch.empty_like(saved, device=buf.device)
+        adopt_saved_buffers(self, state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )

@@ -18,6 +18,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from torchik._state import adopt_saved_buffers
 from torchik.exceptions import NotFittedError
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
@@ -273,13 +274,7 @@ class KMeans(nn.Module):
         return x
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-        # The prototypes' shape depends on the data; an unfitted quantizer holds empty placeholders.
-        for name, buf in self._buffers.items():
-            key = prefix + name
-            if key in state_dict and buf is not None:
-                saved = state_dict[key]
-                if saved.shape != buf.shape or saved.dtype != buf.dtype:
-                    self._buffers[name] = torch.empty_like(saved, device=buf.device)
+        adopt_saved_buffers(self, state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )

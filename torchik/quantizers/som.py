@@ -32,6 +32,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchik._state import adopt_saved_buffers
 from torchik.exceptions import NotFittedError
 
 __all__ = ["SOM", "sq_distances"]
@@ -525,14 +526,8 @@ class SOM(nn.Module):
         return w
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-        # The prototypes' shape depends on the data: adopt the saved shape before the copy.
-        key = prefix + "prototypes"
-        if key in state_dict and (
-            state_dict[key].shape != self.prototypes.shape or state_dict[key].dtype != self.prototypes.dtype
-        ):
-            saved = state_dict[key]
-            self.prototypes = torch.empty_like(saved, device=self.prototypes.device)
-            self._batched = saved.ndim == 3
+        adopt_saved_buffers(self, state_dict, prefix)
+        self._batched = self.prototypes.ndim == 3
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )

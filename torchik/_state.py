@@ -1,0 +1,23 @@
+"""State-dict support shared by the quantizers and the models."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+
+def adopt_saved_buffers(module: nn.Module, state_dict: Mapping[str, Tensor], prefix: str) -> None:
+    """Give ``module``'s own buffers the shape and dtype of their saved values, before ``load_state_dict`` copies.
+
+    Learned buffers' shapes depend on the data (prototypes, local maps, LWR's stored samples), and an unfitted
+    instance holds empty placeholders; ``load_state_dict`` only copies into matching shapes. Call it from
+    ``_load_from_state_dict``; each submodule handles its own buffers.
+    """
+    for name, buf in module._buffers.items():
+        key = prefix + name
+        if key in state_dict and buf is not None:
+            saved = state_dict[key]
+            if saved.shape != buf.shape or saved.dtype != buf.dtype:
+                module._buffers[name] = torch.empty_like(saved, device=buf.device)
