@@ -111,6 +111,8 @@ def refine(
         ValueError: On mismatched shapes, non-finite inputs or bad settings.
 
     Example:
+        >>> from torchik.data import make_dataset
+        >>> from torchik.robots import load_robot
         >>> robot = load_robot("puma560")
         >>> data = make_dataset(robot)
         >>> theta, ok = refine(robot, data.theta + 0.05, data.x)
@@ -187,6 +189,9 @@ class LearnedIK:
         damping: DLS damping.
 
     Example:
+        >>> from torchik.data import make_dataset, split
+        >>> from torchik.models import RBFN
+        >>> from torchik.robots import load_robot
         >>> robot = load_robot("puma560")
         >>> train, val, test = split(make_dataset(robot), seed=0)
         >>> solver = LearnedIK(RBFN(88, seed=0).fit(train.x, train.theta), robot)

@@ -30,20 +30,12 @@ import torch
 from torch import Tensor
 
 from torchik.linalg import add_bias, lstsq, solve_normal_equations
-from torchik.models.base import LocalModel
-from torchik.models.rbfn import (
-    check_n_centers,
-    check_width,
-    default_width,
-    make_kmeans,
-    normalized_basis,
-    normalized_mixture,
-)
+from torchik.models.rbfn import GaussianUnits, normalized_basis, normalized_mixture
 
 __all__ = ["LMN"]
 
 
-class LMN(LocalModel):
+class LMN(GaussianUnits):
     """Local model network: normalized Gaussian units, each with its own linear map (study §5, LMN).
 
     ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]`` (``bias=True``) or ``Σ_i z_i(x) M_i x`` (``bias=False``, the
@@ -91,47 +83,24 @@ class LMN(LocalModel):
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
-        super().__init__(seed=seed, domain_factor=domain_factor)
         if not isinstance(bias, bool):
             raise TypeError(f"LMN: bias must be a bool, got {type(bias).__name__}")
         if fitting not in ("local", "global"):
             raise ValueError(f"LMN: fitting must be 'local' or 'global', got {fitting!r}")
-        self.kmeans = make_kmeans("LMN", n_centers, max_iter, tol, seed)
-        self.n_centers = n_centers
-        self.width = check_width("LMN", width)
+        super().__init__(
+            n_centers, width=width, max_iter=max_iter, tol=tol, seed=seed, domain_factor=domain_factor
+        )
         self.bias = bias
         self.fitting = fitting
-        self.register_buffer("width_", torch.empty(0))
-        self.register_buffer("coef_", torch.empty(0))
 
-    @property
-    def centers_(self) -> Tensor:
-        return self.kmeans.prototypes
-
-    @property
-    def max_steps(self) -> int:
-        return self.kmeans.max_iter
-
-    def _start(self, x: Tensor, theta: Tensor) -> None:
-        check_n_centers("LMN", self.n_centers, x)
-        self.kmeans.start(x, generator=self._generator)
-
-    def _step(self, x: Tensor, theta: Tensor) -> bool:
-        converged = self.kmeans.iteration(x)
-        final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
-        if self.width is None:
-            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
-        else:
-            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+    def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         if self.fitting == "global":
-            self.coef_ = self._fit_global(x, theta, warn=final)
-        else:
-            self.coef_ = self._fit_cells(x, theta, self.kmeans.labels_, warn=final)
-        return converged
+            return self._fit_global(x, theta, warn=warn)
+        return self._fit_cells(x, theta, self.kmeans.labels_, warn=warn)
 
     def _fit_global(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_
-        q, m, n = c.shape[0], x.shape[1], theta.shape[1]
+        q, n = c.shape[0], theta.shape[1]
         z = normalized_basis(x, c, self.width_)  # [N, Q]
         local = add_bias(x[:, None, :] - c) if self.bias else x[:, None, :].expand(-1, q, -1)  # [N, Q, p]
         features = (z[:, :, None] * local).reshape(x.shape[0], -1)
@@ -188,5 +157,4 @@ class LMN(LocalModel):
         values = torch.cat([offsets, slopes.reshape(q, m * n)], dim=1)
         return normalized_mixture(x, c, self.width_, values, linear=True)
 
-    def _anchors(self) -> Tensor:
-        return self.centers_
+

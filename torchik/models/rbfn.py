@@ -25,7 +25,7 @@ from torchik.linalg import lstsq
 from torchik.models.base import LocalModel, check_positive_int
 from torchik.quantizers.kmeans import KMeans
 
-__all__ = ["RBFN", "default_width", "normalized_mixture"]
+__all__ = ["GaussianUnits", "RBFN", "default_width", "normalized_mixture"]
 
 _CHUNK = 8192
 
@@ -126,7 +126,55 @@ def check_n_centers(owner: str, n_centers: int, x: Tensor) -> None:
         )
 
 
-class RBFN(LocalModel):
+class GaussianUnits(LocalModel):
+    """Shared training of the models on normalized Gaussian units over K-means centres (RBFN, LMN).
+
+    One step is one K-means iteration, the width update (the ``γ = d_max / √(2Q)`` rule unless a width is
+    given) and the subclass's closed-form ``_refit``.
+    """
+
+    def __init__(
+        self, n_centers: int, *, width: float | None, max_iter: int, tol: float, seed: int | None, domain_factor: float
+    ) -> None:
+        super().__init__(seed=seed, domain_factor=domain_factor)
+        name = type(self).__name__
+        self.kmeans = make_kmeans(name, n_centers, max_iter, tol, seed)
+        self.n_centers = n_centers
+        self.width = check_width(name, width)
+        self.register_buffer("width_", torch.empty(0))
+        self.register_buffer("coef_", torch.empty(0))
+
+    @property
+    def centers_(self) -> Tensor:
+        return self.kmeans.prototypes
+
+    @property
+    def max_steps(self) -> int:
+        return self.kmeans.max_iter
+
+    def _start(self, x: Tensor, theta: Tensor) -> None:
+        check_n_centers(type(self).__name__, self.n_centers, x)
+        self.kmeans.start(x, generator=self._generator)
+
+    def _step(self, x: Tensor, theta: Tensor) -> bool:
+        converged = self.kmeans.iteration(x)
+        final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
+        if self.width is None:
+            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
+        else:
+            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+        # Rank-deficiency warnings only for the final refit, not for every intermediate K-means step.
+        self.coef_ = self._refit(x, theta, warn=final)
+        return converged
+
+    def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
+        raise NotImplementedError
+
+    def _anchors(self) -> Tensor:
+        return self.centers_
+
+
+class RBFN(GaussianUnits):
     """Radial basis function network: normalized Gaussian units on K-means centres (study §5, RBFN).
 
     ``θ(x) = M [1; z(x)]`` with ``z_i(x) = exp(−‖x − c_i‖² / (2γ²)) / Σ_j exp(−‖x − c_j‖² / (2γ²))``;
@@ -168,39 +216,13 @@ class RBFN(LocalModel):
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
-        super().__init__(seed=seed, domain_factor=domain_factor)
-        self.kmeans = make_kmeans("RBFN", n_centers, max_iter, tol, seed)
-        self.n_centers = n_centers
-        self.width = check_width("RBFN", width)
-        self.register_buffer("width_", torch.empty(0))
-        self.register_buffer("coef_", torch.empty(0))
+        super().__init__(
+            n_centers, width=width, max_iter=max_iter, tol=tol, seed=seed, domain_factor=domain_factor
+        )
 
-    @property
-    def centers_(self) -> Tensor:
-        return self.kmeans.prototypes
-
-    @property
-    def max_steps(self) -> int:
-        return self.kmeans.max_iter
-
-    def _start(self, x: Tensor, theta: Tensor) -> None:
-        check_n_centers("RBFN", self.n_centers, x)
-        self.kmeans.start(x, generator=self._generator)
-
-    def _step(self, x: Tensor, theta: Tensor) -> bool:
-        converged = self.kmeans.iteration(x)
-        final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
-        if self.width is None:
-            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
-        else:
-            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+    def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         z = normalized_basis(x, self.centers_, self.width_)
-        # Rank-deficiency warnings only for the final refit, not for every intermediate K-means step.
-        self.coef_ = lstsq(z, theta, warn=final, what="RBFN output layer").solution
-        return converged
+        return lstsq(z, theta, warn=warn, what="RBFN output layer").solution
 
     def _predict(self, x: Tensor) -> Tensor:
         return normalized_mixture(x, self.centers_, self.width_, self.coef_)
-
-    def _anchors(self) -> Tensor:
-        return self.centers_
