@@ -39,7 +39,7 @@ def squared_distances(x: Tensor, c: Tensor) -> Tensor:
     return d2.clamp_min_(0.0)
 
 
-def nearest(x: Tensor, c: Tensor, x_sq: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     """Nearest prototype of every point and the squared distance to it.
 
     ``‖x‖²`` is the same for every prototype, so the arg-min runs on ``‖c‖² − 2 x·c`` and ``‖x‖²`` is added
@@ -48,31 +48,48 @@ def nearest(x: Tensor, c: Tensor, x_sq: Tensor | None = None) -> tuple[Tensor, T
     Args:
         x: Points. Shape ``[N, d]``.
         c: Prototypes. Shape ``[Q, d]``.
-        x_sq: ``‖x‖²`` if already known (K-means iterates over fixed samples). Shape ``[N]``.
 
     Returns:
         Squared distances ``[N]`` and winner indices ``[N]`` (long).
     """
     score, index = torch.addmm(c.pow(2).sum(-1), x, c.t(), alpha=-2.0).min(-1)
-    if x_sq is None:
-        x_sq = x.pow(2).sum(-1)
-    return score.add_(x_sq).clamp_min_(0.0), index
+    return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
+
+
+class _Samples:
+    """The fixed training samples of a K-means run, in the forms one Lloyd iteration needs.
+
+    ``aug = [x | 1]`` gives the cell sums and counts in one ``index_add_`` and, against ``[−2c | ‖c‖²]``,
+    the scores ``‖c‖² − 2 x·c`` in one plain matrix product (no broadcast bias to copy); ``sq = ‖x‖²``.
+    """
+
+    def __init__(self, x: Tensor) -> None:
+        self.x = x
+        self.aug = torch.cat([x, torch.ones_like(x[:, :1])], dim=1)
+        self.sq = x.pow(2).sum(-1)
+
+    def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
+        """As :func:`nearest`, for these samples."""
+        c_aug = torch.cat([c * -2.0, c.pow(2).sum(-1, keepdim=True)], dim=1)
+        score, index = (self.aug @ c_aug.t()).min(-1)
+        return score.add_(self.sq).clamp_min_(0.0), index
 
 
 def _lloyd_step(
-    x: Tensor, x_sq: Tensor, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
+    samples: _Samples, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
 ) -> tuple[Tensor, Tensor, Tensor, float, bool]:
     """One Lloyd iteration on plain tensors: cell means (empty cells re-seeded), re-assignment, test."""
-    q = prototypes.shape[0]
-    sums = x.new_zeros(q, x.shape[1]).index_add_(0, labels, x)
-    counts = torch.bincount(labels, minlength=q)
+    x = samples.x
+    q, d = prototypes.shape
+    sums = x.new_zeros(q, d + 1).index_add_(0, labels, samples.aug)
+    counts = sums[:, d]
     empty = counts == 0
-    new = sums / counts.clamp_min(1).to(x.dtype)[:, None]
+    new = sums[:, :d] / counts.clamp_min(1.0)[:, None]
     if bool(empty.any()):
         # N >= Q, so there are always enough samples to re-seed every empty cell.
         cells = empty.nonzero().squeeze(1)
         new[cells] = x[d2.topk(cells.numel()).indices]
-    new_d2, new_labels = nearest(x, new, x_sq)
+    new_d2, new_labels = samples.nearest(new)
     current = float(new_d2.mean())
     if bool(torch.equal(labels, new_labels)):
         return new, new_d2, new_labels, current, True  # a fixed point: nothing would change any more
@@ -124,7 +141,7 @@ class KMeans(nn.Module):
         self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
         self._labels: Tensor | None = None
         self._d2: Tensor | None = None
-        self._x_sq: Tensor | None = None
+        self._samples: _Samples | None = None
 
     @property
     def is_fitted(self) -> bool:
@@ -153,7 +170,7 @@ class KMeans(nn.Module):
         distortion, n_iter = float(self.distortion_), 0
         while n_iter < self.max_iter:
             prototypes, d2, labels, distortion, done = _lloyd_step(
-                x, self._x_sq, prototypes, d2, labels, distortion, self.tol
+                self._samples, prototypes, d2, labels, distortion, self.tol
             )
             n_iter += 1
             if done:
@@ -211,7 +228,7 @@ class KMeans(nn.Module):
                 f"{(self._labels.shape[0], self.prototypes.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
             )
         prototypes, d2, labels, _, done = _lloyd_step(
-            x, self._x_sq, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
+            self._samples, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
         )
         self.prototypes, self._d2, self._labels = prototypes, d2, labels
         self.distortion_ = d2.mean()
@@ -246,8 +263,8 @@ class KMeans(nn.Module):
 
     # ------------------------------------------------------------------ helpers
     def _assign(self, x: Tensor) -> None:
-        self._x_sq = x.pow(2).sum(-1)  # training-time state, like the labels: the samples do not change
-        self._d2, self._labels = nearest(x, self.prototypes, self._x_sq)
+        self._samples = _Samples(x)  # training-time state, like the labels: the samples do not change
+        self._d2, self._labels = self._samples.nearest(self.prototypes)
         self.distortion_ = self._d2.mean()
 
     def _check_training(self, x: Tensor) -> Tensor:
