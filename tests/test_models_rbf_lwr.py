@@ -92,7 +92,9 @@ def test_affine_maps_are_reproduced(a, b, seed):
     x = torch.rand(60, 2, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     amat = torch.tensor(a, dtype=torch.float64).reshape(2, 3)
     theta = x @ amat + torch.tensor(b, dtype=torch.float64)
-    queries = torch.rand(9, 2, generator=torch.Generator().manual_seed(seed + 1), dtype=torch.float64)
+    # Interior queries: with a cutoff, a query near a corner of the unit square may keep fewer than m + 1
+    # samples, where the local map is underdetermined and the law does not hold (the documented fallback).
+    queries = 0.25 + 0.5 * torch.rand(9, 2, generator=torch.Generator().manual_seed(seed + 1), dtype=torch.float64)
     expected = queries @ amat + torch.tensor(b, dtype=torch.float64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # tiny cells are expected at Q = 6
