@@ -60,41 +60,56 @@ class _Samples:
     """The fixed training samples of a K-means run, in the forms one Lloyd iteration needs.
 
     ``aug = [x | 1]`` gives the cell sums and counts in one ``index_add_`` and, against ``[−2c | ‖c‖²]``,
-    the scores ``‖c‖² − 2 x·c`` in one plain matrix product (no broadcast bias to copy); ``sq = ‖x‖²``.
+    the scores ``‖c‖² − 2 x·c`` in one matrix product (no broadcast bias to copy). ``‖x‖²`` is the same for
+    every prototype, so the per-sample minimum score plus ``‖x‖²`` is the squared distance, and the mean
+    score plus the mean ``‖x‖²`` is the distortion: squared distances are only formed when needed. The
+    work buffers are allocated once per run; at the study's sizes allocation is a visible share of an
+    iteration.
     """
 
-    def __init__(self, x: Tensor) -> None:
+    def __init__(self, x: Tensor, n_clusters: int) -> None:
         self.x = x
+        self.d = x.shape[1]
         self.aug = torch.cat([x, torch.ones_like(x[:, :1])], dim=1)
         self.sq = x.pow(2).sum(-1)
+        self.sq_mean = float(self.sq.mean())
+        self._c_aug = x.new_empty(n_clusters, self.d + 1)
+        self._scores = x.new_empty(x.shape[0], n_clusters)
+        self.sums = x.new_empty(n_clusters, self.d + 1)
 
     def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
-        """As :func:`nearest`, for these samples."""
-        c_aug = torch.cat([c * -2.0, c.pow(2).sum(-1, keepdim=True)], dim=1)
-        score, index = (self.aug @ c_aug.t()).min(-1)
-        return score.add_(self.sq).clamp_min_(0.0), index
+        """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]``."""
+        torch.mul(c, -2.0, out=self._c_aug[:, : self.d])
+        torch.sum(c * c, dim=-1, keepdim=True, out=self._c_aug[:, self.d :])
+        torch.mm(self.aug, self._c_aug.t(), out=self._scores)
+        return self._scores.min(-1)
+
+    def distortion(self, score: Tensor) -> float:
+        return float(score.mean()) + self.sq_mean
+
+    def squared_distances(self, score: Tensor) -> Tensor:
+        return (score + self.sq).clamp_min_(0.0)
 
 
 def _lloyd_step(
-    samples: _Samples, prototypes: Tensor, d2: Tensor, labels: Tensor, distortion: float, tol: float
+    samples: _Samples, prototypes: Tensor, score: Tensor, labels: Tensor, distortion: float, tol: float
 ) -> tuple[Tensor, Tensor, Tensor, float, bool]:
     """One Lloyd iteration on plain tensors: cell means (empty cells re-seeded), re-assignment, test."""
-    x = samples.x
-    q, d = prototypes.shape
-    sums = x.new_zeros(q, d + 1).index_add_(0, labels, samples.aug)
-    counts = sums[:, d]
-    empty = counts == 0
-    new = sums[:, :d] / counts.clamp_min(1.0)[:, None]
+    d = samples.d
+    sums = samples.sums.zero_().index_add_(0, labels, samples.aug)
+    counts = sums[:, d:]
+    new = sums[:, :d] / counts.clamp_min(1.0)
+    empty = counts[:, 0] == 0
     if bool(empty.any()):
         # N >= Q, so there are always enough samples to re-seed every empty cell.
         cells = empty.nonzero().squeeze(1)
-        new[cells] = x[d2.topk(cells.numel()).indices]
-    new_d2, new_labels = samples.nearest(new)
-    current = float(new_d2.mean())
+        new[cells] = samples.x[samples.squared_distances(score).topk(cells.numel()).indices]
+    new_score, new_labels = samples.nearest(new)
+    current = samples.distortion(new_score)
     if bool(torch.equal(labels, new_labels)):
-        return new, new_d2, new_labels, current, True  # a fixed point: nothing would change any more
+        return new, new_score, new_labels, current, True  # a fixed point: nothing would change any more
     change = abs(distortion - current)
-    return new, new_d2, new_labels, current, change == 0.0 or change < tol * current
+    return new, new_score, new_labels, current, change == 0.0 or change < tol * current
 
 
 class KMeans(nn.Module):
@@ -140,7 +155,7 @@ class KMeans(nn.Module):
         self.register_buffer("distortion_", torch.empty(0))
         self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
         self._labels: Tensor | None = None
-        self._d2: Tensor | None = None
+        self._score: Tensor | None = None
         self._samples: _Samples | None = None
 
     @property
@@ -166,17 +181,18 @@ class KMeans(nn.Module):
         self.start(x)
         # The loop runs on local tensors and writes the buffers once: per-iteration module attribute
         # traffic is a noticeable share of an iteration at the study's sizes.
-        prototypes, d2, labels = self.prototypes, self._d2, self._labels
+        prototypes, score, labels = self.prototypes, self._score, self._labels
         distortion, n_iter = float(self.distortion_), 0
-        while n_iter < self.max_iter:
-            prototypes, d2, labels, distortion, done = _lloyd_step(
-                self._samples, prototypes, d2, labels, distortion, self.tol
-            )
-            n_iter += 1
-            if done:
-                break
-        self.prototypes, self._d2, self._labels = prototypes, d2, labels
-        self.distortion_ = d2.mean()
+        with torch.no_grad():
+            while n_iter < self.max_iter:
+                prototypes, score, labels, distortion, done = _lloyd_step(
+                    self._samples, prototypes, score, labels, distortion, self.tol
+                )
+                n_iter += 1
+                if done:
+                    break
+        self.prototypes, self._score, self._labels = prototypes, score, labels
+        self.distortion_ = torch.tensor(distortion, dtype=x.dtype, device=x.device)
         self.n_iter_ = torch.tensor(n_iter, device=x.device)
         return self
 
@@ -219,7 +235,7 @@ class KMeans(nn.Module):
         Raises:
             NotFittedError: If ``start`` was not called first.
         """
-        if self._labels is None or self._d2 is None:
+        if self._labels is None or self._score is None:
             raise NotFittedError("KMeans: call start(x) (or fit) before iteration()")
         # x was checked by start(); only its shape is re-checked here, since a model calls this every step.
         if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (self._labels.shape[0], self.prototypes.shape[1]):
@@ -227,11 +243,12 @@ class KMeans(nn.Module):
                 f"KMeans.iteration: expected the samples given to start(), of shape "
                 f"{(self._labels.shape[0], self.prototypes.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
             )
-        prototypes, d2, labels, _, done = _lloyd_step(
-            self._samples, self.prototypes, self._d2, self._labels, float(self.distortion_), self.tol
-        )
-        self.prototypes, self._d2, self._labels = prototypes, d2, labels
-        self.distortion_ = d2.mean()
+        with torch.no_grad():
+            prototypes, score, labels, distortion, done = _lloyd_step(
+                self._samples, self.prototypes, self._score, self._labels, float(self.distortion_), self.tol
+            )
+        self.prototypes, self._score, self._labels = prototypes, score, labels
+        self.distortion_ = torch.tensor(distortion, dtype=x.dtype, device=x.device)
         self.n_iter_ += 1
         return done
 
@@ -263,9 +280,9 @@ class KMeans(nn.Module):
 
     # ------------------------------------------------------------------ helpers
     def _assign(self, x: Tensor) -> None:
-        self._samples = _Samples(x)  # training-time state, like the labels: the samples do not change
-        self._d2, self._labels = self._samples.nearest(self.prototypes)
-        self.distortion_ = self._d2.mean()
+        self._samples = _Samples(x, self.n_clusters)  # training-time state, like the labels
+        self._score, self._labels = self._samples.nearest(self.prototypes)
+        self.distortion_ = torch.tensor(self._samples.distortion(self._score), dtype=x.dtype, device=x.device)
 
     def _check_training(self, x: Tensor) -> Tensor:
         if not isinstance(x, Tensor):
