@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import torchik.study as study
-from torchik.study import grids, runner
+from torchik.study import grids, runner, splits
 
 RESULT_KEYS = {"robot", "n_samples", "split", "models", "ranking", "ks", "acf"}
 MODEL_KEYS = {"grid", "val_mse_mean", "val_mse_std", "selected", "best_run", "test_joint_mse", "test_ms",
@@ -218,10 +218,10 @@ def test_joint_range_angles():
 def test_noise_changes_the_training_inputs_only():
     from torchik.robots import load_robot
 
-    dataset, _ = runner._make_dataset(load_robot("planar2r"), runner.StudyConfig(robot="planar2r"))
-    clean = runner._make_splits(dataset, runs=3, seed=0)
+    dataset, _ = splits.make_dataset(load_robot("planar2r"), runner.StudyConfig(robot="planar2r"))
+    clean = splits.make_splits(dataset, runs=3, seed=0)
     sigma = 0.005
-    noisy = runner.noisy_training_inputs(clean, sigma, seed=0)
+    noisy = splits.noisy_training_inputs(clean, sigma, seed=0)
     assert torch.equal(noisy.test_x, clean.test_x) and torch.equal(noisy.test_theta, clean.test_theta)
     for r in range(3):
         assert torch.equal(noisy.val_x[r], clean.val_x[r]) and torch.equal(noisy.val_theta[r], clean.val_theta[r])
@@ -229,9 +229,9 @@ def test_noise_changes_the_training_inputs_only():
         delta = noisy.train_x[r] - clean.train_x[r]
         assert delta.shape == clean.train_x[r].shape
         assert float(delta.std()) == pytest.approx(sigma, rel=0.05) and abs(float(delta.mean())) < sigma / 10
-    again = runner.noisy_training_inputs(clean, sigma, seed=0)
+    again = splits.noisy_training_inputs(clean, sigma, seed=0)
     assert all(torch.equal(a, b) for a, b in zip(again.train_x, noisy.train_x))
-    assert not torch.equal(runner.noisy_training_inputs(clean, sigma, seed=1).train_x[0], noisy.train_x[0])
+    assert not torch.equal(splits.noisy_training_inputs(clean, sigma, seed=1).train_x[0], noisy.train_x[0])
 
 
 def test_report_shows_noise_domain_and_boundary(quick_run):

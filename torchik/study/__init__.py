@@ -11,8 +11,16 @@ path (the study's comparison columns then read "—")::
     torchik study --robot urdf/ur5.urdf --samples 2000 \\
         --joint-ranges "-0.8:0.8,-1.3:-0.3,0.5:2.0,-pi/2:-pi/2,pi/2:pi/2,0:0"
 
-See :mod:`torchik.study.runner` for the protocol, :mod:`torchik.study.grids` for the grids and
-:mod:`torchik.study.report` for the outputs.
+Modules:
+
+* :mod:`torchik.study.runner`: the protocol (settings, seeds, fitting, selection, testing, ``run_study``).
+* :mod:`torchik.study.grids`: the models' hyper-parameter grids.
+* :mod:`torchik.study.splits`: the data set, the per-run splits, the noisy training inputs, the trajectories.
+* :mod:`torchik.study.cache`: the per-fit-point cache files and their keys.
+* :mod:`torchik.study.diagnostics`: the measurements behind the report's discussion of gaps.
+* :mod:`torchik.study.report`: ``results.json`` and ``report.md``.
+* :mod:`torchik.study.figures`: the PNG figures and TensorBoard event files.
+* :mod:`torchik.study.reference`: the reference study's published numbers.
 """
 
 from __future__ import annotations

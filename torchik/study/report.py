@@ -1,14 +1,9 @@
-"""Outputs of a study run: ``results.json``, ``report.md``, PNG figures and TensorBoard event files.
+"""Outputs of a study run: ``results.json`` and ``report.md``; :func:`write_outputs` writes them and calls
+:mod:`torchik.study.figures` for the PNG figures and TensorBoard event files.
 
-The figures mirror the reference study's Figures 22–41: mean and standard deviation of the validation MSE
-over each model's grid, desired vs estimated joint trajectories, desired vs estimated scatter plots, the
-Cartesian trajectories (desired vs forward kinematics of the prediction), the residual ECDFs of the two best
-models, the ACF of the best model's θ1 residuals with 95 % bounds and, with input noise, the test MS against
-the noise level. matplotlib is imported lazily, with the Agg backend.
-
-The discussion of gaps is generated from measured numbers (``results["diagnostics"]``): where the test error
-sits, what blending costs the LMN, what the bandwidth costs the LWR, and the study's known issues where they
-concern a model's published figure.
+The markdown tables mirror the study's Tables 3–12, ours beside theirs. The discussion of gaps is generated
+from measured numbers (``results["diagnostics"]``): where the test error sits, what blending costs the LMN,
+what the bandwidth costs the LWR, and the study's known issues where they concern a model's published figure.
 """
 
 from __future__ import annotations
@@ -18,9 +13,8 @@ import math
 import os
 from pathlib import Path
 
-import torch
-
 from torchik.study import reference
+from torchik.study.figures import write_figures, write_tensorboard
 
 __all__ = ["write_outputs", "write_json", "render_markdown"]
 
@@ -397,149 +391,13 @@ def render_markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------------------------------------ figures
-def _figures(root: Path, results, selections, tests, splits, trajs, robot) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    figdir = root / "figures"
-    figdir.mkdir(parents=True, exist_ok=True)
-    figs = {}
-
-    def save(fig, name):
-        # tight_layout costs more than all the quick study's fits; fixed margins are good enough here.
-        fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.9, wspace=0.35, hspace=0.35)
-        path = figdir / f"{name}.png"
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-        fig.savefig(tmp, dpi=80)
-        os.replace(tmp, path)
-        figs[name] = fig
-
-    for name, sel in selections.items():
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-        x = range(len(sel["mu"]))
-        a1.plot(x, sel["mu"].numpy(), marker=".")
-        a1.axvline(sel["j_star"], color="r", ls="--", lw=0.8)
-        a1.set(title=f"{name}: mean validation MSE μj", xlabel="grid column j", ylabel="rad²", yscale="log")
-        a2.plot(x, sel["sigma"].numpy(), marker=".", color="C1")
-        a2.set(title=f"{name}: std σj", xlabel="grid column j", yscale="log")
-        save(fig, f"val_mse_{name}")
-
-    best2 = results["ranking"][:2]
-    kinds = list(trajs)
-    for name in best2 if kinds else ():
-        n = tests[name]["traj_pred"][kinds[0]].shape[-1]
-        # Figures 24–25: desired and estimated joint angles along each trajectory (one column per kind).
-        fig, axes = plt.subplots(n, len(kinds), figsize=(4 * len(kinds), 1.3 * n + 0.8), squeeze=False)
-        for c, kind in enumerate(kinds):
-            theta, pred = trajs[kind][1], tests[name]["traj_pred"][kind]
-            for k in range(n):
-                ax = axes[k, c]
-                if theta is not None:
-                    ax.plot(theta[:, k].numpy(), "k-", lw=1, label="desired")
-                ax.plot(pred[:, k].numpy(), "r--", lw=1, label="estimated")
-                ax.set_ylabel(f"θ{k + 1}", fontsize=8)
-            axes[0, c].set_title(f"{name}: {kind}", fontsize=9)
-        axes[0, 0].legend(fontsize=7)
-        save(fig, f"joints_{name}")
-        # Figures 26–27: estimated against desired joint angles (one row per kind).
-        fig, axes = plt.subplots(len(kinds), n, figsize=(2.1 * n, 2.2 * len(kinds)), squeeze=False)
-        for r, kind in enumerate(kinds):
-            theta, pred = trajs[kind][1], tests[name]["traj_pred"][kind]
-            for k in range(n):
-                ax = axes[r, k]
-                if theta is None:
-                    continue
-                ax.plot(theta[:, k].numpy(), pred[:, k].numpy(), ".", ms=2)
-                lo, hi = float(theta[:, k].min()), float(theta[:, k].max())
-                ax.plot([lo, hi], [lo, hi], "k-", lw=0.6)
-                ax.set_title(f"{kind} θ{k + 1}", fontsize=8)
-        fig.suptitle(f"{name}: estimated vs desired", fontsize=9)
-        save(fig, f"scatter_{name}")
-        # Figure 28: the Cartesian paths, desired and reached (FK of the prediction).
-        fig = plt.figure(figsize=(4 * len(kinds), 4))
-        for c, kind in enumerate(kinds):
-            xd, xe = trajs[kind][0].numpy(), tests[name]["traj_x"][kind].numpy()
-            if xd.shape[-1] == 2:
-                ax = fig.add_subplot(1, len(kinds), c + 1)
-                ax.plot(xd[:, 0], xd[:, 1], "k-", lw=1, label="desired")
-                ax.plot(xe[:, 0], xe[:, 1], "r--", lw=1, label="estimated")
-                ax.set_aspect("equal")
-            else:
-                ax = fig.add_subplot(1, len(kinds), c + 1, projection="3d")
-                ax.plot(xd[:, 0], xd[:, 1], xd[:, 2], "k-", lw=1, label="desired")
-                ax.plot(xe[:, 0], xe[:, 1], xe[:, 2], "r--", lw=1, label="estimated")
-            ax.set_title(f"{name}: {kind}", fontsize=9)
-        ax.legend(fontsize=7)
-        save(fig, f"cartesian_{name}")
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for name in best2:
-        r = tests[name]["residuals"].reshape(-1).sort().values.numpy()
-        ax.step(r, (torch.arange(1, len(r) + 1) / len(r)).numpy(), where="post", label=name)
-    ax.set(title="ECDF of test residuals (all joints)", xlabel="residual (rad)", ylabel="F(e)")
-    ax.legend()
-    save(fig, "ecdf")
-
-    if "noise" in results:
-        noise = results["noise"]
-        levels = [0.0, *noise["levels_m"]]
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        for name, vals in noise["test_ms"].items():
-            ys = [results["models"][name]["test_ms"], *vals]
-            pts = [(lv, y) for lv, y in zip(levels, ys) if y is not None and y > 0]
-            if pts:
-                ax.plot(*zip(*pts), marker="o", label=name)
-        ax.set(title="Test MS (rad²) vs training-input noise", xlabel="noise std σ (m)", ylabel="rad²", yscale="log")
-        ax.legend(fontsize=7)
-        save(fig, "noise")
-
-    acf_ = results["acf"]
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.stem(acf_["lags"], acf_["values"], basefmt=" ")
-    for s in (1, -1):
-        ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8)
-    ax.set(title=f"ACF of {acf_['model']} θ1 test residuals", xlabel="lag", ylabel="r(τ)")
-    save(fig, "acf")
-    return figs
-
-
-def _tensorboard(root: Path, results, selections, curves, figs) -> None:
-    from torch.utils.tensorboard import SummaryWriter
-
-    tbdir = root / "tensorboard"
-    writer = SummaryWriter(log_dir=str(tbdir))
-    try:
-        for name, sel in selections.items():
-            xi = sel["xi"]
-            for j in range(xi.shape[1]):
-                if math.isfinite(float(sel["mu"][j])):
-                    writer.add_scalar(f"{name}/val_mse_mean", float(sel["mu"][j]), j)
-                    writer.add_scalar(f"{name}/val_mse_std", float(sel["sigma"][j]), j)
-                for r in range(xi.shape[0]):
-                    if math.isfinite(float(xi[r, j])):
-                        writer.add_scalar(f"{name}/val_mse/run{r:02d}", float(xi[r, j]), j)
-            for step, (tr, va) in enumerate(curves.get(name, [])):
-                writer.add_scalar(f"{name}/selected/train/mse", tr, step)
-                writer.add_scalar(f"{name}/selected/val/mse", va, step)
-            m = results["models"][name]
-            if m["test_ms"] is not None:
-                writer.add_scalar(f"{name}/test/ms", m["test_ms"], 0)
-        for fname, fig in figs.items():
-            writer.add_figure(f"figures/{fname}", fig, close=False)
-    finally:
-        writer.close()
-
-
 def write_outputs(root: Path, results, selections, tests, splits, trajs, robot, cfg, curves) -> None:
     """Write results.json, report.md, figures and TensorBoard event files under ``root``."""
     write_json(results, root / "results.json")
     _write_text(render_markdown(results), root / "report.md")
-    figs = _figures(root, results, selections, tests, splits, trajs, robot) if cfg.figures else {}
+    figs = write_figures(root, results, selections, tests, splits, trajs, robot) if cfg.figures else {}
     if cfg.tensorboard:
-        _tensorboard(root, results, selections, curves, figs)
+        write_tensorboard(root, results, selections, curves, figs)
     if figs:
         import matplotlib.pyplot as plt
 

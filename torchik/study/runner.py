@@ -17,13 +17,16 @@ Beyond the study: any URDF robot runs through the same protocol on joint-uniform
 (:func:`noisy_training_inputs`); every selected model's out-of-domain flag is checked on the trajectories and on
 them shifted by ``FAR_SHIFT_M``; ``results["diagnostics"]`` holds the measurements behind the report's
 discussion of gaps (boundary share of the planar error, LMN blending, LWR bandwidth).
+
+The data sets, splits and trajectories live in :mod:`torchik.study.splits`, the cache in
+:mod:`torchik.study.cache`, the diagnostics in :mod:`torchik.study.diagnostics`; this module is the protocol:
+its settings, seeds, fitting, selection and testing.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import os
 import sys
 import time
 import warnings
@@ -35,7 +38,17 @@ import torch
 from torch import Tensor
 
 from torchik import metrics
+from torchik.study.cache import atomic_save, cell_meta, load_cell
 from torchik.study.grids import MODEL_NAMES, FitPoint, columns, model_grid
+from torchik.study.splits import (
+    Splits,
+    config_joint_ranges,
+    data_set_info,
+    make_dataset,
+    make_splits,
+    noisy_training_inputs,
+    trajectories,
+)
 
 __all__ = ["StudyConfig", "StudyStats", "run_study", "derive_seed", "build_model", "apply_variant",
            "noisy_training_inputs", "FAR_SHIFT_M", "BOUNDARY_MARGIN"]
@@ -44,8 +57,6 @@ __all__ = ["StudyConfig", "StudyStats", "run_study", "derive_seed", "build_model
 KS_ALPHA = 0.05
 #: Largest lag of the residual ACF.
 ACF_MAX_LAG = 20
-#: Bump when the cache layout or the meaning of a cached number changes.
-CACHE_VERSION = 1
 #: Shift (metres, along the first task axis) of the trajectories used to check the out-of-domain flag: every
 #: shifted point lies far outside the training region and should be flagged.
 FAR_SHIFT_M = 1.0
@@ -138,138 +149,6 @@ def apply_variant(name: str, model, variant: dict, x_val: Tensor) -> dict:
     return {}
 
 
-# ---------------------------------------------------------------------------------------------- data
-@dataclass
-class _Splits:
-    train_x: list[Tensor]
-    train_theta: list[Tensor]
-    val_x: list[Tensor]
-    val_theta: list[Tensor]
-    test_x: Tensor
-    test_theta: Tensor
-    n_samples: int
-    sizes: dict
-    #: Digest of a sampled (non-grid) data set, part of the cache key; "" for the study's fixed grids.
-    fingerprint: str = ""
-
-
-def _has_study_grid(robot) -> bool:
-    from torchik.study.reference import TRAJ_KINDS
-
-    return robot.name in TRAJ_KINDS and robot.has_ik
-
-
-def _joint_ranges(robot, cfg: StudyConfig) -> Tensor | None:
-    return None if cfg.joint_ranges is None else torch.tensor(cfg.joint_ranges, dtype=torch.float64)
-
-
-def _make_dataset(robot, cfg: StudyConfig):
-    from torchik import data as tdata
-
-    if _has_study_grid(robot):
-        return tdata.make_dataset(robot), ""
-    dataset = tdata.make_dataset(robot, sampling="joint", n=cfg.samples, seed=cfg.seed,
-                                 joint_ranges=_joint_ranges(robot, cfg))
-    digest = hashlib.blake2b(digest_size=8)
-    for t in (dataset.x, dataset.theta):
-        digest.update(t.contiguous().numpy().tobytes())
-    return dataset, digest.hexdigest()
-
-
-def _data_set_info(robot, cfg: StudyConfig, trajs: dict) -> dict:
-    if _has_study_grid(robot):
-        return {"sampling": "grid", "trajectories": list(trajs)}
-    ranges = _joint_ranges(robot, cfg)
-    return {"sampling": "joint", "samples": cfg.samples,
-            "joint_ranges": (robot.joint_limits if ranges is None else ranges).tolist(),
-            "ranges_from": "urdf" if ranges is None else "user", "trajectories": list(trajs),
-            "urdf": str(robot.urdf_path), "end_link": robot.end_link}
-
-
-def _make_splits(dataset, runs: int, seed: int, fingerprint: str = "") -> _Splits:
-    from torchik import data as tdata
-
-    per_run = [tdata.split(dataset, seed=seed, run=r) for r in range(runs)]
-    train, val, test = per_run[0]
-    return _Splits(
-        train_x=[t.x for t, _, _ in per_run],
-        train_theta=[t.theta for t, _, _ in per_run],
-        val_x=[v.x for _, v, _ in per_run],
-        val_theta=[v.theta for _, v, _ in per_run],
-        test_x=test.x,
-        test_theta=test.theta,
-        n_samples=int(dataset.x.shape[0]),
-        sizes={"train": int(train.x.shape[0]), "val": int(val.x.shape[0]), "test": int(test.x.shape[0])},
-        fingerprint=fingerprint,
-    )
-
-
-def noisy_training_inputs(splits: _Splits, sigma: float, seed: int) -> _Splits:
-    """The splits with Gaussian noise of std ``sigma`` (metres) added to every run's training inputs.
-
-    Only the training positions x change: the training targets θ, the validation sets (used to apply a
-    variant such as LWR's cutoff) and the test set stay clean, so the test MS measures how noise in the
-    *training* data degrades the learned map. The noise of run r is drawn from a generator seeded by
-    ``(seed, sigma, r)``, the same for every model.
-
-    Args:
-        splits: The clean splits.
-        sigma: Standard deviation of the noise, in metres (> 0).
-        seed: The study seed.
-
-    Returns:
-        A new splits object; the untouched tensors are shared with ``splits``.
-    """
-    noisy = []
-    for r, x in enumerate(splits.train_x):
-        g = torch.Generator().manual_seed(derive_seed(seed, "noise", sigma, r))
-        noisy.append(x + sigma * torch.randn(x.shape, generator=g, dtype=x.dtype).to(x.device))
-    return _Splits(train_x=noisy, train_theta=splits.train_theta, val_x=splits.val_x, val_theta=splits.val_theta,
-                   test_x=splits.test_x, test_theta=splits.test_theta, n_samples=splits.n_samples,
-                   sizes=dict(splits.sizes), fingerprint=splits.fingerprint)
-
-
-def _trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[Tensor, Tensor | None]]:
-    """``kind -> (x_desired [N, m], theta_desired [N, n] or None)``: the study's two trajectories of a
-    built-in robot, the ``joint_path`` inside ``joint_ranges`` of any other."""
-    from torchik import data as tdata
-    from torchik.study.reference import TRAJ_KINDS
-
-    if not _has_study_grid(robot):
-        traj = tdata.trajectory(robot, tdata.JOINT_PATH, joint_ranges=joint_ranges)
-        return {tdata.JOINT_PATH: (traj.x, traj.theta)}
-    out = {}
-    for kind in TRAJ_KINDS.get(robot.name, ()):
-        traj = tdata.trajectory(robot, kind)
-        x = traj.x if hasattr(traj, "x") else traj
-        theta = getattr(traj, "theta", None)
-        if theta is None:
-            try:
-                theta, _ = robot.ik(x)
-            except ValueError:
-                theta = None
-        out[kind] = (x, theta)
-    return out
-
-
-# ---------------------------------------------------------------------------------------------- cache
-def _atomic_save(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def _load_cell(path: Path, meta: dict):
-    if not path.is_file():
-        return None
-    try:
-        entry = torch.load(path, weights_only=True)
-    except Exception:  # a foreign or truncated file is refitted, not trusted
-        return None
-    return entry if entry.get("meta") == meta else None
-
-
 # ---------------------------------------------------------------------------------------------- protocol
 class _Progress:
     def __init__(self, total: int, enabled: bool, desc: str) -> None:
@@ -292,7 +171,7 @@ class _Progress:
             self._bar.close()
 
 
-def _fit_point(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
+def _fit_point(name: str, point: FitPoint, splits: Splits, cfg: StudyConfig) -> dict:
     """Fit ``runs`` models of one fit point (one ``fit_ensemble`` call) and score every variant."""
     cls = _model_class(name)
     seeds = [derive_seed(cfg.seed, name, point.key, r) for r in range(cfg.runs)]
@@ -331,35 +210,21 @@ def _points(name: str, cfg: StudyConfig, task_dim: int) -> list[FitPoint]:
     return cfg.grid_override.get(name) or model_grid(name, task_dim, quick=cfg.quick)
 
 
-def _meta(point: FitPoint, splits: _Splits, cfg: StudyConfig) -> dict:
-    meta = {
-        "version": CACHE_VERSION,
-        "seed": cfg.seed,
-        "runs": cfg.runs,
-        "kwargs": repr(sorted(point.kwargs.items())),
-        "variants": repr(point.variants),
-        "sizes": repr(splits.sizes),
-    }
-    if splits.fingerprint:  # a sampled data set changes with --samples and --joint-ranges
-        meta["data"] = splits.fingerprint
-    return meta
-
-
 def _worker_init() -> None:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
 
 
-def _worker_fit(name: str, point: FitPoint, splits: _Splits, cfg: StudyConfig, path: Path, meta: dict) -> dict | None:
+def _worker_fit(name: str, point: FitPoint, splits: Splits, cfg: StudyConfig, path: Path, meta: dict) -> dict | None:
     entry = _fit_point(name, point, splits, cfg)
     entry["meta"] = meta
     if entry["error"] is None:
-        _atomic_save(entry, path)
+        atomic_save(entry, path)
         return None
     return entry
 
 
-def _prefit_parallel(cfg: StudyConfig, splits: _Splits, root: Path, bar: _Progress) -> dict[tuple[str, str], dict | None]:
+def _prefit_parallel(cfg: StudyConfig, splits: Splits, root: Path, bar: _Progress) -> dict[tuple[str, str], dict | None]:
     """Fit every uncached fit point in ``cfg.jobs`` worker processes; each writes its own cache entry.
 
     Returns ``(model, key) -> None`` for the points fitted and cached, or the (uncached) entry of a failed one.
@@ -371,8 +236,8 @@ def _prefit_parallel(cfg: StudyConfig, splits: _Splits, root: Path, bar: _Progre
     for name in cfg.models:
         for point in _points(name, cfg, splits.test_x.shape[-1]):
             path = root / "cache" / name / f"{point.key}.pt"
-            meta = _meta(point, splits, cfg)
-            if _load_cell(path, meta) is None:
+            meta = cell_meta(point, splits, cfg)
+            if load_cell(path, meta) is None:
                 todo.append((name, point, path, meta))
     if not todo:
         return {}
@@ -389,15 +254,15 @@ def _prefit_parallel(cfg: StudyConfig, splits: _Splits, root: Path, bar: _Progre
     return done
 
 
-def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, bar: _Progress, root: Path,
+def _run_model(name: str, splits: Splits, cfg: StudyConfig, stats: StudyStats, bar: _Progress, root: Path,
                prefitted: dict[tuple[str, str], dict | None] | None = None) -> dict:
     prefitted = prefitted or {}
     points = _points(name, cfg, splits.test_x.shape[-1])
     entries = []
     for point in points:
         path = root / "cache" / name / f"{point.key}.pt"
-        meta = _meta(point, splits, cfg)
-        entry = prefitted.get((name, point.key)) or _load_cell(path, meta)
+        meta = cell_meta(point, splits, cfg)
+        entry = prefitted.get((name, point.key)) or load_cell(path, meta)
         cached = entry is not None and (name, point.key) not in prefitted
         if (name, point.key) in prefitted:
             stats.fitted.append((name, point.key))
@@ -407,7 +272,7 @@ def _run_model(name: str, splits: _Splits, cfg: StudyConfig, stats: StudyStats, 
             entry = _fit_point(name, point, splits, cfg)
             entry["meta"] = meta
             if entry["error"] is None:  # a failure is retried on the next run, never cached
-                _atomic_save(entry, path)
+                atomic_save(entry, path)
             stats.fitted.append((name, point.key))
         if entry is None:
             raise RuntimeError(f"study: the worker's cache entry {path} could not be read back")
@@ -453,7 +318,7 @@ def _clean(v: float) -> float | None:
     return float(v) if math.isfinite(float(v)) else None
 
 
-def _test_model(name: str, sel: dict, robot, splits: _Splits, trajs: dict) -> dict:
+def _test_model(name: str, sel: dict, robot, splits: Splits, trajs: dict) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         # e.g. LWR's rank-deficient local fits at a few queries: kept in results.json, not on the terminal.
         warnings.simplefilter("always")
@@ -462,7 +327,7 @@ def _test_model(name: str, sel: dict, robot, splits: _Splits, trajs: dict) -> di
     return out
 
 
-def _test_model_kernel(model, robot, splits: _Splits, trajs: dict) -> dict:
+def _test_model_kernel(model, robot, splits: Splits, trajs: dict) -> dict:
     with torch.no_grad():
         pred = model(splits.test_x)
     jm = metrics.joint_mse(pred, splits.test_theta)
@@ -484,7 +349,7 @@ def _test_model_kernel(model, robot, splits: _Splits, trajs: dict) -> dict:
     return out
 
 
-def _noise_study(name: str, sel: dict, noisy: list[_Splits]) -> list[float | None]:
+def _noise_study(name: str, sel: dict, noisy: list[Splits]) -> list[float | None]:
     """Test MS of the selected configuration (same hyper-parameters, same run and seed) refitted on each
     noisy training set; the hyper-parameters are not re-selected under noise."""
     cls = _model_class(name)
@@ -504,82 +369,12 @@ def _noise_study(name: str, sel: dict, noisy: list[_Splits]) -> list[float | Non
     return out
 
 
-def _test_ms(model, splits: _Splits) -> float | None:
+def _test_ms(model, splits: Splits) -> float | None:
     with torch.no_grad():
         return _clean(metrics.selection_metric(metrics.joint_mse(model(splits.test_x), splits.test_theta)))
 
 
-def _diagnostics(robot, selections: dict, tests: dict, splits: _Splits, cfg: StudyConfig) -> dict:
-    """Measurements behind the report's discussion of gaps (test set, selected models).
-
-    * ``boundary`` (planar arm only): the share of each model's squared test error carried by the test samples
-      near the data set's boundary, θ2 < BOUNDARY_MARGIN (outer reach) or θ2 > π − BOUNDARY_MARGIN (folded),
-      where the inverse map's derivative is unbounded.
-    * ``LMN``: the study's blended prediction against the winner's local map alone, the width γ against the
-      median spacing of the centres and, where torchik's LMN offers it, the maps fitted jointly through the
-      blend (``fitting="global"``).
-    * ``LWR``: test MS with the study's bandwidth σ_j = std of input j and with 0.1 σ_j, both without cutoff.
-    """
-    out: dict = {}
-    if robot.name == "planar2r" and _has_study_grid(robot):
-        th2 = splits.test_theta[:, 1]
-        near = (th2 < BOUNDARY_MARGIN) | (th2 > math.pi - BOUNDARY_MARGIN)
-        shares = {}
-        for name, tst in tests.items():
-            sq = tst["residuals"].pow(2).sum(-1)
-            total = float(sq.sum())
-            shares[name] = float(sq[near].sum()) / total if total > 0 else None
-        out["boundary"] = {"definition": f"theta2 < {BOUNDARY_MARGIN} or theta2 > pi - {BOUNDARY_MARGIN}",
-                           "sample_share": float(near.to(torch.float64).mean()), "error_share": shares}
-    i = {n: sel["i_star"] for n, sel in selections.items()}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        if "LMN" in selections:
-            out["LMN"] = _lmn_diagnostics(selections["LMN"], splits)
-        if "LWR" in selections:
-            sel = selections["LWR"]
-            model = sel["model"]
-            sigma = model.bandwidth_.tolist()
-            row = {"bandwidth": sigma}
-            for label, factor in (("ms_sigma", 1.0), ("ms_0.1sigma", 0.1)):
-                lwr = build_model("LWR", {**sel["point"].kwargs, "bandwidth": [factor * v for v in sigma]}, 0)
-                try:
-                    lwr.fit(splits.train_x[i["LWR"]], splits.train_theta[i["LWR"]])
-                    row[label] = _test_ms(lwr, splits)
-                except (ValueError, RuntimeError):
-                    row[label] = None
-            out["LWR"] = row
-    return out
-
-
-def _lmn_diagnostics(sel: dict, splits: _Splits) -> dict:
-    import inspect
-
-    model = sel["model"]
-    c, coef, x = model.centers_, model.coef_, splits.test_x
-    row: dict = {"Q": int(c.shape[0]), "width": float(model.width_)}
-    if c.shape[0] > 1:
-        d = torch.cdist(c, c)
-        d.fill_diagonal_(math.inf)
-        row["centre_spacing"] = float(d.min(dim=-1).values.median())
-    if coef.dim() == 3 and coef.shape[1] == c.shape[1] + 1:  # affine maps θ_i = [1; x − c_i]ᵀ coef_[i]
-        win = torch.cdist(x, c).argmin(dim=-1)
-        local = torch.cat([torch.ones_like(x[:, :1]), x - c[win]], dim=-1)
-        pred = torch.einsum("kp,kpn->kn", local, coef[win])
-        row["ms_winner_only"] = _clean(metrics.selection_metric(metrics.joint_mse(pred, splits.test_theta)))
-    row["ms_blended"] = _test_ms(model, splits)
-    cls = _model_class("LMN")
-    if "fitting" in inspect.signature(cls.__init__).parameters:
-        glob = build_model("LMN", {**sel["point"].kwargs, "fitting": "global"}, sel["seed"])
-        try:
-            glob.fit(splits.train_x[sel["i_star"]], splits.train_theta[sel["i_star"]])
-            row["ms_global_fit"] = _test_ms(glob, splits)
-        except (ValueError, RuntimeError):
-            row["ms_global_fit"] = None
-    return row
-
-
-def _step_curves(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> list[tuple[float, float]]:
+def _step_curves(name: str, sel: dict, splits: Splits, cfg: StudyConfig) -> list[tuple[float, float]]:
     """Per-step train/validation MSE of the selected cell, refitted with start/step (iterative models)."""
     i_star = sel["i_star"]
     model = build_model(name, sel["point"].kwargs, derive_seed(cfg.seed, name, sel["point"].key, i_star))
@@ -591,7 +386,7 @@ def _step_curves(name: str, sel: dict, splits: _Splits, cfg: StudyConfig) -> lis
         return _run_steps(name, model, sel, x, th, splits)
 
 
-def _run_steps(name: str, model, sel: dict, x: Tensor, th: Tensor, splits: _Splits) -> list[tuple[float, float]]:
+def _run_steps(name: str, model, sel: dict, x: Tensor, th: Tensor, splits: Splits) -> list[tuple[float, float]]:
     i_star = sel["i_star"]
     model.start(x, th)
     curves = []
@@ -618,12 +413,15 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
     from torchik.robots import load_robot
     from torchik.study import report
 
+    # Imported here, not at the top: diagnostics imports this module's helpers.
+    from torchik.study.diagnostics import diagnostics
+
     robot = load_robot(cfg.robot, end_link=cfg.end_link)
-    dataset, fingerprint = _make_dataset(robot, cfg)
-    trajs = _trajectories(robot, _joint_ranges(robot, cfg))
+    dataset, fingerprint = make_dataset(robot, cfg)
+    trajs = trajectories(robot, config_joint_ranges(robot, cfg))
     root = Path(cfg.out) / robot.name
     root.mkdir(parents=True, exist_ok=True)
-    splits = _make_splits(dataset, cfg.runs, cfg.seed, fingerprint)
+    splits = make_splits(dataset, cfg.runs, cfg.seed, fingerprint)
     stats = StudyStats()
     total = sum(len(_points(n, cfg, splits.test_x.shape[-1])) * cfg.runs for n in cfg.models)
     bar = _Progress(total, cfg.progress, robot.name)
@@ -641,7 +439,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
         "robot": robot.name,
         "n_samples": splits.n_samples,
         "split": dict(splits.sizes),
-        "data_set": _data_set_info(robot, cfg, trajs),
+        "data_set": data_set_info(robot, cfg, trajs),
         "protocol": {"quick": cfg.quick, "runs": cfg.runs, "seed": cfg.seed},
         "models": {},
         "ranking": ranking,
@@ -690,7 +488,7 @@ def run_study(cfg: StudyConfig) -> tuple[dict, StudyStats]:
             r_traj = tests[best]["traj_pred"][kind][:, 0] - th[:, 0]
             v_traj, b_traj = metrics.acf(r_traj, min(ACF_MAX_LAG, r_traj.shape[0] - 1))
             results["acf_trajectory"] = {"kind": kind, "values": [float(v) for v in v_traj], "bound": b_traj}
-    results["diagnostics"] = _diagnostics(robot, selections, tests, splits, cfg)
+    results["diagnostics"] = diagnostics(robot, selections, tests, splits, cfg)
     if cfg.input_noise:
         noisy = [noisy_training_inputs(splits, s, cfg.seed) for s in cfg.input_noise]
         results["noise"] = {"levels_m": list(cfg.input_noise),
