@@ -4,7 +4,7 @@
 The hyper-parameters live in YAML (``configs/<robot>/<model>.yaml``)::
 
     torchik fit --config configs/planar2r/rbfn.yaml
-    torchik test --config configs/planar2r/rbfn.yaml --ckpt_path lightning_logs/version_0/checkpoints/last.ckpt
+    torchik test --config configs/planar2r/rbfn.yaml --ckpt_path "$(ls lightning_logs/version_0/checkpoints/*.ckpt)"
     torchik fit --config configs/planar2r/rbfn.yaml --model.model.init_args.n_centers 30 --print_config
 
 The model is given by class path and init args under ``model.model``. Every run logs to TensorBoard under
