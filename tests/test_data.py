@@ -168,3 +168,39 @@ def test_figures_and_cli(tmp_path, capsys):
     assert main(["data"]) == 0
     out = capsys.readouterr().out
     assert "1066" in out and "1210/403/403" in out
+
+
+# sha256 (first 16 hex digits) of x then theta as bytes, recorded before the FK kernel replaced
+# pytorch-kinematics: the study's data sets, caches and figures depend on every bit of them.
+STUDY_DATA_DIGESTS = {
+    ("grid", "planar2r"): "58195b29804edc85",
+    ("grid", "puma560"): "90053a18611121ef",
+    ("grid", "hp6"): "d19be8450d6910b4",
+    ("circle", "planar2r"): "cfbeba7bc8ad5959",
+    ("helix", "hp6"): "8eb21456b173707d",
+    ("joint", "puma560"): "340906cdef42c12b",
+    ("joint", "ur5"): "62921c73de84b25d",
+    ("joint_path", "ur5"): "9d3dd6cd0fcce16e",
+}
+
+
+@pytest.mark.parametrize("kind,name", list(STUDY_DATA_DIGESTS))
+def test_study_data_sets_are_bit_for_bit_unchanged(kind, name):
+    import hashlib
+    from pathlib import Path
+
+    from torchik.data import JOINT_PATH
+
+    robot = str(Path(__file__).resolve().parents[1] / "urdf" / "ur5.urdf") if name == "ur5" else name
+    if kind == "grid":
+        data = make_dataset(robot)
+    elif kind == "joint":
+        data = make_dataset(robot, sampling="joint", n=2000, seed=0)
+    elif kind == JOINT_PATH:
+        data = trajectory(load_robot(robot), JOINT_PATH)
+    else:
+        data = trajectory(robot, kind)
+    digest = hashlib.sha256()
+    for t in (data.x, data.theta):
+        digest.update(t.contiguous().numpy().tobytes())
+    assert digest.hexdigest()[:16] == STUDY_DATA_DIGESTS[(kind, name)]

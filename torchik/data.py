@@ -1,7 +1,8 @@
 """The study's data sets, trajectories and train/validation/test splits (pure torch).
 
 * :func:`make_dataset`: the three data sets of the reference study (planar joint grid, PUMA 560 and HP6
-  Cartesian grids through closed-form IK), or joint-uniform samples of any robot through forward kinematics.
+  Cartesian grids through closed-form IK), or joint-uniform samples of any robot through forward kinematics,
+  with positions or full poses (:func:`pose_feature`) as inputs x.
 * :func:`trajectory`: the study's test trajectories in the task space, with the desired joint angles.
 * :func:`split`: the 60/20/20 protocol, a test set fixed by ``seed`` and a train/validation re-split per run.
 * :func:`plot_datasets`: figures of the data sets and trajectories (matplotlib is imported only there).
@@ -13,20 +14,24 @@ Grids are built from integer indices times the step, so the counts are exact: pl
 from __future__ import annotations
 
 import math
+import numbers
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
+from torchik.robots import BUILTIN_ROBOTS, Robot, _check_device, _check_dtype, load_robot
 
 __all__ = [
     "GRID_STEP",
     "IKData",
     "JOINT_PATH",
     "TRAJECTORIES",
+    "TASKS",
     "make_dataset",
     "plot_datasets",
+    "pose_feature",
     "split",
     "trajectory",
     "trajectory_kinds",
@@ -50,6 +55,73 @@ TRAJECTORIES: dict[str, tuple[str, ...]] = {"planar2r": ("circle", "spiral"), "p
 JOINT_PATH = "joint_path"
 """The trajectory kind of robots without a study trajectory (any URDF): a smooth closed joint-space path."""
 
+TASKS: tuple[str, ...] = ("position", "pose")
+"""What the inputs x of a data set are: end-effector positions, or poses as :func:`pose_feature`."""
+
+POSE_FEATURE_DIM = 9
+"""Width of :func:`pose_feature`: position (3) and two scaled rotation columns (3 + 3)."""
+
+# torch.Generator.manual_seed accepts exactly this range (negative seeds wrap modulo 2**64).
+_SEED_RANGE = (-(2**63), 2**64)
+
+
+def _check_seed(seed, owner: str) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"{owner}: seed must be an int, got {type(seed).__name__} {seed!r}")
+    if not _SEED_RANGE[0] <= seed < _SEED_RANGE[1]:
+        raise ValueError(f"{owner}: seed must lie in [-2**63, 2**64), got {seed}")
+    return int(seed)
+
+
+def _check_int(value, owner: str, arg: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{owner}: {arg} must be an int, got {type(value).__name__} {value!r}")
+    if value < minimum:
+        raise ValueError(f"{owner}: {arg} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def pose_feature(pose: torch.Tensor, length: float) -> torch.Tensor:
+    """The pose feature that pose data sets use as inputs x: position and two scaled rotation columns.
+
+    ``[p; length * r1; length * r2]`` with p the translation and r1, r2 the first two columns of the rotation R
+    of ``pose``. The two columns are a continuous and unique representation of the rotation (the "6-D"
+    representation: R follows back from them by Gram-Schmidt, r3 = r1 x r2), unlike Euler angles or
+    quaternions, which jump or are two-valued; a smooth inverse map stays smooth in it. Multiplying them by a
+    length (the robot's :attr:`~torchik.robots.Robot.reach`) makes the rotation part metres, so that distances
+    between features weigh position and orientation alike: an orientation error of e rad moves the rotation
+    part by about ``length * e``, as much as the tool tip at distance ``length`` moves.
+
+    Args:
+        pose: Homogeneous transforms (only the top three rows are read).
+        length: Scale of the rotation columns, in metres (> 0).
+
+    Returns:
+        The features.
+
+    Shape:
+        - pose: ``[..., 4, 4]``
+        - output: ``[..., 9]``
+
+    Raises:
+        TypeError: If ``pose`` is not a floating-point tensor or ``length`` is not a real number.
+        ValueError: If ``pose`` is not ``[..., 4, 4]`` or ``length`` is not finite and > 0.
+    """
+    if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
+        raise TypeError(f"pose_feature: pose must be a floating-point tensor, got {_describe(pose)}")
+    if pose.ndim < 2 or tuple(pose.shape[-2:]) != (4, 4):
+        raise ValueError(f"pose_feature: pose must have shape [..., 4, 4], got {tuple(pose.shape)}")
+    if isinstance(length, bool) or not isinstance(length, numbers.Real):
+        raise TypeError(f"pose_feature: length must be a real number, got {type(length).__name__}")
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"pose_feature: length must be finite and > 0, got {length!r}")
+    rows = pose[..., :3, :]
+    return torch.cat((rows[..., 3], rows[..., 0] * length, rows[..., 1] * length), dim=-1)
+
+
+def _describe(value) -> str:
+    return f"{value.dtype} tensor" if isinstance(value, torch.Tensor) else type(value).__name__
+
 
 def trajectory_kinds(robot: str | Robot) -> tuple[str, ...]:
     """Trajectory kinds available for a robot: the study's for the built-ins, ``("joint_path",)`` otherwise."""
@@ -64,27 +136,46 @@ class IKData:
     """Samples (x, theta) of an inverse kinematic map.
 
     Attributes:
-        x: End-effector positions in metres.
-        theta: Joint angles in radians.
+        x: Inputs: end-effector positions in metres (``task="position"``), or pose features
+            ``pose_feature(pose, robot.reach)`` (``task="pose"``, see :func:`pose_feature`).
+        theta: Joint values (radians, metres for prismatic joints).
         robot: Name of the robot the samples belong to.
         name: What the samples are (``"grid"``, ``"joint"``, ``"circle"``, ``"train"``, ...).
+        task: What x is: ``"position"`` or ``"pose"`` (one of :data:`TASKS`).
 
     Shape:
-        - x: ``(N, task_dim)``
-        - theta: ``(N, dof)``
+        - x: ``[N, task_dim]`` (``task_dim`` = 9 for poses)
+        - theta: ``[N, dof]``
+
+    Raises:
+        TypeError: If x or theta is not a floating-point tensor.
+        ValueError: If the shapes do not match, x and theta live on different devices, a value is NaN or inf,
+            or ``task`` is unknown (or ``"pose"`` with x not 9 wide).
     """
 
     x: torch.Tensor
     theta: torch.Tensor
     robot: str = ""
     name: str = ""
+    task: str = "position"
 
     def __post_init__(self) -> None:
+        for arg, value in (("x", self.x), ("theta", self.theta)):
+            if not isinstance(value, torch.Tensor) or not value.is_floating_point():
+                raise TypeError(f"IKData: {arg} must be a floating-point tensor, got {_describe(value)}")
         if self.x.ndim != 2 or self.theta.ndim != 2 or self.x.shape[0] != self.theta.shape[0]:
             raise ValueError(
                 f"IKData: x and theta must have shapes [N, task_dim] and [N, dof] with the same N, "
                 f"got {tuple(self.x.shape)} and {tuple(self.theta.shape)}"
             )
+        if self.x.device != self.theta.device:
+            raise ValueError(f"IKData: x and theta must be on one device, got {self.x.device} and {self.theta.device}")
+        if self.task not in TASKS:
+            raise ValueError(f"IKData: task must be one of {list(TASKS)}, got {self.task!r}")
+        if self.task == "pose" and self.x.shape[1] != POSE_FEATURE_DIM:
+            raise ValueError(f"IKData: task='pose' needs x of shape [N, {POSE_FEATURE_DIM}], got {tuple(self.x.shape)}")
+        if not (bool(torch.isfinite(self.x).all()) and bool(torch.isfinite(self.theta).all())):
+            raise ValueError("IKData: x and theta must be finite, got NaN or inf")
 
     def __len__(self) -> int:
         return self.x.shape[0]
@@ -93,7 +184,7 @@ class IKData:
         """``data[i]`` gives ``(x[i], theta[i])``; a slice, index tensor or mask gives an :class:`IKData`."""
         if isinstance(index, int):
             return self.x[index], self.theta[index]
-        return IKData(self.x[index], self.theta[index], self.robot, self.name)
+        return IKData(self.x[index], self.theta[index], self.robot, self.name, self.task)
 
     @property
     def task_dim(self) -> int:
@@ -106,15 +197,26 @@ class IKData:
         return self.theta.shape[1]
 
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> IKData:
-        """Return a copy with ``x`` and ``theta`` in ``dtype`` / on ``device`` (``None`` keeps them)."""
+        """Return a copy with ``x`` and ``theta`` in ``dtype`` / on ``device`` (``None`` keeps them).
+
+        Raises:
+            TypeError: If ``dtype`` is not a floating-point dtype.
+            ValueError: If ``device`` is not available.
+        """
+        if dtype is not None:
+            _check_dtype(dtype, "IKData.to")
+        if device is not None:
+            device = _check_device(device, "IKData.to")
         return IKData(self.x.to(dtype=dtype, device=device), self.theta.to(dtype=dtype, device=device),
-                      self.robot, self.name)
+                      self.robot, self.name, self.task)
 
 
-def _as_robot(robot: str | Robot, dtype: torch.dtype, device) -> Robot:
+def _as_robot(robot: str | os.PathLike | Robot, owner: str) -> Robot:
     if isinstance(robot, Robot):
         return robot
-    return load_robot(robot, dtype=dtype, device=device)
+    if not isinstance(robot, (str, os.PathLike)):
+        raise TypeError(f"{owner}: robot must be a Robot, a built-in name or a URDF path, got {type(robot).__name__}")
+    return load_robot(robot)
 
 
 def _cartesian_grid(bounds, dtype, device) -> torch.Tensor:
@@ -127,9 +229,10 @@ def _cartesian_grid(bounds, dtype, device) -> torch.Tensor:
 
 
 def make_dataset(
-    robot: str | Robot,
+    robot: str | os.PathLike | Robot,
     *,
     sampling: str | None = None,
+    task: str = "position",
     n: int | None = None,
     seed: int | None = None,
     joint_ranges: torch.Tensor | None = None,
@@ -148,26 +251,52 @@ def make_dataset(
     Samples are in grid order (the first coordinate varies slowest).
 
     ``sampling="joint"`` (default for other URDFs) draws ``n`` joint vectors uniformly within
-    ``joint_ranges`` (default: the robot's ``joint_limits``) and maps them through forward kinematics.
-    Restrict ``joint_ranges`` to one IK branch for the map to be a function.
+    ``joint_ranges`` (default: the robot's ``joint_limits``; continuous joints over their window (-pi, pi),
+    prismatic joints over their travel in metres) and maps them through forward kinematics. Restrict
+    ``joint_ranges`` to one IK branch for a position map to be a function.
+
+    ``task="position"`` makes x the end-effector position; ``task="pose"`` makes it the pose feature
+    ``pose_feature(fk_pose(theta), robot.reach)`` (position and the first two rotation columns scaled by the
+    robot's reach; see :func:`pose_feature`), which pose IK over the whole joint space learns from.
+
+    Samples are computed in float64 on the CPU (so they do not depend on ``dtype`` or ``device``), through the
+    batched forward kinematics of :class:`Robot`; a million joint samples take about a second.
 
     Args:
         robot: A built-in name, a URDF path or a :class:`Robot`.
         sampling: ``"grid"`` or ``"joint"``.
-        n: Number of samples (``"joint"`` only).
-        seed: Seed of the ``torch.Generator`` (``"joint"`` only).
-        joint_ranges: Tensor ``[dof, 2]`` of (lower, upper) bounds (``"joint"`` only).
-        dtype: dtype of the returned tensors (the grids are computed in float64 first).
+        task: ``"position"`` or ``"pose"`` (one of :data:`TASKS`).
+        n: Number of samples (``"joint"`` only), >= 1.
+        seed: Seed of the ``torch.Generator`` (``"joint"`` only), an int in [-2**63, 2**64).
+        joint_ranges: Tensor ``[dof, 2]`` of finite (lower, upper) bounds (``"joint"`` only).
+        dtype: Floating-point dtype of the returned tensors.
         device: device of the returned tensors.
 
     Returns:
-        The data set; ``name`` is the sampling.
+        The data set; ``name`` is the sampling and ``task`` the task.
+
+    Shape:
+        - joint_ranges: ``[dof, 2]``
+        - x: ``[n, task_dim]`` for positions, ``[n, 9]`` for poses
+        - theta: ``[n, dof]``
 
     Raises:
-        ValueError: For an unknown sampling, ``"grid"`` on a robot without one, missing ``n``/``seed`` or a
-            ``joint_ranges`` of the wrong shape.
+        TypeError: For arguments of the wrong type (``seed=1.5``, ``n=True``, ``joint_ranges="0:1"``, an
+            integer ``dtype``, ...).
+        ValueError: For an unknown sampling or task, ``"grid"`` on a robot without one, missing ``n``/``seed``,
+            ``n < 1``, a seed out of range, a ``joint_ranges`` of the wrong shape, non-finite or with
+            lower > upper, a pose task on a robot of zero reach, or a device that is not available.
+
+    Example:
+        >>> data = make_dataset("puma560", sampling="joint", task="pose", n=100, seed=0)
+        >>> data.x.shape, data.task
+        (torch.Size([100, 9]), 'pose')
     """
-    robot = _as_robot(robot, torch.float64, "cpu")
+    robot = _as_robot(robot, "make_dataset")
+    dtype = _check_dtype(dtype, "make_dataset")
+    device = _check_device(device, "make_dataset")
+    if task not in TASKS:
+        raise ValueError(f"make_dataset: task must be one of {list(TASKS)}, got {task!r}")
     builtin = robot.name in BUILTIN_ROBOTS and robot.has_ik
     if sampling is None:
         sampling = "grid" if builtin else "joint"
@@ -178,10 +307,18 @@ def make_dataset(
             )
         x, theta = _grid_dataset(robot)
     elif sampling == "joint":
-        x, theta = _joint_dataset(robot, n, seed, joint_ranges)
+        theta = _joint_samples(robot, n, seed, joint_ranges)
+        x = None
     else:
         raise ValueError(f"make_dataset: sampling must be 'grid' or 'joint', got {sampling!r}")
-    return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), robot.name, sampling)
+    if task == "pose":
+        if not robot.reach > 0:
+            raise ValueError(f"make_dataset: task='pose' needs a robot of positive reach, {robot.name!r} has 0")
+        x = pose_feature(robot.fk_pose(theta), robot.reach)
+    elif x is None:
+        x = robot.fk(theta)
+    return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), robot.name, sampling,
+                  task)
 
 
 def _grid_dataset(robot: Robot) -> tuple[torch.Tensor, torch.Tensor]:
@@ -193,20 +330,19 @@ def _grid_dataset(robot: Robot) -> tuple[torch.Tensor, torch.Tensor]:
     return x[reachable], theta[reachable]
 
 
-def _joint_dataset(robot: Robot, n, seed, joint_ranges) -> tuple[torch.Tensor, torch.Tensor]:
+def _joint_samples(robot: Robot, n, seed, joint_ranges) -> torch.Tensor:
     if n is None or seed is None:
         raise ValueError(f"make_dataset: sampling='joint' needs n and seed, got n={n!r}, seed={seed!r}")
-    if not isinstance(n, int) or n < 1:
-        raise ValueError(f"make_dataset: n must be a positive int, got {n!r}")
+    n = _check_int(n, "make_dataset", "n", 1)
+    seed = _check_seed(seed, "make_dataset")
     ranges = _check_joint_ranges(robot, joint_ranges, "make_dataset")
     generator = torch.Generator().manual_seed(seed)
     u = torch.rand(n, robot.dof, generator=generator, dtype=torch.float64)
-    theta = ranges[:, 0] + u * (ranges[:, 1] - ranges[:, 0])
-    return robot.fk(theta), theta
+    return ranges[:, 0] + u * (ranges[:, 1] - ranges[:, 0])
 
 
-def trajectory(robot: str | Robot, kind: str, *, joint_ranges: torch.Tensor | None = None, n: int = 100,
-               dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> IKData:
+def trajectory(robot: str | os.PathLike | Robot, kind: str, *, joint_ranges: torch.Tensor | None = None,
+               n: int = 100, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> IKData:
     """A test trajectory of the study, with the desired joint angles from closed-form IK.
 
     Robots without a study trajectory (any URDF) have ``kind="joint_path"``: a closed Lissajous path in joint
@@ -231,21 +367,32 @@ def trajectory(robot: str | Robot, kind: str, *, joint_ranges: torch.Tensor | No
       (one wavelength of 0.3 m).
 
     Args:
-        robot: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or such a :class:`Robot`.
+        robot: ``"planar2r"``, ``"puma560"``, ``"hp6"``, a URDF path (``"joint_path"``) or a :class:`Robot`.
         kind: One of :func:`trajectory_kinds` of the robot.
         joint_ranges: ``"joint_path"`` only: tensor ``[dof, 2]`` of (lower, upper) joint bounds.
-        n: ``"joint_path"`` only: number of points.
-        dtype: dtype of the returned tensors.
+        n: ``"joint_path"`` only: number of points, >= 2.
+        dtype: Floating-point dtype of the returned tensors.
         device: device of the returned tensors.
 
     Returns:
         The trajectory; ``name`` is ``kind``.
 
+    Shape:
+        - joint_ranges: ``[dof, 2]``
+        - x: ``[N, task_dim]``
+        - theta: ``[N, dof]``
+
     Raises:
-        ValueError: For an unknown robot or kind.
+        TypeError: For arguments of the wrong type.
+        ValueError: For an unknown robot or kind, bad ``joint_ranges`` or ``n``, or a device that is not
+            available.
     """
+    dtype = _check_dtype(dtype, "trajectory")
+    device = _check_device(device, "trajectory")
     if kind == JOINT_PATH:
-        return _joint_path(_as_robot(robot, torch.float64, "cpu"), joint_ranges, n, dtype, device)
+        return _joint_path(_as_robot(robot, "trajectory"), joint_ranges, n, dtype, device)
+    if not isinstance(robot, (str, os.PathLike, Robot)):
+        raise TypeError(f"trajectory: robot must be a Robot, a built-in name or a URDF path, got {type(robot).__name__}")
     name = robot.name if isinstance(robot, Robot) else str(robot)
     if name not in TRAJECTORIES:
         raise ValueError(
@@ -253,7 +400,7 @@ def trajectory(robot: str | Robot, kind: str, *, joint_ranges: torch.Tensor | No
         )
     if kind not in TRAJECTORIES[name]:
         raise ValueError(f"trajectory: kind for {name!r} must be one of {list(TRAJECTORIES[name])}, got {kind!r}")
-    robot = _as_robot(name if not isinstance(robot, Robot) else robot, torch.float64, "cpu")
+    robot = _as_robot(robot, "trajectory")
     f64 = torch.float64
     if kind == "circle":
         t = 2 * math.pi * torch.arange(1001, dtype=f64) / 1000
@@ -278,8 +425,19 @@ def trajectory(robot: str | Robot, kind: str, *, joint_ranges: torch.Tensor | No
     return IKData(x.to(dtype=dtype, device=device), theta.to(dtype=dtype, device=device), name, kind)
 
 
-def _check_joint_ranges(robot: Robot, joint_ranges: torch.Tensor | None, owner: str) -> torch.Tensor:
-    ranges = robot.joint_limits.to(torch.float64) if joint_ranges is None else torch.as_tensor(joint_ranges).to(torch.float64)
+def _check_joint_ranges(robot: Robot, joint_ranges, owner: str) -> torch.Tensor:
+    """``joint_ranges`` (default: the joint limits) as a float64 CPU tensor ``[dof, 2]``, checked."""
+    if joint_ranges is None:
+        return robot.joint_limits.to(dtype=torch.float64, device="cpu")
+    if isinstance(joint_ranges, (str, bytes)):
+        raise TypeError(f"{owner}: joint_ranges must be a tensor [{robot.dof}, 2] of numbers, got a string")
+    try:
+        ranges = torch.as_tensor(joint_ranges)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{owner}: joint_ranges must be a tensor [{robot.dof}, 2] of numbers: {err}") from None
+    if ranges.dtype == torch.bool or ranges.is_complex():
+        raise TypeError(f"{owner}: joint_ranges must hold real numbers, got {ranges.dtype}")
+    ranges = ranges.to(dtype=torch.float64, device="cpu")
     if tuple(ranges.shape) != (robot.dof, 2):
         raise ValueError(f"{owner}: joint_ranges must have shape [{robot.dof}, 2], got {tuple(ranges.shape)}")
     if not torch.isfinite(ranges).all() or (ranges[:, 1] < ranges[:, 0]).any():
@@ -288,8 +446,7 @@ def _check_joint_ranges(robot: Robot, joint_ranges: torch.Tensor | None, owner: 
 
 
 def _joint_path(robot: Robot, joint_ranges, n: int, dtype, device) -> IKData:
-    if not isinstance(n, int) or n < 2:
-        raise ValueError(f"trajectory: n must be an int >= 2, got {n!r}")
+    n = _check_int(n, "trajectory", "n", 2)
     ranges = _check_joint_ranges(robot, joint_ranges, "trajectory")
     mid, half = ranges.mean(dim=-1), (ranges[:, 1] - ranges[:, 0]) / 2
     s = torch.arange(n, dtype=torch.float64)[:, None] / (n - 1)
@@ -327,20 +484,32 @@ def split(
 
     Args:
         data: The data set.
-        seed: Seed of the ``torch.Generator``.
-        run: Run index for the per-run re-split of the pool, or ``None``.
-        test_fraction: Fraction of samples in the test set.
-        val_fraction: Fraction of samples in the validation set.
+        seed: Seed of the ``torch.Generator``, an int in [-2**63, 2**64).
+        run: Run index (int >= 0) for the per-run re-split of the pool, or ``None``.
+        test_fraction: Fraction of samples in the test set, in [0, 1).
+        val_fraction: Fraction of samples in the validation set, in [0, 1).
 
     Returns:
-        ``(train, val, test)`` with ``name`` set to ``"train"``, ``"val"``, ``"test"``.
+        ``(train, val, test)`` with ``name`` set to ``"train"``, ``"val"``, ``"test"`` (``task`` kept).
 
     Raises:
-        ValueError: If the fractions are not in [0, 1) or leave no training sample.
+        TypeError: If ``data`` is not an :class:`IKData`, or ``seed``, ``run`` or a fraction has the wrong type.
+        ValueError: If the seed is out of range, ``run`` is negative, or the fractions are not in [0, 1) or
+            leave no training sample.
     """
+    if not isinstance(data, IKData):
+        raise TypeError(f"split: data must be an IKData, got {type(data).__name__}")
+    seed = _check_seed(seed, "split")
+    if run is not None:
+        run = _check_int(run, "split", "run", 0)
+    for arg, value in (("test_fraction", test_fraction), ("val_fraction", val_fraction)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"split: {arg} must be a real number, got {type(value).__name__} {value!r}")
+        if not 0 <= value < 1:  # also refuses NaN
+            raise ValueError(f"split: {arg} must lie in [0, 1), got {value!r}")
     n = len(data)
     n_test, n_val = _fraction_count(n, test_fraction), _fraction_count(n, val_fraction)
-    if not (0 <= test_fraction < 1 and 0 <= val_fraction < 1) or n_test + n_val >= n:
+    if n_test + n_val >= n:
         raise ValueError(
             f"split: need 0 <= fractions < 1 and at least one training sample, got test_fraction={test_fraction}, "
             f"val_fraction={val_fraction} for N={n}"
@@ -354,7 +523,7 @@ def split(
     test_idx = test_idx.to(device)
     parts = []
     for idx, part in ((train_idx, "train"), (val_idx, "val"), (test_idx, "test")):
-        parts.append(IKData(data.x[idx], data.theta[idx], data.robot, part))
+        parts.append(IKData(data.x[idx], data.theta[idx], data.robot, part, data.task))
     return parts[0], parts[1], parts[2]
 
 

@@ -1,6 +1,6 @@
 """Robots: forward kinematics from URDF and closed-form inverse kinematics for the study's three arms.
 
-This is the only module of torchik that imports ``pytorch_kinematics`` and ``yourdfpy``, lazily in
+This is the only module of torchik that imports ``pytorch_kinematics``, ``yourdfpy`` and ``lxml``, lazily in
 :func:`load_robot` (pytorch-kinematics imports matplotlib and takes seconds to import), so ``import torchik.robots``
 and ``import torchik.data`` stay light. Everything it returns is a plain :class:`torch.Tensor`.
 
@@ -14,9 +14,21 @@ Each joint origin in the URDF carries the previous link's standard-DH transform 
 joint rotates about its z axis, so the URDF chain equals the DH product Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
 A fixed joint adds the end-effector link ``tool0``.
 
+Any other URDF loads too: revolute, continuous, prismatic and fixed joints along the chain from the root to the
+end link (the rest of a tree is ignored). :func:`load_robot` refuses what would give wrong kinematics (zero or
+non-finite axes, non-finite origins, limits that are non-finite or have lower > upper, mimic joints, XML
+entities) with a ``ValueError`` naming the file and the joint.
+
 Precision: pytorch-kinematics parses URDF origins in float32. :func:`load_robot` replaces every joint offset
 and axis of the parsed chain with float64 values computed from the origins that yourdfpy parses (float64), so
 float64 forward kinematics is exact to rounding (about 1e-16 m), not to 2e-8 m.
+
+Speed: forward kinematics and the Jacobian run through a lean serial-chain kernel whose joint transforms
+(offsets, axes, joint types) are read from that pytorch-kinematics chain. It builds every joint's transform in
+one batched product (Rodrigues' formula as a linear map of (cos q, sin q, 1 - cos q, q)), then multiplies the
+chain's 4x4 transforms in order with the same batched products pytorch-kinematics uses, so on the CPU its
+poses equal pytorch-kinematics' bit for bit for axis-aligned joint axes (all shipped URDFs), and to rounding
+otherwise. It takes a few dozen torch operations per call instead of pytorch-kinematics' hundreds.
 
 Closed-form inverse kinematics (:meth:`Robot.ik`) uses one documented branch and, for the 6R arms, one fixed
 end-effector orientation (:attr:`Robot.orientation`); see :data:`IK_BRANCHES`.
@@ -24,11 +36,16 @@ end-effector orientation (:attr:`Robot.orientation`); see :data:`IK_BRANCHES`.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import importlib.resources
+import io
+import logging
 import math
+import numbers
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,10 +56,13 @@ if TYPE_CHECKING:
     import pytorch_kinematics as pk
     import yourdfpy
 
-__all__ = ["BUILTIN_ROBOTS", "IK_BRANCHES", "Robot", "load_robot", "builtin_urdf_path"]
+__all__ = ["BUILTIN_ROBOTS", "IK_BRANCHES", "JOINT_TYPES", "Robot", "load_robot", "builtin_urdf_path"]
 
 BUILTIN_ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
 """Names accepted by :func:`load_robot` besides URDF paths."""
+
+JOINT_TYPES: tuple[str, ...] = ("revolute", "continuous", "prismatic")
+"""The actuated joint types :func:`load_robot` supports (fixed joints are supported too; they are not actuated)."""
 
 IK_BRANCHES: dict[str, str] = {
     "planar2r": "elbow theta2 = +acos(...) in [0, pi] (the study's joint domain).",
@@ -111,18 +131,157 @@ def builtin_urdf_path(name: str) -> Path:
     return Path(str(importlib.resources.files("torchik") / "urdf" / f"{name}.urdf"))
 
 
+_CHUNK = 1 << 15
+"""Rows per kernel call: larger batches run in chunks, so the work tensors stay below ~100 MB."""
+
+
+def _check_device(device, owner: str) -> torch.device:
+    """``device`` as a :class:`torch.device` that can hold tensors, or a ValueError/TypeError naming ``owner``."""
+    if not isinstance(device, (str, torch.device)):
+        raise TypeError(f"{owner}: device must be a str or torch.device, got {type(device).__name__}")
+    try:
+        resolved = torch.device(device)
+        torch.empty(0, device=resolved)
+    except (RuntimeError, AssertionError, ValueError) as err:  # unknown names and backends missing here
+        raise ValueError(f"{owner}: device {str(device)!r} is not available: {err}") from None
+    return resolved
+
+
+def _check_dtype(dtype, owner: str) -> torch.dtype:
+    """``dtype`` if it is a floating-point torch dtype, else a TypeError naming ``owner``."""
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"{owner}: dtype must be a floating-point torch.dtype such as torch.float64, got {dtype!r}")
+    return dtype
+
+
+@dataclass(frozen=True)
+class _Kernel:
+    """The constants of one chain, in one dtype and on one device, for :func:`_forward`.
+
+    The transform of actuated joint j at value q is ``(coef(q) @ basis[j] + const[j])`` viewed as 4x4, with
+    ``coef(q) = (cos q, sin q, 1 - cos q, q)``: Rodrigues' formula ``R = cos q I + sin q [k]x + (1 - cos q) k k^T``
+    for revolute and continuous joints, the translation ``q k`` for prismatic ones.
+
+    Shape:
+        - basis: ``[dof, 4, 16]``
+        - const: ``[dof, 1, 16]``
+        - offsets: ``[dof, 1, 4, 4]``, the joint origins (parent link to joint frame)
+        - steps: base to tip, an ``int`` j for actuated joint j or a ``[1, 4, 4]`` fixed joint's origin
+        - axes: ``[dof, 1, 3, 1]``, joint axes in their joint frames
+        - revolute: ``[dof, 1, 1]`` bool, or None when no joint is prismatic
+        - continuous: ``[dof]`` bool, or None when no joint is continuous
+    """
+
+    basis: torch.Tensor
+    const: torch.Tensor
+    offsets: torch.Tensor
+    steps: tuple
+    axes: torch.Tensor
+    revolute: torch.Tensor | None
+    continuous: torch.Tensor | None
+
+    def to(self, dtype: torch.dtype, device: torch.device) -> _Kernel:
+        def move(t):
+            return None if t is None else t.to(dtype=dtype if t.is_floating_point() else t.dtype, device=device)
+
+        return _Kernel(
+            basis=move(self.basis),
+            const=move(self.const),
+            offsets=move(self.offsets),
+            steps=tuple(s if isinstance(s, int) else move(s) for s in self.steps),
+            axes=move(self.axes),
+            revolute=move(self.revolute),
+            continuous=move(self.continuous),
+        )
+
+
+def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _Kernel:
+    """Read offsets, axes and joint types of a float64 pytorch-kinematics serial chain into a :class:`_Kernel`."""
+    f64 = torch.float64
+    names = chain.get_joint_parameter_names()
+    basis, const, offsets, axes, steps = [], [], [], [], []
+    for frame_name in chain.get_frame_names(exclude_fixed=False)[1:]:  # the root frame is the identity
+        frame = chain.find_frame(frame_name)
+        offset = torch.eye(4, dtype=f64) if frame.joint.offset is None else frame.joint.offset.get_matrix()[0]
+        if frame.link.offset is not None:
+            offset = frame.link.offset.get_matrix()[0] @ offset
+        if frame.joint.joint_type == "fixed":
+            steps.append(offset.to(f64).unsqueeze(0))
+            continue
+        k = frame.joint.axis.to(f64)
+        b = torch.zeros(4, 4, 4, dtype=f64)
+        c = torch.zeros(4, 4, dtype=f64)
+        if frame.joint.joint_type == "prismatic":
+            b[3, :3, 3] = k
+            c = torch.eye(4, dtype=f64)
+        else:
+            kx, ky, kz = k.tolist()
+            b[0, :3, :3] = torch.eye(3, dtype=f64)
+            b[1, :3, :3] = torch.tensor([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]], dtype=f64)
+            b[2, :3, :3] = torch.outer(k, k)
+            c[3, 3] = 1.0
+        steps.append(names.index(frame.joint.name))
+        basis.append(b.reshape(4, 16))
+        const.append(c.reshape(1, 16))
+        offsets.append(offset.to(f64).unsqueeze(0))
+        axes.append(k.reshape(1, 3, 1))
+    prismatic = torch.tensor([t == "prismatic" for t in joint_types])
+    continuous = torch.tensor([t == "continuous" for t in joint_types])
+    return _Kernel(
+        basis=torch.stack(basis),
+        const=torch.stack(const),
+        offsets=torch.stack(offsets),
+        steps=tuple(steps),
+        axes=torch.stack(axes),
+        revolute=(~prismatic).reshape(-1, 1, 1) if prismatic.any() else None,
+        continuous=continuous if continuous.any() else None,
+    )
+
+
+def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
+    q = theta.t()
+    c = torch.cos(q)
+    coef = torch.stack((c, torch.sin(q), 1 - c, q), dim=-1)
+    joint = (coef @ kernel.basis + kernel.const).view(*coef.shape[:2], 4, 4)
+    # Every product below is a batched 4x4 matmul, the same operation pytorch-kinematics chains with.
+    local = (kernel.offsets @ joint).unbind(0)
+    pose, frames = None, []
+    for step in kernel.steps:
+        t = local[step] if isinstance(step, int) else step
+        pose = t if pose is None else pose @ t
+        if isinstance(step, int):
+            frames.append(pose)
+    if not jacobian:
+        return pose, None
+    world = torch.stack(frames)
+    z = (world[..., :3, :3] @ kernel.axes).squeeze(-1)
+    linear = torch.linalg.cross(z, pose[:, :3, 3] - world[..., :3, 3])
+    angular = z
+    if kernel.revolute is not None:
+        linear = torch.where(kernel.revolute, linear, z)
+        angular = torch.where(kernel.revolute, z, 0.0)
+    return pose, torch.cat((linear, angular), dim=-1).permute(1, 2, 0)
+
+
 class Robot:
     """A serial-chain robot: forward kinematics, Jacobian and (for the built-ins) closed-form IK.
 
     Create it with :func:`load_robot`. All methods accept arbitrary leading batch dimensions, work in float32
-    and float64 on any device (computations follow the dtype and device of the input) and are differentiable
-    with respect to ``theta``.
+    and float64 on any device (computations follow the dtype and device of the input, with no host
+    synchronisation unless ``check_finite``) and are differentiable with respect to ``theta``.
 
     Attributes:
-        name: Robot name (``"planar2r"``, ``"puma560"``, ``"hp6"`` or the URDF's robot name).
+        name: Robot name (``"planar2r"``, ``"puma560"``, ``"hp6"`` or the URDF's robot name, used as is).
         dof: Number of actuated joints.
         joint_names: Names of the actuated joints, base to tip.
-        joint_limits: Tensor ``[dof, 2]`` of (lower, upper) limits in radians.
+        joint_types: Types of the actuated joints, base to tip: ``"revolute"``, ``"continuous"`` or
+            ``"prismatic"``.
+        joint_limits: Tensor ``[dof, 2]`` of (lower, upper) limits: radians for revolute joints (one turn,
+            (-pi, pi), where the URDF gives none), metres for prismatic ones, and the sampling window (-pi, pi)
+            for continuous joints, which have no limits and wrap (see :meth:`wrap`).
+        reach: Upper bound of the distance from the base to the end link, in metres: the sum of the joint
+            origins' translation lengths along the chain plus the largest travel of each prismatic joint.
         task_dim: 2 for the planar arm (x, y), 3 otherwise (x, y, z).
         end_link: Name of the end-effector link.
         urdf_path: The URDF file the robot was loaded from.
@@ -138,7 +297,9 @@ class Robot:
         name: str,
         chain: pk.SerialChain,
         joint_names: list[str],
+        joint_types: tuple[str, ...],
         joint_limits: torch.Tensor,
+        reach: float,
         task_dim: int,
         end_link: str,
         urdf_path: Path,
@@ -150,6 +311,8 @@ class Robot:
         self.name = name
         self.dof = len(joint_names)
         self.joint_names = list(joint_names)
+        self.joint_types = tuple(joint_types)
+        self.reach = float(reach)
         self.task_dim = task_dim
         self.end_link = end_link
         self.urdf_path = urdf_path
@@ -157,12 +320,12 @@ class Robot:
         self.device = torch.device(device)
         self.joint_limits = joint_limits.to(dtype=dtype, device=self.device)
         self.orientation = None if orientation is None else orientation.to(dtype=dtype, device=self.device)
-        # float64 CPU master chain; per-(dtype, device) copies are cast from it, never from each other, so a
-        # float32 detour does not lose the float64 offsets.
-        self._master = chain
-        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
+        self._chain = chain
+        # float64 CPU master; per-(dtype, device) copies are cast from it, never from each other, so a float32
+        # detour does not lose the float64 offsets.
+        master = _kernel_from_chain(chain, self.joint_types)
+        self._kernels: dict[tuple[torch.dtype, torch.device], _Kernel] = {(torch.float64, torch.device("cpu")): master}
         self._ik_solver = ik_solver
-        self._end_index = chain.frame_to_idx[end_link]
 
     def __repr__(self) -> str:
         return (
@@ -175,153 +338,244 @@ class Robot:
         """Whether :meth:`ik` (closed form) is available."""
         return self._ik_solver is not None
 
+    @property
+    def chain(self) -> pk.SerialChain:
+        """The pytorch-kinematics serial chain (float64, CPU, origins from yourdfpy) the kinematics is read from.
+
+        For comparisons and for pytorch-kinematics' own tools; copy it before changing it (``copy.deepcopy``).
+        """
+        return self._chain
+
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Robot:
         """Return a copy whose ``joint_limits`` and ``orientation`` live in ``dtype`` / on ``device``.
 
         The computations always follow the input's dtype and device; this only moves the attributes.
 
         Args:
-            dtype: New dtype; ``None`` keeps the current one.
+            dtype: New floating-point dtype; ``None`` keeps the current one.
             device: New device; ``None`` keeps the current one.
 
         Returns:
             A new :class:`Robot` (``self`` is unchanged).
+
+        Raises:
+            TypeError: If ``dtype`` is not a floating-point dtype.
+            ValueError: If ``device`` is not available.
         """
         new = copy.copy(self)
-        new.dtype = self.dtype if dtype is None else dtype
-        new.device = self.device if device is None else torch.device(device)
+        new.dtype = self.dtype if dtype is None else _check_dtype(dtype, "Robot.to")
+        new.device = self.device if device is None else _check_device(device, "Robot.to")
         new.joint_limits = self.joint_limits.to(dtype=new.dtype, device=new.device)
         if self.orientation is not None:
             new.orientation = self.orientation.to(dtype=new.dtype, device=new.device)
-        new._chains = self._chains
         return new
 
-    def _chain(self, like: torch.Tensor) -> pk.SerialChain:
+    def _kernel(self, like: torch.Tensor) -> _Kernel:
         key = (like.dtype, like.device)
-        if key not in self._chains:
-            self._chains[key] = copy.deepcopy(self._master).to(dtype=like.dtype, device=like.device)
-        return self._chains[key]
+        kernel = self._kernels.get(key)
+        if kernel is None:
+            kernel = self._kernels[(torch.float64, torch.device("cpu"))].to(like.dtype, like.device)
+            self._kernels[key] = kernel
+        return kernel
 
-    def _check_theta(self, theta: torch.Tensor, method: str) -> None:
+    def _check_theta(self, theta: torch.Tensor, method: str, check_finite: bool) -> None:
         if not isinstance(theta, torch.Tensor):
             raise TypeError(f"Robot.{method}: theta must be a torch.Tensor, got {type(theta).__name__}")
+        if not theta.is_floating_point():
+            raise TypeError(f"Robot.{method}: theta must be a floating-point tensor, got {theta.dtype}")
         if theta.ndim == 0 or theta.shape[-1] != self.dof:
             raise ValueError(
                 f"Robot.{method}: theta must have shape [..., {self.dof}] for {self.name!r}, "
                 f"got {tuple(theta.shape)}"
             )
-        if not theta.is_floating_point():
-            raise TypeError(f"Robot.{method}: theta must be a floating-point tensor, got {theta.dtype}")
+        if check_finite and not bool(torch.isfinite(theta).all()):
+            raise ValueError(f"Robot.{method}: theta must be finite, got NaN or inf")
 
-    def _all_transforms(self, theta: torch.Tensor) -> torch.Tensor:
+    def _run(self, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        lead = theta.shape[:-1]
         flat = theta.reshape(-1, self.dof)
-        return self._chain(theta).forward_kinematics_tensor(flat)
+        kernel = self._kernel(theta)
+        if flat.shape[0] <= _CHUNK:
+            pose, jac = _forward(kernel, flat, jacobian)
+        else:
+            parts = [_forward(kernel, chunk, jacobian) for chunk in flat.split(_CHUNK)]
+            pose = torch.cat([p for p, _ in parts])
+            jac = torch.cat([j for _, j in parts]) if jacobian else None
+        pose = pose.reshape(*lead, 4, 4)
+        return pose, None if jac is None else jac.reshape(*lead, 6, self.dof)
 
-    def fk_pose(self, theta: torch.Tensor) -> torch.Tensor:
+    def fk_pose(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector pose (homogeneous transform in the base frame).
 
         Args:
-            theta: Joint angles in radians.
+            theta: Joint values: radians, metres for prismatic joints.
+            check_finite: Refuse NaN and inf in ``theta``. This costs one device-to-host synchronisation;
+                loops whose iterates are known to be finite pass ``False``.
 
         Returns:
             The 4x4 pose of :attr:`end_link`.
 
         Shape:
-            - theta: ``(..., dof)``
-            - output: ``(..., 4, 4)``
+            - theta: ``[..., dof]``
+            - output: ``[..., 4, 4]``
 
         Raises:
-            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: If the last dimension of ``theta`` is not :attr:`dof`, or (``check_finite``) ``theta``
+                holds NaN or inf.
         """
-        self._check_theta(theta, "fk_pose")
-        pose = self._all_transforms(theta)[self._end_index]
-        return pose.reshape(*theta.shape[:-1], 4, 4)
+        self._check_theta(theta, "fk_pose", check_finite)
+        return self._run(theta, jacobian=False)[0]
 
-    def fk(self, theta: torch.Tensor) -> torch.Tensor:
+    def fk(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector position (forward kinematics).
 
         Args:
-            theta: Joint angles in radians.
+            theta: Joint values: radians, metres for prismatic joints.
+            check_finite: As in :meth:`fk_pose`.
 
         Returns:
             The end-effector position in metres: (x, y) for the planar arm, (x, y, z) otherwise.
 
         Shape:
-            - theta: ``(..., dof)``
-            - output: ``(..., task_dim)``
+            - theta: ``[..., dof]``
+            - output: ``[..., task_dim]``
 
         Raises:
-            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: As in :meth:`fk_pose`.
         """
-        return self.fk_pose(theta)[..., : self.task_dim, 3]
+        self._check_theta(theta, "fk", check_finite)
+        return self._run(theta, jacobian=False)[0][..., : self.task_dim, 3]
 
-    def jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+    def jacobian(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """Geometric Jacobian of the end-effector in the base frame.
 
-        Rows 0-2 are the linear velocity, rows 3-5 the angular velocity: ``[v; w] = J @ dtheta``.
+        Rows 0-2 are the linear velocity, rows 3-5 the angular velocity: ``[v; w] = J @ dtheta``. A revolute or
+        continuous joint with world axis z at p contributes ``[z x (p_end - p); z]``, a prismatic one ``[z; 0]``.
 
         Args:
-            theta: Joint angles in radians.
+            theta: Joint values: radians, metres for prismatic joints.
+            check_finite: As in :meth:`fk_pose`.
 
         Returns:
             The 6 x dof geometric Jacobian.
 
         Shape:
-            - theta: ``(..., dof)``
-            - output: ``(..., 6, dof)``
+            - theta: ``[..., dof]``
+            - output: ``[..., 6, dof]``
 
         Raises:
-            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: As in :meth:`fk_pose`.
         """
-        self._check_theta(theta, "jacobian")
-        flat = theta.reshape(-1, self.dof)
-        jac = self._chain(theta).jacobian_tensor(flat)
-        return jac.reshape(*theta.shape[:-1], 6, self.dof)
+        self._check_theta(theta, "jacobian", check_finite)
+        return self._run(theta, jacobian=True)[1]
 
-    def pose_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def pose_and_jacobian(
+        self, theta: torch.Tensor, *, check_finite: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """End-effector pose and geometric Jacobian from one forward-kinematics pass.
 
-        Iterative IK needs both at every step; computing them together halves the FK work.
+        Iterative IK needs both at every step; computing them together shares the chain product.
 
         Args:
-            theta: Joint angles in radians.
+            theta: Joint values: radians, metres for prismatic joints.
+            check_finite: As in :meth:`fk_pose`.
 
         Returns:
             ``(pose, jacobian)`` as returned by :meth:`fk_pose` and :meth:`jacobian`.
 
         Shape:
-            - theta: ``(..., dof)``
-            - pose: ``(..., 4, 4)``
-            - jacobian: ``(..., 6, dof)``
+            - theta: ``[..., dof]``
+            - pose: ``[..., 4, 4]``
+            - jacobian: ``[..., 6, dof]``
 
         Raises:
-            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: As in :meth:`fk_pose`.
         """
-        self._check_theta(theta, "pose_and_jacobian")
-        flat = theta.reshape(-1, self.dof)
-        chain = self._chain(theta)
-        transforms = chain.forward_kinematics_tensor(flat)
-        jac = chain.jacobian_tensor(flat, all_transforms=transforms)
-        pose = transforms[self._end_index]
-        return pose.reshape(*theta.shape[:-1], 4, 4), jac.reshape(*theta.shape[:-1], 6, self.dof)
+        self._check_theta(theta, "pose_and_jacobian", check_finite)
+        return self._run(theta, jacobian=True)
 
-    def position_jacobian(self, theta: torch.Tensor) -> torch.Tensor:
+    def position_jacobian(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """Jacobian of :meth:`fk` (the first ``task_dim`` rows of :meth:`jacobian`).
 
         Args:
-            theta: Joint angles in radians.
+            theta: Joint values: radians, metres for prismatic joints.
+            check_finite: As in :meth:`fk_pose`.
 
         Returns:
             d fk / d theta.
 
         Shape:
-            - theta: ``(..., dof)``
-            - output: ``(..., task_dim, dof)``
+            - theta: ``[..., dof]``
+            - output: ``[..., task_dim, dof]``
 
         Raises:
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: As in :meth:`fk_pose`.
+        """
+        self._check_theta(theta, "position_jacobian", check_finite)
+        return self._run(theta, jacobian=True)[1][..., : self.task_dim, :]
+
+    def wrap(self, theta: torch.Tensor) -> torch.Tensor:
+        """Wrap the continuous joints into (-pi, pi]; other joints are returned unchanged.
+
+        Args:
+            theta: Joint values.
+
+        Returns:
+            ``theta`` with each continuous joint's value replaced by the angle in (-pi, pi] of the same
+            direction; ``theta`` itself when the robot has no continuous joint.
+
+        Shape:
+            - theta: ``[..., dof]``
+            - output: ``[..., dof]``
+
+        Raises:
+            TypeError: If ``theta`` is not a floating-point tensor.
             ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
         """
-        return self.jacobian(theta)[..., : self.task_dim, :]
+        self._check_theta(theta, "wrap", check_finite=False)
+        continuous = self._kernel(theta).continuous
+        if continuous is None:
+            return theta
+        wrapped = math.pi - torch.remainder(math.pi - theta, 2 * math.pi)
+        # remainder can round up to exactly 2 pi for inputs just above pi, which would give -pi.
+        wrapped = torch.where(wrapped > -math.pi, wrapped, wrapped + 2 * math.pi)
+        return torch.where(continuous, wrapped, theta)
+
+    def within_limits(self, theta: torch.Tensor, tol: float = 0.0) -> torch.Tensor:
+        """Whether every joint lies within its limits (continuous joints always do).
+
+        Args:
+            theta: Joint values.
+            tol: Slack added on both sides of each limit (radians or metres), >= 0.
+
+        Returns:
+            One bool per configuration; False wherever a value is NaN or infinite.
+
+        Shape:
+            - theta: ``[..., dof]``
+            - output: ``[...]``, bool
+
+        Raises:
+            TypeError: If ``theta`` is not a floating-point tensor or ``tol`` is not a real number.
+            ValueError: If the last dimension of ``theta`` is not :attr:`dof`, or ``tol`` is negative or
+                not finite.
+        """
+        self._check_theta(theta, "within_limits", check_finite=False)
+        if isinstance(tol, bool) or not isinstance(tol, numbers.Real):
+            raise TypeError(f"Robot.within_limits: tol must be a real number, got {type(tol).__name__}")
+        if not (math.isfinite(tol) and tol >= 0):
+            raise ValueError(f"Robot.within_limits: tol must be finite and >= 0, got {tol!r}")
+        limits = self.joint_limits.to(dtype=theta.dtype, device=theta.device)
+        inside = (theta >= limits[:, 0] - tol) & (theta <= limits[:, 1] + tol)
+        continuous = self._kernel(theta).continuous
+        if continuous is not None:
+            inside = inside | (continuous & torch.isfinite(theta))
+        return inside.all(dim=-1)
 
     def ik(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Closed-form inverse kinematics on the documented branch (built-in robots only).
@@ -338,12 +592,14 @@ class Robot:
             is False, ``theta`` is finite but meaningless (the square roots and arc cosines are clamped).
 
         Shape:
-            - x: ``(..., task_dim)``
-            - theta: ``(..., dof)``
-            - reachable: ``(...)``, bool
+            - x: ``[..., task_dim]``
+            - theta: ``[..., dof]``
+            - reachable: ``[...]``, bool
 
         Raises:
-            ValueError: If the robot has no closed-form IK, or ``x`` has the wrong last dimension.
+            TypeError: If ``x`` is not a floating-point tensor.
+            ValueError: If the robot has no closed-form IK, or ``x`` has the wrong last dimension or holds
+                NaN or inf.
         """
         if self._ik_solver is None:
             raise ValueError(
@@ -352,10 +608,14 @@ class Robot:
             )
         if not isinstance(x, torch.Tensor):
             raise TypeError(f"Robot.ik: x must be a torch.Tensor, got {type(x).__name__}")
+        if not x.is_floating_point():
+            raise TypeError(f"Robot.ik: x must be a floating-point tensor, got {x.dtype}")
         if x.ndim == 0 or x.shape[-1] != self.task_dim:
             raise ValueError(
                 f"Robot.ik: x must have shape [..., {self.task_dim}] for {self.name!r}, got {tuple(x.shape)}"
             )
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError("Robot.ik: x must be finite, got NaN or inf")
         rot = None if self.orientation is None else self.orientation.to(dtype=x.dtype, device=x.device)
         theta, reachable = self._ik_solver(x, rot)
         # One-turn window centred on the middle of each joint's limits: contains the whole data set, so grid
@@ -464,13 +724,71 @@ _IK_SOLVERS = {"planar2r": _ik_planar, "puma560": _ik_puma560, "hp6": _ik_hp6}
 # Loading
 
 
+@contextlib.contextmanager
+def _quiet():
+    """Keep the parsers' prints and log records (yourdfpy, pytorch-kinematics) away from the user's terminal."""
+    logger = logging.getLogger("yourdfpy")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL + 1)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def _read_urdf(path: Path) -> bytes:
+    """The file's bytes once they parse as XML with a ``<robot>`` root and no entity declarations."""
+    from lxml import etree
+
+    where = f"URDF file {str(path)!r}"
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"load_robot: cannot read {where}: {err}") from None
+    # Entities are never expanded: external ones read other files (XXE), nested ones explode (entity bombs).
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False)
+    try:
+        root = etree.fromstring(data, parser)
+    except etree.XMLSyntaxError as err:
+        raise ValueError(f"load_robot: {where} is not valid XML: {err}") from None
+    dtd = root.getroottree().docinfo.internalDTD
+    if dtd is not None and any(True for _ in dtd.iterentities()):
+        raise ValueError(f"load_robot: {where} declares XML entities (<!ENTITY ...>), which torchik refuses")
+    if not isinstance(root.tag, str) or etree.QName(root).localname != "robot":
+        raise ValueError(f"load_robot: {where} has root element <{root.tag}>, expected <robot>")
+    return data
+
+
 def _parse_urdf(path: Path) -> yourdfpy.URDF:
     import yourdfpy
 
     try:
-        return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
+        with _quiet():
+            return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
     except Exception as err:  # lxml, yourdfpy and OS errors all mean: this file is not a usable URDF
         raise ValueError(f"load_robot: cannot parse URDF file {str(path)!r}: {err}") from err
+
+
+def _check_joints(model: yourdfpy.URDF, path: Path) -> None:
+    """Refuse joints whose kinematics would be NaN or meaningless, naming the joint."""
+    for joint in model.robot.joints:
+        where = f"load_robot: joint {joint.name!r} of URDF file {str(path)!r}"
+        if joint.origin is not None and not np.isfinite(np.asarray(joint.origin, dtype=np.float64)).all():
+            raise ValueError(f"{where} has a non-finite <origin>")
+        if joint.type not in JOINT_TYPES:
+            continue
+        if joint.axis is not None:
+            axis = np.asarray(joint.axis, dtype=np.float64)
+            if axis.shape != (3,) or not np.isfinite(axis).all() or np.linalg.norm(axis) < 1e-9:
+                raise ValueError(f"{where} has axis {axis.tolist()}; it must be a finite, non-zero 3-vector")
+        if joint.type != "continuous" and joint.limit is not None:
+            lower, upper = joint.limit.lower, joint.limit.upper
+            for value in (lower, upper):
+                if value is not None and not math.isfinite(value):
+                    raise ValueError(f"{where} has a non-finite limit: lower={lower}, upper={upper}")
+            if lower is not None and upper is not None and lower > upper:
+                raise ValueError(f"{where} has lower limit {lower} > upper limit {upper}")
 
 
 def _serial_path(model: yourdfpy.URDF, path: Path, end_link: str | None) -> tuple[str, list]:
@@ -496,6 +814,8 @@ def _serial_path(model: yourdfpy.URDF, path: Path, end_link: str | None) -> tupl
     link = end_link
     while link in by_child:
         joint = by_child[link]
+        if joint in chain:
+            raise ValueError(f"load_robot: URDF file {str(path)!r} has a kinematic loop through {joint.name!r}")
         chain.append(joint)
         link = joint.parent
     chain.reverse()
@@ -504,19 +824,44 @@ def _serial_path(model: yourdfpy.URDF, path: Path, end_link: str | None) -> tupl
     return end_link, chain
 
 
-def _limits(joint, path: Path) -> tuple[float, float]:
-    # Continuous joints, and revolute joints whose limit is missing, get one full turn.
-    if joint.type == "continuous" or joint.limit is None or joint.limit.lower is None:
+def _limits(joint) -> tuple[float, float]:
+    # Continuous joints, and revolute joints whose limit is missing, get the one-turn window (-pi, pi).
+    limit = joint.limit
+    if joint.type == "continuous" or limit is None or limit.lower is None or limit.upper is None:
         return (-math.pi, math.pi)
-    return (float(joint.limit.lower), float(joint.limit.upper))
+    return (float(limit.lower), float(limit.upper))
 
 
-def _build_chain(text: str, path_joints: list, end_link: str, path: Path) -> pk.SerialChain:
+def _check_path_joints(path_joints: list, path: Path) -> None:
+    for joint in path_joints:
+        where = f"load_robot: joint {joint.name!r} of URDF file {str(path)!r}"
+        if joint.type not in (*JOINT_TYPES, "fixed"):
+            raise ValueError(f"{where} has unsupported type {joint.type!r}; supported: {[*JOINT_TYPES, 'fixed']}")
+        if getattr(joint, "mimic", None) is not None:
+            raise ValueError(
+                f"{where} mimics joint {joint.mimic.joint!r}; mimic joints are not supported, make it independent"
+            )
+        if joint.type == "prismatic" and (joint.limit is None or joint.limit.lower is None or joint.limit.upper is None):
+            raise ValueError(f"{where} is prismatic without <limit lower=... upper=...>; its travel is needed")
+
+
+def _reach(path_joints: list) -> float:
+    total = 0.0
+    for joint in path_joints:
+        if joint.origin is not None:
+            total += float(np.linalg.norm(np.asarray(joint.origin, dtype=np.float64)[:3, 3]))
+        if joint.type == "prismatic":
+            total += max(abs(float(joint.limit.lower)), abs(float(joint.limit.upper)))
+    return total
+
+
+def _build_chain(data: bytes, path_joints: list, end_link: str, path: Path) -> pk.SerialChain:
     import pytorch_kinematics as pk
     import pytorch_kinematics.transforms as pk_tf
 
     try:
-        chain = pk.build_chain_from_urdf(text)
+        with _quiet():
+            chain = pk.build_chain_from_urdf(data)
     except Exception as err:
         raise ValueError(f"load_robot: pytorch-kinematics cannot build URDF file {str(path)!r}: {err}") from err
     # Off-path frames of a tree keep pytorch-kinematics' float32 values, cast so that all offsets share a dtype.
@@ -542,19 +887,24 @@ def load_robot(
 ) -> Robot:
     """Load a built-in robot or any serial-chain URDF.
 
+    The URDF's ``<robot name>`` becomes :attr:`Robot.name` as written; it is a label, never a path.
+
     Args:
         name_or_path: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or the path of a URDF file.
         end_link: End-effector link; default ``"tool0"`` for the built-ins, else the chain's only leaf link.
             Closed-form IK is available for the built-ins with the default end link only.
-        dtype: dtype of ``joint_limits`` and ``orientation`` (computations follow their inputs).
+        dtype: Floating-point dtype of ``joint_limits`` and ``orientation`` (computations follow their inputs).
         device: device of ``joint_limits`` and ``orientation``.
 
     Returns:
         The :class:`Robot`.
 
     Raises:
-        ValueError: If the name is neither a built-in nor an existing file, the URDF is malformed, or the end
-            link is missing (the message names the file and the link).
+        TypeError: For arguments of the wrong type.
+        ValueError: If the name is neither a built-in nor an existing file, the file is not valid XML or
+            declares XML entities, the URDF is malformed (a joint with a zero or non-finite axis, a non-finite
+            origin, non-finite limits or lower > upper, a mimic or unsupported joint on the chain), the end
+            link is missing (the message names the file and the joint or link), or ``device`` is not available.
 
     Example:
         >>> robot = load_robot("puma560")
@@ -562,6 +912,12 @@ def load_robot(
         >>> bool(ok.all()), robot.fk(theta).shape
         (True, torch.Size([1, 3]))
     """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(f"load_robot: name_or_path must be a str or path, got {type(name_or_path).__name__}")
+    if end_link is not None and not isinstance(end_link, str):
+        raise TypeError(f"load_robot: end_link must be a str or None, got {type(end_link).__name__}")
+    dtype = _check_dtype(dtype, "load_robot")
+    device = _check_device(device, "load_robot")
     name_str = os.fspath(name_or_path)
     builtin = name_str in BUILTIN_ROBOTS
     if builtin:
@@ -573,24 +929,22 @@ def load_robot(
             raise ValueError(
                 f"load_robot: {name_str!r} is neither a built-in robot {list(BUILTIN_ROBOTS)} nor a URDF file"
             )
+    data = _read_urdf(path)
     model = _parse_urdf(path)
+    _check_joints(model, path)
     end_link, path_joints = _serial_path(model, path, end_link)
-    for joint in path_joints:
-        if joint.type not in ("revolute", "continuous", "prismatic", "fixed"):
-            raise ValueError(
-                f"load_robot: joint {joint.name!r} of URDF file {str(path)!r} has unsupported type {joint.type!r}"
-            )
+    _check_path_joints(path_joints, path)
     actuated = [j for j in path_joints if j.type != "fixed"]
     if not actuated:
         raise ValueError(f"load_robot: no actuated joint between the root and {end_link!r} in {str(path)!r}")
-    chain = _build_chain(path.read_text(), path_joints, end_link, path)
+    chain = _build_chain(data, path_joints, end_link, path)
     joint_names = list(chain.get_joint_parameter_names())
     if joint_names != [j.name for j in actuated]:
         raise ValueError(
             f"load_robot: joints of URDF file {str(path)!r} parsed inconsistently: {joint_names} vs "
             f"{[j.name for j in actuated]}"
         )
-    limits = torch.tensor([_limits(j, path) for j in actuated], dtype=torch.float64)
+    limits = torch.tensor([_limits(j) for j in actuated], dtype=torch.float64)
     has_ik = builtin and end_link == _END_LINK
     orientation = None
     if has_ik and name_str in _ORIENTATION:
@@ -599,7 +953,9 @@ def load_robot(
         name=name_str if builtin else model.robot.name,
         chain=chain,
         joint_names=joint_names,
+        joint_types=tuple(j.type for j in actuated),
         joint_limits=limits,
+        reach=_reach(path_joints),
         task_dim=2 if name_str == "planar2r" else 3,
         end_link=end_link,
         urdf_path=path,
