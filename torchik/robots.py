@@ -158,22 +158,24 @@ def _check_dtype(dtype, owner: str) -> torch.dtype:
 class _Kernel:
     """The constants of one chain, in one dtype and on one device, for :func:`_forward`.
 
-    The transform of actuated joint j at value q is ``(coef(q) @ basis[j] + const[j])`` viewed as 4x4, with
+    The transform of actuated joint j at value q is ``(basis[j] @ coef(q) + const[j])`` viewed as 4x4, with
     ``coef(q) = (cos q, sin q, 1 - cos q, q)``: Rodrigues' formula ``R = cos q I + sin q [k]x + (1 - cos q) k k^T``
     for revolute and continuous joints, the translation ``q k`` for prismatic ones.
 
     Shape:
-        - basis: ``[dof, 4, 16]``
-        - const: ``[dof, 1, 16]``
-        - offsets: ``[dof, 1, 4, 4]``, the joint origins (parent link to joint frame)
+        - basis: ``[dof, 16, 4]``
+        - const: ``[dof, 16, 1]``
+        - one: ``[]``, the number 1
+        - offsets: ``[dof, 4, 4]``, the joint origins (parent link to joint frame)
         - steps: base to tip, an ``int`` j for actuated joint j or a ``[1, 4, 4]`` fixed joint's origin
-        - axes: ``[dof, 1, 3, 1]``, joint axes in their joint frames
+        - axes: ``[dof, 4, 2]``, per joint ``[[a, 0], [0, 1]]`` with a the axis in the joint frame
         - revolute: ``[dof, 1, 1]`` bool, or None when no joint is prismatic
         - continuous: ``[dof]`` bool, or None when no joint is continuous
     """
 
     basis: torch.Tensor
     const: torch.Tensor
+    one: torch.Tensor
     offsets: torch.Tensor
     steps: tuple
     axes: torch.Tensor
@@ -187,6 +189,7 @@ class _Kernel:
         return _Kernel(
             basis=move(self.basis),
             const=move(self.const),
+            one=move(self.one),
             offsets=move(self.offsets),
             steps=tuple(s if isinstance(s, int) else move(s) for s in self.steps),
             axes=move(self.axes),
@@ -221,15 +224,19 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
             b[2, :3, :3] = torch.outer(k, k)
             c[3, 3] = 1.0
         steps.append(names.index(frame.joint.name))
-        basis.append(b.reshape(4, 16))
-        const.append(c.reshape(1, 16))
-        offsets.append(offset.to(f64).unsqueeze(0))
-        axes.append(k.reshape(1, 3, 1))
+        basis.append(b.reshape(4, 16).t())
+        const.append(c.reshape(16, 1))
+        offsets.append(offset.to(f64))
+        a = torch.zeros(4, 2, dtype=f64)
+        a[:3, 0] = k
+        a[3, 1] = 1.0
+        axes.append(a)
     prismatic = torch.tensor([t == "prismatic" for t in joint_types])
     continuous = torch.tensor([t == "continuous" for t in joint_types])
     return _Kernel(
         basis=torch.stack(basis),
         const=torch.stack(const),
+        one=torch.ones((), dtype=f64),
         offsets=torch.stack(offsets),
         steps=tuple(steps),
         axes=torch.stack(axes),
@@ -239,24 +246,36 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
 
 
 def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
-    q = theta.t()
-    c = torch.cos(q)
-    coef = torch.stack((c, torch.sin(q), 1 - c, q), dim=-1)
-    joint = (coef @ kernel.basis + kernel.const).view(*coef.shape[:2], 4, 4)
-    # Every product below is a batched 4x4 matmul, the same operation pytorch-kinematics chains with.
-    local = (kernel.offsets @ joint).unbind(0)
+    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``.
+
+    Each op costs about a microsecond at batch 1, so the joint transforms are built for all joints at once and
+    the products call ``bmm`` directly. Every 4x4 product is the batched matmul pytorch-kinematics chains with
+    (its per-matrix arithmetic does not depend on the batch), which keeps the poses bit-identical to it.
+    """
+    n, dof = theta.shape
+    c = torch.cos(theta)
+    # [dof, 4, B]: (cos q, sin q, 1 - cos q, q) per joint; kernel.one, not 1: a Python scalar costs a conversion.
+    coef = torch.cat((c, torch.sin(theta), kernel.one - c, theta)).view(4, n, dof).permute(2, 0, 1)
+    joint = torch.baddbmm(kernel.const, kernel.basis, coef)
+    joint = joint.view(dof, 4, 4) if n == 1 else joint.transpose(1, 2).reshape(dof * n, 4, 4)
+    offsets = kernel.offsets if n == 1 else kernel.offsets.unsqueeze(1).expand(dof, n, 4, 4).reshape(dof * n, 4, 4)
+    local = torch.bmm(offsets, joint).view(dof, n, 4, 4).unbind(0)
     pose, frames = None, []
     for step in kernel.steps:
-        t = local[step] if isinstance(step, int) else step
-        pose = t if pose is None else pose @ t
+        if isinstance(step, int):
+            t = local[step]
+        else:
+            t = step if n == 1 else step.expand(n, 4, 4)
+        pose = t if pose is None else torch.bmm(pose, t)
         if isinstance(step, int):
             frames.append(pose)
     if not jacobian:
         return pose, None
-    world = torch.stack(frames)
-    z = (world[..., :3, :3] @ kernel.axes).squeeze(-1)
-    linear = torch.linalg.cross(z, pose[:, :3, 3] - world[..., :3, 3])
+    # One product gives every joint's world axis z = R a (column 0) and origin p (column 1).
+    axes = kernel.axes if n == 1 else kernel.axes.unsqueeze(1).expand(dof, n, 4, 2).reshape(dof * n, 4, 2)
+    zp = torch.bmm(torch.cat(frames), axes)[:, :3].view(dof, n, 3, 2)
+    z = zp[..., 0]
+    linear = torch.linalg.cross(z, pose[:, :3, 3] - zp[..., 1])
     angular = z
     if kernel.revolute is not None:
         linear = torch.where(kernel.revolute, linear, z)
@@ -392,17 +411,18 @@ class Robot:
             raise ValueError(f"Robot.{method}: theta must be finite, got NaN or inf")
 
     def _run(self, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-        lead = theta.shape[:-1]
-        flat = theta.reshape(-1, self.dof)
         kernel = self._kernel(theta)
+        flat = theta if theta.ndim == 2 else theta.reshape(-1, self.dof)
         if flat.shape[0] <= _CHUNK:
             pose, jac = _forward(kernel, flat, jacobian)
         else:
             parts = [_forward(kernel, chunk, jacobian) for chunk in flat.split(_CHUNK)]
             pose = torch.cat([p for p, _ in parts])
             jac = torch.cat([j for _, j in parts]) if jacobian else None
-        pose = pose.reshape(*lead, 4, 4)
-        return pose, None if jac is None else jac.reshape(*lead, 6, self.dof)
+        if theta.ndim == 2:  # at batch 1 a reshape costs as much as a small product
+            return pose, jac
+        lead = theta.shape[:-1]
+        return pose.reshape(*lead, 4, 4), None if jac is None else jac.reshape(*lead, 6, self.dof)
 
     def fk_pose(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector pose (homogeneous transform in the base frame).
