@@ -146,7 +146,7 @@ def test_prismatic_columns_are_the_axis_and_zero(tree):
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-@pytest.mark.parametrize("batch", [1, 5, 300])
+@pytest.mark.parametrize("batch", [1, 5, 150, 300])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_shipped_robots_equal_pytorch_kinematics_bit_for_bit(name, batch, dtype):
     robot = load_robot(name)

@@ -134,6 +134,9 @@ def builtin_urdf_path(name: str) -> Path:
 _CHUNK = 1 << 15
 """Rows per kernel call: larger batches run in chunks, so the work tensors stay below ~100 MB."""
 
+_WIDE = 192
+"""Batches larger than this take :func:`_forward_wide` (elementwise products), smaller ones ``bmm`` (fewer ops)."""
+
 
 def _check_device(device, owner: str) -> torch.device:
     """``device`` as a :class:`torch.device` that can hold tensors, or a ValueError/TypeError naming ``owner``."""
@@ -166,6 +169,7 @@ class _Kernel:
         - basis: ``[dof, 16, 4]``
         - const: ``[dof, 16, 1]``
         - one: ``[]``, the number 1
+        - last: ``[4, 1]``, the bottom row [0, 0, 0, 1] of a transform, as a column
         - offsets: ``[dof, 4, 4]``, the joint origins (parent link to joint frame)
         - steps: base to tip, an ``int`` j for actuated joint j or a ``[1, 4, 4]`` fixed joint's origin
         - axes: ``[dof, 4, 2]``, per joint ``[[a, 0], [0, 1]]`` with a the axis in the joint frame
@@ -176,6 +180,7 @@ class _Kernel:
     basis: torch.Tensor
     const: torch.Tensor
     one: torch.Tensor
+    last: torch.Tensor
     offsets: torch.Tensor
     steps: tuple
     axes: torch.Tensor
@@ -190,6 +195,7 @@ class _Kernel:
             basis=move(self.basis),
             const=move(self.const),
             one=move(self.one),
+            last=move(self.last),
             offsets=move(self.offsets),
             steps=tuple(s if isinstance(s, int) else move(s) for s in self.steps),
             axes=move(self.axes),
@@ -237,6 +243,7 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
         basis=torch.stack(basis),
         const=torch.stack(const),
         one=torch.ones((), dtype=f64),
+        last=torch.tensor([[0.0], [0.0], [0.0], [1.0]], dtype=f64),
         offsets=torch.stack(offsets),
         steps=tuple(steps),
         axes=torch.stack(axes),
@@ -245,8 +252,8 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
     )
 
 
-def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``.
+def _forward_narrow(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """End pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``, small B.
 
     Each op costs about a microsecond at batch 1, so the joint transforms are built for all joints at once and
     the products call ``bmm`` directly. Every 4x4 product is the batched matmul pytorch-kinematics chains with
@@ -281,6 +288,55 @@ def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torc
         linear = torch.where(kernel.revolute, linear, z)
         angular = torch.where(kernel.revolute, z, 0.0)
     return pose, torch.cat((linear, angular), dim=-1).permute(1, 2, 0)
+
+
+def _affine_product(a: torch.Tensor, b: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for affine transforms stored as their top three rows, batch last (``[..., 3, 4, B]``).
+
+    The four terms are summed in the order of a 4x4 matmul, the fourth being column 3 of ``a`` times b's
+    bottom row ``last`` = [0, 0, 0, 1], so the result equals ``bmm``'s bit for bit.
+    """
+    cols = a.unsqueeze(-2).unbind(-3)
+    rows = b.unsqueeze(-3).unbind(-4)
+    return cols[0] * rows[0] + cols[1] * rows[1] + cols[2] * rows[2] + cols[3] * last
+
+
+def _forward_wide(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """:func:`_forward_narrow` for large batches: elementwise products over a contiguous batch dimension.
+
+    The naive 4x4 ``bmm`` costs about 90 ns per product; these products stream over the batch instead.
+    """
+    n, dof = theta.shape
+    c = torch.cos(theta)
+    coef = torch.cat((c, torch.sin(theta), kernel.one - c, theta)).view(4, n, dof).permute(2, 0, 1)
+    joint = torch.baddbmm(kernel.const[:, :12], kernel.basis[:, :12], coef).view(dof, 3, 4, n)
+    local = _affine_product(kernel.offsets[:, :3, :, None], joint, kernel.last).unbind(0)
+    pose, frames = None, []
+    for step in kernel.steps:
+        t = local[step] if isinstance(step, int) else step[0, :3, :, None]
+        pose = t if pose is None else _affine_product(pose, t, kernel.last)
+        if isinstance(step, int):
+            frames.append(pose)
+    bottom = torch.zeros(1, 4, n, dtype=theta.dtype, device=theta.device)
+    bottom[:, 3] = 1.0
+    full = torch.cat((pose, bottom)).permute(2, 0, 1).contiguous()
+    if not jacobian:
+        return full, None
+    world = torch.stack(frames)
+    z = (world[:, :, :3] * kernel.axes[:, None, :3, 0, None]).sum(2)
+    linear = torch.linalg.cross(z, pose[:, 3] - world[:, :, 3], dim=1)
+    angular = z
+    if kernel.revolute is not None:
+        linear = torch.where(kernel.revolute, linear, z)
+        angular = torch.where(kernel.revolute, z, 0.0)
+    return full, torch.cat((linear, angular), dim=1).permute(2, 1, 0)
+
+
+def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
+    if theta.shape[0] > _WIDE:
+        return _forward_wide(kernel, theta, jacobian)
+    return _forward_narrow(kernel, theta, jacobian)
 
 
 class Robot:
