@@ -18,9 +18,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from torchik.study import ROBOTS, reference
-from torchik.study.grids import MODEL_NAMES
-from torchik.study.runner import StudyConfig, run_study
+from torchik.robots import BUILTIN_ROBOTS
+from torchik.study import reference
+from torchik.study.config import StudyConfig
+from torchik.study.registry import MODEL_NAMES
+from torchik.study.runner import run_study
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--jobs", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
                    help="worker processes (default: the CPU count, at most 8, as torchik study)")
-    p.add_argument("--robots", default=",".join(ROBOTS))
+    p.add_argument("--robots", default=",".join(BUILTIN_ROBOTS))
     p.add_argument("--json", type=Path, default=Path("results/bench_study.json"))
     p.add_argument("--keep", type=Path, default=None, help="write the study here instead of a deleted tmp dir")
     args = p.parse_args(argv)
@@ -41,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
         for robot in args.robots.split(","):
             cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, jobs=args.jobs)
             t0 = time.perf_counter()
-            results, stats = run_study(cfg)
+            study = run_study(cfg)
+            results, stats = study.summary, study.stats
             total = time.perf_counter() - t0
             rows[robot] = {"total_s": total, "cells_fitted": len(stats.fitted),
                            **{m: results["models"][m]["fit_seconds"] for m in MODEL_NAMES}}

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 import torchik.study as study
-from torchik.study import grids, runner, splits
+from dataclasses import replace
+
+from torchik.study import config, registry, runner, splits
 
 RESULT_KEYS = {"robot", "n_samples", "split", "models", "ranking", "ks", "acf"}
 MODEL_KEYS = {"grid", "val_mse_mean", "val_mse_std", "selected", "best_run", "test_joint_mse", "test_ms",
@@ -39,14 +41,14 @@ def test_quick_study_outputs(quick_run):
     assert RESULT_KEYS <= set(results)
     assert set(results["split"]) == {"train", "val", "test"}
     assert results["n_samples"] == 2016 and results["split"]["test"] == 403
-    assert set(results["models"]) == set(grids.MODEL_NAMES)
+    assert set(results["models"]) == set(registry.MODEL_NAMES)
     for name, m in results["models"].items():
         assert MODEL_KEYS <= set(m), name
         assert len(m["grid"]) == len(m["val_mse_mean"]) == len(m["val_mse_std"])
         assert len(m["test_joint_mse"]) == 2 and m["test_ms"] > 0
         assert set(m["trajectories"]) == {"circle", "spiral"}
         assert 0 <= m["best_run"] < 2
-    assert sorted(results["ranking"]) == sorted(grids.MODEL_NAMES)
+    assert sorted(results["ranking"]) == sorted(registry.MODEL_NAMES)
     ms = [results["models"][n]["test_ms"] for n in results["ranking"]]
     assert ms == sorted(ms)
     assert set(results["ks"]) >= {"models", "statistic", "pvalue", "rejected"}
@@ -60,7 +62,7 @@ def test_quick_study_outputs(quick_run):
     figures = {p.name for p in (root / "figures").glob("*.png")}
     best = results["ranking"][0]
     assert {"ecdf.png", "acf.png", f"joints_{best}.png", f"scatter_{best}.png", f"cartesian_{best}.png"} <= figures
-    assert {f"val_mse_{n}.png" for n in grids.MODEL_NAMES} <= figures
+    assert {f"val_mse_{n}.png" for n in registry.MODEL_NAMES} <= figures
     assert list((root / "tensorboard").glob("events.out.tfevents.*"))
 
 
@@ -78,11 +80,11 @@ def test_tensorboard_has_run_curves_and_figures(quick_run):
 
 def _tiny_cfg(out, **kw):
     tiny = {
-        "RBFN": grids.model_grid("RBFN", 2, quick=True)[:2],
-        "LLM": grids.model_grid("LLM", 2, quick=True)[:1],
-        "KSOM": grids.model_grid("KSOM", 2, quick=True)[:1],
+        "RBFN": registry.get("RBFN").grid(2, True)[:2],
+        "LLM": registry.get("LLM").grid(2, True)[:1],
+        "KSOM": registry.get("KSOM").grid(2, True)[:1],
     }
-    return runner.StudyConfig(robot="planar2r", models=("RBFN", "LWR", "LLM", "KSOM"), runs=2, quick=True, seed=5,
+    return config.StudyConfig(robot="planar2r", models=("RBFN", "LWR", "LLM", "KSOM"), runs=2, quick=True, seed=5,
                               out=out, progress=False, figures=False, tensorboard=False, grid_override=tiny, **kw)
 
 
@@ -91,7 +93,7 @@ class _Interrupt(Exception):
 
 
 def test_resume_after_interruption_and_determinism(tmp_path):
-    fresh, _ = runner.run_study(_tiny_cfg(tmp_path / "a"))
+    fresh = runner.run_study(_tiny_cfg(tmp_path / "a")).summary
 
     seen = []
 
@@ -106,36 +108,50 @@ def test_resume_after_interruption_and_determinism(tmp_path):
     assert len(list(cache.rglob("*.pt"))) == 2
     assert not list(cache.rglob("*.tmp"))
 
-    resumed, stats = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    resumed = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    resumed, stats = resumed.summary, resumed.stats
     assert stats.cached == seen  # the two finished cells were read, not refitted
     assert set(stats.fitted).isdisjoint(seen) and len(stats.fitted) == 5 - 2
     assert _strip_timings(resumed) == _strip_timings(fresh)
 
-    again, stats = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    again = runner.run_study(_tiny_cfg(tmp_path / "b"))
+    again, stats = again.summary, again.stats
     assert stats.fitted == [] and _strip_timings(again) == _strip_timings(fresh)
 
 
 def test_corrupt_cache_entry_is_refitted(tmp_path):
     cfg = _tiny_cfg(tmp_path)
-    first, _ = runner.run_study(cfg)
+    first = runner.run_study(cfg).summary
     entry = next((tmp_path / "planar2r" / "cache" / "RBFN").glob("*.pt"))
     entry.write_bytes(b"not a torch file")
-    second, stats = runner.run_study(cfg)
+    second = runner.run_study(cfg)
+    second, stats = second.summary, second.stats
     assert ("RBFN", entry.stem) in stats.fitted
     assert _strip_timings(second) == _strip_timings(first)
 
 
 def test_other_seed_other_numbers(tmp_path):
-    a, _ = runner.run_study(_tiny_cfg(tmp_path / "a"))
-    cfg = _tiny_cfg(tmp_path / "b")
-    cfg.seed = 6
-    b, _ = runner.run_study(cfg)
+    a = runner.run_study(_tiny_cfg(tmp_path / "a")).summary
+    b = runner.run_study(replace(_tiny_cfg(tmp_path / "b"), seed=6)).summary
     assert a["models"]["RBFN"]["val_mse_mean"] != b["models"]["RBFN"]["val_mse_mean"]
 
 
-def test_derive_seed_is_stable():
-    assert runner.derive_seed(0, "RBFN", "Q025", 3) == runner.derive_seed(0, "RBFN", "Q025", 3)
-    assert runner.derive_seed(0, "RBFN", "Q025", 3) != runner.derive_seed(0, "RBFN", "Q025", 4)
+def test_derive_seed_fixed_values():
+    # Literal values: a changed hash, separator, reduction or part order would silently re-seed every cached
+    # study, so the seeds are pinned.
+    assert config.derive_seed(0, "KMEANS", "Q025", 3) == 755489319
+    assert config.derive_seed(7, "KSOM", "P04x04", 0) == 1086379576
+    assert config.derive_seed(0, "noise", 0.001, 2) == 1072183088
+    assert config.derive_seed(2**40, "LWR", "lwr", 9) == 2018486270
+    assert config.derive_seed(0, "KMEANS", "Q025", 4) != 755489319
+
+
+def test_rbfn_and_lmn_share_their_centres_seeds():
+    from torchik.study.cells import cell_seeds
+
+    assert cell_seeds("RBFN", "Q025", 0, 4) == cell_seeds("LMN", "Q025", 0, 4)
+    assert cell_seeds("RBFN", "Q025", 0, 4)[3] == 755489319
+    assert cell_seeds("LLM", "Q025", 0, 4) != cell_seeds("RBFN", "Q025", 0, 4)
 
 
 @pytest.mark.parametrize(
@@ -156,13 +172,14 @@ def test_cli_errors(argv, needle, capsys, tmp_path):
 
 
 def test_grids():
-    assert [p.hp["Q"] for p in grids.model_grid("RBFN", 2)] == list(range(2, 101))
-    assert [p.hp["units"] for p in grids.model_grid("LLM", 3)] == [p * p for p in range(4, 12)]
-    ksom = grids.model_grid("KSOM", 3)
+    grid = {name: spec.grid for name, spec in registry.REGISTRY.items()}
+    assert [p.hp["Q"] for p in grid["RBFN"](2, False)] == list(range(2, 101))
+    assert [p.hp["units"] for p in grid["LLM"](3, False)] == [p * p for p in range(4, 12)]
+    ksom = grid["KSOM"](3, False)
     assert all(p.variants[0]["K"] == 4 and p.variants[-1]["K"] == p.hp["units"] for p in ksom)
-    assert [v["K"] for v in grids.model_grid("LWR", 2)[0].variants] == list(range(-5, 6))
+    assert [v["K"] for v in grid["LWR"](2, False)[0].variants] == list(range(-5, 6))
     with pytest.raises(ValueError, match="unknown model"):
-        grids.model_grid("MLP", 2)
+        registry.get("MLP")
 
 
 # ---------------------------------------------------------------------------------------------- any URDF
@@ -218,7 +235,7 @@ def test_joint_range_angles():
 def test_noise_changes_the_training_inputs_only():
     from torchik.robots import load_robot
 
-    dataset, _ = splits.make_dataset(load_robot("planar2r"), runner.StudyConfig(robot="planar2r"))
+    dataset, _ = splits.make_dataset(load_robot("planar2r"), config.StudyConfig(robot="planar2r"))
     clean = splits.make_splits(dataset, runs=3, seed=0)
     sigma = 0.005
     noisy = splits.noisy_training_inputs(clean, sigma, seed=0)
@@ -246,7 +263,7 @@ def test_report_shows_noise_domain_and_boundary(quick_run):
         assert m["trajectory_out_of_domain_points"]["circle"]["count"] == 0
         assert m["shifted_trajectory_flagged"]["share"] == {"circle": 1.0, "spiral": 1.0}
     b = results["diagnostics"]["boundary"]
-    assert 0 < b["sample_share"] < 1 and set(b["error_share"]) == set(grids.MODEL_NAMES)
+    assert 0 < b["sample_share"] < 1 and set(b["error_share"]) == set(registry.MODEL_NAMES)
     assert "Where the test error is" in text and "winner's map alone" in text
     results["models"]["LLM"]["trajectory_out_of_domain_points"]["circle"] = {"count": 2, "n": 1001, "first": [7, 8]}
     assert "**LLM** flags 2 of 1001 circle points" in report.render_markdown(results)

@@ -8,12 +8,13 @@ Subcommands:
     figures   PNG figures of the data sets and trajectories (``--out DIR``).
 
 ``study`` and the Lightning subcommands own their argument parsing; :func:`main` hands them the rest of the
-command line.
+command line. The Lightning subcommands' names live in :data:`torchik.lightning.cli.SUBCOMMANDS`, read only
+when a command line needs them, so that ``torchik data`` does not import Lightning.
 
-Each subcommand is registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a callable taking
-the parsed ``argparse.Namespace`` and returning an exit status) as the parser default. To add a subcommand
-(``study``, the Lightning ``fit``/``validate``/``test``/``predict``), write such a function, import heavy
-dependencies inside its ``func`` only (so ``torchik data`` stays light), and append it to ``_SUBCOMMANDS``.
+``data`` and ``figures`` are each registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a
+callable taking the parsed ``argparse.Namespace`` and returning an exit status) as the parser default; to add
+such a subcommand, write one, import heavy dependencies inside its ``func`` only, and add it to
+``_REGISTRARS`` under its name.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def _run_data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_data(subparsers) -> None:
-    parser = subparsers.add_parser("data", help="summary table of the study's three data sets")
+def _add_data(subparsers, name: str) -> None:
+    parser = subparsers.add_parser(name, help="summary table of the study's three data sets")
     parser.add_argument("--seed", type=int, default=0, help="seed of the train/val/test split (default 0)")
     parser.set_defaults(func=_run_data)
 
@@ -56,31 +57,40 @@ def _run_figures(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_figures(subparsers) -> None:
-    parser = subparsers.add_parser("figures", help="PNG figures of the data sets and their trajectories")
+def _add_figures(subparsers, name: str) -> None:
+    parser = subparsers.add_parser(name, help="PNG figures of the data sets and their trajectories")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
     parser.set_defaults(func=_run_figures)
 
 
-_LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
+def _lightning_subcommands() -> tuple[str, ...]:
+    from torchik.lightning.cli import SUBCOMMANDS
+
+    return SUBCOMMANDS
 
 
-def _add_delegated(subparsers) -> None:
+def _add_delegated(subparsers, lightning: tuple[str, ...]) -> None:
     # Listed for ``torchik --help``; main() hands these command lines over before argparse sees them.
     subparsers.add_parser("study", help="the reference study's protocol, report and figures (torchik study -h)")
-    for name in _LIGHTNING_SUBCOMMANDS:
+    for name in lightning:
         subparsers.add_parser(name, help=f"LightningCLI {name} from a YAML config (torchik {name} -h)")
 
 
-_SUBCOMMANDS = [_add_delegated, _add_data, _add_figures]
+_REGISTRARS = {"data": _add_data, "figures": _add_figures}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``torchik`` argument parser with every registered subcommand."""
+def build_parser(*, with_lightning: bool = True) -> argparse.ArgumentParser:
+    """The ``torchik`` argument parser with every registered subcommand.
+
+    Args:
+        with_lightning: List the Lightning subcommands (this imports Lightning); ``main`` leaves them out when
+            the command is one of its own.
+    """
     parser = argparse.ArgumentParser(prog="torchik", description="Learning robot inverse kinematics with local models.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in _SUBCOMMANDS:
-        add(subparsers)
+    _add_delegated(subparsers, _lightning_subcommands() if with_lightning else ())
+    for name, add in _REGISTRARS.items():
+        add(subparsers, name)
     return parser
 
 
@@ -98,11 +108,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from torchik.study import main as study_main
 
         return study_main(argv[1:])
-    if argv and argv[0] in _LIGHTNING_SUBCOMMANDS:
+    own = bool(argv) and argv[0] in _REGISTRARS
+    if argv and not own and argv[0] in _lightning_subcommands():
         from torchik.lightning.cli import main as lightning_main
 
         return lightning_main(argv)
-    args = build_parser().parse_args(argv)
+    args = build_parser(with_lightning=not own).parse_args(argv)
     return args.func(args)
 
 

@@ -40,8 +40,6 @@ _CARTESIAN_GRID = {
     "puma560": ((0.25, 0.75), (-0.25, 0.25), (0.25, 0.75)),
     "hp6": ((0.5, 1.25), (-0.25, 0.25), (0.5, 1.25)),
 }
-# Planar joint grid: theta1 in [0, pi/2], theta2 in [0, pi]; 32 x 63 points with step 0.05.
-_PLANAR_GRID = (math.pi / 2, math.pi)
 
 TRAJECTORIES: dict[str, tuple[str, ...]] = {"planar2r": ("circle", "spiral"), "puma560": ("helix", "sine"),
                                            "hp6": ("helix", "sine")}

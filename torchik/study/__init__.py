@@ -13,8 +13,14 @@ path (the study's comparison columns then read "—")::
 
 Modules:
 
-* :mod:`torchik.study.runner`: the protocol (settings, seeds, fitting, selection, testing, ``run_study``).
-* :mod:`torchik.study.grids`: the models' hyper-parameter grids.
+* :mod:`torchik.study.registry`: the models the study runs, one record each (class, grid, variants, seed
+  family, diagnostic, report notes); add a model to the study here.
+* :mod:`torchik.study.runner`: the protocol (fitting, selection, testing, ``run_study``).
+* :mod:`torchik.study.cells`: one (model, fit point) cell, fitted by a pure function.
+* :mod:`torchik.study.selection`: the selection rule, :func:`select`.
+* :mod:`torchik.study.config`: the settings (``StudyConfig``) and the seed derivation.
+* :mod:`torchik.study.records`: the frozen records that cross module borders.
+* :mod:`torchik.study.grids`: the building blocks of the hyper-parameter grids.
 * :mod:`torchik.study.splits`: the data set, the per-run splits, the noisy training inputs, the trajectories.
 * :mod:`torchik.study.cache`: the per-fit-point cache files and their keys.
 * :mod:`torchik.study.diagnostics`: the measurements behind the report's discussion of gaps.
@@ -32,12 +38,11 @@ import re
 import sys
 from pathlib import Path
 
-from torchik.study.grids import MODEL_NAMES
+from torchik.robots import BUILTIN_ROBOTS, load_robot
+from torchik.study.registry import MODEL_NAMES
+from torchik.study.selection import select
 
-__all__ = ["main", "ROBOTS"]
-
-#: Robots the study runs on.
-ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
+__all__ = ["main", "select"]
 
 
 class _UsageError(Exception):
@@ -51,7 +56,8 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torchik study", description="Run the reference study's protocol and write its report.")
-    p.add_argument("--robot", default="planar2r", help=f"one of {', '.join(ROBOTS)}, 'all' or the path of a URDF file")
+    p.add_argument("--robot", default="planar2r",
+                   help=f"one of {', '.join(BUILTIN_ROBOTS)}, 'all' or the path of a URDF file")
     p.add_argument("--samples", type=int, default=2000, help="URDF robots: joint-uniform samples (default 2000)")
     p.add_argument("--joint-ranges", default=None, help='URDF robots: "lo:hi,lo:hi,..." in radians, one per '
                    "joint (numbers or multiples of pi such as -pi/2); default the URDF limits")
@@ -105,8 +111,6 @@ def _joint_ranges(text: str) -> tuple[tuple[float, float], ...]:
 
 def _urdf_robot(args) -> str:
     """Check a URDF ``--robot`` (loadable, ranges one per joint) before anything is written."""
-    from torchik.robots import load_robot
-
     try:
         robot = load_robot(args.robot, end_link=args.end_link)
     except ValueError as exc:
@@ -137,10 +141,11 @@ def _glue_values(argv: list[str]) -> list[str]:
 
 def _parse(argv: list[str]):
     args = _parser().parse_args(_glue_values(argv))
-    robots = list(ROBOTS) if args.robot == "all" else [args.robot]
-    is_urdf = args.robot not in (*ROBOTS, "all") and (args.robot.lower().endswith(".urdf") or os.path.exists(args.robot))
-    if args.robot != "all" and args.robot not in ROBOTS and not is_urdf:
-        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(ROBOTS)}, all, "
+    robots = list(BUILTIN_ROBOTS) if args.robot == "all" else [args.robot]
+    is_urdf = args.robot not in (*BUILTIN_ROBOTS, "all") and (args.robot.lower().endswith(".urdf")
+                                                               or os.path.exists(args.robot))
+    if args.robot != "all" and args.robot not in BUILTIN_ROBOTS and not is_urdf:
+        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(BUILTIN_ROBOTS)}, all, "
                           "or the path of a URDF file")
     if is_urdf:
         _urdf_robot(args)
@@ -178,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         0 on success, 2 on a usage error (one line on stderr).
     """
-    from torchik.study.runner import StudyConfig, run_study
+    from torchik.study.config import StudyConfig
+    from torchik.study.runner import run_study
 
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
@@ -191,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
                           input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
                           joint_ranges=args.joint_ranges, end_link=args.end_link)
-        results, _ = run_study(cfg)
+        results = run_study(cfg).summary
         best = results["ranking"][0]
         print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
               f"{Path(args.out) / results['robot']}")

@@ -15,15 +15,19 @@ from pathlib import Path
 
 import torch
 
+from torchik.study.records import StudyResult
+
 __all__ = ["write_figures", "write_tensorboard"]
 
 
-def write_figures(root: Path, results, selections, tests, splits, trajs, robot) -> dict:
+def write_figures(root: Path, result: StudyResult) -> dict:
+    """Write the PNG figures under ``root/figures``; return ``name -> matplotlib figure`` (still open)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    results, selections, tests, trajs = result.summary, result.selections, result.tests, result.trajs
     figdir = root / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     figs = {}
@@ -39,22 +43,22 @@ def write_figures(root: Path, results, selections, tests, splits, trajs, robot) 
 
     for name, sel in selections.items():
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-        x = range(len(sel["mu"]))
-        a1.plot(x, sel["mu"].numpy(), marker=".")
-        a1.axvline(sel["j_star"], color="r", ls="--", lw=0.8)
+        x = range(len(sel.mu))
+        a1.plot(x, sel.mu.numpy(), marker=".")
+        a1.axvline(sel.j_star, color="r", ls="--", lw=0.8)
         a1.set(title=f"{name}: mean validation MSE μj", xlabel="grid column j", ylabel="rad²", yscale="log")
-        a2.plot(x, sel["sigma"].numpy(), marker=".", color="C1")
+        a2.plot(x, sel.sigma.numpy(), marker=".", color="C1")
         a2.set(title=f"{name}: std σj", xlabel="grid column j", yscale="log")
         save(fig, f"val_mse_{name}")
 
     best2 = results["ranking"][:2]
     kinds = list(trajs)
     for name in best2 if kinds else ():
-        n = tests[name]["traj_pred"][kinds[0]].shape[-1]
+        n = tests[name].traj_pred[kinds[0]].shape[-1]
         # Figures 24–25: desired and estimated joint angles along each trajectory (one column per kind).
         fig, axes = plt.subplots(n, len(kinds), figsize=(4 * len(kinds), 1.3 * n + 0.8), squeeze=False)
         for c, kind in enumerate(kinds):
-            theta, pred = trajs[kind][1], tests[name]["traj_pred"][kind]
+            theta, pred = trajs[kind][1], tests[name].traj_pred[kind]
             for k in range(n):
                 ax = axes[k, c]
                 if theta is not None:
@@ -67,7 +71,7 @@ def write_figures(root: Path, results, selections, tests, splits, trajs, robot) 
         # Figures 26–27: estimated against desired joint angles (one row per kind).
         fig, axes = plt.subplots(len(kinds), n, figsize=(2.1 * n, 2.2 * len(kinds)), squeeze=False)
         for r, kind in enumerate(kinds):
-            theta, pred = trajs[kind][1], tests[name]["traj_pred"][kind]
+            theta, pred = trajs[kind][1], tests[name].traj_pred[kind]
             for k in range(n):
                 ax = axes[r, k]
                 if theta is None:
@@ -81,7 +85,7 @@ def write_figures(root: Path, results, selections, tests, splits, trajs, robot) 
         # Figure 28: the Cartesian paths, desired and reached (FK of the prediction).
         fig = plt.figure(figsize=(4 * len(kinds), 4))
         for c, kind in enumerate(kinds):
-            xd, xe = trajs[kind][0].numpy(), tests[name]["traj_x"][kind].numpy()
+            xd, xe = trajs[kind][0].numpy(), tests[name].traj_x[kind].numpy()
             if xd.shape[-1] == 2:
                 ax = fig.add_subplot(1, len(kinds), c + 1)
                 ax.plot(xd[:, 0], xd[:, 1], "k-", lw=1, label="desired")
@@ -97,7 +101,7 @@ def write_figures(root: Path, results, selections, tests, splits, trajs, robot) 
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name in best2:
-        r = tests[name]["residuals"].reshape(-1).sort().values.numpy()
+        r = tests[name].residuals.reshape(-1).sort().values.numpy()
         ax.step(r, (torch.arange(1, len(r) + 1) / len(r)).numpy(), where="post", label=name)
     ax.set(title="ECDF of test residuals (all joints)", xlabel="residual (rad)", ylabel="F(e)")
     ax.legend()
@@ -126,21 +130,24 @@ def write_figures(root: Path, results, selections, tests, splits, trajs, robot) 
     return figs
 
 
-def write_tensorboard(root: Path, results, selections, curves, figs) -> None:
+def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> None:
+    """Write TensorBoard event files under ``root/tensorboard``: every run's validation MSE over the grid, the
+    selected cells' per-step curves, the test MS and the figures ``figs``."""
     from torch.utils.tensorboard import SummaryWriter
 
+    results, selections, curves = result.summary, result.selections, result.curves
     tbdir = root / "tensorboard"
     writer = SummaryWriter(log_dir=str(tbdir))
     try:
         for name, sel in selections.items():
-            xi = sel["xi"]
-            for j in range(xi.shape[1]):
-                if math.isfinite(float(sel["mu"][j])):
-                    writer.add_scalar(f"{name}/val_mse_mean", float(sel["mu"][j]), j)
-                    writer.add_scalar(f"{name}/val_mse_std", float(sel["sigma"][j]), j)
-                for r in range(xi.shape[0]):
-                    if math.isfinite(float(xi[r, j])):
-                        writer.add_scalar(f"{name}/val_mse/run{r:02d}", float(xi[r, j]), j)
+            xi = sel.xi  # [J, R]
+            for j in range(xi.shape[0]):
+                if math.isfinite(float(sel.mu[j])):
+                    writer.add_scalar(f"{name}/val_mse_mean", float(sel.mu[j]), j)
+                    writer.add_scalar(f"{name}/val_mse_std", float(sel.sigma[j]), j)
+                for r in range(xi.shape[1]):
+                    if math.isfinite(float(xi[j, r])):
+                        writer.add_scalar(f"{name}/val_mse/run{r:02d}", float(xi[j, r]), j)
             for step, (tr, va) in enumerate(curves.get(name, [])):
                 writer.add_scalar(f"{name}/selected/train/mse", tr, step)
                 writer.add_scalar(f"{name}/selected/val/mse", va, step)

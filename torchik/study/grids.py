@@ -1,36 +1,23 @@
-"""Hyper-parameter grids of the study (§6.2 of the reference), full and quick.
+"""Building blocks of the study's hyper-parameter grids (§6.2 of the reference).
 
 A grid is a list of :class:`FitPoint` s. A fit point is one set of constructor arguments (one model is
 trained per run for it); its *variants* are hyper-parameters that are evaluated on that same fitted model
-without refitting (KSOM's number of winners K, LWR's weight cutoff). The grid's columns j — the columns of
-the study's ξ matrix — are the (fit point, variant) pairs in order.
+without refitting (a number of winners K, a weight cutoff). The grid's columns j — the columns of the
+study's ξ matrix — are the (fit point, variant) pairs in order (:func:`columns`).
 
-Choices where the study is silent or inconsistent:
-
-* RBFN, LMN: Q = 2..100 step 1 (the study's grid); width by the γ = dmax/√(2Q) default rule.
-* LLM, KSOM: square maps P×P, P = 4..11 (16..121 units). KSOM's K runs over a handful of values per map,
-  from the smallest workable K (an affine local map in m inputs needs m + 1 prototypes) doubling up to the
-  number of units, which is always included. One trained map serves every K.
-* CP: the study's text says 2..50 units for the planar arm and the PUMA and square maps for the HP6, but it
-  selects 121 (planar) and 256 (PUMA) units, outside 2..50. torchik uses square maps for all three robots,
-  P = 2..16 (4..256 units), which covers both the stated range and the selected sizes.
-* LWR: one fit (the stored training set), cutoffs w_cut = mean(W) + 0.1 K for K = −5..5, with W the weights
-  of the validation queries; a cutoff at or below zero cuts nothing.
-
-The quick grids keep a few points of each and train the SOMs for ``QUICK_EPOCHS`` epochs, for smoke runs.
+Which model uses which grid, and why, is written in its entry of :mod:`torchik.study.registry`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-__all__ = ["MODEL_NAMES", "FitPoint", "model_grid", "columns", "ksom_k_values"]
+__all__ = ["QUICK_EPOCHS", "FitPoint", "columns", "ksom_k_values", "unit_points", "square_map_points",
+           "winner_points", "cutoff_points"]
 
 #: SOM epochs of the quick grids (the models' default, 50, in the full grids).
 QUICK_EPOCHS = 10
-
-#: The six models, in the study's order.
-MODEL_NAMES: tuple[str, ...] = ("RBFN", "LMN", "LWR", "LLM", "CP", "KSOM")
 
 
 @dataclass(frozen=True)
@@ -51,7 +38,8 @@ class FitPoint:
 
 
 def ksom_k_values(units: int, task_dim: int) -> list[int]:
-    """K values tried for a KSOM map of ``units`` prototypes: m + 1 doubling up to ``units``."""
+    """K values tried for a map of ``units`` prototypes: m + 1 (the smallest K that supports an affine map in
+    m inputs) doubling up to ``units``, which is always included."""
     k_min = task_dim + 1
     ks: list[int] = []
     k = k_min
@@ -62,56 +50,41 @@ def ksom_k_values(units: int, task_dim: int) -> list[int]:
     return ks
 
 
-def _q_points(qs) -> list[FitPoint]:
+def unit_points(qs: Iterable[int]) -> list[FitPoint]:
+    """One fit point per number of centres Q (constructor argument ``n_centers``)."""
     return [FitPoint(key=f"Q{q:03d}", kwargs={"n_centers": q}, hp={"Q": q}) for q in qs]
 
 
-def _map_points(sides, extra: dict | None = None) -> list[FitPoint]:
+def square_map_points(sides: Iterable[int], extra: dict | None = None) -> list[FitPoint]:
+    """One fit point per square P×P map (constructor argument ``grid``), with ``extra`` constructor arguments."""
     return [
         FitPoint(key=f"P{p:02d}x{p:02d}", kwargs={"grid": (p, p), **(extra or {})}, hp={"grid": [p, p], "units": p * p})
         for p in sides
     ]
 
 
-def model_grid(name: str, task_dim: int, *, quick: bool = False) -> list[FitPoint]:
-    """The grid of one model.
-
-    Args:
-        name: One of :data:`MODEL_NAMES`.
-        task_dim: Input width m of the robot (2 or 3).
-        quick: Return the small smoke-test grid.
-
-    Returns:
-        The fit points, in grid order.
-
-    Raises:
-        ValueError: For an unknown model name.
-    """
-    if name in ("RBFN", "LMN"):
-        return _q_points([4, 12, 25, 40] if quick else range(2, 101))
-    som_extra = {"epochs": QUICK_EPOCHS} if quick else {}
-    if name == "LLM":
-        return _map_points([4, 7] if quick else range(4, 12), som_extra)
-    if name == "CP":
-        return _map_points([4, 8] if quick else range(2, 17), som_extra)
-    if name == "KSOM":
-        points = []
-        for p in ([4, 7] if quick else range(4, 12)):
-            ks = ksom_k_values(p * p, task_dim)
-            if quick:
-                ks = sorted({ks[0], ks[len(ks) // 2], ks[-1]})
-            points.append(
-                FitPoint(
-                    key=f"P{p:02d}x{p:02d}",
-                    kwargs={"grid": (p, p), "k": ks[0], **som_extra},
-                    hp={"grid": [p, p], "units": p * p},
-                    variants=tuple({"K": k} for k in ks),
-                )
+def winner_points(sides: Iterable[int], task_dim: int, *, quick: bool, extra: dict | None = None) -> list[FitPoint]:
+    """Square P×P maps whose variants are the numbers of winners K of :func:`ksom_k_values` (three of them in
+    a quick grid); one trained map serves every K."""
+    points = []
+    for p in sides:
+        ks = ksom_k_values(p * p, task_dim)
+        if quick:
+            ks = sorted({ks[0], ks[len(ks) // 2], ks[-1]})
+        points.append(
+            FitPoint(
+                key=f"P{p:02d}x{p:02d}",
+                kwargs={"grid": (p, p), "k": ks[0], **(extra or {})},
+                hp={"grid": [p, p], "units": p * p},
+                variants=tuple({"K": k} for k in ks),
             )
-        return points
-    if name == "LWR":
-        return [FitPoint(key="lwr", kwargs={}, hp={}, variants=tuple({"K": k} for k in range(-5, 6)))]
-    raise ValueError(f"model_grid: unknown model {name!r}; expected one of {list(MODEL_NAMES)}")
+        )
+    return points
+
+
+def cutoff_points(key: str, ks: Iterable[int]) -> list[FitPoint]:
+    """One fit point named ``key`` (a lazy model's single fit) whose variants are the cutoff steps K."""
+    return [FitPoint(key=key, kwargs={}, hp={}, variants=tuple({"K": k} for k in ks))]
 
 
 def columns(points: list[FitPoint]) -> list[tuple[int, int, dict]]:

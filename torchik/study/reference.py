@@ -15,7 +15,7 @@ __all__ = [
     "TEST_MS",
     "TRAJECTORY",
     "TRAJ_UNIT_M",
-    "TRAJ_KINDS",
+    "KNOWN_ISSUES",
     "KS",
 ]
 
@@ -47,13 +47,6 @@ TEST_MS: dict[str, dict[str, float]] = {
                 "KSOM": 5.4330e-02},
     "hp6": {"RBFN": 1.3890e-08, "LMN": 1.1851e-07, "LWR": 3.7442e-06, "LLM": 1.4748e-04, "CP": 6.9652e-04,
             "KSOM": 3.7007e-03},
-}
-
-#: The study's names of the two trajectories per robot, in the order of its tables.
-TRAJ_KINDS: dict[str, tuple[str, str]] = {
-    "planar2r": ("circle", "spiral"),
-    "puma560": ("helix", "sine"),
-    "hp6": ("helix", "sine"),
 }
 
 #: Length unit of the study's trajectory distances, in metres (the planar arm is reported in cm).
@@ -93,4 +86,15 @@ KS: dict[str, dict[str, object]] = {
     "planar2r": {"models": ("RBFN", "LMN"), "pvalue": 4.7644e-179, "rejected": True},
     "puma560": {"models": ("RBFN", "LMN"), "pvalue": 4.1942e-01, "rejected": False},
     "hp6": {"models": ("RBFN", "LMN"), "pvalue": 2.4994e-09, "rejected": True},
+}
+
+#: Known issues of the study's published figures per robot (study.md §7), quoted where the report compares with
+#: them.
+KNOWN_ISSUES: dict[str, str] = {
+    "hp6": "the study's HP6 test MS column repeats its planar values (LMN 1.1851e-07, LWR 3.7442e-06 and KSOM "
+           "3.7007e-03 appear in both; study.md §7 known issue), so those three ratios compare against numbers that "
+           "are most likely not HP6 measurements",
+    "puma560": "the study's PUMA test MS (~3e-2 rad², about 0.17 rad per joint) cannot give its 1e-5 m "
+               "trajectory errors (study.md §7 known issue); one of the two is wrong, so the PUMA ratios say "
+               "little. torchik's data set uses one IK branch with unwrapped angles (study.md §3)",
 }

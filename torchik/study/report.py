@@ -13,8 +13,10 @@ import math
 import os
 from pathlib import Path
 
-from torchik.study import reference
+from torchik.study import reference, registry
+from torchik.study.diagnostics import format_e as _e
 from torchik.study.figures import write_figures, write_tensorboard
+from torchik.study.records import StudyResult
 
 __all__ = ["write_outputs", "write_json", "render_markdown"]
 
@@ -33,10 +35,6 @@ def _write_text(text: str, path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ markdown
-def _e(v) -> str:
-    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4e}"
-
-
 def _ratio(ours, theirs) -> str:
     if ours is None or theirs is None or theirs == 0 or not math.isfinite(ours):
         return "—"
@@ -59,16 +57,6 @@ def _ref_hp(sel: dict | None) -> str:
     if not sel:
         return "—"
     return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in sel.items())
-
-
-_UNRELIABLE = {
-    "hp6": "the study's HP6 test MS column repeats its planar values (LMN 1.1851e-07, LWR 3.7442e-06 and KSOM "
-           "3.7007e-03 appear in both; study.md §7 known issue), so those three ratios compare against numbers that "
-           "are most likely not HP6 measurements",
-    "puma560": "the study's PUMA test MS (~3e-2 rad², about 0.17 rad per joint) cannot give its 1e-5 m "
-               "trajectory errors (study.md §7 known issue); one of the two is wrong, so the PUMA ratios say "
-               "little. torchik's data set uses one IK branch with unwrapped angles (study.md §3)",
-}
 
 
 def _definition(b: dict) -> str:
@@ -97,40 +85,22 @@ def _boundary_clause(name: str, ours: float, theirs: float, diag: dict) -> str |
 
 def _model_causes(name: str, ours: float, theirs: float, diag: dict, robot: str) -> list[str]:
     """Measured (or explicitly unmeasured) reasons for one model's gap, the model-specific ones first."""
+    spec = registry.REGISTRY.get(name)
     why = []
     r = ours / theirs
-    lmn = diag.get("LMN") if name == "LMN" and r > 1 else None
-    if lmn and lmn.get("ms_winner_only") and lmn.get("ms_blended"):
-        k = lmn["ms_blended"] / lmn["ms_winner_only"]
-        if k > 2:
-            spacing = lmn.get("centre_spacing")
-            text = (f"the blended prediction (MS {lmn['ms_blended']:.2e}) is {k:.3g}× worse than the winner's local "
-                    f"map alone ({lmn['ms_winner_only']:.2e}): the study's LMN fits each map on its hard Voronoi "
-                    f"cell and blends them afterwards with width γ = {lmn['width']:.3g} m")
-            if spacing is not None:
-                text += (f"{' >' if lmn['width'] > spacing else ','} the median centre spacing {spacing:.3g} m, so "
-                         "each prediction mixes neighbours' affine maps extrapolated outside their cells")
-            why.append(text)
-        if lmn.get("ms_global_fit") is not None:
-            why.append(f"fitting all local maps jointly through the blend (LMN(fitting='global'), beyond the study) "
-                       f"gives MS {lmn['ms_global_fit']:.2e}")
-    lwr = diag.get("LWR") if name == "LWR" and r > 1 else None
-    if lwr and lwr.get("ms_sigma") and lwr.get("ms_0.1sigma"):
-        if lwr["ms_0.1sigma"] < lwr["ms_sigma"] / 3:
-            why.append(f"the study's bandwidth σ_j = std of input j is wide: without cutoff the test MS is "
-                       f"{lwr['ms_sigma']:.2e} at σ_j and {lwr['ms_0.1sigma']:.2e} at 0.1 σ_j, and the grid varies "
-                       "only the cutoff, not the bandwidth")
-    if name in ("LLM", "LMN") and r < 1:
-        why.append("our local maps are affine [1; x] where the study's have no constant term (study.md §5 "
-                   "known issue), a difference that can lower the error; not measured here")
+    row = diag.get(name)
+    if spec is not None and spec.diagnostic is not None and row and r > 1:
+        why += spec.diagnostic.causes(name, row)
+    if spec is not None and spec.note_when_lower and r < 1:
+        why.append(spec.note_when_lower)
     clause = _boundary_clause(name, ours, theirs, diag) if r > 1 else None
     if clause:
         why.append(clause)
     if clause and "does not explain" in clause and len(why) == 1:
         why.append("torchik has isolated no other cause")
-    if name == "KSOM" and robot == "planar2r":
-        why.append("the study's planar KSOM selection (23×23 units) lies outside its stated 16..121 grid, which "
-                   "torchik keeps, so the selected maps differ")
+    note = spec.robot_note(robot) if spec is not None else None
+    if note:
+        why.append(note)
     return why
 
 
@@ -154,8 +124,8 @@ def _discussion(results: dict, ref_ms: dict) -> list[str]:
                      "not comparable and are left out.")
     elif not ref_ms:
         lines.append(f"The reference study did not cover {robot}; there are no published figures to compare with.")
-    if robot in _UNRELIABLE and ref_ms:
-        lines.append(f"Known issue: {_UNRELIABLE[robot]}.")
+    if robot in reference.KNOWN_ISSUES and ref_ms:
+        lines.append(f"Known issue: {reference.KNOWN_ISSUES[robot]}.")
     gaps = 0
     for name, m in models.items():
         ours, theirs = m["test_ms"], ref_ms.get(name)
@@ -168,7 +138,7 @@ def _discussion(results: dict, ref_ms: dict) -> list[str]:
         text = (f"- **{name}**: our test MS {ours:.2e} is {1 / r if r < 1 else r:.3g}× "
                 f"{'lower' if r < 1 else 'higher'} than the study's {theirs:.2e}.")
         why = _model_causes(name, ours, theirs, diag, robot)
-        if robot in _UNRELIABLE and _affected(robot, name):
+        if robot in reference.KNOWN_ISSUES and _affected(robot, name):
             why.append("see the known issue above")
         joined = "; ".join(why)
         text += f" {joined[0].upper()}{joined[1:]}." if why else " No measured explanation: torchik has not isolated a cause for this gap."
@@ -190,28 +160,10 @@ def _where_errors(results: dict) -> list[str]:
             share = b["error_share"].get(name)
             lines.append(f"| {name} | {_e(results['models'][name]['test_ms'])} | "
                          f"{'—' if share is None else f'{share:.0%}'} |")
-    lmn = diag.get("LMN")
-    if lmn:
-        parts = [f"Q = {lmn['Q']}, γ = {lmn['width']:.3g} m"]
-        if "centre_spacing" in lmn:
-            parts.append(f"median centre spacing {lmn['centre_spacing']:.3g} m")
-        parts.append(f"test MS blended {_e(lmn.get('ms_blended'))}")
-        if "ms_winner_only" in lmn:
-            parts.append(f"winner's map alone {_e(lmn['ms_winner_only'])}")
-        if "ms_global_fit" in lmn:
-            parts.append(f"maps fitted through the blend (fitting='global') {_e(lmn['ms_global_fit'])}")
-        text = "- LMN (selected): " + ", ".join(parts) + "."
-        if lmn.get("ms_winner_only") and lmn.get("ms_blended") and lmn["ms_blended"] > 2 * lmn["ms_winner_only"]:
-            text += (f" Blending the hard-cell maps costs a factor {lmn['ms_blended'] / lmn['ms_winner_only']:.3g}: "
-                     "each prediction mixes neighbours' maps extrapolated outside their cells.")
-        lines += ["", text]
-    lwr = diag.get("LWR")
-    if lwr:
-        lines.append(f"- LWR without cutoff: test MS {_e(lwr.get('ms_sigma'))} at the study's bandwidth σ_j = std "
-                     f"of input j, {_e(lwr.get('ms_0.1sigma'))} at 0.1 σ_j."
-                     + (" The study's bandwidth is too wide for this data set; its grid varies only the cutoff."
-                        if lwr.get("ms_sigma") and lwr.get("ms_0.1sigma") and lwr["ms_0.1sigma"] < lwr["ms_sigma"] / 3
-                        else ""))
+    summaries = [registry.REGISTRY[name].diagnostic.summary(name, row) for name, row in diag.items()
+                 if name in registry.REGISTRY and registry.REGISTRY[name].diagnostic is not None]
+    if summaries:
+        lines += ["", *summaries]
     return (["", "## Where the test error is"] + lines) if lines else []
 
 
@@ -391,13 +343,14 @@ def render_markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(root: Path, results, selections, tests, splits, trajs, robot, cfg, curves) -> None:
-    """Write results.json, report.md, figures and TensorBoard event files under ``root``."""
-    write_json(results, root / "results.json")
-    _write_text(render_markdown(results), root / "report.md")
-    figs = write_figures(root, results, selections, tests, splits, trajs, robot) if cfg.figures else {}
-    if cfg.tensorboard:
-        write_tensorboard(root, results, selections, curves, figs)
+def write_outputs(root: Path, result: StudyResult) -> None:
+    """Write ``results.json``, ``report.md`` and, as ``result`` asks, the figures and TensorBoard event files
+    under ``root``."""
+    write_json(result.summary, root / "results.json")
+    _write_text(render_markdown(result.summary), root / "report.md")
+    figs = write_figures(root, result) if result.figures else {}
+    if result.tensorboard:
+        write_tensorboard(root, result, figs)
     if figs:
         import matplotlib.pyplot as plt
 

@@ -1,56 +1,42 @@
 """The study's data: its data set (the reference grid of a built-in robot, or joint-uniform samples of any
-other), the per-run re-splits of the train+validation pool around one fixed test set (:class:`Splits`), the
-noisy copies of the training inputs used by ``input_noise`` (:func:`noisy_training_inputs`) and the desired
-trajectories the selected models are tested on. Pure torch, through :mod:`torchik.data`.
+other), the per-run re-splits of the train+validation pool around one fixed test set
+(:class:`~torchik.study.records.Splits`), the noisy copies of the training inputs used by ``input_noise``
+(:func:`noisy_training_inputs`) and the desired trajectories the selected models are tested on. Pure torch,
+through :mod:`torchik.data`.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import replace
 
 import torch
 from torch import Tensor
 
-if TYPE_CHECKING:
-    from torchik.study.runner import StudyConfig
+from torchik import data as tdata
+from torchik.study.config import StudyConfig, derive_seed
+from torchik.study.records import Splits
 
 __all__ = ["Splits", "has_study_grid", "config_joint_ranges", "make_dataset", "data_set_info", "make_splits",
            "noisy_training_inputs", "trajectories"]
 
 
-@dataclass
-class Splits:
-    train_x: list[Tensor]
-    train_theta: list[Tensor]
-    val_x: list[Tensor]
-    val_theta: list[Tensor]
-    test_x: Tensor
-    test_theta: Tensor
-    n_samples: int
-    sizes: dict
-    #: Digest of a sampled (non-grid) data set, part of the cache key; "" for the study's fixed grids.
-    fingerprint: str = ""
-
-
 def has_study_grid(robot) -> bool:
-    from torchik.study.reference import TRAJ_KINDS
+    """Whether ``robot`` is a built-in with the study's grid data set and trajectories."""
+    return robot.name in tdata.TRAJECTORIES and robot.has_ik
 
-    return robot.name in TRAJ_KINDS and robot.has_ik
 
-
-def config_joint_ranges(robot, cfg: StudyConfig) -> Tensor | None:
+def config_joint_ranges(cfg: StudyConfig) -> Tensor | None:
+    """The configured joint ranges as a ``[dof, 2]`` float64 tensor, ``None`` for the URDF limits."""
     return None if cfg.joint_ranges is None else torch.tensor(cfg.joint_ranges, dtype=torch.float64)
 
 
-def make_dataset(robot, cfg: StudyConfig):
-    from torchik import data as tdata
-
+def make_dataset(robot, cfg: StudyConfig) -> tuple[tdata.IKData, str]:
+    """The study's data set of ``robot`` and its fingerprint (``""`` for the study's fixed grids)."""
     if has_study_grid(robot):
         return tdata.make_dataset(robot), ""
     dataset = tdata.make_dataset(robot, sampling="joint", n=cfg.samples, seed=cfg.seed,
-                                 joint_ranges=config_joint_ranges(robot, cfg))
+                                 joint_ranges=config_joint_ranges(cfg))
     digest = hashlib.blake2b(digest_size=8)
     for t in (dataset.x, dataset.theta):
         digest.update(t.contiguous().numpy().tobytes())
@@ -58,9 +44,10 @@ def make_dataset(robot, cfg: StudyConfig):
 
 
 def data_set_info(robot, cfg: StudyConfig, trajs: dict) -> dict:
+    """How the data set was made, for ``results.json``."""
     if has_study_grid(robot):
         return {"sampling": "grid", "trajectories": list(trajs)}
-    ranges = config_joint_ranges(robot, cfg)
+    ranges = config_joint_ranges(cfg)
     return {"sampling": "joint", "samples": cfg.samples,
             "joint_ranges": (robot.joint_limits if ranges is None else ranges).tolist(),
             "ranges_from": "urdf" if ranges is None else "user", "trajectories": list(trajs),
@@ -68,8 +55,7 @@ def data_set_info(robot, cfg: StudyConfig, trajs: dict) -> dict:
 
 
 def make_splits(dataset, runs: int, seed: int, fingerprint: str = "") -> Splits:
-    from torchik import data as tdata
-
+    """``runs`` re-splits of ``dataset`` (:func:`torchik.data.split` with ``run=r``) around one test set."""
     per_run = [tdata.split(dataset, seed=seed, run=r) for r in range(runs)]
     train, val, test = per_run[0]
     return Splits(
@@ -99,37 +85,23 @@ def noisy_training_inputs(splits: Splits, sigma: float, seed: int) -> Splits:
         seed: The study seed.
 
     Returns:
-        A new splits object; the untouched tensors are shared with ``splits``.
+        A new splits record; the untouched tensors are shared with ``splits``.
     """
-    from torchik.study.runner import derive_seed  # runner imports this module
-
     noisy = []
     for r, x in enumerate(splits.train_x):
         g = torch.Generator().manual_seed(derive_seed(seed, "noise", sigma, r))
         noisy.append(x + sigma * torch.randn(x.shape, generator=g, dtype=x.dtype).to(x.device))
-    return Splits(train_x=noisy, train_theta=splits.train_theta, val_x=splits.val_x, val_theta=splits.val_theta,
-                   test_x=splits.test_x, test_theta=splits.test_theta, n_samples=splits.n_samples,
-                   sizes=dict(splits.sizes), fingerprint=splits.fingerprint)
+    return replace(splits, train_x=noisy, sizes=dict(splits.sizes))
 
 
-def trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[Tensor, Tensor | None]]:
-    """``kind -> (x_desired [N, m], theta_desired [N, n] or None)``: the study's two trajectories of a
-    built-in robot, the ``joint_path`` inside ``joint_ranges`` of any other."""
-    from torchik import data as tdata
-    from torchik.study.reference import TRAJ_KINDS
-
+def trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[Tensor, Tensor]]:
+    """``kind -> (x_desired [T, m], theta_desired [T, n])``: the study's two trajectories of a built-in robot,
+    the ``joint_path`` inside ``joint_ranges`` (``[dof, 2]``) of any other."""
     if not has_study_grid(robot):
         traj = tdata.trajectory(robot, tdata.JOINT_PATH, joint_ranges=joint_ranges)
         return {tdata.JOINT_PATH: (traj.x, traj.theta)}
     out = {}
-    for kind in TRAJ_KINDS.get(robot.name, ()):
+    for kind in tdata.TRAJECTORIES[robot.name]:
         traj = tdata.trajectory(robot, kind)
-        x = traj.x if hasattr(traj, "x") else traj
-        theta = getattr(traj, "theta", None)
-        if theta is None:
-            try:
-                theta, _ = robot.ik(x)
-            except ValueError:
-                theta = None
-        out[kind] = (x, theta)
+        out[kind] = (traj.x, traj.theta)
     return out

@@ -1,0 +1,117 @@
+"""Layout checks over every module of ``torchik/``: no import cycle (imports inside functions and under
+``TYPE_CHECKING`` included), no import of another module's private names, and the study's model names
+written only in its registry and its reference data."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import torchik.models
+from torchik.study.registry import MODEL_NAMES
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "torchik"
+
+
+def _modules() -> dict[str, Path]:
+    mods = {}
+    for path in PKG.rglob("*.py"):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        mods[".".join(parts)] = path
+    return mods
+
+
+MODULES = _modules()
+
+
+def _resolve(name: str) -> str | None:
+    while name and name not in MODULES:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def _imports(module: str) -> list[tuple[str, str]]:
+    """``(imported torchik module, imported name or "")`` for every import statement of ``module``, anywhere."""
+    path = MODULES[module]
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [(r, "") for a in node.names if (r := _resolve(a.name))]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                keep = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(keep + ([node.module] if node.module else []))
+            for a in node.names:
+                full = f"{base}.{a.name}"
+                if full in MODULES:
+                    out.append((full, ""))
+                elif (r := _resolve(base)) is not None:
+                    out.append((r, a.name))
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    return {m: {t for t, _ in _imports(m)} - {m} for m in MODULES}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    found, state, stack = [], {}, []
+
+    def visit(u):
+        state[u] = "open"
+        stack.append(u)
+        for v in sorted(graph[u]):
+            if state.get(v) == "open":
+                found.append(stack[stack.index(v):] + [v])
+            elif v not in state:
+                visit(v)
+        stack.pop()
+        state[u] = "done"
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    return found
+
+
+def test_the_checker_sees_lazy_imports_and_finds_cycles():
+    # The checker itself: a cycle hidden inside a function is found.
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
+    assert _cycles(graph) == [["a", "b", "c", "a"]]
+    assert "torchik.study.runner" in _graph()["torchik.study"]  # imported inside main() only
+
+
+def test_no_import_cycle():
+    assert _cycles(_graph()) == []
+
+
+def test_no_private_names_imported_across_modules():
+    leaks = [f"{m} imports {name} from {target}" for m in MODULES for target, name in _imports(m)
+             if name.startswith("_") and not name.startswith("__") and target != m]
+    assert leaks == []
+
+
+def test_registry_covers_every_model():
+    assert sorted(MODEL_NAMES) == sorted(n for n in torchik.models.__all__ if n != "LocalModel")
+
+
+def test_model_names_live_in_the_registry_and_the_reference_data():
+    # A quoted model name outside models/ is a place that switches on it; only the study's registry entry and
+    # the reference tables may hold one.
+    holders = {}
+    for path in PKG.rglob("*.py"):
+        rel = path.relative_to(PKG).as_posix()
+        if rel.startswith("models/"):
+            continue
+        text = path.read_text()
+        for name in MODEL_NAMES:
+            if re.search(rf"[\"']{name}[\"']", text):
+                holders.setdefault(name, set()).add(rel)
+    for name in MODEL_NAMES:
+        assert holders.get(name, set()) <= {"study/registry.py", "study/reference.py"}, name

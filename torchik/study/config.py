@@ -1,0 +1,78 @@
+"""The settings of one study run (:class:`StudyConfig`) and the study's seed derivation (:func:`derive_seed`),
+below every module that uses them."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from torchik.study.grids import FitPoint
+from torchik.study.registry import MODEL_NAMES
+
+__all__ = ["StudyConfig", "derive_seed"]
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Settings of one study run (see :func:`torchik.study.main` for the command line).
+
+    ``robot`` is a built-in name or a URDF path. A robot without the study's grid data set (any URDF, or a
+    built-in with another ``end_link``) gets ``samples`` joint vectors drawn uniformly in ``joint_ranges``
+    (``[dof, 2]`` radians, default its joint limits) and the ``joint_path`` trajectory inside those ranges.
+
+    Attributes:
+        robot: A built-in robot name or the path of a URDF file.
+        samples: Joint-uniform samples of a robot without the study's grid data set.
+        joint_ranges: ``(lo, hi)`` per joint in radians for those samples, ``None`` for the URDF limits.
+        end_link: The end-effector link of a URDF (``None``: the chain's leaf).
+        models: The models to run, names of :data:`torchik.study.registry.REGISTRY`.
+        runs: Runs (re-splits) per grid point.
+        quick: Small grids and short SOM training, for smoke runs.
+        seed: The study seed; every (model, fit point, run) seed derives from it.
+        out: The output directory; the robot's outputs go to a folder under it.
+        input_noise: Standard deviations (metres) of the noise added to the training inputs, one refit each.
+        progress: Show a progress bar.
+        jobs: Worker processes for the fits (1: everything in this process). Each worker runs torch
+            single-threaded.
+        tensorboard: Write TensorBoard event files.
+        figures: Write the PNG figures.
+        grid_override: Replaces the grid of the named models (tests use tiny grids).
+        on_cell: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
+            simulate an interruption.
+    """
+
+    robot: str
+    samples: int = 2000
+    joint_ranges: tuple[tuple[float, float], ...] | None = None
+    end_link: str | None = None
+    models: tuple[str, ...] = MODEL_NAMES
+    runs: int = 10
+    quick: bool = False
+    seed: int = 0
+    out: Path = Path("results")
+    input_noise: tuple[float, ...] = ()
+    progress: bool = True
+    jobs: int = 1
+    tensorboard: bool = True
+    figures: bool = True
+    grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
+    on_cell: Callable[[str, str, bool], None] | None = None
+
+
+def derive_seed(seed: int, *parts: object) -> int:
+    """A deterministic 31-bit seed from the study seed and the parts naming a cell.
+
+    The parts are joined with the seed as text (``"seed|part|part..."``) and hashed with BLAKE2b (8 bytes,
+    little-endian), reduced modulo 2³¹ − 1; a cell's seed is ``derive_seed(seed, seed_family, key, run)``.
+
+    Args:
+        seed: The study seed.
+        *parts: What names the cell, e.g. ``("KMEANS", "Q025", 3)`` or ``("noise", 0.001, 0)``.
+
+    Returns:
+        A seed in ``[0, 2**31 - 2]``.
+    """
+    text = "|".join([str(seed), *map(str, parts)])
+    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") % (2**31 - 1)

@@ -1,0 +1,144 @@
+"""The models the study runs, one :class:`ModelSpec` record each, in the study's order.
+
+A record says everything the study needs to know about a model: its class, its grid (full and quick), the
+variants evaluated on each fit without refitting, the seed family its runs draw from, the diagnostic the
+report measures for it, and the report's notes. The runner, the report, the figures and the diagnostics
+loop over :data:`REGISTRY`; adding a model to the study is one entry here (and, if the reference study
+published figures for it, its rows in :mod:`torchik.study.reference`).
+
+Grid choices where the study is silent or inconsistent:
+
+* RBFN, LMN: Q = 2..100 step 1 (the study's grid); width by the γ = dmax/√(2Q) default rule.
+* LLM, KSOM: square maps P×P, P = 4..11 (16..121 units). KSOM's K runs over a handful of values per map,
+  from the smallest workable K (an affine local map in m inputs needs m + 1 prototypes) doubling up to the
+  number of units, which is always included. One trained map serves every K.
+* CP: the study's text says 2..50 units for the planar arm and the PUMA and square maps for the HP6, but it
+  selects 121 (planar) and 256 (PUMA) units, outside 2..50. torchik uses square maps for all three robots,
+  P = 2..16 (4..256 units), which covers both the stated range and the selected sizes.
+* LWR: one fit (the stored training set), cutoffs w_cut = mean(W) + 0.1 K for K = −5..5, with W the weights
+  of the validation queries; a cutoff at or below zero cuts nothing.
+
+The quick grids keep a few points of each and train the SOMs for ``QUICK_EPOCHS`` epochs, for smoke runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from torchik.models import CP, KSOM, LLM, LMN, LWR, RBFN
+from torchik.study.diagnostics import BANDWIDTH, BLEND, Diagnostic
+from torchik.study.grids import (
+    QUICK_EPOCHS,
+    FitPoint,
+    cutoff_points,
+    square_map_points,
+    unit_points,
+    winner_points,
+)
+
+__all__ = ["ModelSpec", "REGISTRY", "MODEL_NAMES", "get", "set_winners", "set_weight_cutoff"]
+
+
+def set_winners(model, variant: dict, x_val: Tensor) -> dict:
+    """Variant "K winners": set the number of winners ``k`` of a fitted model; return what the report shows."""
+    model.k = int(variant["K"])
+    return {"K": int(variant["K"])}
+
+
+def set_weight_cutoff(model, variant: dict, x_val: Tensor) -> dict:
+    """Variant "cutoff step K": the cutoff w_cut = mean(W) + 0.1 K with W the weights of the validation
+    queries ``x_val [N_val, m]`` (a cutoff at or below zero cuts nothing, the study's "no cut")."""
+    w_mean = float(model.mean_weight(x_val))
+    w_cut = w_mean + 0.1 * variant["K"]
+    # The model accepts cutoffs in [0, 1): below 0 nothing is cut, at 1 or above everything would be (it then
+    # keeps each query's heaviest sample), so the rule's value is clamped into that range.
+    model.cutoff = min(max(w_cut, 0.0), 1.0 - 1e-12)
+    return {"K": int(variant["K"]), "w_cut": w_cut, "mean_W": w_mean}
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One model of the study.
+
+    Attributes:
+        name: The study's name of the model (the key of the reference tables and of ``results.json``).
+        cls: The model class; the study builds ``cls(**point.kwargs, seed=seed)``.
+        grid: ``grid(task_dim, quick) -> fit points``: the model's grid for inputs of width m.
+        variant: ``variant(model, hp, x_val [N_val, m]) -> shown``: applies a variant's hyper-parameters to a
+            fitted model and returns what the report shows; ``None`` when the grid has no variants.
+        seed_family: The first part of every run's seed (:func:`torchik.study.config.derive_seed`). Models of
+            one family with the same fit point key and run draw the same seed.
+        diagnostic: The measurement the report's discussion of gaps takes on the selected model, or ``None``.
+        note_when_lower: A sentence the report adds where the model's test error is below the study's.
+        robot_notes: Robot name -> a sentence the report adds to the model's gap on that robot.
+    """
+
+    name: str
+    cls: type
+    grid: Callable[[int, bool], list[FitPoint]]
+    variant: Callable[[object, dict, Tensor], dict] | None = None
+    seed_family: str = ""
+    diagnostic: Diagnostic | None = None
+    note_when_lower: str | None = None
+    robot_notes: tuple[tuple[str, str], ...] = ()
+
+    def build(self, kwargs: dict, seed: int):
+        """A fresh, unfitted model ``cls(**kwargs, seed=seed)``."""
+        return self.cls(**kwargs, seed=seed)
+
+    def apply_variant(self, model, variant: dict, x_val: Tensor) -> dict:
+        """Apply ``variant`` to a fitted ``model`` (nothing for an empty variant); return what the report shows."""
+        if not variant or self.variant is None:
+            return {}
+        return self.variant(model, variant, x_val)
+
+    def robot_note(self, robot: str) -> str | None:
+        """The report's note on this model for ``robot``, if any."""
+        return dict(self.robot_notes).get(robot)
+
+
+def _som_extra(quick: bool) -> dict:
+    return {"epochs": QUICK_EPOCHS} if quick else {}
+
+
+_AFFINE_NOTE = ("our local maps are affine [1; x] where the study's have no constant term (study.md §5 known issue), "
+                "a difference that can lower the error; not measured here")
+
+#: The study's models, in its order.
+REGISTRY: dict[str, ModelSpec] = {spec.name: spec for spec in (
+    ModelSpec(name="RBFN", cls=RBFN, seed_family="KMEANS",
+              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101))),
+    # Same seed family as RBFN: the same Q and run draw the same K-means centres, so the two models' comparison
+    # is about the output layer alone.
+    ModelSpec(name="LMN", cls=LMN, seed_family="KMEANS", diagnostic=BLEND, note_when_lower=_AFFINE_NOTE,
+              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101))),
+    ModelSpec(name="LWR", cls=LWR, seed_family="LWR", variant=set_weight_cutoff, diagnostic=BANDWIDTH,
+              grid=lambda m, quick: cutoff_points("lwr", range(-5, 6))),
+    ModelSpec(name="LLM", cls=LLM, seed_family="LLM", note_when_lower=_AFFINE_NOTE,
+              grid=lambda m, quick: square_map_points([4, 7] if quick else range(4, 12), _som_extra(quick))),
+    ModelSpec(name="CP", cls=CP, seed_family="CP",
+              grid=lambda m, quick: square_map_points([4, 8] if quick else range(2, 17), _som_extra(quick))),
+    ModelSpec(name="KSOM", cls=KSOM, seed_family="KSOM", variant=set_winners,
+              grid=lambda m, quick: winner_points([4, 7] if quick else range(4, 12), m, quick=quick,
+                                                  extra=_som_extra(quick)),
+              robot_notes=(("planar2r", "the study's planar KSOM selection (23×23 units) lies outside its stated "
+                                        "16..121 grid, which torchik keeps, so the selected maps differ"),)),
+)}
+
+#: The study's model names, in its order.
+MODEL_NAMES: tuple[str, ...] = tuple(REGISTRY)
+
+
+def get(name: str) -> ModelSpec:
+    """The registry record of the model ``name``.
+
+    Raises:
+        ValueError: For a name not in :data:`REGISTRY`.
+    """
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"study registry: unknown model {name!r}; expected one of {list(MODEL_NAMES)}") from None
