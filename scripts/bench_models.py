@@ -112,7 +112,7 @@ def main() -> None:
     from torchik.quantizers.kmeans import KMeans
 
     try:
-        from torchik.quantizers import SOM
+        from torchik.quantizers import SOM, SOMSchedule
     except ImportError:
         SOM = None
     try:
@@ -145,7 +145,7 @@ def main() -> None:
                 for r in SOM_MAPS:
                     zr = z if r == 1 else z.expand(r, -1, -1).contiguous()
                     jobs[("som", robot, grid, f"torchik R={r}")] = lambda zr=zr, grid=grid: SOM(
-                        grid, epochs=args.som_epochs, seed=0
+                        grid, schedule=SOMSchedule(epochs=args.som_epochs), seed=0
                     ).fit(zr)
             if MiniSom is not None:
                 jobs[("som", robot, grid, "minisom")] = lambda zn=zn, grid=grid, updates=updates: MiniSom(

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from minisom import MiniSom
 
-from torchik.quantizers import SOM
+from torchik.quantizers import SOM, SOMSchedule
 
 
 def main() -> None:
@@ -35,7 +35,7 @@ def main() -> None:
     updates = args.epochs * args.n
     print(f"grid {p1}x{p2}, N={args.n}, {args.epochs} epochs = {updates} online updates per map, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads")
-    SOM((p1, p2), epochs=1, seed=0).fit(torch.rand(args.n, 2, dtype=torch.float64))  # compile the loop once
+    SOM((p1, p2), schedule=SOMSchedule(epochs=1), seed=0).fit(torch.rand(args.n, 2, dtype=torch.float64))  # compile the loop once
     # Every configuration runs once per round and keeps its best time: on a shared machine, the rounds
     # spread each one's samples over time, so a burst of load elsewhere does not favour either side.
     jobs = {}
@@ -48,7 +48,7 @@ def main() -> None:
             for dtype in (torch.float64, torch.float32):
                 x = torch.from_numpy(np.random.default_rng(1).random((r, args.n, d))).to(dtype)
                 x = x[0] if r == 1 else x
-                jobs[(d, f"torchik {str(dtype)[6:]}", r)] = lambda x=x: SOM((p1, p2), epochs=args.epochs, seed=0).fit(x)
+                jobs[(d, f"torchik {str(dtype)[6:]}", r)] = lambda x=x: SOM((p1, p2), schedule=SOMSchedule(epochs=args.epochs), seed=0).fit(x)
     best = dict.fromkeys(jobs, float("inf"))
     for round_ in range(args.repeats + 1):
         for key, job in jobs.items():

@@ -24,7 +24,7 @@ def _events(log_dir: Path) -> EventAccumulator:
 def test_fit_test_predict_end_to_end(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     config = str(CONFIGS / "planar2r" / "llm.yaml")
-    small = ["--model.model.init_args.grid", "[4, 4]", "--model.model.init_args.epochs", "3"]
+    small = ["--model.model.init_args.grid", "[4, 4]", "--model.model.init_args.schedule.epochs", "3"]
     quiet = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
     assert main(["fit", "--config", config, *small, "--trainer.max_epochs", "3", *quiet]) == 0
 

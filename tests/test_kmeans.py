@@ -23,7 +23,7 @@ def test_distortion_never_increases(n, d, q, seed):
     km = KMeans(q, seed=seed).start(x)
     history = [float(km.distortion_)]
     for _ in range(20):
-        done = km.iteration(x)
+        done = km.step(x)
         history.append(float(km.distortion_))
         if done:
             break
@@ -113,4 +113,4 @@ def test_bad_types_and_data():
     with pytest.raises(NotFittedError, match="fit"):
         KMeans(2).winner(torch.rand(3, 2))
     with pytest.raises(NotFittedError):
-        KMeans(2).iteration(torch.rand(3, 2))
+        KMeans(2).step(torch.rand(3, 2))

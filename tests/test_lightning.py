@@ -29,9 +29,9 @@ from torchik.models.base import LocalModel
 SPECS = {
     "rbfn": {"class_path": "torchik.models.rbfn.RBFN", "init_args": {"n_centers": 6, "max_iter": 3, "seed": 0}},
     "lmn": {"class_path": "torchik.models.lmn.LMN", "init_args": {"n_centers": 6, "max_iter": 3, "seed": 0}},
-    "llm": {"class_path": "torchik.models.llm.LLM", "init_args": {"grid": (3, 3), "epochs": 3, "seed": 0}},
-    "ksom": {"class_path": "torchik.models.ksom.KSOM", "init_args": {"grid": (3, 3), "k": 4, "epochs": 3, "seed": 0}},
-    "cp": {"class_path": "torchik.models.cp.CP", "init_args": {"grid": (3, 3), "epochs": 3, "seed": 0}},
+    "llm": {"class_path": "torchik.models.llm.LLM", "init_args": {"grid": (3, 3), "schedule": {"epochs": 3}, "seed": 0}},
+    "ksom": {"class_path": "torchik.models.ksom.KSOM", "init_args": {"grid": (3, 3), "k": 4, "schedule": {"epochs": 3}, "seed": 0}},
+    "cp": {"class_path": "torchik.models.cp.CP", "init_args": {"grid": (3, 3), "schedule": {"epochs": 3}, "seed": 0}},
     "lwr": {"class_path": "torchik.models.lwr.LWR", "init_args": {}},
 }
 
@@ -222,7 +222,7 @@ def test_model_spec_round_trip_and_errors():
     model = build_model(SPECS["llm"])
     spec = model_spec(model)
     assert spec["class_path"] == "torchik.models.llm.LLM"
-    assert tuple(spec["init_args"]["grid"]) == (3, 3) and spec["init_args"]["epochs"] == 3
+    assert tuple(spec["init_args"]["grid"]) == (3, 3) and spec["init_args"]["schedule"]["epochs"] == 3
     with pytest.raises(ValueError, match="not a torchik LocalModel"):
         build_model({"class_path": "collections.OrderedDict", "init_args": {}})
     with pytest.raises(ValueError, match="cannot import"):

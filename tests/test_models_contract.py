@@ -9,7 +9,12 @@ import math
 import pytest
 import torch
 
+import torchik.models
 from torchik.exceptions import NotFittedError
+from torchik.quantizers import SOMSchedule
+
+# The six models of the study, written out here (models.__all__ also lists the base class and baselines).
+STUDY_MODELS = {"RBFN", "LMN", "LLM", "KSOM", "LWR", "CP"}
 
 # (id, module, class, args, kwargs): small hyper-parameters so the whole battery runs in seconds.
 SPECS = [
@@ -17,9 +22,9 @@ SPECS = [
     ("LMN", "torchik.models.lmn", "LMN", (6,), {}),
     ("LMN-global", "torchik.models.lmn", "LMN", (6,), {"fitting": "global"}),
     ("LWR", "torchik.models.lwr", "LWR", (), {"bandwidth": 0.05}),
-    ("LLM", "torchik.models.llm", "LLM", ((3, 3),), {"epochs": 4}),
-    ("KSOM", "torchik.models.ksom", "KSOM", ((3, 3), 4), {"epochs": 4}),
-    ("CP", "torchik.models.cp", "CP", ((3, 3),), {"epochs": 4}),
+    ("LLM", "torchik.models.llm", "LLM", ((3, 3),), {"schedule": SOMSchedule(epochs=4)}),
+    ("KSOM", "torchik.models.ksom", "KSOM", ((3, 3), 4), {"schedule": SOMSchedule(epochs=4)}),
+    ("CP", "torchik.models.cp", "CP", ((3, 3),), {"schedule": SOMSchedule(epochs=4)}),
 ]
 
 
@@ -42,7 +47,7 @@ def planar_2r(n1: int = 12, n2: int = 14, dtype=torch.float64) -> tuple[torch.Te
 @pytest.fixture(params=SPECS, ids=[s[0] for s in SPECS])
 def make(request):
     _, module, cls, args, kwargs = request.param
-    model_cls = getattr(pytest.importorskip(module), cls)
+    model_cls = getattr(importlib.import_module(module), cls)
 
     def factory(seed: int | None = 0):
         return model_cls(*args, seed=seed, **kwargs)
@@ -61,12 +66,12 @@ def fitted(make, data):
 
 
 def test_all_six_models_are_covered():
+    covered = {cls for _, _, cls, _, _ in SPECS}
+    assert covered == STUDY_MODELS
     for _, module, cls, _, _ in SPECS:
-        try:
-            mod = importlib.import_module(module)
-        except ImportError:
-            pytest.skip(f"{module} not available yet")
-        assert hasattr(mod, cls)
+        exported = getattr(torchik.models, cls)
+        assert exported is getattr(importlib.import_module(module), cls)
+        assert cls in torchik.models.__all__ and issubclass(exported, torchik.models.LocalModel)
 
 
 def test_fit_returns_self(make, data):

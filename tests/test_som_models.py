@@ -15,8 +15,9 @@ from torchik.exceptions import NotFittedError
 from torchik.models.cp import CP
 from torchik.models.ksom import KSOM
 from torchik.models.llm import LLM
+from torchik.quantizers import SOMSchedule
 
-SMALL = dict(epochs=4)
+SMALL = dict(schedule=SOMSchedule(epochs=4))
 
 
 def make_data(n=300, m=2, n_out=3, seed=0, dtype=torch.float64):
@@ -28,11 +29,11 @@ def make_data(n=300, m=2, n_out=3, seed=0, dtype=torch.float64):
 
 def all_models(seed=0, mode="online"):
     return [
-        LLM((3, 3), seed=seed, mode=mode, **SMALL),
-        LLM((3, 3), bias=False, seed=seed, mode=mode, **SMALL),
-        KSOM((4, 4), k=5, seed=seed, mode=mode, **SMALL),
-        KSOM((4, 4), k=5, bias=False, seed=seed, mode=mode, **SMALL),
-        CP((4, 4), seed=seed, mode=mode, **SMALL),
+        LLM((3, 3), seed=seed, schedule=SOMSchedule(epochs=4, mode=mode)),
+        LLM((3, 3), bias=False, seed=seed, schedule=SOMSchedule(epochs=4, mode=mode)),
+        KSOM((4, 4), k=5, seed=seed, schedule=SOMSchedule(epochs=4, mode=mode)),
+        KSOM((4, 4), k=5, bias=False, seed=seed, schedule=SOMSchedule(epochs=4, mode=mode)),
+        CP((4, 4), seed=seed, schedule=SOMSchedule(epochs=4, mode=mode)),
     ]
 
 
@@ -51,8 +52,8 @@ def test_affine_maps_are_reproduced_exactly(m, n_out, seed):
     q = torch.rand(50, m, generator=g, dtype=torch.float64) * 2 - 1
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a cell may be tiny; it borrows the same affine map
-        llm = LLM((2, 2), epochs=3, seed=seed).fit(x, theta)
-    ksom = KSOM((3, 3), k=m + 3, epochs=3, seed=seed).fit(x, theta)
+        llm = LLM((2, 2), schedule=SOMSchedule(epochs=3), seed=seed).fit(x, theta)
+    ksom = KSOM((3, 3), k=m + 3, schedule=SOMSchedule(epochs=3), seed=seed).fit(x, theta)
     torch.testing.assert_close(llm(q), q @ a + b, atol=1e-8, rtol=0)
     torch.testing.assert_close(ksom(q), q @ a + b, atol=1e-8, rtol=0)
 
@@ -60,22 +61,22 @@ def test_affine_maps_are_reproduced_exactly(m, n_out, seed):
 def test_linear_maps_are_reproduced_without_bias():
     x, _ = make_data()
     a = torch.tensor([[1.0, -2.0], [0.5, 3.0]], dtype=torch.float64)
-    llm = LLM((2, 2), bias=False, epochs=3, seed=0).fit(x, x @ a)
-    ksom = KSOM((3, 3), k=4, bias=False, epochs=3, seed=0).fit(x, x @ a)
+    llm = LLM((2, 2), bias=False, schedule=SOMSchedule(epochs=3), seed=0).fit(x, x @ a)
+    ksom = KSOM((3, 3), k=4, bias=False, schedule=SOMSchedule(epochs=3), seed=0).fit(x, x @ a)
     torch.testing.assert_close(llm(x), x @ a, atol=1e-10, rtol=0)
     torch.testing.assert_close(ksom(x), x @ a, atol=1e-10, rtol=0)
 
 
 def test_llm_with_one_unit_is_the_global_affine_least_squares():
     x, theta = make_data(m=3)
-    model = LLM((1, 1), epochs=2, seed=0).fit(x, theta)
+    model = LLM((1, 1), schedule=SOMSchedule(epochs=2), seed=0).fit(x, theta)
     design = np.hstack([np.ones((x.shape[0], 1)), x.numpy()])
     coef, *_ = np.linalg.lstsq(design, theta.numpy(), rcond=None)
     q = torch.rand(20, 3, dtype=torch.float64)
     expected = np.hstack([np.ones((20, 1)), q.numpy()]) @ coef
     np.testing.assert_allclose(model(q).numpy(), expected, atol=1e-10)
     # The study's linear form with one unit is the global linear fit.
-    lin = LLM((1, 1), bias=False, epochs=2, seed=0).fit(x, theta)
+    lin = LLM((1, 1), bias=False, schedule=SOMSchedule(epochs=2), seed=0).fit(x, theta)
     coef, *_ = np.linalg.lstsq(x.numpy(), theta.numpy(), rcond=None)
     np.testing.assert_allclose(lin(q).numpy(), q.numpy() @ coef, atol=1e-10)
 
@@ -84,7 +85,7 @@ def test_llm_predicts_with_the_winner_map():
     x, theta = make_data(m=2)
     model = LLM((3, 3), seed=1, **SMALL).fit(x, theta)
     q = torch.rand(30, 2, dtype=torch.float64)
-    w = model.som.prototypes.numpy()
+    w = model.som.prototypes[0].numpy()
     win = ((q.numpy()[:, None, :] - w[None]) ** 2).sum(-1).argmin(-1)
     coef = model.coef_.numpy()
     expected = np.stack([np.concatenate([[1.0], qi - w[i]]) @ coef[i] for qi, i in zip(q.numpy(), win)])
@@ -139,9 +140,9 @@ def test_fit_ensemble_equals_individual_fits(mode):
     datasets = [make_data(seed=s) for s in range(3)]
     q = torch.rand(30, 2, dtype=torch.float64)
     for make in (
-        lambda s: LLM((3, 3), seed=s, mode=mode, **SMALL),
-        lambda s: KSOM((4, 4), k=5, seed=s, mode=mode, **SMALL),
-        lambda s: CP((4, 4), seed=s, mode=mode, **SMALL),
+        lambda s: LLM((3, 3), seed=s, schedule=SOMSchedule(epochs=4, mode=mode)),
+        lambda s: KSOM((4, 4), k=5, seed=s, schedule=SOMSchedule(epochs=4, mode=mode)),
+        lambda s: CP((4, 4), seed=s, schedule=SOMSchedule(epochs=4, mode=mode)),
     ):
         together = make(0).fit_ensemble([make(s) for s in range(3)], [d[0] for d in datasets], [d[1] for d in datasets])
         for s, (x, theta) in enumerate(datasets):
@@ -160,9 +161,9 @@ def test_fit_ensemble_rejects_mixed_hyper_parameters():
 def test_empty_cell_borrows_the_nearest_unit_map_and_warns():
     x = torch.linspace(0.0, 1.0, 60, dtype=torch.float64)[:, None]
     theta = x**2
-    model = LLM((1, 3), epochs=2, seed=0).fit(x, theta)
+    model = LLM((1, 3), schedule=SOMSchedule(epochs=2), seed=0).fit(x, theta)
     # Move unit 2 far from the data: its cell is empty and unit 1 (at 0.8) is its nearest neighbour.
-    model.som.prototypes = torch.tensor([[0.2], [0.8], [5.0]], dtype=torch.float64)
+    model.som.prototypes = torch.tensor([[[0.2], [0.8], [5.0]]], dtype=torch.float64)
     model._warned = False
     with pytest.warns(RuntimeWarning, match="1 of 3 units"):
         model._refit(x, theta)
@@ -177,7 +178,7 @@ def test_all_cells_degenerate_fall_back_to_the_global_fit():
     x = torch.tensor([[0.0]] * 5 + [[1.0]] * 5, dtype=torch.float64)
     theta = 2 * x + 1
     with pytest.warns(RuntimeWarning, match="Voronoi"):
-        model = LLM((1, 3), epochs=2, seed=0).fit(x, theta)
+        model = LLM((1, 3), schedule=SOMSchedule(epochs=2), seed=0).fit(x, theta)
     out = model(torch.tensor([[0.0], [0.5], [1.0]], dtype=torch.float64))
     assert bool(torch.isfinite(out).all())
     torch.testing.assert_close(out[:, 0], torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))

@@ -21,3 +21,17 @@ def adopt_saved_buffers(module: nn.Module, state_dict: Mapping[str, Tensor], pre
             saved = state_dict[key]
             if saved.shape != buf.shape or saved.dtype != buf.dtype:
                 module._buffers[name] = torch.empty_like(saved, device=buf.device)
+
+
+def check_saved_class(module: nn.Module, state_dict: Mapping[str, object], prefix: str) -> None:
+    """Refuse a state saved from another class (an RBFN state into an LMN), before anything is copied.
+
+    The models save their class name in their extra state (``get_extra_state``); buffers of similar names
+    but other meanings would otherwise load and fail, or mislead, at predict time.
+    """
+    saved = state_dict.get(prefix + "_extra_state")
+    if isinstance(saved, Mapping) and "class" in saved and saved["class"] != type(module).__name__:
+        raise ValueError(
+            f"{type(module).__name__}.load_state_dict: the state was saved from a {saved['class']}, "
+            f"not a {type(module).__name__}"
+        )

@@ -14,13 +14,14 @@ dtype: squaring the condition number in the Gram matrix would cost float32 most 
 
 from __future__ import annotations
 
-import warnings
-from typing import NamedTuple
+from typing import Iterable, NamedTuple
 
 import torch
 from torch import Tensor
 
-__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias", "damped_least_squares"]
+from torchik._checks import warn as _warn
+
+__all__ = ["LstsqResult", "lstsq", "lstsq_blocks", "solve_normal_equations", "add_bias", "damped_least_squares"]
 
 
 class LstsqResult(NamedTuple):
@@ -93,11 +94,9 @@ def solve_normal_equations(
         pinv = (evecs * inv[..., None, :]) @ evecs.transpose(-1, -2)
         solution = solution.index_put(bad, pinv @ rhs[bad])
         if warn:
-            warnings.warn(
+            _warn(
                 f"{int(deficient.sum())} of {deficient.numel()} {what}s are rank deficient (empty or tiny "
-                "cells, or collinear samples); their minimum-norm least-squares solution is used.",
-                RuntimeWarning,
-                stacklevel=3,
+                "cells, or collinear samples); their minimum-norm least-squares solution is used."
             )
     if unbatched:
         solution, deficient = solution[0], deficient[0]
@@ -142,6 +141,39 @@ def lstsq(
     aw = a if weights is None else a * weights[..., None].to(work)
     gram = aw.transpose(-1, -2) @ a
     rhs = aw.transpose(-1, -2) @ b
+    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
+    return LstsqResult(solution.to(out_dtype), deficient)
+
+
+def lstsq_blocks(
+    blocks: Iterable[tuple[Tensor, Tensor]], *, warn: bool = True, what: str = "least-squares problem"
+) -> LstsqResult:
+    """Ordinary least squares ``min_X ||A X - B||²`` with the rows of ``A`` and ``B`` given block by block.
+
+    The normal equations are accumulated over the blocks, so ``A`` is never formed whole; with a single
+    block this is :func:`lstsq` itself.
+
+    Args:
+        blocks: Pairs ``(A_b, B_b)`` of row blocks. Shapes ``[N_b, p]`` and ``[N_b, n]``.
+        warn: Issue a ``RuntimeWarning`` when the problem is rank deficient.
+        what: Name of the problem for the warning message.
+
+    Returns:
+        The solution ``[p, n]`` and the rank-deficiency flag ``[]``.
+
+    Raises:
+        ValueError: If there is no block.
+    """
+    gram = rhs = None
+    out_dtype = None
+    for a, b in blocks:
+        work = _work_dtype(a.dtype)
+        out_dtype = b.dtype
+        a, b = a.to(work), b.to(work)
+        g, r = a.transpose(-1, -2) @ a, a.transpose(-1, -2) @ b
+        gram, rhs = (g, r) if gram is None else (gram + g, rhs + r)
+    if gram is None:
+        raise ValueError("lstsq_blocks: got no block of rows")
     solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
     return LstsqResult(solution.to(out_dtype), deficient)
 

@@ -8,7 +8,8 @@ model:
     class_path: torchik.models.cp.CP
     init_args:
       grid: [13, 13]
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: hp6

@@ -9,7 +9,8 @@ model:
     init_args:
       grid: [6, 6]
       k: 16
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: hp6

@@ -8,7 +8,8 @@ model:
     class_path: torchik.models.cp.CP
     init_args:
       grid: [11, 11]
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: planar2r

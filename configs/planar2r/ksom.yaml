@@ -9,7 +9,8 @@ model:
     init_args:
       grid: [23, 23]
       k: 100
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: planar2r

@@ -8,7 +8,8 @@ model:
     class_path: torchik.models.llm.LLM
     init_args:
       grid: [11, 11]
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: planar2r

@@ -9,7 +9,8 @@ model:
     init_args:
       grid: [11, 11]
       k: 4
-      epochs: 50
+      schedule:
+        epochs: 50
       seed: 0
 data:
   robot: puma560

@@ -23,6 +23,7 @@ not a buffer, and the models train in seconds.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import inspect
 import warnings
@@ -65,8 +66,8 @@ def model_spec(model: LocalModel) -> dict[str, Any]:
 
     Following the scikit-learn convention, every ``__init__`` argument of a local model is stored under
     its own name, so the hyper-parameters are read back from the instance: from the model itself or, for
-    models that delegate them to a sub-module (the SOM models keep the schedule on ``model.som``), from its
-    direct children. Tuples are recorded as lists (the models accept either, as they do from YAML).
+    models that delegate them to a sub-module, from its direct children. Tuples are recorded as lists and
+    dataclass records (``SOMSchedule``) as dicts of their fields (the models accept either, as from YAML).
 
     Raises:
         TypeError: If ``model`` is not a ``LocalModel``, or a hyper-parameter is not a plain value
@@ -87,6 +88,8 @@ def model_spec(model: LocalModel) -> dict[str, Any]:
                 "so the model cannot be rebuilt from a checkpoint"
             )
         value = getattr(owner, name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            value = dataclasses.asdict(value)  # a record of options (the SOM schedule), rebuilt from its fields
         if not _is_plain(value):
             raise TypeError(
                 f"LocalModelTask: {cls.__name__}.{name} = {value!r} is not a plain value "

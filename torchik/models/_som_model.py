@@ -14,13 +14,14 @@ original units.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Sequence
 
 import torch
 from torch import Tensor
 
 from torchik.models.base import LocalModel
-from torchik.quantizers.som import SOM
+from torchik.quantizers.som import SOM, SOMSchedule
 
 __all__ = ["SOMModel"]
 
@@ -30,7 +31,8 @@ class SOMModel(LocalModel):
 
     Args:
         grid: SOM grid ``(P1, P2)``.
-        epochs, eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``, or a dict of its fields);
+            None means its defaults.
         seed: Seed of the model's generator (SOM initialization and sample order).
         domain_factor: See ``LocalModel``.
     """
@@ -42,17 +44,14 @@ class SOMModel(LocalModel):
         self,
         grid: tuple[int, int],
         *,
-        epochs: int = 50,
-        eta0: float = 0.5,
-        eta_f: float = 0.01,
-        sigma0: float | None = None,
-        sigma_f: float = 0.5,
-        mode: str = "online",
+        schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
-        self.som = SOM(grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode)
+        if isinstance(schedule, Mapping):
+            schedule = SOMSchedule(**schedule)  # the fields of a schedule, as a checkpoint's record stores them
+        self.som = SOM(grid, schedule=schedule)
         if self._augmented:
             self.register_buffer("center_", torch.empty(0))
             self.register_buffer("scale_", torch.empty(0))
@@ -65,13 +64,17 @@ class SOMModel(LocalModel):
     def grid(self) -> tuple[int, int]:
         return self.som.grid
 
+    @property
+    def schedule(self) -> SOMSchedule:
+        return self.som.schedule
+
     def _min_samples(self) -> int:
         return self.som.num_units
 
     @property
     def prototypes(self) -> Tensor:
         """The SOM's prototypes in original units: ``[Q, m]`` (LLM) or ``[Q, m + n]`` (``[x; theta]``)."""
-        w = self.som.prototypes
+        w = self.som.prototypes[0]
         return w * self.scale_ + self.center_ if self._augmented else w
 
     # ------------------------------------------------------------------ training
@@ -98,7 +101,7 @@ class SOMModel(LocalModel):
     def _step(self, x: Tensor, theta: Tensor) -> bool:
         # After the last epoch (e.g. once fit_ensemble has trained the map) a step only refits.
         if not self.som.done:
-            self.som.epoch(self._som_data(x, theta))
+            self.som.step(self._som_data(x, theta))
         self._refit(x, theta)
         return self.som.done
 
@@ -106,10 +109,10 @@ class SOMModel(LocalModel):
         """Closed-form part of a step; models without per-unit state do nothing."""
 
     def _anchors(self) -> Tensor:
-        return self.prototypes[:, : self.in_features] if self._augmented else self.som.prototypes
+        return self.prototypes[:, : self.in_features] if self._augmented else self.som.prototypes[0]
 
     def _options(self) -> tuple:
-        return (type(self), self.som._hparams(), self._model_options())
+        return (type(self), self.som.grid, self.som.schedule, self._model_options())
 
     def _model_options(self) -> tuple:
         return ()

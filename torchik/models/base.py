@@ -13,31 +13,16 @@ load), ``.to(device, dtype)`` moves it, and ``torch.load(..., weights_only=True)
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch
 from torch import Tensor, nn
 
-from torchik._state import adopt_saved_buffers
+from torchik._checks import check_data, check_device, check_number, check_seed
+from torchik._state import adopt_saved_buffers, check_saved_class
 from torchik.exceptions import NotFittedError
 
-__all__ = ["LocalModel", "check_finite", "check_positive_int"]
-
-
-def check_finite(name: str, owner: str, t: Tensor) -> None:
-    """Raise ``ValueError`` if ``t`` holds NaN or inf."""
-    if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{owner}: {name} contains NaN or inf; expected finite values")
-
-
-def check_positive_int(owner: str, name: str, value: object, *, minimum: int = 1) -> int:
-    """Validate an integer hyper-parameter at construction time."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{owner}: {name} must be an int, got {type(value).__name__}")
-    if value < minimum:
-        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {value}")
-    return value
+__all__ = ["LocalModel"]
 
 
 class LocalModel(nn.Module):
@@ -66,12 +51,9 @@ class LocalModel(nn.Module):
 
     def __init__(self, *, seed: int | None = None, domain_factor: float = 1.5) -> None:
         super().__init__()
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise TypeError(f"{type(self).__name__}: seed must be an int or None, got {type(seed).__name__}")
-        if not (isinstance(domain_factor, (int, float)) and math.isfinite(domain_factor) and domain_factor > 0):
-            raise ValueError(f"{type(self).__name__}: domain_factor must be a positive number, got {domain_factor!r}")
-        self.seed = seed
-        self.domain_factor = float(domain_factor)
+        name = type(self).__name__
+        self.seed = check_seed(name, "seed", seed)
+        self.domain_factor = check_number(name, "domain_factor", domain_factor)
         self._generator: torch.Generator | None = None
         self.register_buffer("_features", torch.zeros(2, dtype=torch.long))
         self.register_buffer("domain_radius", torch.zeros(()))
@@ -176,6 +158,8 @@ class LocalModel(nn.Module):
             ValueError: On a wrong input width, NaN or inf.
         """
         flat = self._check_query(x)
+        if flat.shape[0] == 0:
+            return x.new_zeros(*x.shape[:-1], self.out_features)
         out = self._predict(flat)
         return out.to(x.dtype).reshape(*x.shape[:-1], self.out_features)
 
@@ -251,24 +235,22 @@ class LocalModel(nn.Module):
         return torch.cat(out) if out else x.new_zeros(0)
 
     def _check_training_data(self, x: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
-        name = type(self).__name__
-        for arg, t in (("x", x), ("theta", theta)):
-            if not isinstance(t, Tensor):
-                raise TypeError(f"{name}.fit: {arg} must be a torch.Tensor, got {type(t).__name__}")
-            if t.ndim != 2:
-                raise ValueError(f"{name}.fit: expected {arg} of shape [N, width], got {tuple(t.shape)}")
-            if not t.is_floating_point():
-                raise TypeError(f"{name}.fit: {arg} must be a floating-point tensor, got {t.dtype}")
-            check_finite(arg, f"{name}.fit", t)
+        owner = f"{type(self).__name__}.fit"
+        check_data(owner, "x", x)
+        check_data(owner, "theta", theta)
+        if x.device != theta.device:
+            raise ValueError(f"{owner}: x is on {x.device} and theta on {theta.device}; expected one device")
         if x.shape[0] != theta.shape[0]:
             raise ValueError(
-                f"{name}.fit: x and theta must have the same number of samples, got {x.shape[0]} and {theta.shape[0]}"
+                f"{owner}: x and theta must have the same number of samples, got {x.shape[0]} and {theta.shape[0]}"
             )
         if x.shape[0] < self._min_samples():
             raise ValueError(
-                f"{name}.fit: needs at least {self._min_samples()} samples for its hyper-parameters, got {x.shape[0]}"
+                f"{owner}: needs at least {self._min_samples()} samples for its hyper-parameters, got {x.shape[0]}"
             )
-        return x, theta.to(x.dtype)
+        # The fit is closed form: no gradient flows through it, and the in-place kernels refuse tensors
+        # that require one.
+        return x.detach(), theta.detach().to(x.dtype)
 
     def _buffer_dtype(self) -> torch.dtype:
         return self.domain_radius.dtype
@@ -277,18 +259,25 @@ class LocalModel(nn.Module):
         name = type(self).__name__
         if not self.is_fitted:
             raise NotFittedError(f"{name} is not fitted yet: call fit(x, theta) before predicting")
-        if not isinstance(x, Tensor):
-            raise TypeError(f"{name}: x must be a torch.Tensor, got {type(x).__name__}")
-        if x.ndim < 1 or x.shape[-1] != self.in_features:
-            raise ValueError(
-                f"{name}: expected x of shape [..., {self.in_features}], got {tuple(x.shape)}"
-            )
-        if not x.is_floating_point():
-            raise TypeError(f"{name}: x must be a floating-point tensor, got {x.dtype}")
-        check_finite("x", name, x)
+        check_data(name, "x", x, ndim=None, width=self.in_features)
+        check_device(name, "x", x, self.domain_radius)
         return x.reshape(-1, self.in_features).to(self._buffer_dtype())
 
+    def get_extra_state(self) -> dict:
+        """The class name and the predict-time hyper-parameters (``_predict_options``), so a state is a whole model."""
+        return {"class": type(self).__name__, **self._predict_options()}
+
+    def set_extra_state(self, state: dict) -> None:
+        for key, value in state.items():
+            if key != "class":
+                setattr(self, key, value)
+
+    def _predict_options(self) -> dict:
+        """Hyper-parameters the forward pass reads, saved with the state and adopted on load."""
+        return {}
+
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        check_saved_class(self, state_dict, prefix)
         adopt_saved_buffers(self, state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs

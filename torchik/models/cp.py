@@ -5,7 +5,7 @@ from __future__ import annotations
 from torch import Tensor
 
 from torchik.models._som_model import SOMModel
-from torchik.quantizers.som import sq_distances
+from torchik.quantizers.som import SOMSchedule, sq_distances
 
 __all__ = ["CP"]
 
@@ -23,7 +23,8 @@ class CP(SOMModel):
 
     Args:
         grid: SOM grid ``(P1, P2)``; the study selected 121 units (planar), 256 (PUMA 560), 169 (HP6).
-        epochs, eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
+            neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator; None draws one.
         domain_factor: See ``LocalModel.in_domain``.
 
@@ -37,7 +38,7 @@ class CP(SOMModel):
     Example:
         >>> import torch
         >>> x = torch.rand(400, 2, dtype=torch.float64)
-        >>> model = CP((6, 6), epochs=5, seed=0).fit(x, 2 * x)
+        >>> model = CP((6, 6), schedule=SOMSchedule(epochs=5), seed=0).fit(x, 2 * x)
         >>> model(x).shape
         torch.Size([400, 2])
     """
@@ -48,18 +49,12 @@ class CP(SOMModel):
         self,
         grid: tuple[int, int] = (12, 12),
         *,
-        epochs: int = 50,
-        eta0: float = 0.5,
-        eta_f: float = 0.01,
-        sigma0: float | None = None,
-        sigma_f: float = 0.5,
-        mode: str = "online",
+        schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         super().__init__(
-            grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode, seed=seed,
-            domain_factor=domain_factor,
+            grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
 
     def _predict(self, x: Tensor) -> Tensor:

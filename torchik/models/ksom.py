@@ -5,10 +5,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchik._checks import check_bool, check_int
 from torchik.linalg import lstsq
 from torchik.models._som_model import SOMModel
-from torchik.models.base import check_positive_int
-from torchik.quantizers.som import sq_distances
+from torchik.quantizers.som import SOMSchedule, sq_distances
 
 __all__ = ["KSOM"]
 
@@ -36,7 +36,8 @@ class KSOM(SOMModel):
         k: Number of nearest units per query, ``1 <= k <= P1 * P2``. Settable after fit, so that several
             values can be evaluated on one trained map.
         bias: Fit the affine map (True) or the study's linear ``theta = M x`` (False).
-        epochs, eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
+            neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator; None draws one.
         domain_factor: See ``LocalModel.in_domain``.
 
@@ -53,7 +54,7 @@ class KSOM(SOMModel):
     Example:
         >>> x = torch.rand(400, 2, dtype=torch.float64)
         >>> theta = x @ torch.tensor([[1.0, 2.0], [3.0, -1.0]], dtype=torch.float64) + 0.5
-        >>> model = KSOM((5, 5), k=6, epochs=5, seed=0).fit(x, theta)
+        >>> model = KSOM((5, 5), k=6, schedule=SOMSchedule(epochs=5), seed=0).fit(x, theta)
         >>> bool(torch.allclose(model(x), theta))
         True
     """
@@ -66,20 +67,13 @@ class KSOM(SOMModel):
         k: int = 8,
         *,
         bias: bool = True,
-        epochs: int = 50,
-        eta0: float = 0.5,
-        eta_f: float = 0.01,
-        sigma0: float | None = None,
-        sigma_f: float = 0.5,
-        mode: str = "online",
+        schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
-        if not isinstance(bias, bool):
-            raise TypeError(f"KSOM: bias must be a bool, got {type(bias).__name__}")
+        check_bool("KSOM", "bias", bias)
         super().__init__(
-            grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode, seed=seed,
-            domain_factor=domain_factor,
+            grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
         self.k = k
@@ -91,13 +85,22 @@ class KSOM(SOMModel):
 
     @k.setter
     def k(self, value: int) -> None:
-        check_positive_int("KSOM", "k", value)
+        value = check_int("KSOM", "k", value)
         if value > self.som.num_units:
             raise ValueError(f"KSOM: k must be <= the number of units {self.som.num_units} (grid {self.grid}), got {value}")
         self._k = value
 
     def _model_options(self) -> tuple:
         return (self.bias,)
+
+    def _predict_options(self) -> dict:
+        return {"bias": self.bias, "k": self.k}
+
+    def set_extra_state(self, state: dict) -> None:
+        # Not compared with this instance's grid: the map adopts its saved grid after this (submodules load
+        # after their parent), and the saved k fits the saved grid.
+        self.bias = check_bool("KSOM", "bias", state["bias"])
+        self._k = check_int("KSOM", "k", state["k"])
 
     def _predict(self, x: Tensor) -> Tensor:
         m = x.shape[-1]

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import Tensor
 
+from torchik._checks import check_bool, warn
 from torchik.linalg import add_bias, lstsq
 from torchik.models._som_model import SOMModel
-from torchik.quantizers.som import sq_distances
+from torchik.quantizers.som import SOMSchedule, sq_distances
 
 __all__ = ["LLM"]
 
@@ -34,8 +33,8 @@ class LLM(SOMModel):
     Args:
         grid: SOM grid ``(P1, P2)``; the study selected 121 units (planar) and 64 (PUMA 560, HP6).
         bias: Fit affine maps ``A_i [1; x - w_i]`` (True) or the study's linear ``A_i x`` (False).
-        epochs: SOM epochs (training steps).
-        eta0, eta_f, sigma0, sigma_f, mode: The SOM's options (see ``torchik.quantizers.SOM``).
+        schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
+            neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator (SOM initialization and sample order); None draws one.
         domain_factor: See ``LocalModel.in_domain``.
 
@@ -50,7 +49,7 @@ class LLM(SOMModel):
     Example:
         >>> x = torch.rand(400, 2, dtype=torch.float64)
         >>> theta = x @ torch.tensor([[1.0, 2.0], [3.0, -1.0]], dtype=torch.float64) + 0.5
-        >>> model = LLM((3, 3), epochs=5, seed=0).fit(x, theta)
+        >>> model = LLM((3, 3), schedule=SOMSchedule(epochs=5), seed=0).fit(x, theta)
         >>> bool(torch.allclose(model(x), theta))
         True
     """
@@ -60,20 +59,13 @@ class LLM(SOMModel):
         grid: tuple[int, int] = (8, 8),
         *,
         bias: bool = True,
-        epochs: int = 50,
-        eta0: float = 0.5,
-        eta_f: float = 0.01,
-        sigma0: float | None = None,
-        sigma_f: float = 0.5,
-        mode: str = "online",
+        schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
-        if not isinstance(bias, bool):
-            raise TypeError(f"LLM: bias must be a bool, got {type(bias).__name__}")
+        check_bool("LLM", "bias", bias)
         super().__init__(
-            grid, epochs=epochs, eta0=eta0, eta_f=eta_f, sigma0=sigma0, sigma_f=sigma_f, mode=mode, seed=seed,
-            domain_factor=domain_factor,
+            grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
         self._warned = False
@@ -82,8 +74,11 @@ class LLM(SOMModel):
     def _model_options(self) -> tuple:
         return (self.bias,)
 
+    def _predict_options(self) -> dict:
+        return {"bias": self.bias}
+
     def _refit(self, x: Tensor, theta: Tensor) -> None:
-        w = self.som.prototypes.to(x.dtype)
+        w = self.som.prototypes[0].to(x.dtype)
         q = w.shape[0]
         win = self.som.winner(x)
         weights = (win[None, :] == torch.arange(q, device=x.device)[:, None]).to(x.dtype)
@@ -94,11 +89,9 @@ class LLM(SOMModel):
             coef = self._borrow(coef, bad, w, x, theta)
             if self.som.done and not self._warned:
                 self._warned = True
-                warnings.warn(
+                warn(
                     f"LLM: {int(bad.sum())} of {q} units have an empty or too small Voronoi cell (fewer than "
-                    f"{a.shape[-1]} independent samples); they use the map of the nearest well-posed unit",
-                    RuntimeWarning,
-                    stacklevel=2,
+                    f"{a.shape[-1]} independent samples); they use the map of the nearest well-posed unit"
                 )
         self.coef_ = coef
 
@@ -121,6 +114,6 @@ class LLM(SOMModel):
 
     def _predict(self, x: Tensor) -> Tensor:
         win = self.som.winner(x)
-        w = self.som.prototypes[win]
+        w = self.som.prototypes[0, win]
         design = add_bias(x - w) if self.bias else x
         return torch.einsum("bp,bpn->bn", design, self.coef_[win])

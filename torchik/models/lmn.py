@@ -24,13 +24,13 @@ planar arm makes it ten times worse than using the winner's map alone; the globa
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import Tensor
 
-from torchik.linalg import add_bias, lstsq, solve_normal_equations
-from torchik.models.rbfn import GaussianUnits, normalized_basis, normalized_mixture
+from torchik._checks import check_bool, check_choice
+from torchik._checks import warn as warn_user
+from torchik.linalg import add_bias, lstsq, lstsq_blocks, solve_normal_equations
+from torchik.models.rbfn import GaussianUnits, normalized_basis, normalized_mixture, sample_blocks
 
 __all__ = ["LMN"]
 
@@ -83,15 +83,16 @@ class LMN(GaussianUnits):
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
-        if not isinstance(bias, bool):
-            raise TypeError(f"LMN: bias must be a bool, got {type(bias).__name__}")
-        if fitting not in ("local", "global"):
-            raise ValueError(f"LMN: fitting must be 'local' or 'global', got {fitting!r}")
+        check_bool("LMN", "bias", bias)
+        check_choice("LMN", "fitting", fitting, ("local", "global"))
         super().__init__(
             n_centers, width=width, max_iter=max_iter, tol=tol, seed=seed, domain_factor=domain_factor
         )
         self.bias = bias
         self.fitting = fitting
+
+    def _predict_options(self) -> dict:
+        return {"bias": self.bias}
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         if self.fitting == "global":
@@ -101,17 +102,21 @@ class LMN(GaussianUnits):
     def _fit_global(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_
         q, n = c.shape[0], theta.shape[1]
-        z = normalized_basis(x, c, self.width_)  # [N, Q]
-        local = add_bias(x[:, None, :] - c) if self.bias else x[:, None, :].expand(-1, q, -1)  # [N, Q, p]
-        features = (z[:, :, None] * local).reshape(x.shape[0], -1)
-        solution, deficient = lstsq(features, theta, warn=False)
+        p = x.shape[1] + 1 if self.bias else x.shape[1]
+
+        def features(xb: Tensor) -> Tensor:
+            z = normalized_basis(xb, c, self.width_)  # [B, Q]
+            local = add_bias(xb[:, None, :] - c) if self.bias else xb[:, None, :].expand(-1, q, -1)  # [B, Q, p]
+            return (z[:, :, None] * local).reshape(xb.shape[0], -1)
+
+        # Normal equations accumulated over blocks of samples: no [N, Q p] design matrix for large N.
+        blocks = ((features(x[s : s + rows]), theta[s : s + rows]) for s, rows in sample_blocks(x.shape[0], q * p))
+        solution, deficient = lstsq_blocks(blocks, warn=False)
         if warn and bool(deficient):
-            warnings.warn(
-                f"LMN: the global fit of {q} local maps ({features.shape[1]} coefficients per joint from "
+            warn_user(
+                f"LMN: the global fit of {q} local maps ({q * p} coefficients per joint from "
                 f"{x.shape[0]} samples) is rank deficient; its minimum-norm solution is used. Fewer centres "
-                "or a wider width make it well posed.",
-                RuntimeWarning,
-                stacklevel=4,
+                "or a wider width make it well posed."
             )
         return solution.reshape(q, -1, n)
 
@@ -138,19 +143,17 @@ class LMN(GaussianUnits):
         delta, deficient = solve_normal_equations(gram.reshape(q, p, p), rhs.reshape(q, p, n), warn=False)
         n_bad = int(deficient.sum())
         if warn and n_bad:
-            warnings.warn(
+            warn_user(
                 f"LMN: {n_bad} of {q} cells have too few (or collinear) samples to determine their local "
                 f"map; they follow the global {'affine' if self.bias else 'linear'} fit where their samples "
-                "leave it open.",
-                RuntimeWarning,
-                stacklevel=4,
+                "leave it open."
             )
         return prior + delta.to(x.dtype)
 
     def _predict(self, x: Tensor) -> Tensor:
         c, coef = self.centers_, self.coef_
         q, n, m = c.shape[0], coef.shape[-1], x.shape[-1]
-        bias = coef.shape[1] == m + 1  # from the state, so a loaded model needs no matching constructor flag
+        bias = self.bias
         slopes = coef[:, 1:] if bias else coef  # [Q, m, n]
         # Σ z_i (o_i + xᵀ A_i): one mixture of [o_i | A_i], contracted with x before normalizing.
         offsets = coef[:, 0] - torch.einsum("qm,qmn->qn", c, slopes) if bias else slopes.new_zeros(q, n)

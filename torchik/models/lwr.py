@@ -30,6 +30,7 @@ from typing import Iterable, Sequence
 import torch
 from torch import Tensor
 
+from torchik._checks import check_bool, check_number
 from torchik.linalg import solve_normal_equations
 from torchik.models.base import LocalModel
 
@@ -85,9 +86,7 @@ class LWR(LocalModel):
         super().__init__(seed=seed, domain_factor=domain_factor)
         self.bandwidth = self._check_bandwidth(bandwidth)
         self.cutoff = cutoff
-        if not isinstance(weighted, bool):
-            raise TypeError(f"LWR: weighted must be a bool, got {type(weighted).__name__}")
-        self.weighted = weighted
+        self.weighted = check_bool("LWR", "weighted", weighted)
         self.register_buffer("x_", torch.empty(0))
         self.register_buffer("theta_", torch.empty(0))
         self.register_buffer("bandwidth_", torch.empty(0))
@@ -100,32 +99,24 @@ class LWR(LocalModel):
 
     @cutoff.setter
     def cutoff(self, value: float) -> None:
-        if isinstance(value, Tensor) and value.numel() == 1:
-            value = float(value)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"LWR: cutoff must be a number, got {type(value).__name__}")
-        if not (0.0 <= value < 1.0):
-            raise ValueError(f"LWR: cutoff must be in [0, 1), got {value}")
-        self._cutoff = float(value)
+        self._cutoff = check_number("LWR", "cutoff", value, positive=False, below=1.0)
 
     @staticmethod
     def _check_bandwidth(bandwidth: float | Sequence[float] | None) -> tuple[float, ...] | None:
         if bandwidth is None:
             return None
+        if isinstance(bandwidth, (str, bytes, Tensor)) or not isinstance(bandwidth, (Sequence, int, float)):
+            raise TypeError(
+                f"LWR: bandwidth must be a number, a sequence of numbers or None, got {type(bandwidth).__name__}"
+            )
         values = (bandwidth,) if isinstance(bandwidth, (int, float)) else tuple(bandwidth)
-        if not values or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
-            raise TypeError(f"LWR: bandwidth must be a number, a sequence of numbers or None, got {bandwidth!r}")
-        if not all(math.isfinite(v) and v > 0 for v in values):
-            raise ValueError(f"LWR: bandwidth must be positive and finite, got {bandwidth!r}")
-        return tuple(float(v) for v in values)
+        if not values:
+            raise ValueError("LWR: bandwidth must hold at least one value, got an empty sequence")
+        return tuple(check_number("LWR", "bandwidth", v) for v in values)
 
-    def get_extra_state(self) -> dict:
+    def _predict_options(self) -> dict:
         # The cutoff and the weighting decide the predictions, so a saved model carries them.
         return {"cutoff": self._cutoff, "weighted": self.weighted}
-
-    def set_extra_state(self, state: dict) -> None:
-        self.cutoff = state["cutoff"]
-        self.weighted = bool(state["weighted"])
 
     # ------------------------------------------------------------------ study helpers
     def mean_weight(self, x: Tensor) -> Tensor:

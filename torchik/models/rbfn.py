@@ -21,13 +21,16 @@ import math
 import torch
 from torch import Tensor
 
-from torchik.linalg import lstsq
-from torchik.models.base import LocalModel, check_positive_int
+from torchik._checks import check_int, check_number
+from torchik.linalg import lstsq_blocks
+from torchik.models.base import LocalModel
 from torchik.quantizers.kmeans import KMeans
 
-__all__ = ["GaussianUnits", "RBFN", "default_width", "normalized_mixture"]
+__all__ = ["GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks"]
 
 _CHUNK = 8192
+# Elements of one block of [N, Q] responses in a fit (32 MB in float64): larger fits accumulate over blocks.
+_BLOCK_ELEMENTS = 1 << 22
 
 
 def default_width(centers: Tensor, distortion: Tensor) -> Tensor:
@@ -70,18 +73,14 @@ def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor
     Returns:
         The mixtures. Shape ``[B, k]``.
     """
-    inv = width.to(x.dtype).pow(-2)
-    weight = (centers * inv).t()
-    offset = centers.pow(2).sum(-1) * (-0.5 * inv)
     extended = torch.cat([values, torch.ones_like(values[:, :1])], dim=1)
     m = x.shape[1]
     k = values.shape[1] // (1 + m) if linear else values.shape[1]
+    logit_map = _LogitMap(centers, width, x.dtype)
     out = []
     for start in range(0, x.shape[0], _CHUNK):
         chunk = x[start : start + _CHUNK]
-        logits = torch.addmm(offset, chunk, weight)
-        # The shift cancels in the ratio, so it needs no gradient.
-        logits = logits - logits.detach().amax(-1, keepdim=True)
+        logits = logit_map.shifted(chunk)
         mixed = logits.exp_() @ extended
         numerator = mixed[:, :k]
         if linear:
@@ -93,37 +92,39 @@ def normalized_mixture(x: Tensor, centers: Tensor, width: Tensor, values: Tensor
 
 def normalized_basis(x: Tensor, centers: Tensor, width: Tensor) -> Tensor:
     """The normalized Gaussian responses ``z(x)`` (rows sum to 1). Shapes ``[N, m] -> [N, Q]``."""
-    inv = width.to(x.dtype).pow(-2)
-    logits = torch.addmm(centers.pow(2).sum(-1) * (-0.5 * inv), x, (centers * inv).t())
-    return torch.softmax(logits, dim=-1)
+    return torch.softmax(_LogitMap(centers, width, x.dtype).shifted(x), dim=-1)
 
 
-def make_kmeans(owner: str, n_centers: int, max_iter: int, tol: float, seed: int | None) -> KMeans:
-    """Validate the K-means options of ``owner`` and build its quantizer."""
-    check_positive_int(owner, "n_centers", n_centers)
-    try:
-        return KMeans(n_centers, max_iter=max_iter, tol=tol, seed=seed)
-    except (TypeError, ValueError) as err:
-        raise type(err)(f"{owner}: {err}") from None
+def sample_blocks(n: int, q: int) -> list[tuple[int, int]]:
+    """``(start, rows)`` of blocks of samples whose ``[rows, Q]`` responses hold at most ``_BLOCK_ELEMENTS``."""
+    rows = n if n * q <= _BLOCK_ELEMENTS else max(1, _BLOCK_ELEMENTS // q)
+    return [(s, rows) for s in range(0, n, rows)]
 
 
-def check_width(owner: str, width: float | None) -> float | None:
-    """Validate an optional positive, finite width."""
-    if width is None:
-        return None
-    if isinstance(width, bool) or not isinstance(width, (int, float)):
-        raise TypeError(f"{owner}: width must be a number or None, got {type(width).__name__}")
-    if not (math.isfinite(width) and width > 0):
-        raise ValueError(f"{owner}: width must be a positive finite number, got {width}")
-    return float(width)
+class _LogitMap:
+    """``−‖x − c_i‖² / (2γ²)`` up to a per-row constant, shifted so that each row's largest logit is 0.
 
+    ``‖x‖²`` is the same for every unit and drops out: the logits are one affine map of x. A width so small
+    that ``1/γ²`` overflows (1e-20 in float32, 1e-200 in float64) would make that map inf and the responses
+    NaN; such rows are recomputed as scores ``x·c_i − ½‖c_i‖²`` shifted first and scaled after, which turns
+    the limit into what it is, the nearest centre's response 1.
+    """
 
-def check_n_centers(owner: str, n_centers: int, x: Tensor) -> None:
-    """Raise ``ValueError`` at fit when there are fewer samples than centres."""
-    if n_centers > x.shape[0]:
-        raise ValueError(
-            f"{owner}.fit: n_centers={n_centers} must be <= the number of training samples, got N={x.shape[0]}"
-        )
+    def __init__(self, centers: Tensor, width: Tensor, dtype: torch.dtype) -> None:
+        self.centers = centers
+        self.inv = width.to(dtype).pow(-2)
+        self.weight = (centers * self.inv).t()
+        self.offset = centers.pow(2).sum(-1) * (-0.5 * self.inv)
+
+    def shifted(self, x: Tensor) -> Tensor:
+        logits = torch.addmm(self.offset, x, self.weight)
+        # The shift cancels in the ratio, so it needs no gradient.
+        top = logits.detach().amax(-1, keepdim=True)
+        if bool(torch.isfinite(top).all()):
+            return logits - top
+        scores = torch.addmm(self.centers.pow(2).sum(-1) * -0.5, x, self.centers.t())
+        scores = scores - scores.detach().amax(-1, keepdim=True)
+        return scores * self.inv.clamp_max(torch.finfo(x.dtype).max)
 
 
 class GaussianUnits(LocalModel):
@@ -138,11 +139,19 @@ class GaussianUnits(LocalModel):
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
         name = type(self).__name__
-        self.kmeans = make_kmeans(name, n_centers, max_iter, tol, seed)
-        self.n_centers = n_centers
-        self.width = check_width(name, width)
+        # Checked here under the model's name, so that the quantizer's own checks never fire (no doubled prefix).
+        n_centers = check_int(name, "n_centers", n_centers)
+        max_iter = check_int(name, "max_iter", max_iter)
+        tol = check_number(name, "tol", tol, positive=False)
+        self.width = None if width is None else check_number(name, "width", width)
+        self.kmeans = KMeans(n_centers, max_iter=max_iter, tol=tol, seed=seed)
         self.register_buffer("width_", torch.empty(0))
         self.register_buffer("coef_", torch.empty(0))
+
+    @property
+    def n_centers(self) -> int:
+        """Number of centres Q (the quantizer's, so a loaded state brings its own)."""
+        return self.kmeans.n_clusters
 
     @property
     def centers_(self) -> Tensor:
@@ -153,11 +162,15 @@ class GaussianUnits(LocalModel):
         return self.kmeans.max_iter
 
     def _start(self, x: Tensor, theta: Tensor) -> None:
-        check_n_centers(type(self).__name__, self.n_centers, x)
+        if self.n_centers > x.shape[0]:
+            raise ValueError(
+                f"{type(self).__name__}.fit: n_centers={self.n_centers} must be <= the number of training "
+                f"samples, got N={x.shape[0]}"
+            )
         self.kmeans.start(x, generator=self._generator)
 
     def _step(self, x: Tensor, theta: Tensor) -> bool:
-        converged = self.kmeans.iteration(x)
+        converged = self.kmeans.step(x)
         final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
         if self.width is None:
             self.width_ = default_width(self.centers_, self.kmeans.distortion_)
@@ -221,8 +234,12 @@ class RBFN(GaussianUnits):
         )
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
-        z = normalized_basis(x, self.centers_, self.width_)
-        return lstsq(z, theta, warn=warn, what="RBFN output layer").solution
+        # Normal equations accumulated over blocks of samples: no [N, Q] design matrix for large N.
+        blocks = (
+            (normalized_basis(x[s : s + rows], self.centers_, self.width_), theta[s : s + rows])
+            for s, rows in sample_blocks(x.shape[0], self.n_centers)
+        )
+        return lstsq_blocks(blocks, warn=warn, what="RBFN output layer").solution
 
     def _predict(self, x: Tensor) -> Tensor:
         return normalized_mixture(x, self.centers_, self.width_, self.coef_)

@@ -8,17 +8,22 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 import warnings
+from typing import Optional
 
 import torch
 from torch import Tensor
 
+from torchik._checks import warn
+
 __all__ = ["online_epoch", "one_thread", "sq_distances"]
 
 
-def _online_epoch_impl(grid_index: Tensor, kernel: Tensor, xs: Tensor, w: Tensor) -> Tensor:
-    # xs [R, N, d] in visiting order; w [R, d, Q], updated in place; grid_index [Q, Q] (long) the squared grid
-    # distances; kernel [N, G], row t the step's eta(k) h as a function of the squared grid distance.
+def _online_epoch_impl(coords: Tensor, table: Optional[Tensor], kernel: Tensor, xs: Tensor, w: Tensor) -> Tensor:
+    # xs [R, T, d] in visiting order; w [R, d, Q], updated in place; coords [Q, 2] (long) the units' grid
+    # coordinates and table [Q, Q] (long) their squared grid distances, or None for a map too large for one;
+    # kernel [T, G], row t the step's eta(k) h as a function of the squared grid distance.
     # Every op writes into a buffer allocated once: at these sizes (R Q d of 100 to 10^4 elements) allocation
     # is a good part of an op's cost, and the loop is nothing but tiny ops.
     r, q = w.shape[0], w.shape[2]
@@ -27,6 +32,7 @@ def _online_epoch_impl(grid_index: Tensor, kernel: Tensor, xs: Tensor, w: Tensor
     dist = torch.empty((r, q), dtype=w.dtype, device=w.device)
     win = torch.empty((r,), dtype=torch.long, device=w.device)
     cell = torch.empty((r, q), dtype=torch.long, device=w.device)
+    pair = torch.empty((r, q, 2), dtype=torch.long, device=w.device)
     h = torch.empty((r, 1, q), dtype=w.dtype, device=w.device)
     h_rows = h.view(r, q)
     rows = kernel.unbind(0)
@@ -35,7 +41,13 @@ def _online_epoch_impl(grid_index: Tensor, kernel: Tensor, xs: Tensor, w: Tensor
         torch.mul(diff, diff, out=sq)
         torch.sum(sq, 1, out=dist)
         torch.argmin(dist, -1, out=win)
-        torch.index_select(grid_index, 0, win, out=cell)
+        if table is not None:
+            torch.index_select(table, 0, win, out=cell)
+        else:
+            # Integer arithmetic: the same squared distances as the table's, without its Q x Q memory.
+            torch.sub(coords, coords.index_select(0, win).unsqueeze(1), out=pair)
+            pair.mul_(pair)
+            torch.sum(pair, -1, out=cell)
         torch.take(rows[t], cell, out=h_rows)
         w.addcmul_(h, diff)
     return w
@@ -46,13 +58,24 @@ def online_epoch():
     # TorchScript takes the Python interpreter out of the per-update loop, which is most of an update's cost at
     # R = 1 (measured against the same loop run eagerly). It is deprecated in favour of torch.compile, which cannot
     # compile a sequential loop of tiny ops without unrolling it, so its deprecation warning is silenced
-    # here; should scripting ever be removed, the same loop runs eagerly. Compiled on first use.
+    # here; should scripting ever fail, the same loop runs eagerly, several times slower, and a warning says
+    # so once (this function is cached). Compiled on first use.
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", category=DeprecationWarning)
             return torch.jit.script(_online_epoch_impl)
-    except Exception:  # noqa: BLE001 - any failure to script means: run the plain function
+    except Exception as err:  # noqa: BLE001 - any failure to script means: run the plain function
+        warn(
+            f"SOM: TorchScript could not compile the online epoch loop ({type(err).__name__}: {err}); "
+            "it runs eagerly, several times slower",
+            RuntimeWarning,
+        )
         return _online_epoch_impl
+
+
+_thread_lock = threading.Lock()
+_thread_users = 0
+_saved_threads = 0
 
 
 @contextlib.contextmanager
@@ -61,16 +84,26 @@ def one_thread():
     # finiteness check), which ATen splits over its threads. Waking a second thread costs more than such an op:
     # on a 2-core machine with one core busy (another process, or the study's parallel workers) an op of
     # 2 x 10^5 elements took 7-9 ms on two threads and 0.1-0.3 ms on one, a third of an epoch's time at
-    # R = 1. The tiny ops are below ATen's grain size and run on one thread anyway. Restored on exit;
-    # setting the count costs well under a microsecond.
-    n = torch.get_num_threads()
-    if n > 1:
-        torch.set_num_threads(1)
+    # R = 1. The tiny ops are below ATen's grain size and run on one thread anyway.
+    # The intra-op thread count is process-wide, so it is only lowered while the calling thread is the only
+    # one alive: with other threads running, they might be doing large ops whose threads it would take away.
+    # Nested and concurrent uses are counted, so the count is restored once, by the last one out.
+    global _thread_users, _saved_threads
+    with _thread_lock:
+        switch = _thread_users > 0 or (threading.active_count() == 1 and torch.get_num_threads() > 1)
+        if switch:
+            if _thread_users == 0:
+                _saved_threads = torch.get_num_threads()
+                torch.set_num_threads(1)
+            _thread_users += 1
     try:
         yield
     finally:
-        if n > 1:
-            torch.set_num_threads(n)
+        if switch:
+            with _thread_lock:
+                _thread_users -= 1
+                if _thread_users == 0:
+                    torch.set_num_threads(_saved_threads)
 
 
 def sq_distances(x: Tensor, w: Tensor, chunk_elems: int = 1 << 22) -> Tensor:

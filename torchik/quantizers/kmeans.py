@@ -13,15 +13,17 @@ the farthest samples in turn); the distortion still never increases, since re-se
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor, nn
 
-from torchik._state import adopt_saved_buffers
+from torchik._checks import check_data, check_device, check_int, check_number, check_seed
+from torchik._state import adopt_saved_buffers, check_saved_class
 from torchik.exceptions import NotFittedError
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
+
+# Elements of one block of the [N, Q] score matrix (32 MB in float64).
+_BLOCK_ELEMENTS = 1 << 22
 
 
 def squared_distances(x: Tensor, c: Tensor) -> Tensor:
@@ -63,8 +65,9 @@ class _Samples:
     the scores ``‖c‖² − 2 x·c`` in one matrix product (no broadcast bias to copy). ``‖x‖²`` is the same for
     every prototype, so the per-sample minimum score plus ``‖x‖²`` is the squared distance, and the mean
     score plus the mean ``‖x‖²`` is the distortion: squared distances are only formed when needed. The
-    work buffers are allocated once per run; at the study's sizes allocation is a visible share of an
-    iteration.
+    scores are formed for blocks of samples (one block at the study's sizes), so memory stays O(N + Q d)
+    above the data, and the work buffers are allocated once per run: at the study's sizes allocation is a
+    visible share of an iteration.
     """
 
     def __init__(self, x: Tensor, n_clusters: int) -> None:
@@ -73,16 +76,28 @@ class _Samples:
         self.aug = torch.cat([x, torch.ones_like(x[:, :1])], dim=1)
         self.sq = x.pow(2).sum(-1)
         self.sq_mean = float(self.sq.mean())
+        n = x.shape[0]
+        self.rows = min(n, max(1, _BLOCK_ELEMENTS // n_clusters))
         self._c_aug = x.new_empty(n_clusters, self.d + 1)
-        self._scores = x.new_empty(x.shape[0], n_clusters)
+        self._scores = x.new_empty(self.rows, n_clusters)
         self.sums = x.new_empty(n_clusters, self.d + 1)
 
     def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
         """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]``."""
         torch.mul(c, -2.0, out=self._c_aug[:, : self.d])
         torch.sum(c * c, dim=-1, keepdim=True, out=self._c_aug[:, self.d :])
-        torch.mm(self.aug, self._c_aug.t(), out=self._scores)
-        return self._scores.min(-1)
+        n = self.aug.shape[0]
+        if self.rows == n:
+            torch.mm(self.aug, self._c_aug.t(), out=self._scores)
+            return self._scores.min(-1)
+        score = self.x.new_empty(n)
+        index = torch.empty(n, dtype=torch.long, device=self.x.device)
+        for s in range(0, n, self.rows):
+            e = min(s + self.rows, n)
+            block = self._scores[: e - s]
+            torch.mm(self.aug[s:e], self._c_aug.t(), out=block)
+            torch.min(block, -1, out=(score[s:e], index[s:e]))
+        return score, index
 
     def distortion(self, score: Tensor) -> float:
         return float(score.mean()) + self.sq_mean
@@ -136,21 +151,10 @@ class KMeans(nn.Module):
 
     def __init__(self, n_clusters: int, *, max_iter: int = 100, tol: float = 1e-4, seed: int | None = None) -> None:
         super().__init__()
-        for name, value in (("n_clusters", n_clusters), ("max_iter", max_iter)):
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(f"KMeans: {name} must be an int, got {type(value).__name__}")
-            if value < 1:
-                raise ValueError(f"KMeans: {name} must be >= 1, got {value}")
-        if isinstance(tol, bool) or not isinstance(tol, (int, float)):
-            raise TypeError(f"KMeans: tol must be a number, got {type(tol).__name__}")
-        if not (math.isfinite(tol) and tol >= 0):
-            raise ValueError(f"KMeans: tol must be a finite number >= 0, got {tol}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise TypeError(f"KMeans: seed must be an int or None, got {type(seed).__name__}")
-        self.n_clusters = n_clusters
-        self.max_iter = max_iter
-        self.tol = float(tol)
-        self.seed = seed
+        self.n_clusters = check_int("KMeans", "n_clusters", n_clusters)
+        self.max_iter = check_int("KMeans", "max_iter", max_iter)
+        self.tol = check_number("KMeans", "tol", tol, positive=False)
+        self.seed = check_seed("KMeans", "seed", seed)
         self.register_buffer("prototypes", torch.empty(0))
         self.register_buffer("distortion_", torch.empty(0))
         self.register_buffer("n_iter_", torch.zeros((), dtype=torch.long))
@@ -170,7 +174,7 @@ class KMeans(nn.Module):
         return self._labels
 
     def fit(self, x: Tensor) -> "KMeans":
-        """Run ``start`` and then ``iteration`` until convergence or ``max_iter``.
+        """Run ``start`` and then ``step`` until convergence or ``max_iter``.
 
         Args:
             x: Training samples. Shape ``[N, d]``.
@@ -205,12 +209,15 @@ class KMeans(nn.Module):
                 generator seeded with ``seed``.
 
         Returns:
-            self, ready for ``iteration``.
+            self, ready for ``step``.
 
         Raises:
-            ValueError: If x is not a finite ``[N, d]`` tensor with N >= n_clusters.
+            TypeError: If x is not a float32/float64 tensor.
+            ValueError: If x is not a finite ``[N, d]`` tensor (d >= 1) with N >= n_clusters.
         """
-        x = self._check_training(x)
+        x = check_data("KMeans", "x", x).detach()
+        if x.shape[0] < self.n_clusters:
+            raise ValueError(f"KMeans: n_samples={x.shape[0]} should be >= n_clusters={self.n_clusters}")
         if generator is None:
             generator = torch.Generator(device=x.device)
             if self.seed is None:
@@ -220,28 +227,32 @@ class KMeans(nn.Module):
         index = torch.randperm(x.shape[0], generator=generator, device=x.device)[: self.n_clusters]
         self.prototypes = x[index].clone()
         self.n_iter_ = torch.zeros((), dtype=torch.long, device=x.device)
-        self._assign(x)
+        self._samples = _Samples(x, self.n_clusters)  # training-time state, like the labels
+        self._score, self._labels = self._samples.nearest(self.prototypes)
+        self.distortion_ = torch.tensor(self._samples.distortion(self._score), dtype=x.dtype, device=x.device)
         return self
 
-    def iteration(self, x: Tensor) -> bool:
+    def step(self, x: Tensor) -> bool:
         """One Lloyd iteration: prototypes ← cell means (empty cells re-seeded), then re-assignment.
 
         Args:
             x: The training samples given to ``start``. Shape ``[N, d]``.
 
         Returns:
-            True when ``|D(k+1) − D(k)| / D(k+1) < tol`` (or D no longer changes).
+            True when converged: no sample changed cell, or ``|D(k+1) − D(k)| / D(k+1) < tol``.
 
         Raises:
             NotFittedError: If ``start`` was not called first.
+            ValueError: If x does not have the shape given to ``start``.
         """
         if self._labels is None or self._score is None:
-            raise NotFittedError("KMeans: call start(x) (or fit) before iteration()")
+            raise NotFittedError("KMeans: call start(x) (or fit) before step()")
         # x was checked by start(); only its shape is re-checked here, since a model calls this every step.
-        if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (self._labels.shape[0], self.prototypes.shape[1]):
+        expected = (self._labels.shape[0], self.prototypes.shape[1])
+        if not isinstance(x, Tensor) or tuple(x.shape) != expected:
             raise ValueError(
-                f"KMeans.iteration: expected the samples given to start(), of shape "
-                f"{(self._labels.shape[0], self.prototypes.shape[1])}, got {tuple(getattr(x, 'shape', ()))}"
+                f"KMeans.step: expected the samples given to start(), of shape {expected}, "
+                f"got {tuple(getattr(x, 'shape', ()))}"
             )
         with torch.no_grad():
             prototypes, score, labels, distortion, done = _lloyd_step(
@@ -261,54 +272,48 @@ class KMeans(nn.Module):
         Returns:
             Winner indices (long). Shape ``[...]``.
         """
-        x = self._check_query(x)
-        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes.dtype)
-        return nearest(flat, self.prototypes)[1].reshape(x.shape[:-1])
+        flat = self._check_query(x)
+        return _blocked_nearest(flat, self.prototypes)[1].reshape(x.shape[:-1])
 
-    def quantization_error(self, x: Tensor) -> Tensor:
-        """Mean squared distance of ``x`` to the nearest prototype (D on other data).
+    def distortion(self, x: Tensor) -> Tensor:
+        """Mean squared distance of ``x`` to the nearest prototype (the quantization error D on any data).
 
         Args:
             x: Points. Shape ``[..., d]``.
 
         Returns:
-            Scalar tensor.
+            Scalar tensor (NaN for no points).
         """
-        x = self._check_query(x)
-        flat = x.reshape(-1, x.shape[-1]).to(self.prototypes.dtype)
-        return nearest(flat, self.prototypes)[0].mean()
+        flat = self._check_query(x)
+        return _blocked_nearest(flat, self.prototypes)[0].mean()
 
     # ------------------------------------------------------------------ helpers
-    def _assign(self, x: Tensor) -> None:
-        self._samples = _Samples(x, self.n_clusters)  # training-time state, like the labels
-        self._score, self._labels = self._samples.nearest(self.prototypes)
-        self.distortion_ = torch.tensor(self._samples.distortion(self._score), dtype=x.dtype, device=x.device)
-
-    def _check_training(self, x: Tensor) -> Tensor:
-        if not isinstance(x, Tensor):
-            raise TypeError(f"KMeans: x must be a torch.Tensor, got {type(x).__name__}")
-        if x.ndim != 2 or not x.is_floating_point():
-            raise ValueError(f"KMeans: expected a floating-point x of shape [N, d], got {tuple(x.shape)} {x.dtype}")
-        if not bool(torch.isfinite(x).all()):
-            raise ValueError("KMeans: x contains NaN or inf; expected finite values")
-        if x.shape[0] < self.n_clusters:
-            raise ValueError(f"KMeans: n_samples={x.shape[0]} should be >= n_clusters={self.n_clusters}")
-        return x
-
     def _check_query(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError("KMeans is not fitted yet: call fit(x) first")
-        if not isinstance(x, Tensor):
-            raise TypeError(f"KMeans: x must be a torch.Tensor, got {type(x).__name__}")
         d = self.prototypes.shape[1]
-        if x.ndim < 1 or x.shape[-1] != d:
-            raise ValueError(f"KMeans: expected x of shape [..., {d}], got {tuple(x.shape)}")
-        if not bool(torch.isfinite(x).all()):
-            raise ValueError("KMeans: x contains NaN or inf; expected finite values")
-        return x
+        check_data("KMeans", "x", x, ndim=None, width=d)
+        check_device("KMeans", "x", x, self.prototypes)
+        return x.reshape(-1, d).to(self.prototypes.dtype)
+
+    def get_extra_state(self) -> dict:
+        return {"n_clusters": self.n_clusters}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.n_clusters = check_int("KMeans", "n_clusters", state["n_clusters"])
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        check_saved_class(self, state_dict, prefix)
         adopt_saved_buffers(self, state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+
+
+def _blocked_nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """``nearest`` over blocks of queries, so no more than ``_BLOCK_ELEMENTS`` scores exist at once."""
+    rows = max(1, _BLOCK_ELEMENTS // max(1, c.shape[0]))
+    parts = [nearest(x[s : s + rows], c) for s in range(0, x.shape[0], rows)]
+    if not parts:
+        return x.new_zeros(0), torch.zeros(0, dtype=torch.long, device=x.device)
+    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])

@@ -13,124 +13,175 @@ epoch of updates by ``w_i = Σ_k h(i*(k), i) x_k / Σ_k h(i*(k), i)`` with ``sig
 The online rule is sequential, so its speed is set by the per-update overhead. Three things keep it low:
 the per-update schedule is precomputed per epoch as a table of ``eta(k) h`` over the integer squared grid
 distances (so an update does a lookup, not an ``exp``), along with the sample order; the inner loop is a
-TorchScript function of seven tiny ops writing into buffers allocated once (prototypes stored ``[R, d, Q]``
-so that the distance reduction is contiguous); and it runs ``R`` independent maps as one tensor, one sample
-per map per update. ``R`` maps are how the study's repeated runs are trained at once (``x`` of shape
-``[R, N, d]``, or ``SOM.run_together``). Every op is elementwise, a per-map reduction or a gather, so ``R``
+TorchScript function of seven tiny ops writing into buffers allocated once (prototypes transposed to
+``[R, d, Q]`` so that the distance reduction is contiguous); and it runs ``R`` independent maps as one tensor,
+one sample per map per update. A map is always stored as ``R`` maps, ``[R, Q, d]`` (``R = 1`` for a single
+map); ``R`` maps are how the study's repeated runs are trained at once (``x`` of shape ``[R, N, d]``, or
+``SOM.run_together``). Every op is elementwise, a per-map reduction or a gather, so ``R``
 maps trained together equal each map trained alone bit for bit. An online epoch runs on one intra-op thread
 (see ``torchik.quantizers._som_kernels.one_thread``).
+
+Memory is O(Q d) per map above the data: the squared grid distances are formed per update from the units'
+grid coordinates (a ``Q x Q`` table only for maps of at most ``_TABLE_UNITS`` units, where it is small and
+saves the per-update arithmetic), and an online epoch is scheduled in blocks of updates.
+
+All options of the training schedule live in one record, :class:`SOMSchedule`, which the SOM-based models
+take as it is (and which the YAML configs spell out as ``schedule: {epochs: ..., ...}``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
+from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 from torch import Tensor, nn
 
+from torchik._checks import check_choice, check_data, check_device, check_int, check_number, check_seed
 from torchik._state import adopt_saved_buffers
 from torchik.exceptions import NotFittedError
 from torchik.quantizers._som_kernels import one_thread, online_epoch, sq_distances
 
-__all__ = ["SOM", "sq_distances"]
+__all__ = ["SOM", "SOMSchedule", "sq_distances"]
 
 _MODES = ("online", "batch")
 
+# Maps of at most this many units look the squared grid distance of an update up in a Q x Q table
+# (8 MB of int64 at the limit); larger ones compute it from the grid coordinates.
+_TABLE_UNITS = 1024
 
-class SOM(nn.Module):
-    """Self-organizing map (Kohonen), trained online (the study's rule) or as a batch map.
+# Online updates scheduled at once: the per-epoch table of eta(k) h is [updates, G] values.
+_UPDATE_BLOCK = 1 << 15
+
+
+@dataclass(frozen=True)
+class SOMSchedule:
+    """The training schedule of a SOM: its epochs and the decay of the learning rate and the neighbourhood.
 
     Args:
-        grid: Grid size ``(P1, P2)``; the map has ``Q = P1 * P2`` units.
-        epochs: Number of passes over the data.
+        epochs: Number of passes over the data (>= 1).
         eta0: Initial learning rate ``eta(0)`` (online mode).
         eta_f: Final learning rate, ``0 < eta_f <= eta0`` (online mode).
-        sigma0: Initial neighbourhood width in grid units; None means ``max(P1, P2) / 2``.
+        sigma0: Initial neighbourhood width in grid units; None means ``max(P1, P2) / 2`` of the map's grid.
         sigma_f: Final neighbourhood width, ``0 < sigma_f <= sigma0``.
-        mode: ``"online"`` (the study's per-sample rule, decays over the ``kmax = epochs * N`` updates as
+        mode: ``"online"`` (the study's per-sample rule, decaying over the ``kmax = epochs * N`` updates as
             ``eta(k) = eta0 (eta_f/eta0)^(k/kmax)`` for ``k = 0 .. kmax-1``) or ``"batch"`` (Kohonen's batch
             map; ``sigma`` decays per epoch ``e = 0 .. epochs-1`` as ``sigma0 (sigma_f/sigma0)^(e/(epochs-1))``,
             so the last epoch uses ``sigma_f``; the learning rate is unused).
-        seed: Seed of the map's generator (initialization from random samples, sample order). For ``R``
-            maps trained together, a sequence of ``R`` seeds, or one int ``s`` meaning seeds ``s, s+1, ...``.
-            None draws fresh seeds.
 
     The defaults (50 epochs, ``eta`` 0.5 -> 0.01, ``sigma`` ``max(P1, P2)/2`` -> 0.5) give an ordered map
     whose quantization error no longer improves noticeably with more epochs on the study's data sets
     (about 1000-2000 samples, 16-121 units).
 
+    Raises:
+        TypeError: On a wrong type.
+        ValueError: On an invalid value (the message names it).
+    """
+
+    epochs: int = 50
+    eta0: float = 0.5
+    eta_f: float = 0.01
+    sigma0: float | None = None
+    sigma_f: float = 0.5
+    mode: str = "online"
+
+    def __post_init__(self) -> None:
+        owner = "SOMSchedule"
+        check_int(owner, "epochs", self.epochs)
+        for name in ("eta0", "eta_f", "sigma_f") + (() if self.sigma0 is None else ("sigma0",)):
+            check_number(owner, name, getattr(self, name))
+        if self.eta_f > self.eta0:
+            raise ValueError(f"{owner}: eta_f must be <= eta0 = {self.eta0}, got {self.eta_f}")
+        if self.sigma0 is not None and self.sigma_f > self.sigma0:
+            raise ValueError(f"{owner}: sigma_f must be <= sigma0 = {self.sigma0}, got {self.sigma_f}")
+        check_choice(owner, "mode", self.mode, _MODES)
+
+    def initial_sigma(self, grid: tuple[int, int]) -> float:
+        """``sigma0``, or ``max(P1, P2) / 2`` of ``grid`` when it is None.
+
+        Raises:
+            ValueError: If the default ``sigma0`` is below ``sigma_f``.
+        """
+        sigma0 = max(grid) / 2 if self.sigma0 is None else float(self.sigma0)
+        if self.sigma_f > sigma0:
+            raise ValueError(f"SOMSchedule: sigma_f must be <= sigma0 = max{tuple(grid)} / 2 = {sigma0}, got {self.sigma_f}")
+        return sigma0
+
+    def online(self, grid: tuple[int, int], k: Tensor, kmax: int) -> tuple[Tensor, Tensor]:
+        """``eta(k) = eta0 (eta_f/eta0)^(k/kmax)`` and ``sigma(k) = sigma0 (sigma_f/sigma0)^(k/kmax)``.
+
+        Args:
+            grid: The map's grid (for the default ``sigma0``).
+            k: Update indices, counted over the whole training (``0 .. kmax-1``). Shape ``[K]``.
+            kmax: Total number of updates, ``epochs * N``.
+
+        Returns:
+            ``eta`` and ``sigma`` in float64. Shape ``[K]`` each.
+        """
+        sigma0 = self.initial_sigma(grid)
+        frac = k.to(torch.float64) / kmax
+        eta = self.eta0 * (self.eta_f / self.eta0) ** frac
+        sigma = sigma0 * (self.sigma_f / sigma0) ** frac
+        return eta, sigma
+
+    def batch_sigma(self, grid: tuple[int, int], e: int) -> float:
+        """Neighbourhood width of batch epoch ``e`` (``0 .. epochs-1``), ending at ``sigma_f``."""
+        sigma0 = self.initial_sigma(grid)
+        if self.epochs == 1:
+            return sigma0
+        return sigma0 * (self.sigma_f / sigma0) ** (e / (self.epochs - 1))
+
+
+class SOM(nn.Module):
+    """Self-organizing map (Kohonen), trained online (the study's rule) or as a batch map; ``R`` maps at once.
+
+    The quantizer protocol is the one of :class:`torchik.quantizers.KMeans`: ``start(x)``, ``step(x) -> bool``
+    (one epoch; True after the last one), ``distortion(x)`` and ``fit(x)``.
+
+    Args:
+        grid: Grid size ``(P1, P2)``; the map has ``Q = P1 * P2`` units.
+        schedule: The training schedule; None means ``SOMSchedule()``.
+        seed: Seed of the map's generator (initialization from random samples, sample order). For ``R``
+            maps trained together, a sequence of ``R`` seeds, or one int ``s`` meaning seeds ``s, s+1, ...``.
+            None draws fresh seeds.
+
     Attributes:
-        prototypes: The units' weight vectors ``w_i`` (a buffer). Shape ``[Q, d]``, or ``[R, Q, d]`` for
-            ``R`` maps trained together.
+        prototypes: The units' weight vectors ``w_i`` of the ``R`` maps (a buffer). Shape ``[R, Q, d]``.
         n_epochs_: Epochs run so far (a scalar buffer).
 
     Raises:
-        ValueError: On an invalid hyper-parameter (the message names it).
+        TypeError: On a wrong type.
+        ValueError: On an invalid grid or seed.
 
     Example:
         >>> x = torch.rand(500, 2, dtype=torch.float64)
-        >>> som = SOM((5, 5), epochs=10, seed=0).fit(x)
+        >>> som = SOM((5, 5), schedule=SOMSchedule(epochs=10), seed=0).fit(x)
         >>> som.prototypes.shape, som.winner(x[:3]).shape
-        (torch.Size([25, 2]), torch.Size([3]))
+        (torch.Size([1, 25, 2]), torch.Size([3]))
     """
 
     def __init__(
         self,
         grid: tuple[int, int] = (10, 10),
         *,
-        epochs: int = 50,
-        eta0: float = 0.5,
-        eta_f: float = 0.01,
-        sigma0: float | None = None,
-        sigma_f: float = 0.5,
-        mode: str = "online",
+        schedule: SOMSchedule | None = None,
         seed: int | Sequence[int] | None = None,
     ) -> None:
         super().__init__()
-        name = type(self).__name__
-        if not (isinstance(grid, (tuple, list)) and len(grid) == 2):
-            raise TypeError(f"{name}: grid must be a pair (P1, P2), got {grid!r}")
-        for g in grid:
-            if isinstance(g, bool) or not isinstance(g, int):
-                raise TypeError(f"{name}: grid entries must be ints, got {grid!r}")
-            if g < 1:
-                raise ValueError(f"{name}: grid entries must be >= 1, got {tuple(grid)}")
-        if isinstance(epochs, bool) or not isinstance(epochs, int):
-            raise TypeError(f"{name}: epochs must be an int, got {type(epochs).__name__}")
-        if epochs < 1:
-            raise ValueError(f"{name}: epochs must be >= 1, got {epochs}")
-        if sigma0 is None:
-            sigma0 = max(grid) / 2
-        for pname, value in (("eta0", eta0), ("eta_f", eta_f), ("sigma0", sigma0), ("sigma_f", sigma_f)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"{name}: {pname} must be a number, got {type(value).__name__}")
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: {pname} must be a finite number > 0, got {value}")
-        if eta_f > eta0:
-            raise ValueError(f"{name}: eta_f must be <= eta0 = {eta0}, got {eta_f}")
-        if sigma_f > sigma0:
-            raise ValueError(f"{name}: sigma_f must be <= sigma0 = {sigma0}, got {sigma_f}")
-        if mode not in _MODES:
-            raise ValueError(f"{name}: mode must be one of {_MODES}, got {mode!r}")
-        if seed is not None and not isinstance(seed, int):
-            if not (isinstance(seed, Sequence) and all(isinstance(s, int) and not isinstance(s, bool) for s in seed)):
-                raise TypeError(f"{name}: seed must be an int, a sequence of ints or None, got {seed!r}")
-        if isinstance(seed, bool):
-            raise TypeError(f"{name}: seed must be an int, a sequence of ints or None, got {seed!r}")
-        self.grid = (int(grid[0]), int(grid[1]))
-        self.epochs = epochs
-        self.eta0, self.eta_f = float(eta0), float(eta_f)
-        self.sigma0, self.sigma_f = float(sigma0), float(sigma_f)
-        self.mode = mode
-        self.seed = seed
+        self.grid = _check_grid("SOM", grid)
+        if schedule is None:
+            schedule = SOMSchedule()
+        if not isinstance(schedule, SOMSchedule):
+            raise TypeError(f"SOM: schedule must be a SOMSchedule or None, got {type(schedule).__name__}")
+        schedule.initial_sigma(self.grid)
+        self.schedule = schedule
+        if isinstance(seed, Sequence) and not isinstance(seed, str):
+            self.seed = tuple(check_seed("SOM", "seed", s) for s in seed)
+        else:
+            self.seed = check_seed("SOM", "seed", seed)
         self._generators: list[torch.Generator] | None = None
         self._shape: tuple[int, int, int] | None = None
-        self._batched = False
-        coords = torch.cartesian_prod(torch.arange(self.grid[0]), torch.arange(self.grid[1])).reshape(-1, 2)
-        grid_d2 = (coords[:, None, :] - coords[None, :, :]).square().sum(-1).to(torch.float64)
-        self.register_buffer("grid_d2", grid_d2, persistent=False)
         self.register_buffer("prototypes", torch.empty(0))
         self.register_buffer("n_epochs_", torch.zeros((), dtype=torch.long))
 
@@ -141,6 +192,16 @@ class SOM(nn.Module):
         return self.grid[0] * self.grid[1]
 
     @property
+    def num_maps(self) -> int:
+        """Number of maps ``R`` (1 before ``start``)."""
+        return self.prototypes.shape[0] if self.is_fitted else 1
+
+    @property
+    def epochs(self) -> int:
+        """Number of epochs of the schedule."""
+        return self.schedule.epochs
+
+    @property
     def is_fitted(self) -> bool:
         """True once ``start`` has initialized the prototypes (or a fitted state was loaded)."""
         return self.prototypes.numel() > 0
@@ -148,39 +209,20 @@ class SOM(nn.Module):
     @property
     def done(self) -> bool:
         """True once all ``epochs`` have run."""
-        return int(self.n_epochs_) >= self.epochs
+        return int(self.n_epochs_) >= self.schedule.epochs
 
     def extra_repr(self) -> str:
-        return (
-            f"grid={self.grid}, epochs={self.epochs}, eta0={self.eta0}, eta_f={self.eta_f}, "
-            f"sigma0={self.sigma0}, sigma_f={self.sigma_f}, mode={self.mode!r}"
-        )
+        return f"grid={self.grid}, schedule={self.schedule}"
 
-    # ------------------------------------------------------------------ schedules
-    def schedule(self, k: Tensor, kmax: int) -> tuple[Tensor, Tensor]:
-        """The online decay: ``eta(k) = eta0 (eta_f/eta0)^(k/kmax)``, ``sigma(k) = sigma0 (sigma_f/sigma0)^(k/kmax)``.
-
-        Args:
-            k: Update indices, counted over the whole training (``0 .. kmax-1``). Shape ``[K]``.
-            kmax: Total number of updates, ``epochs * N``.
-
-        Returns:
-            ``eta`` and ``sigma`` in float64. Shape ``[K]`` each.
-        """
-        frac = k.to(torch.float64) / kmax
-        eta = self.eta0 * (self.eta_f / self.eta0) ** frac
-        sigma = self.sigma0 * (self.sigma_f / self.sigma0) ** frac
-        return eta, sigma
-
-    def batch_sigma(self, e: int) -> float:
-        """Neighbourhood width of batch epoch ``e`` (``0 .. epochs-1``), ending at ``sigma_f``."""
-        if self.epochs == 1:
-            return self.sigma0
-        return self.sigma0 * (self.sigma_f / self.sigma0) ** (e / (self.epochs - 1))
+    def coordinates(self, device: torch.device | str | None = None) -> Tensor:
+        """Integer grid coordinates ``r_i`` of the units, row-major. Shape ``[Q, 2]`` (long)."""
+        rows = torch.arange(self.grid[0], device=device).repeat_interleave(self.grid[1])
+        cols = torch.arange(self.grid[1], device=device).repeat(self.grid[0])
+        return torch.stack([rows, cols], dim=-1)
 
     # ------------------------------------------------------------------ training
     def fit(self, x: Tensor) -> "SOM":
-        """Train the map: ``start`` and then ``epochs`` times ``epoch``.
+        """Train the map: ``start`` and then ``step`` until the last epoch.
 
         Args:
             x: Training vectors, or one set per map for ``R`` maps. Shape ``[N, d]`` or ``[R, N, d]``.
@@ -188,10 +230,10 @@ class SOM(nn.Module):
         Returns:
             self, trained.
         """
-        with one_thread() if self.mode == "online" else contextlib.nullcontext():
+        with one_thread() if self.schedule.mode == "online" else contextlib.nullcontext():
             self.start(x)
-            while not self.done:
-                self.epoch(x)
+            while not self.step(x):
+                pass
         return self
 
     def start(self, x: Tensor, *, generator: torch.Generator | Sequence[torch.Generator] | None = None) -> "SOM":
@@ -203,9 +245,10 @@ class SOM(nn.Module):
                 its own generator here.
 
         Returns:
-            self, ready for ``epoch``.
+            self, ready for ``step``.
 
         Raises:
+            TypeError: If x is not a float32/float64 tensor.
             ValueError: On a bad shape, NaN or inf, fewer samples than units, or a seed count not ``R``.
         """
         x3 = self._check_training(x)
@@ -215,83 +258,88 @@ class SOM(nn.Module):
         else:
             gens = [generator] if isinstance(generator, torch.Generator) else list(generator)
             if len(gens) != r:
-                raise ValueError(f"{type(self).__name__}.start: got {len(gens)} generators for {r} maps")
+                raise ValueError(f"SOM.start: got {len(gens)} generators for {r} maps")
         idx = torch.stack([torch.randperm(n, generator=g, device=x3.device)[: self.num_units] for g in gens])
         protos = torch.gather(x3, 1, idx[..., None].expand(-1, -1, x3.shape[-1])).clone()
-        self._generators = gens
-        self._shape = tuple(x3.shape)
-        self._batched = x.ndim == 3
-        self.prototypes = protos if self._batched else protos[0]
-        self.n_epochs_ = torch.zeros((), dtype=torch.long, device=x3.device)
+        self._resume(protos, gens, torch.zeros((), dtype=torch.long, device=x3.device), tuple(x3.shape))
         return self
 
-    def epoch(self, x: Tensor) -> "SOM":
+    def step(self, x: Tensor) -> bool:
         """Run one epoch (one shuffled pass of online updates, or one batch-map step).
 
         Args:
             x: The training vectors given to ``start``. Shape ``[N, d]`` or ``[R, N, d]``.
 
         Returns:
-            self.
+            True when the schedule is over (that was the last epoch).
 
         Raises:
             NotFittedError: If ``start`` was not called first.
             ValueError: If the shape differs from ``start``'s or all epochs have already run.
         """
-        name = type(self).__name__
         if self._generators is None:
-            raise NotFittedError(f"{name}: call start(x) (or fit) before epoch()")
-        with one_thread() if self.mode == "online" else contextlib.nullcontext():
-            return self._epoch(x)
-
-    def _epoch(self, x: Tensor) -> "SOM":
-        name = type(self).__name__
+            raise NotFittedError("SOM: call start(x) (or fit) before step()")
         x3 = self._check_training(x)
         if tuple(x3.shape) != self._shape:
-            raise ValueError(f"{name}.epoch: expected x of shape {self._shape}, got {tuple(x3.shape)}")
+            raise ValueError(f"SOM.step: expected x of shape {self._shape}, got {tuple(x3.shape)}")
         if self.done:
-            raise ValueError(f"{name}.epoch: all {self.epochs} epochs have already run")
-        w = self.prototypes if self._batched else self.prototypes[None]
-        w = w.to(x3.dtype)
+            raise ValueError(f"SOM.step: all {self.schedule.epochs} epochs have already run")
+        w = self.prototypes.to(x3.dtype)
         e = int(self.n_epochs_)
         with torch.no_grad():
-            if self.mode == "online":
-                w = self._online(x3.detach(), w, e)
+            if self.schedule.mode == "online":
+                with one_thread():
+                    w = self._online(x3.detach(), w, e)
             else:
-                w = self._batch(x3.detach(), w, self.grid_d2.to(device=x3.device, dtype=x3.dtype), e)
-        self.prototypes = w if self._batched else w[0]
+                w = self._batch(x3.detach(), w, e)
+        self.prototypes = w
         self.n_epochs_ = self.n_epochs_ + 1
-        return self
+        return self.done
 
     def _online(self, x: Tensor, w: Tensor, e: int) -> Tensor:
         r, n, d = x.shape
         order = torch.stack([torch.randperm(n, generator=g, device=x.device) for g in self._generators])
         xs = torch.gather(x, 1, order[..., None].expand(r, n, d))
-        k = torch.arange(e * n, (e + 1) * n, dtype=torch.float64)
-        eta, sigma = self.schedule(k, self.epochs * n)
+        coords = self.coordinates(x.device)
         # The grid's squared distances are integers 0 .. G-1, so the step's eta(k) h(i*, i; k) is a lookup in
-        # a table of G values per update, computed here for the whole epoch: no exp or multiply per update.
-        grid_index = self.grid_d2.to(device=x.device, dtype=torch.long)
-        g = torch.arange(int(grid_index.max()) + 1, dtype=torch.float64)
-        kernel = eta[:, None] * torch.exp(g * (-0.5 / sigma.square())[:, None])
-        kernel = kernel.to(device=x.device, dtype=x.dtype)
-        # A weight below the smallest normal number moves a prototype by less than tiny |x - w|, lost in the
-        # rounding of any w not itself within ~1e-30 of zero; but subnormal arithmetic is slow on CPUs (float32
-        # maps ran 15-20 % slower than float64 ones): flush such weights to zero.
-        kernel.masked_fill_(kernel < torch.finfo(x.dtype).tiny, 0.0)
+        # a table of G values per update, computed per block of updates: no exp or multiply per update.
+        table = (coords[:, None] - coords[None]).square().sum(-1) if self.num_units <= _TABLE_UNITS else None
+        g = torch.arange((self.grid[0] - 1) ** 2 + (self.grid[1] - 1) ** 2 + 1, dtype=torch.float64)
         wt = w.transpose(1, 2).contiguous()
-        # Inference mode skips the dispatcher's view and version-counter bookkeeping of every tiny op (10-15 %
-        # more updates per second than no_grad alone); wt is updated in place, so no inference tensor escapes.
-        with torch.inference_mode():
-            online_epoch()(grid_index, kernel, xs, wt)
+        kernel_fn = online_epoch()
+        for s in range(0, n, _UPDATE_BLOCK):
+            t = min(s + _UPDATE_BLOCK, n)
+            k = torch.arange(e * n + s, e * n + t, dtype=torch.float64)
+            eta, sigma = self.schedule.online(self.grid, k, self.schedule.epochs * n)
+            kernel = eta[:, None] * torch.exp(g * (-0.5 / sigma.square())[:, None])
+            kernel = kernel.to(device=x.device, dtype=x.dtype)
+            # A weight below the smallest normal number moves a prototype by less than tiny |x - w|, lost in
+            # the rounding of any w not itself within ~1e-30 of zero; but subnormal arithmetic is slow on CPUs
+            # (float32 maps ran 15-20 % slower than float64 ones): flush such weights to zero.
+            kernel.masked_fill_(kernel < torch.finfo(x.dtype).tiny, 0.0)
+            # Inference mode skips the dispatcher's view and version-counter bookkeeping of every tiny op
+            # (10-15 % more updates per second than no_grad alone); wt is updated in place, so no inference
+            # tensor escapes.
+            with torch.inference_mode():
+                kernel_fn(coords, table, kernel, xs[:, s:t], wt)
         return wt.transpose(1, 2).contiguous()
 
-    def _batch(self, x: Tensor, w: Tensor, d2: Tensor, e: int) -> Tensor:
-        win = sq_distances(x, w).argmin(-1)
-        h = d2[win].mul_(-0.5 / self.batch_sigma(e) ** 2).exp_()
-        # One product per map (not one batched bmm) so that R maps together equal each map alone bit for bit.
-        num = torch.stack([hr.transpose(0, 1) @ xr for hr, xr in zip(h, x)])
-        den = h.sum(1)
+    def _batch(self, x: Tensor, w: Tensor, e: int) -> Tensor:
+        coords = self.coordinates(x.device)
+        scale = -0.5 / self.schedule.batch_sigma(self.grid, e) ** 2
+        r, n, _ = x.shape
+        q = self.num_units
+        num = torch.zeros_like(w)
+        den = w.new_zeros(r, q)
+        # Blocks of samples keep the [R, B, Q] neighbourhood weights bounded; one block at the study's sizes.
+        rows = max(1, (1 << 22) // max(1, r * q))
+        for s in range(0, n, rows):
+            xb = x[:, s : s + rows]
+            win = sq_distances(xb, w).argmin(-1)
+            h = (coords[win][..., None, :] - coords).square().sum(-1).to(x.dtype).mul_(scale).exp_()
+            # One product per map (not one batched bmm) so that R maps together equal each map alone bit for bit.
+            num += torch.stack([hr.transpose(0, 1) @ xr for hr, xr in zip(h, xb)])
+            den += h.sum(1)
         # A unit far from every winner can underflow to zero weight (small sigma, float32): keep it.
         return torch.where(den[..., None] > 0, num / den.clamp_min(torch.finfo(x.dtype).tiny)[..., None], w)
 
@@ -299,8 +347,8 @@ class SOM(nn.Module):
     def run_together(soms: Sequence["SOM"], xs: Sequence[Tensor]) -> list["SOM"]:
         """Run the remaining epochs of several started single maps as one batched map.
 
-        Each map keeps its own generator, so the result equals running each on its own. Maps whose
-        hyper-parameters, progress, data shape, dtype or device differ are run one after another.
+        Each map keeps its own generator, so the result equals running each on its own. Maps whose grid,
+        schedule, progress, data shape, dtype or device differ are run one after another.
 
         Args:
             soms: Single maps after ``start`` (each with its own generator).
@@ -315,9 +363,9 @@ class SOM(nn.Module):
             return []
         first, x0 = soms[0], xs[0]
         compatible = all(
-            s._generators is not None
-            and not s._batched
-            and s._hparams() == first._hparams()
+            s.generators is not None
+            and s.num_maps == 1
+            and (s.grid, s.schedule) == (first.grid, first.schedule)
             and int(s.n_epochs_) == int(first.n_epochs_)
             and isinstance(x, Tensor)
             and x.shape == x0.shape
@@ -328,67 +376,62 @@ class SOM(nn.Module):
         if not compatible or len(soms) == 1:
             for s, x in zip(soms, xs):
                 while not s.done:
-                    s.epoch(x)
+                    s.step(x)
             return list(soms)
-        big = SOM(first.grid, **first._hparams()[1])
-        big = big.to(x0.device)
         data = torch.stack(list(xs))
+        big = SOM(first.grid, schedule=first.schedule).to(x0.device)
         big._check_training(data)
-        big._generators = [g for s in soms for g in s._generators]
-        big._shape = tuple(data.shape)
-        big._batched = True
-        big.prototypes = torch.stack([s.prototypes.to(data.dtype) for s in soms])
-        big.n_epochs_ = first.n_epochs_.clone()
-        while not big.done:
-            big.epoch(data)
+        protos = torch.cat([s.prototypes.to(data.dtype) for s in soms])
+        big._resume(protos, [g for s in soms for g in s.generators], first.n_epochs_.clone(), tuple(data.shape))
+        while not big.step(data):
+            pass
         for r, s in enumerate(soms):
-            s.prototypes = big.prototypes[r].clone()
-            s.n_epochs_ = big.n_epochs_.clone()
+            s._resume(big.prototypes[r : r + 1].clone(), s.generators, big.n_epochs_.clone(), (1, *data.shape[1:]))
         return list(soms)
+
+    @property
+    def generators(self) -> list[torch.Generator] | None:
+        """The maps' generators after ``start`` (one per map), None before."""
+        return self._generators
+
+    def _resume(self, prototypes: Tensor, generators: list, n_epochs: Tensor, shape: tuple) -> None:
+        """The one place that sets the training state (``start``, and ``run_together`` on each map itself)."""
+        self.prototypes = prototypes
+        self._generators = list(generators)
+        self.n_epochs_ = n_epochs
+        self._shape = shape
 
     # ------------------------------------------------------------------ inference
     def winner(self, x: Tensor) -> Tensor:
-        """Index of the nearest unit, ``i* = argmin_i ||x - w_i||``.
+        """Index of the nearest unit, ``i* = argmin_i ||x - w_i||``, of each map.
 
         Args:
-            x: Vectors. Shape ``[..., d]``; for ``R`` maps ``[R, ..., d]`` (each map answers its own rows).
+            x: Vectors. Shape ``[..., d]`` for one map; ``[R, ..., d]`` for ``R`` maps (each map answers
+                its own rows).
 
         Returns:
             Unit indices (long). Shape ``[...]`` (``[R, ...]`` for ``R`` maps).
 
         Raises:
             NotFittedError: If the map has no prototypes yet.
-            ValueError: On a wrong width, NaN or inf.
+            ValueError: On a wrong shape, NaN or inf.
         """
-        w = self._check_query(x)
-        if w.ndim == 3:
-            flat = x.reshape(x.shape[0], -1, x.shape[-1]).to(w.dtype)
-            return sq_distances(flat, w).argmin(-1).reshape(x.shape[:-1])
-        flat = x.reshape(1, -1, x.shape[-1]).to(w.dtype)
-        return sq_distances(flat, w[None]).argmin(-1).reshape(x.shape[:-1])
+        flat = self._check_query(x)
+        return sq_distances(flat, self.prototypes).argmin(-1).reshape(x.shape[:-1])
 
-    def quantization_error(self, x: Tensor) -> Tensor:
-        """Mean distance between vectors and their winners' prototypes.
+    def distortion(self, x: Tensor) -> Tensor:
+        """Mean squared distance of vectors to their nearest unit (the quantization error D, as K-means').
 
         Args:
-            x: Vectors. Shape ``[N, d]`` (``[R, N, d]`` for ``R`` maps).
+            x: Vectors. Shape ``[N, d]`` for one map, ``[R, N, d]`` for ``R`` maps.
 
         Returns:
             The error. Shape ``[]`` (``[R]`` for ``R`` maps).
         """
-        w = self._check_query(x)
-        w3 = w if w.ndim == 3 else w[None]
-        flat = x.reshape(w3.shape[0], -1, x.shape[-1]).to(w.dtype)
-        err = sq_distances(flat, w3).amin(-1).sqrt().mean(-1)
-        return err if w.ndim == 3 else err[0]
+        flat = self._check_query(x)
+        return sq_distances(flat, self.prototypes).amin(-1).mean(-1).reshape(x.shape[:-2])
 
     # ------------------------------------------------------------------ helpers
-    def _hparams(self) -> tuple:
-        opts = dict(
-            epochs=self.epochs, eta0=self.eta0, eta_f=self.eta_f, sigma0=self.sigma0, sigma_f=self.sigma_f, mode=self.mode
-        )
-        return (self.grid, opts)
-
     def _make_generators(self, r: int, device: torch.device) -> list[torch.Generator]:
         if self.seed is None:
             seeds = [None] * r
@@ -397,7 +440,7 @@ class SOM(nn.Module):
         else:
             seeds = list(self.seed)
             if len(seeds) != r:
-                raise ValueError(f"{type(self).__name__}: got {len(seeds)} seeds for {r} maps")
+                raise ValueError(f"SOM: got {len(seeds)} seeds for {r} maps")
         gens = []
         for s in seeds:
             g = torch.Generator(device=device)
@@ -409,41 +452,43 @@ class SOM(nn.Module):
         return gens
 
     def _check_training(self, x: Tensor) -> Tensor:
-        name = type(self).__name__
-        if not isinstance(x, Tensor):
-            raise TypeError(f"{name}: x must be a torch.Tensor, got {type(x).__name__}")
-        if not x.is_floating_point():
-            raise TypeError(f"{name}: x must be a floating-point tensor, got {x.dtype}")
+        check_data("SOM", "x", x, ndim=None)
         if x.ndim not in (2, 3):
-            raise ValueError(f"{name}: expected x of shape [N, d] or [R, N, d], got {tuple(x.shape)}")
-        if not bool(torch.isfinite(x).all()):
-            raise ValueError(f"{name}: x contains NaN or inf; expected finite values")
+            raise ValueError(f"SOM: expected x of shape [N, d] or [R, N, d], got {tuple(x.shape)}")
         x3 = x if x.ndim == 3 else x[None]
         if x3.shape[1] < self.num_units:
             raise ValueError(
-                f"{name}: n_samples={x3.shape[1]} should be >= the number of units {self.num_units} "
-                f"(grid {self.grid})"
+                f"SOM: n_samples={x3.shape[1]} should be >= the number of units {self.num_units} (grid {self.grid})"
             )
         return x3
 
     def _check_query(self, x: Tensor) -> Tensor:
-        name = type(self).__name__
+        """``x`` as ``[R, B, d]`` in the prototypes' dtype."""
         if not self.is_fitted:
-            raise NotFittedError(f"{name} is not fitted yet: call fit(x) first")
-        if not isinstance(x, Tensor):
-            raise TypeError(f"{name}: x must be a torch.Tensor, got {type(x).__name__}")
-        w = self.prototypes
-        d = w.shape[-1]
-        if x.ndim < 1 or x.shape[-1] != d or (w.ndim == 3 and (x.ndim < 2 or x.shape[0] != w.shape[0])):
-            lead = f"{w.shape[0]}, ..., " if w.ndim == 3 else "..., "
-            raise ValueError(f"{name}: expected x of shape [{lead}{d}], got {tuple(x.shape)}")
-        if not bool(torch.isfinite(x).all()):
-            raise ValueError(f"{name}: x contains NaN or inf; expected finite values")
-        return w
+            raise NotFittedError("SOM is not fitted yet: call fit(x) first")
+        r, _, d = self.prototypes.shape
+        check_data("SOM", "x", x, ndim=None)
+        if x.shape[-1] != d or (r > 1 and (x.ndim < 2 or x.shape[0] != r)):
+            lead = f"{r}, ..., " if r > 1 else "..., "
+            raise ValueError(f"SOM: expected x of shape [{lead}{d}], got {tuple(x.shape)}")
+        check_device("SOM", "x", x, self.prototypes)
+        return x.reshape(r, -1, d).to(self.prototypes.dtype)
+
+    def get_extra_state(self) -> dict:
+        # The grid decides the number of units a loaded state must have; a saved map brings its own.
+        return {"grid": self.grid}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.grid = _check_grid("SOM", tuple(state["grid"]))
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
         adopt_saved_buffers(self, state_dict, prefix)
-        self._batched = self.prototypes.ndim == 3
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+
+
+def _check_grid(owner: str, grid: object) -> tuple[int, int]:
+    if not (isinstance(grid, (tuple, list)) and len(grid) == 2):
+        raise TypeError(f"{owner}: grid must be a pair (P1, P2), got {grid!r}")
+    return (check_int(owner, "grid[0]", grid[0]), check_int(owner, "grid[1]", grid[1]))

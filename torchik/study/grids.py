@@ -89,7 +89,7 @@ def model_grid(name: str, task_dim: int, *, quick: bool = False) -> list[FitPoin
     """
     if name in ("RBFN", "LMN"):
         return _q_points([4, 12, 25, 40] if quick else range(2, 101))
-    som_extra = {"epochs": QUICK_EPOCHS} if quick else {}
+    som_extra = {"schedule": {"epochs": QUICK_EPOCHS}} if quick else {}
     if name == "LLM":
         return _map_points([4, 7] if quick else range(4, 12), som_extra)
     if name == "CP":
