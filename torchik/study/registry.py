@@ -101,7 +101,7 @@ class ModelSpec:
 
 
 def _som_extra(quick: bool) -> dict:
-    return {"epochs": QUICK_EPOCHS} if quick else {}
+    return {"schedule": {"epochs": QUICK_EPOCHS}} if quick else {}
 
 
 _AFFINE_NOTE = ("our local maps are affine [1; x] where the study's have no constant term (study.md §5 known issue), "
