@@ -21,7 +21,8 @@ from pathlib import Path
 
 import torch
 
-from torchik.robots import BUILTIN_ROBOTS, Robot, _check_device, _check_dtype, load_robot
+from torchik._checks import check_float_dtype, resolve_device
+from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
 
 __all__ = [
     "GRID_STEP",
@@ -45,8 +46,6 @@ _CARTESIAN_GRID = {
     "puma560": ((0.25, 0.75), (-0.25, 0.25), (0.25, 0.75)),
     "hp6": ((0.5, 1.25), (-0.25, 0.25), (0.5, 1.25)),
 }
-# Planar joint grid: theta1 in [0, pi/2], theta2 in [0, pi]; 32 x 63 points with step 0.05.
-_PLANAR_GRID = (math.pi / 2, math.pi)
 
 TRAJECTORIES: dict[str, tuple[str, ...]] = {"planar2r": ("circle", "spiral"), "puma560": ("helix", "sine"),
                                            "hp6": ("helix", "sine")}
@@ -204,9 +203,9 @@ class IKData:
             ValueError: If ``device`` is not available.
         """
         if dtype is not None:
-            _check_dtype(dtype, "IKData.to")
+            check_float_dtype("IKData.to", "dtype", dtype)
         if device is not None:
-            device = _check_device(device, "IKData.to")
+            device = resolve_device("IKData.to", "device", device)
         return IKData(self.x.to(dtype=dtype, device=device), self.theta.to(dtype=dtype, device=device),
                       self.robot, self.name, self.task)
 
@@ -293,8 +292,8 @@ def make_dataset(
         (torch.Size([100, 9]), 'pose')
     """
     robot = _as_robot(robot, "make_dataset")
-    dtype = _check_dtype(dtype, "make_dataset")
-    device = _check_device(device, "make_dataset")
+    dtype = check_float_dtype("make_dataset", "dtype", dtype)
+    device = resolve_device("make_dataset", "device", device)
     if task not in TASKS:
         raise ValueError(f"make_dataset: task must be one of {list(TASKS)}, got {task!r}")
     builtin = robot.name in BUILTIN_ROBOTS and robot.has_ik
@@ -387,8 +386,8 @@ def trajectory(robot: str | os.PathLike | Robot, kind: str, *, joint_ranges: tor
         ValueError: For an unknown robot or kind, bad ``joint_ranges`` or ``n``, or a device that is not
             available.
     """
-    dtype = _check_dtype(dtype, "trajectory")
-    device = _check_device(device, "trajectory")
+    dtype = check_float_dtype("trajectory", "dtype", dtype)
+    device = resolve_device("trajectory", "device", device)
     if kind == JOINT_PATH:
         return _joint_path(_as_robot(robot, "trajectory"), joint_ranges, n, dtype, device)
     if not isinstance(robot, (str, os.PathLike, Robot)):

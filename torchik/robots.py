@@ -52,6 +52,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from torchik._checks import check_float_dtype, resolve_device
+
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
     import yourdfpy
@@ -136,25 +138,6 @@ _CHUNK = 1 << 15
 
 _WIDE = 192
 """Batches larger than this take :func:`_forward_wide` (elementwise products), smaller ones ``bmm`` (fewer ops)."""
-
-
-def _check_device(device, owner: str) -> torch.device:
-    """``device`` as a :class:`torch.device` that can hold tensors, or a ValueError/TypeError naming ``owner``."""
-    if not isinstance(device, (str, torch.device)):
-        raise TypeError(f"{owner}: device must be a str or torch.device, got {type(device).__name__}")
-    try:
-        resolved = torch.device(device)
-        torch.empty(0, device=resolved)
-    except (RuntimeError, AssertionError, ValueError) as err:  # unknown names and backends missing here
-        raise ValueError(f"{owner}: device {str(device)!r} is not available: {err}") from None
-    return resolved
-
-
-def _check_dtype(dtype, owner: str) -> torch.dtype:
-    """``dtype`` if it is a floating-point torch dtype, else a TypeError naming ``owner``."""
-    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-        raise TypeError(f"{owner}: dtype must be a floating-point torch.dtype such as torch.float64, got {dtype!r}")
-    return dtype
 
 
 @dataclass(frozen=True)
@@ -438,8 +421,8 @@ class Robot:
             ValueError: If ``device`` is not available.
         """
         new = copy.copy(self)
-        new.dtype = self.dtype if dtype is None else _check_dtype(dtype, "Robot.to")
-        new.device = self.device if device is None else _check_device(device, "Robot.to")
+        new.dtype = self.dtype if dtype is None else check_float_dtype("Robot.to", "dtype", dtype)
+        new.device = self.device if device is None else resolve_device("Robot.to", "device", device)
         new.joint_limits = self.joint_limits.to(dtype=new.dtype, device=new.device)
         if self.orientation is not None:
             new.orientation = self.orientation.to(dtype=new.dtype, device=new.device)
@@ -992,8 +975,8 @@ def load_robot(
         raise TypeError(f"load_robot: name_or_path must be a str or path, got {type(name_or_path).__name__}")
     if end_link is not None and not isinstance(end_link, str):
         raise TypeError(f"load_robot: end_link must be a str or None, got {type(end_link).__name__}")
-    dtype = _check_dtype(dtype, "load_robot")
-    device = _check_device(device, "load_robot")
+    dtype = check_float_dtype("load_robot", "dtype", dtype)
+    device = resolve_device("load_robot", "device", device)
     name_str = os.fspath(name_or_path)
     builtin = name_str in BUILTIN_ROBOTS
     if builtin:
