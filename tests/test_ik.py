@@ -103,3 +103,39 @@ def test_learned_ik_rejects_mismatched_model():
         LearnedIK(model, load_robot("puma560"))
     with pytest.raises(TypeError):
         LearnedIK(object(), planar)
+
+
+def test_refine_max_iter_zero_returns_the_seed():
+    # max_iter=0 used to write the working set back into the tensor it aliased (an in-place error).
+    robot = load_robot("puma560")
+    data = make_dataset(robot)
+    seed = data.theta[:4] + 0.01
+    theta, converged = refine(robot, seed, data.x[:4], max_iter=0)
+    assert torch.equal(theta, seed) and not converged.any()
+    exact, ok = refine(robot, data.theta[:4], data.x[:4], max_iter=0, tol=1e-6, rot_tol=1e-6)
+    assert ok.all() and torch.equal(exact, data.theta[:4])
+
+
+def test_learned_ik_max_iter_zero_answers_the_model_estimate():
+    rbfn = pytest.importorskip("torchik.models.rbfn")
+    robot = load_robot("puma560")
+    train, _, test = split(make_dataset(robot), seed=0)
+    model = rbfn.RBFN(20, seed=0).fit(train.x, train.theta)
+    sol = LearnedIK(model, robot, max_iter=0).solve(test.x[:5])
+    assert torch.allclose(sol.theta, model(test.x[:5]))
+
+
+def test_refine_unbounded_step_and_bad_orientation():
+    robot = load_robot("puma560")
+    data = make_dataset(robot)
+    theta, ok = refine(robot, data.theta[:5] + 0.05, data.x[:5], max_step=math.inf)
+    assert torch.isfinite(theta).all() and ok.all()
+    bad = torch.full((3, 3), math.nan, dtype=torch.float64)
+    with pytest.raises(ValueError, match="orientation"):
+        refine(robot, data.theta[:5], data.x[:5], orientation=bad)
+    with pytest.raises(ValueError, match="max_step"):
+        refine(robot, data.theta[:5], data.x[:5], max_step=math.nan)
+    with pytest.raises(ValueError, match="damping"):
+        refine(robot, data.theta[:5], data.x[:5], damping=math.inf)
+    with pytest.raises(TypeError, match="floating-point"):
+        refine(robot, data.theta[:5].long(), data.x[:5])

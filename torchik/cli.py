@@ -2,6 +2,7 @@
 
 Subcommands:
     study     The reference study's whole comparative protocol, report and figures (:mod:`torchik.study`).
+    ik        Pose IK for serial arms: ``torchik ik fit`` (:mod:`torchik.ik_cli`).
     fit, validate, test, predict
               One model on one robot from a YAML config, through the LightningCLI (:mod:`torchik.lightning.cli`).
     data      Summary table of the study's three data sets.
@@ -68,6 +69,7 @@ _LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 def _add_delegated(subparsers) -> None:
     # Listed for ``torchik --help``; main() hands these command lines over before argparse sees them.
     subparsers.add_parser("study", help="the reference study's protocol, report and figures (torchik study -h)")
+    subparsers.add_parser("ik", help="fit and test a pose IK solver for a URDF (torchik ik fit -h)")
     for name in _LIGHTNING_SUBCOMMANDS:
         subparsers.add_parser(name, help=f"LightningCLI {name} from a YAML config (torchik {name} -h)")
 
@@ -98,6 +100,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from torchik.study import main as study_main
 
         return study_main(argv[1:])
+    if argv and argv[0] == "ik":
+        from torchik.ik_cli import main as ik_main
+
+        return ik_main(argv[1:])
     if argv and argv[0] in _LIGHTNING_SUBCOMMANDS:
         from torchik.lightning.cli import main as lightning_main
 

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias", "damped_least_squares"]
+__all__ = ["LstsqResult", "lstsq", "solve_normal_equations", "add_bias", "damped_least_squares", "spd_solve"]
 
 
 class LstsqResult(NamedTuple):
@@ -176,3 +176,20 @@ def damped_least_squares(jac: Tensor, err: Tensor, damping: float) -> Tensor:
     gram = gram + damping * torch.eye(gram.shape[-1], dtype=work, device=gram.device)
     y = solve_normal_equations(gram, err.to(work)[..., None], warn=False, what="DLS step").solution
     return (j.transpose(-1, -2) @ y)[..., 0].to(out_dtype)
+
+
+def spd_solve(gram: Tensor, rhs: Tensor) -> Tensor:
+    """Solve a batch of small symmetric positive-definite systems ``G X = R`` by Cholesky, unchecked.
+
+    The lean kernel of iterative solvers whose systems are positive definite by construction (a damped Gram
+    matrix ``J Jᵀ + λ I`` with λ > 0): two tensor operations, no rank test, no host synchronisation.
+
+    Args:
+        gram: Positive-definite matrices. Shape ``[..., p, p]``.
+        rhs: Right-hand sides. Shape ``[..., p, n]``.
+
+    Returns:
+        The solutions. Shape ``[..., p, n]``.
+    """
+    chol, _ = torch.linalg.cholesky_ex(gram)
+    return torch.cholesky_solve(rhs, chol)

@@ -1,0 +1,253 @@
+"""Benchmark: full 6-D pose IK within joint limits, torchik against TRAC-IK and pytorch-kinematics.
+
+For each arm (UR5, PUMA 560, Motoman HP6, KUKA LBR iiwa 14) it draws ``--n`` poses from uniform joint samples
+within the limits and measures, side by side in one run:
+
+* the success rate: the answer's forward kinematics within 1e-5 m and 1e-4 rad of the target, and every
+  joint within its limits (checked here with torchik's float64 forward kinematics, the same for all solvers);
+* microseconds per query: torchik at batch 1 (median over ``--single`` queries) and at batch ``--n``; TRAC-IK
+  (pytracik, one pose per call, 5 ms timeout, eps 1e-5, seeded at the middle of the limits: mean over all
+  poses); pytorch-kinematics ``PseudoInverseIK`` (the same mid-limit seed, 1e-5 m / 1e-4 rad, at batch 1
+  and batch ``--n``);
+* for the UR5 and the PUMA: the recall of ``LearnedIK.solve_all`` against EAIK's analytic solutions that lie
+  within the limits (an EAIK solution counts as found when a torchik solution equals it within 1e-3 rad in
+  every joint, modulo 2π).
+
+Run ``PYTHONPATH=. python scripts/bench_pose_ik.py`` (``--n 200`` for a quick look). It prints a table and
+writes ``results/bench_pose_ik.json``. All solvers run on one thread (``--threads``), like TRAC-IK; absolute
+times depend on the machine's load, the ratios measured in the same run are what to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchik.data import make_dataset
+from torchik.ik import LearnedIK
+from torchik.robots import builtin_urdf_path, load_robot
+
+ROOT = Path(__file__).resolve().parents[1]
+ARMS = {
+    "ur5": ROOT / "urdf" / "ur5.urdf",
+    "puma560": builtin_urdf_path("puma560"),
+    "hp6": builtin_urdf_path("hp6"),
+    "iiwa14": ROOT / "urdf" / "iiwa14.urdf",
+}
+EAIK_ARMS = ("ur5", "puma560")
+POS_TOL, ROT_TOL = 1e-5, 1e-4
+TRACIK_TIMEOUT_S, TRACIK_EPS = 0.005, 1e-5
+
+
+def success(robot, theta: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Whether each answer reaches its target within 1e-5 m / 1e-4 rad and lies within the limits."""
+    finite = torch.isfinite(theta).all(dim=-1)
+    theta = theta.nan_to_num(0.0)
+    pose = robot.fk_pose(theta)
+    pos = (pose[..., :3, 3] - target[..., :3, 3]).norm(dim=-1)
+    # ‖R − R*‖_F = 2√2 sin(φ/2): accurate for small angles, unlike the arc cosine of the trace.
+    chord = (pose[..., :3, :3] - target[..., :3, :3]).flatten(-2).norm(dim=-1) / (2 * math.sqrt(2))
+    angle = 2 * torch.asin(chord.clamp(max=1.0))
+    lo, hi = robot.joint_limits.unbind(-1)
+    inside = ((theta >= lo) & (theta <= hi)).all(dim=-1)
+    return finite & (pos <= POS_TOL) & (angle <= ROT_TOL) & inside
+
+
+def _median_us(fn, queries) -> float:
+    times = []
+    for q in queries:
+        start = time.perf_counter()
+        fn(q)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e6
+
+
+def bench_torchik(robot, target: torch.Tensor, single: int, seed: int) -> tuple[dict, LearnedIK]:
+    start = time.perf_counter()
+    solver = LearnedIK.fit(robot, seed=seed)
+    fit_s = time.perf_counter() - start
+    solver.solve(target[:10])  # warm-up (first-call allocations)
+    start = time.perf_counter()
+    sol = solver.solve(target)
+    batch_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    ok = success(robot, sol.theta, target) & sol.converged
+    single_us = _median_us(lambda t: solver.solve(t), [target[i : i + 1] for i in range(min(single, len(target)))])
+    return {
+        "fit_s": fit_s,
+        "prototypes": int(solver.prototypes.shape[0]),
+        "success": ok.double().mean().item(),
+        "us_batch1_median": single_us,
+        "us_batch_n": batch_us,
+        "tol_m": solver.tol,
+        "rot_tol_rad": solver.rot_tol,
+    }, solver
+
+
+def _root_link(urdf_text: str) -> str:
+    tree = ET.fromstring(urdf_text)
+    children = {j.find("child").get("link") for j in tree.iter("joint")}
+    return next(link.get("name") for link in tree.iter("link") if link.get("name") not in children)
+
+
+def bench_tracik(robot, urdf_text: str, target: torch.Tensor) -> dict:
+    import pytracik
+    from scipy.spatial.transform import Rotation
+
+    solver = pytracik.TRAC_IK(
+        _root_link(urdf_text), robot.end_link, urdf_text, TRACIK_TIMEOUT_S, TRACIK_EPS, pytracik.SolveType.Speed
+    )
+    seed = robot.joint_limits.mean(dim=-1).numpy()
+    poses = target.numpy()
+    quats = Rotation.from_matrix(poses[:, :3, :3]).as_quat()  # x, y, z, w
+    theta = np.full((len(poses), robot.dof), np.nan)
+    start = time.perf_counter()
+    for i, (pose, q) in enumerate(zip(poses, quats)):
+        # pytracik.ik(solver, seed, x, y, z, qx, qy, qz, qw) -> [status, q1..qn]; status < 0: no solution.
+        out = pytracik.ik(solver, seed, *pose[:3, 3], *q)
+        if out[0] >= 0:
+            theta[i] = out[1:]
+    per_solve = (time.perf_counter() - start) / len(poses) * 1e6
+    ok = success(robot, torch.from_numpy(theta), target)
+    return {"success": ok.double().mean().item(), "us_per_solve": per_solve}
+
+
+def _pk_chain(urdf_text: str, end_link: str):
+    import pytorch_kinematics as pk
+
+    return pk.build_serial_chain_from_urdf(urdf_text, end_link).to(dtype=torch.float64)
+
+
+def bench_pk(robot, urdf_text: str, target: torch.Tensor, single: int) -> dict:
+    import pytorch_kinematics as pk
+
+    chain = _pk_chain(urdf_text, robot.end_link)
+    seed = robot.joint_limits.mean(dim=-1)[None]
+
+    def solve(poses: torch.Tensor) -> torch.Tensor:
+        ik = pk.PseudoInverseIK(
+            chain, pos_tolerance=POS_TOL, rot_tolerance=ROT_TOL, retry_configs=seed, joint_limits=robot.joint_limits,
+            max_iterations=50, early_stopping_any_converged=True,
+        )
+        sol = ik.solve(pk.Transform3d(matrix=poses, dtype=torch.float64))
+        return sol.solutions[:, 0]
+
+    solve(target[:2])
+    start = time.perf_counter()
+    theta = solve(target)
+    batch_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    ok = success(robot, theta, target)
+    single_us = _median_us(solve, [target[i : i + 1] for i in range(min(single, len(target)))])
+    return {"success": ok.double().mean().item(), "us_batch1_median": single_us, "us_batch_n": batch_us}
+
+
+def _eaik_robot(urdf_text: str, robot):
+    from eaik.IK_Homogeneous import HomogeneousRobot
+
+    chain = _pk_chain(urdf_text, robot.end_link)
+    frames = chain.forward_kinematics(torch.zeros(1, robot.dof, dtype=torch.float64), end_only=False)
+    # Joint i of these URDFs rotates about the z axis of its child link's frame, EAIK's default joint axis.
+    tree = ET.fromstring(urdf_text)
+    child_of = {j.get("name"): j.find("child").get("link") for j in tree.iter("joint")}
+    links = [child_of[name] for name in robot.joint_names] + [robot.end_link]
+    return HomogeneousRobot(np.stack([frames[name].get_matrix()[0].numpy() for name in links]))
+
+
+def _in_limits_mod_2pi(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """A representative of q (mod 2π per joint) within the limits, or None."""
+    out = q.copy()
+    for j in range(len(q)):
+        shift = lo[j] + np.mod(q[j] - lo[j], 2 * np.pi)
+        if shift > hi[j]:
+            return None
+        out[j] = shift
+    return out
+
+
+def eaik_recall(robot, urdf_text: str, solver: LearnedIK, target: torch.Tensor) -> dict:
+    eaik = _eaik_robot(urdf_text, robot)
+    lo, hi = (t.numpy() for t in robot.joint_limits.unbind(-1))
+    start = time.perf_counter()
+    theta, valid = solver.solve_all(target, max_solutions=8)
+    all_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    found = total = 0
+    analytic_counts = []
+    start = time.perf_counter()
+    results = [eaik.IK(pose) for pose in target.numpy()]
+    eaik_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    for i, res in enumerate(results):
+        refs = []
+        for q, ls in zip(res.Q, res.is_LS):
+            rep = None if ls else _in_limits_mod_2pi(np.asarray(q), lo, hi)
+            if rep is not None and bool(success(robot, torch.from_numpy(rep)[None], target[i : i + 1])[0]):
+                refs.append(rep)
+        analytic_counts.append(len(refs))
+        mine = theta[i][valid[i]].numpy()
+        for ref in refs:
+            total += 1
+            if len(mine):
+                diff = np.abs(np.mod(mine - ref + np.pi, 2 * np.pi) - np.pi).max(axis=-1)
+                found += bool((diff < 1e-3).any())
+    return {
+        "recall": found / max(total, 1),
+        "analytic_within_limits_mean": float(np.mean(analytic_counts)),
+        "torchik_solutions_mean": valid.sum(dim=-1).double().mean().item(),
+        "torchik_solve_all_us": all_us,
+        "eaik_us": eaik_us,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=1000, help="poses per arm (default 1000)")
+    parser.add_argument("--single", type=int, default=200, help="queries timed at batch 1 (default 200)")
+    parser.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated subset of {','.join(ARMS)}")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, like TRAC-IK)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the fit; the poses use seed + 1")
+    parser.add_argument("--out", default=str(ROOT / "results" / "bench_pose_ik.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    results = {"n": args.n, "threads": args.threads, "arms": {}}
+    for name in args.arms.split(","):
+        path = ARMS[name]
+        robot = load_robot(path)
+        text = Path(path).read_text()
+        theta = make_dataset(robot, sampling="joint", n=args.n, seed=args.seed + 1).theta
+        target = robot.fk_pose(theta)
+        row, solver = bench_torchik(robot, target, args.single, args.seed)
+        entry = {"torchik": row, "tracik": bench_tracik(robot, text, target), "pk": bench_pk(robot, text, target, args.single)}
+        if name in EAIK_ARMS:
+            entry["solve_all"] = eaik_recall(robot, text, solver, target)
+        results["arms"][name] = entry
+        print(f"{name}: done", flush=True)
+    header = (
+        f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
+        f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} {'fit s':>6} {'solve_all recall':>16}"
+    )
+    print(header)
+    print("-" * len(header))
+    for name, e in results["arms"].items():
+        t, tr, p = e["torchik"], e["tracik"], e["pk"]
+        ratio = tr["us_per_solve"] / t["us_batch_n"]
+        e["tracik_over_torchik_batch_n"] = ratio
+        recall = f"{e['solve_all']['recall']:.1%}" if "solve_all" in e else "-"
+        print(
+            f"{name:<8} {t['success']:>9.1%} / {tr['success']:6.1%} / {p['success']:6.1%} "
+            f"{t['us_batch1_median']:>10.0f} / {tr['us_per_solve']:7.0f} / {p['us_batch1_median']:7.0f} "
+            f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x {t['fit_s']:>6.1f} {recall:>16}"
+        )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,175 @@
+"""Pose IK for real arms: LearnedIK.fit / solve / solve_all / forward / save-load on the UR5 and a 7-DOF arm.
+
+References are written here from the definitions: forward kinematics decides whether a target is reached
+(position distance, and the rotation angle from ‖R − R*‖_F = 2√2 sin(φ/2)); limits and distinctness are
+checked joint by joint, modulo 2π for angular joints.
+"""
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchik.data import make_dataset
+from torchik.ik import POSE_ROT_TOL, POSE_TOL, LearnedIK, refine_pose
+from torchik.quantizers import KMeans
+from torchik.robots import load_robot
+
+URDF = Path(__file__).resolve().parents[1] / "urdf"
+ARMS = ("ur5", "iiwa14")
+
+
+def _angle(r_a: torch.Tensor, r_b: torch.Tensor) -> torch.Tensor:
+    # ‖A − B‖_F = 2√2 sin(φ/2), accurate for small φ (unlike the arc cosine of the trace).
+    return 2 * torch.asin(((r_a - r_b).flatten(-2).norm(dim=-1) / (2 * math.sqrt(2))).clamp(max=1.0))
+
+
+def _reached(robot, theta, target, tol=POSE_TOL, rot_tol=POSE_ROT_TOL):
+    pose = robot.fk_pose(theta)
+    pos = (pose[..., :3, 3] - target[..., :3, 3]).norm(dim=-1)
+    return (pos <= tol * 1.01) & (_angle(pose[..., :3, :3], target[..., :3, :3]) <= rot_tol * 1.01)
+
+
+def _within_limits(robot, theta):
+    lo, hi = robot.joint_limits.unbind(-1)
+    return ((theta >= lo) & (theta <= hi)).all(dim=-1)
+
+
+def _random_poses(robot, n, seed):
+    theta = make_dataset(robot, sampling="joint", n=n, seed=seed).theta
+    return theta, robot.fk_pose(theta)
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def arm(request):
+    robot = load_robot(URDF / f"{request.param}.urdf")
+    # A small seed model keeps the test fast; the benchmark measures the default one.
+    solver = LearnedIK.fit(robot, n_samples=6000, seed=0, model=KMeans(768, max_iter=15, seed=0))
+    return robot, solver
+
+
+def test_solve_reaches_random_poses_within_limits(arm):
+    robot, solver = arm
+    _, target = _random_poses(robot, 60, seed=11)
+    sol = solver.solve(target)
+    assert sol.theta.shape == (60, robot.dof) and sol.converged.shape == (60,) and sol.in_domain.shape == (60,)
+    assert sol.converged.float().mean() >= 0.95
+    assert _reached(robot, sol.theta[sol.converged], target[sol.converged]).all()
+    assert _within_limits(robot, sol.theta).all()
+    assert sol.in_domain.all()
+
+
+def test_solve_keeps_batch_shape_and_float32(arm):
+    robot, solver = arm
+    _, target = _random_poses(robot, 6, seed=12)
+    sol = solver.solve(target.reshape(2, 3, 4, 4))
+    assert sol.theta.shape == (2, 3, robot.dof) and sol.converged.shape == (2, 3)
+    sol32 = LearnedIK.fit(robot, n_samples=600, seed=0, model=KMeans(64, max_iter=5, seed=0))
+    out = sol32.solve(target[:2].float())
+    assert out.theta.dtype == torch.float32 and _within_limits(robot, out.theta.double()).all()
+
+
+def test_far_poses_are_not_converged(arm):
+    robot, solver = arm
+    _, target = _random_poses(robot, 3, seed=13)
+    far = target.clone()
+    far[:, :3, 3] += torch.tensor([5.0, -5.0, 5.0], dtype=far.dtype)
+    sol = solver.solve(torch.cat([target, far]))
+    assert sol.converged[3:].tolist() == [False] * 3
+    assert not sol.in_domain[3:].any()
+    assert torch.isfinite(sol.theta).all() and _within_limits(robot, sol.theta).all()
+
+
+def test_solve_all_distinct_valid_and_finds_the_sampled_branch(arm):
+    robot, solver = arm
+    theta_true, target = _random_poses(robot, 20, seed=14)
+    theta, valid = solver.solve_all(target, max_solutions=8)
+    assert theta.shape == (20, 8, robot.dof) and valid.shape == (20, 8)
+    assert valid[:, 0].all()
+    assert _reached(robot, theta[valid], target[:, None].expand(-1, 8, -1, -1)[valid]).all()
+    assert _within_limits(robot, theta[valid]).all()
+    assert torch.isnan(theta[~valid]).all()
+    # Valid slots come first, and any two valid solutions differ by more than 1e-3 rad in some joint mod 2π.
+    assert (valid[:, :-1] | ~valid[:, 1:]).all()
+    diff = theta[:, :, None] - theta[:, None, :]
+    diff = (torch.remainder(diff + math.pi, 2 * math.pi) - math.pi).abs().amax(dim=-1)
+    pair = valid[:, :, None] & valid[:, None, :] & ~torch.eye(8, dtype=torch.bool)
+    assert (diff[pair] > 1e-3).all()
+    if robot.dof == 6:
+        # The branch the target was sampled on is one of the (finitely many) solutions.
+        gap = theta_true[:, None] - theta
+        gap = (torch.remainder(gap + math.pi, 2 * math.pi) - math.pi).abs().amax(dim=-1)
+        found = (gap.nan_to_num(math.inf) < 1e-4).any(dim=-1)
+        assert found.float().mean() >= 0.9
+        assert valid.sum(dim=-1).float().mean() >= 4
+
+
+def test_save_load_round_trip(arm, tmp_path):
+    robot, solver = arm
+    _, target = _random_poses(robot, 10, seed=15)
+    path = tmp_path / "solver.pt"
+    solver.save(path)
+    loaded = LearnedIK.load(path, robot)
+    a, b = solver.solve(target), loaded.solve(target)
+    assert torch.equal(a.theta, b.theta) and torch.equal(a.converged, b.converged)
+    assert torch.equal(loaded.prototypes, solver.prototypes)
+    other = load_robot(URDF / ("iiwa14.urdf" if robot.dof == 6 else "ur5.urdf"))
+    with pytest.raises(ValueError, match="joints"):
+        LearnedIK.load(path, other)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="cannot read"):
+        LearnedIK.load(garbage, robot)
+    torch.save({"format": "something else"}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a solver"):
+        LearnedIK.load(tmp_path / "foreign.pt", robot)
+
+
+def _skew(w):
+    z = torch.zeros_like(w[..., 0])
+    return torch.stack(
+        [z, -w[..., 2], w[..., 1], w[..., 2], z, -w[..., 0], -w[..., 1], w[..., 0], z], dim=-1
+    ).reshape(*w.shape[:-1], 3, 3)
+
+
+def _moved(target, dp, dw, eps):
+    out = target.clone()
+    out[..., :3, :3] = torch.linalg.matrix_exp(eps * _skew(dw)) @ target[..., :3, :3]
+    out[..., :3, 3] = target[..., :3, 3] + eps * dp
+    return out
+
+
+def test_gradient_matches_finite_differences(arm):
+    robot, solver = arm
+    _, target = _random_poses(robot, 4, seed=16)
+    gen = torch.Generator().manual_seed(0)
+    weights = torch.randn(4, robot.dof, generator=gen, dtype=target.dtype)
+    dp = torch.randn(4, 3, generator=gen, dtype=target.dtype)
+    dw = torch.randn(4, 3, generator=gen, dtype=target.dtype)
+    leaf = target.clone().requires_grad_(True)
+    theta = solver(leaf)
+    (theta * weights).sum().backward()
+    # Directional derivative of the loss along the target motion dT = ([dw]x R, dp).
+    d_target = torch.zeros_like(target)
+    d_target[..., :3, :3] = _skew(dw) @ target[..., :3, :3]
+    d_target[..., :3, 3] = dp
+    predicted = (leaf.grad * d_target).sum(dim=(-2, -1))
+    eps = 1e-6
+    theta0 = theta.detach()
+    plus, ok_p = refine_pose(robot, theta0, _moved(target, dp, dw, eps), tol=1e-13, rot_tol=1e-13, max_iter=20)
+    minus, ok_m = refine_pose(robot, theta0, _moved(target, dp, dw, -eps), tol=1e-13, rot_tol=1e-13, max_iter=20)
+    fd = ((plus - minus) * weights).sum(dim=-1) / (2 * eps)
+    assert torch.allclose(predicted, fd, rtol=1e-4, atol=1e-6)
+    # A wrong adjoint (for example R transposed, or the rotation part dropped) misses by far more.
+    assert (fd.abs() > 1e-3).all()
+
+
+def test_solver_follows_input_device(device):
+    robot = load_robot(URDF / "ur5.urdf")
+    solver = LearnedIK.fit(robot, n_samples=2000, seed=0, model=KMeans(256, max_iter=10, seed=0)).to(device)
+    _, target = _random_poses(robot, 5, seed=17)
+    sol = solver.solve(target.to(device))
+    assert sol.theta.device.type == device.type and sol.converged.device.type == device.type
+    theta, valid = solver.solve_all(target.to(device), max_solutions=4)
+    assert theta.device.type == device.type and valid.device.type == device.type

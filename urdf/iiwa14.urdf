@@ -1,0 +1,67 @@
+<?xml version="1.0"?>
+<!-- KUKA LBR iiwa 14 R820 (7-DOF), written from its published standard DH parameters (d, a, alpha): (0.36, 0, -pi/2), (0, 0, pi/2), (0.42, 0, pi/2), (0, 0, -pi/2), (0.4, 0, -pi/2), (0, 0, pi/2), (0.126, 0, 0) (d7: joint 7 axis to the media flange). Joint limits: the data sheet's ranges (deg: +-170, +-120, +-170, +-120, +-170, +-120, +-175); velocities (deg/s: 85, 85, 100, 75, 130, 135, 135) and torques (N m: 320, 320, 176, 176, 110, 40, 40) from the same data sheet. Each joint origin carries the previous link's Tz(d) Tx(a) Rx(alpha); joints rotate about z. Not one of the study's robots: torchik has no closed-form IK for it and samples its data sets in joint space. -->
+<robot name="iiwa14">
+  <link name="base_link"/>
+  <link name="link1"/>
+  <joint name="joint1" type="revolute">
+    <parent link="base_link"/>
+    <child link="link1"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="320.0" velocity="1.4835298641951802"/>
+  </joint>
+  <link name="link2"/>
+  <joint name="joint2" type="revolute">
+    <parent link="link1"/>
+    <child link="link2"/>
+    <origin xyz="0 0 0.36" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="320.0" velocity="1.4835298641951802"/>
+  </joint>
+  <link name="link3"/>
+  <joint name="joint3" type="revolute">
+    <parent link="link2"/>
+    <child link="link3"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176.0" velocity="1.7453292519943295"/>
+  </joint>
+  <link name="link4"/>
+  <joint name="joint4" type="revolute">
+    <parent link="link3"/>
+    <child link="link4"/>
+    <origin xyz="0 0 0.42" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176.0" velocity="1.3089969389957472"/>
+  </joint>
+  <link name="link5"/>
+  <joint name="joint5" type="revolute">
+    <parent link="link4"/>
+    <child link="link5"/>
+    <origin xyz="0 0 0" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="110.0" velocity="2.2689280275926285"/>
+  </joint>
+  <link name="link6"/>
+  <joint name="joint6" type="revolute">
+    <parent link="link5"/>
+    <child link="link6"/>
+    <origin xyz="0 0 0.4" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="40.0" velocity="2.356194490192345"/>
+  </joint>
+  <link name="link7"/>
+  <joint name="joint7" type="revolute">
+    <parent link="link6"/>
+    <child link="link7"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-3.0543261909900767" upper="3.0543261909900767" effort="40.0" velocity="2.356194490192345"/>
+  </joint>
+  <link name="tool0"/>
+  <joint name="tool0_joint" type="fixed">
+    <parent link="link7"/>
+    <child link="tool0"/>
+    <origin xyz="0 0 0.126" rpy="0 0 0"/>
+  </joint>
+</robot>
