@@ -173,3 +173,72 @@ def test_solver_follows_input_device(device):
     assert sol.theta.device.type == device.type and sol.converged.device.type == device.type
     theta, valid = solver.solve_all(target.to(device), max_solutions=4)
     assert theta.device.type == device.type and valid.device.type == device.type
+
+
+def _ur5_with_continuous_joints(tmp_path):
+    # The UR5 with its first and last joints continuous (no limits: sampled and wrapped in [-pi, pi)).
+    text = (URDF / "ur5.urdf").read_text()
+    for name in ("joint1", "joint6"):
+        head = f'<joint name="{name}" type="revolute">'
+        start = text.index(head)
+        limit = text.index("<limit", start)
+        text = text[:start] + head.replace("revolute", "continuous") + text[start + len(head) : limit] + text[text.index("/>", limit) + 2 :]
+    path = tmp_path / "ur5_continuous.urdf"
+    path.write_text(text)
+    return load_robot(path)
+
+
+def test_continuous_joints_wrap(tmp_path):
+    robot = _ur5_with_continuous_joints(tmp_path)
+    assert robot.joint_types[0] == robot.joint_types[5] == "continuous"
+    solver = LearnedIK.fit(robot, n_samples=4000, seed=0, model=KMeans(512, max_iter=10, seed=0))
+    theta = make_dataset(robot, sampling="joint", n=20, seed=21).theta
+    # Targets whose first joint sits just inside +-pi: a solver that does not wrap steps out of [-pi, pi).
+    theta[:, 0] = torch.where(torch.arange(20) % 2 == 0, math.pi - 0.01, -math.pi + 0.01).to(theta.dtype)
+    target = robot.fk_pose(theta)
+    sol = solver.solve(target)
+    assert sol.converged.float().mean() >= 0.9
+    assert _reached(robot, sol.theta[sol.converged], target[sol.converged]).all()
+    assert ((sol.theta[:, [0, 5]] >= -math.pi) & (sol.theta[:, [0, 5]] <= math.pi)).all()
+    assert _within_limits(robot, sol.theta).all()
+
+
+SCARA = """<?xml version="1.0"?>
+<robot name="scara">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0 0 0.4"/><axis xyz="0 0 1"/><limit lower="-2.0" upper="2.0" effort="1" velocity="1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 0 1"/><limit lower="-2.5" upper="2.5" effort="1" velocity="1"/></joint>
+  <joint name="quill" type="prismatic"><parent link="b"/><child link="c"/>
+    <origin xyz="0.25 0 0"/><axis xyz="0 0 -1"/><limit lower="0.0" upper="0.3" effort="1" velocity="1"/></joint>
+  <joint name="flange" type="fixed"><parent link="c"/><child link="tip"/><origin xyz="0 0 -0.05"/></joint>
+</robot>
+"""
+
+
+def test_prismatic_joint_position_task(tmp_path):
+    path = tmp_path / "scara.urdf"
+    path.write_text(SCARA)
+    robot = load_robot(path)
+    assert robot.joint_types == ("revolute", "revolute", "prismatic")
+    solver = LearnedIK.fit(robot, task="position", n_samples=2000, seed=0, model=KMeans(200, max_iter=10, seed=0))
+    theta = make_dataset(robot, sampling="joint", n=30, seed=22).theta
+    # Reference FK from the SCARA's geometry: planar 2R in x, y; the quill moves the tip down from z = 0.35.
+    x = torch.stack(
+        [
+            0.3 * torch.cos(theta[:, 0]) + 0.25 * torch.cos(theta[:, 0] + theta[:, 1]),
+            0.3 * torch.sin(theta[:, 0]) + 0.25 * torch.sin(theta[:, 0] + theta[:, 1]),
+            0.35 - theta[:, 2],
+        ],
+        dim=-1,
+    )
+    assert torch.allclose(robot.fk(theta), x, atol=1e-12)
+    sol = solver.solve(x)
+    assert sol.converged.float().mean() >= 0.9
+    assert (robot.fk(sol.theta[sol.converged]) - x[sol.converged]).norm(dim=-1).max() <= POSE_TOL
+    assert _within_limits(robot, sol.theta).all()
+    # The quill's height is unique: the solver must recover it in metres, not wrap it like an angle.
+    assert torch.allclose(sol.theta[sol.converged, 2], theta[sol.converged, 2], atol=1e-6)
+    _, valid = solver.solve_all(x[:5], max_solutions=4)
+    assert valid[:, 0].all()

@@ -1,50 +1,43 @@
-"""Hybrid inverse kinematics: a learned local model's estimate refined to machine-level accuracy.
+"""``LearnedIK``: learned seeds from torchik's own quantizers plus exact, bounded refinement.
 
-A local model answers an IK query in microseconds but only approximately (the study's test errors are
-1e-7 to 1e-2 rad²). A few iterations of damped least squares (DLS) started from that estimate reach the
-target to 1e-9 m, because the estimate already lies in the basin of the right branch. ``LearnedIK`` chains
-the two and reports queries the model does not know (``in_domain`` false) instead of answering them.
-
-The error driven to zero is the position error and, for robots with a fixed orientation (the 6R arms of the
-study), the orientation error of the end effector, so the refined answer stays on the data set's
-orientation and branch.
+A K-means (or SOM) quantizer fitted on joint-space samples ``[feature; θ]`` stores prototypes whose θ parts lie
+on every branch of the inverse map. A query takes the prototypes nearest in the feature part as seeds and
+refines them with :func:`torchik.ik.refine_pose` (bounded Levenberg-Marquardt), the nearest first and
+further ones for the targets it misses; :meth:`LearnedIK.solve_all` refines many at once and keeps the
+distinct converged answers. The study's position solver (a local model's single seed refined by
+:func:`torchik.ik.refine`) lives in the same class.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from torchik import _ik_pose as kernels
 from torchik.data import make_dataset, pose_feature
 from torchik.exceptions import NotFittedError
-from torchik.linalg import damped_least_squares, solve_normal_equations
+from torchik.ik import _kernels as kernels
+from torchik.ik.refine import (
+    POSE_DAMPING,
+    POSE_MAX_ITER,
+    POSE_ROT_TOL,
+    POSE_TOL,
+    IKSolution,
+    _check_pose_targets,
+    _check_settings,
+    _check_targets,
+    refine,
+)
+from torchik.linalg import solve_normal_equations
 from torchik.models.base import LocalModel
-from torchik.quantizers import KMeans, SOM
+from torchik.quantizers import SOM, KMeans
 from torchik.quantizers.kmeans import squared_distances
 from torchik.robots import Robot
 
-__all__ = [
-    "IKSolution",
-    "LearnedIK",
-    "refine",
-    "refine_pose",
-    "pose_error",
-    "POSE_TOL",
-    "POSE_ROT_TOL",
-    "SOLUTION_SEPARATION",
-]
+__all__ = ["LearnedIK", "SOLUTION_SEPARATION", "default_prototypes"]
 
-POSE_TOL = 1e-6
-"""Default position tolerance of the pose solver (m)."""
-POSE_ROT_TOL = 1e-6
-"""Default orientation tolerance of the pose solver (rad)."""
-POSE_DAMPING = 1e-9
-"""λ̄ of the pose solver's Levenberg-Marquardt damping (m², a floor that keeps singular poses solvable)."""
 SOLUTION_SEPARATION = 1e-3
 """Joint-wise distance (rad or m) above which two solutions of :meth:`LearnedIK.solve_all` are distinct."""
 SEED_ROUNDS = (1, 4, 16, 64)
@@ -64,268 +57,6 @@ FIT_ITERATIONS = 30
 def default_prototypes(dof: int) -> int:
     """Prototypes of :meth:`LearnedIK.fit`'s default K-means seed model for an arm with ``dof`` joints."""
     return 2048 if dof <= 6 else 4096
-
-
-class IKSolution(NamedTuple):
-    """Answer of :meth:`LearnedIK.solve`.
-
-    Attributes:
-        theta: Joint angles; NaN where the target is out of the model's domain. Shape ``[..., dof]``.
-        converged: True where the target was reached within the tolerance. Shape ``[...]``.
-        in_domain: True where the model knows the target's region. Shape ``[...]``.
-    """
-
-    theta: Tensor
-    converged: Tensor
-    in_domain: Tensor
-
-
-def pose_error(robot: Robot, pose: Tensor, target: Tensor, orientation: Tensor | None) -> Tensor:
-    """Task-space error of a pose: position error, then (with an orientation) the rotation error.
-
-    The rotation error is ``½ Σ_i r_i × r*_i`` over the columns of the current and target rotation matrices,
-    the usual first-order rotation vector that vanishes exactly at the target orientation.
-
-    Args:
-        robot: The robot (for ``task_dim``).
-        pose: End-effector poses. Shape ``[B, 4, 4]``.
-        target: Target positions. Shape ``[B, task_dim]``.
-        orientation: Target rotation, or None for position only. Shape ``[3, 3]``.
-
-    Returns:
-        The stacked error. Shape ``[B, task_dim]`` or ``[B, task_dim + 3]``.
-    """
-    err = target - pose[:, : robot.task_dim, 3]
-    if orientation is None:
-        return err
-    rot = pose[:, :3, :3]
-    rot_err = 0.5 * torch.cross(rot, orientation.expand_as(rot), dim=-2).sum(dim=-1)
-    return torch.cat([err, rot_err], dim=-1)
-
-
-def _check_targets(robot: Robot, x: Tensor, owner: str) -> None:
-    if not isinstance(x, Tensor):
-        raise TypeError(f"{owner}: targets must be a torch.Tensor, got {type(x).__name__}")
-    if x.ndim == 0 or x.shape[-1] != robot.task_dim:
-        raise ValueError(
-            f"{owner}: targets must have shape [..., {robot.task_dim}] for {robot.name!r}, got {tuple(x.shape)}"
-        )
-    if not x.is_floating_point():
-        raise TypeError(f"{owner}: targets must be a floating-point tensor, got {x.dtype}")
-    if not bool(torch.isfinite(x).all()):
-        raise ValueError(f"{owner}: targets contain NaN or inf; expected finite positions")
-
-
-def refine(
-    robot: Robot,
-    theta0: Tensor,
-    target: Tensor,
-    *,
-    max_iter: int = 20,
-    tol: float = 1e-9,
-    rot_tol: float = 1e-7,
-    damping: float = 1e-12,
-    max_step: float = 0.5,
-    orientation: Tensor | None | str = "robot",
-) -> tuple[Tensor, Tensor]:
-    """Batched damped-least-squares IK refinement from initial joint angles.
-
-    Each iteration solves ``Δθ = Jᵀ (J Jᵀ + λ I)⁻¹ e`` with ``J`` the geometric Jacobian rows that match the
-    error ``e`` (position, plus orientation when the robot has a fixed one); a step longer than ``max_step``
-    is scaled down to it, so a poor seed near a singularity cannot jump across the workspace. Converged
-    queries are frozen.
-
-    Args:
-        robot: The robot.
-        theta0: Initial joint angles, e.g. a local model's prediction. Shape ``[..., dof]``.
-        target: Target end-effector positions. Shape ``[..., task_dim]``.
-        max_iter: Maximum number of iterations.
-        tol: Position tolerance in metres.
-        rot_tol: Orientation tolerance (norm of the rotation error, radians).
-        damping: λ, the DLS damping added to ``J Jᵀ`` (m² / rad²). Small, because the seeds are close:
-            a larger λ slows convergence at the workspace boundary (the planar arm's θ2 = 0).
-        max_step: Largest joint step per iteration (Euclidean norm, radians).
-        orientation: ``"robot"`` uses ``robot.orientation`` (None for the planar arm and plain URDFs); a
-            ``[3, 3]`` rotation or None overrides it.
-
-    Returns:
-        ``(theta, converged)`` with shapes ``[..., dof]`` and ``[...]``.
-
-    Raises:
-        ValueError: On mismatched shapes, non-finite inputs or bad settings.
-
-    Example:
-        >>> from torchik.data import make_dataset
-        >>> from torchik.robots import load_robot
-        >>> robot = load_robot("puma560")
-        >>> data = make_dataset(robot)
-        >>> theta, ok = refine(robot, data.theta + 0.05, data.x)
-        >>> bool(ok.all())
-        True
-    """
-    _check_targets(robot, target, "refine")
-    if not isinstance(theta0, Tensor) or theta0.shape[-1:] != (robot.dof,):
-        shape = tuple(theta0.shape) if isinstance(theta0, Tensor) else type(theta0).__name__
-        raise ValueError(f"refine: theta0 must have shape [..., {robot.dof}] for {robot.name!r}, got {shape}")
-    if theta0.shape[:-1] != target.shape[:-1]:
-        raise ValueError(
-            f"refine: theta0 {tuple(theta0.shape)} and target {tuple(target.shape)} must share leading dimensions"
-        )
-    if not theta0.is_floating_point():
-        raise TypeError(f"refine: theta0 must be a floating-point tensor, got {theta0.dtype}")
-    if not bool(torch.isfinite(theta0).all()):
-        raise ValueError("refine: theta0 contains NaN or inf; expected finite joint angles")
-    if isinstance(max_iter, bool) or not (isinstance(max_iter, int) and max_iter >= 0):
-        raise ValueError(f"refine: max_iter must be a non-negative int, got {max_iter!r}")
-    for name, value in (("tol", tol), ("rot_tol", rot_tol)):
-        if not value > 0:
-            raise ValueError(f"refine: {name} must be positive, got {value!r}")
-    if not (damping >= 0 and math.isfinite(damping)):
-        raise ValueError(f"refine: damping must be finite and non-negative, got {damping!r}")
-    if not max_step > 0:
-        raise ValueError(f"refine: max_step must be positive, got {max_step!r}")
-    if isinstance(orientation, str):
-        if orientation != "robot":
-            raise ValueError(f"refine: orientation must be 'robot', None or a [3, 3] tensor, got {orientation!r}")
-        orientation = robot.orientation
-    if orientation is not None:
-        if not isinstance(orientation, Tensor):
-            raise TypeError(f"refine: orientation must be a [3, 3] tensor, got {type(orientation).__name__}")
-        orientation = orientation.to(dtype=theta0.dtype, device=theta0.device)
-        if orientation.shape != (3, 3):
-            raise ValueError(f"refine: orientation must have shape [3, 3], got {tuple(orientation.shape)}")
-        if not bool(torch.isfinite(orientation).all()):
-            raise ValueError("refine: orientation contains NaN or inf; expected a finite rotation matrix")
-
-    lead = theta0.shape[:-1]
-    start = theta0.reshape(-1, robot.dof)
-    # The output is its own copy: the working set starts as the caller's tensor, and writing the working set
-    # back into a tensor it aliases is an error (max_iter=0 does exactly that).
-    theta = start.clone()
-    goal = target.reshape(-1, robot.task_dim).to(theta.dtype)
-    # Error rows: position, then orientation; they are the Jacobian's leading rows (a 3-D task space with
-    # orientation uses all six, a planar or position-only task its first task_dim).
-    rows = robot.task_dim + (3 if orientation is not None else 0)
-    converged = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device)
-    # The unconverged queries are worked on as compact tensors; converged ones are written back and dropped.
-    index = torch.arange(theta.shape[0], device=theta.device)
-    work, work_goal = start, goal
-    for iteration in range(max_iter + 1):
-        pose, jac = robot.pose_and_jacobian(work)
-        err = pose_error(robot, pose, work_goal, orientation)
-        done = err[:, : robot.task_dim].norm(dim=-1) <= tol
-        if orientation is not None:
-            done &= err[:, robot.task_dim :].norm(dim=-1) <= rot_tol
-        if bool(done.any()):
-            theta[index[done]] = work[done]
-            converged[index[done]] = True
-            keep = ~done
-            work, work_goal, index, jac, err = work[keep], work_goal[keep], index[keep], jac[keep], err[keep]
-        if index.numel() == 0 or iteration == max_iter:
-            break
-        step = damped_least_squares(jac[:, :rows], err, damping)
-        norm = step.norm(dim=-1, keepdim=True)
-        # Written so that max_step = inf leaves the step alone (inf / inf would be NaN).
-        work = work + torch.where(norm > max_step, step * (max_step / norm), step)
-    theta[index] = work
-    return theta.reshape(*lead, robot.dof), converged.reshape(lead)
-
-
-def _check_pose_targets(target: Tensor, owner: str) -> None:
-    if not isinstance(target, Tensor):
-        raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
-    if not target.is_floating_point():
-        raise TypeError(f"{owner}: target must be a floating-point tensor, got {target.dtype}")
-    if target.ndim < 2 or target.shape[-2:] != (4, 4):
-        raise ValueError(f"{owner}: target poses must have shape [..., 4, 4], got {tuple(target.shape)}")
-    if not bool(torch.isfinite(target).all()):
-        raise ValueError(f"{owner}: target contains NaN or inf; expected finite poses")
-    if target.numel() == 0:
-        return
-    # A target must be a rigid transform: orthonormal, right-handed rotation and last row (0, 0, 0, 1).
-    rot = target[..., :3, :3]
-    eye = torch.eye(3, dtype=target.dtype, device=target.device)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=target.dtype, device=target.device)
-    tol = max(1e-6, 100 * torch.finfo(target.dtype).eps)
-    orthonormal = (rot.transpose(-1, -2) @ rot - eye).abs().amax(dim=(-2, -1)) <= tol
-    right_handed = (torch.cross(rot[..., 0], rot[..., 1], dim=-1) * rot[..., 2]).sum(-1) > 0
-    last_row = (target[..., 3, :] - bottom).abs().amax(dim=-1) <= tol
-    if not bool((orthonormal & right_handed & last_row).all()):
-        raise ValueError(
-            f"{owner}: target poses must be rigid transforms (orthonormal rotation with det +1, last row "
-            "0 0 0 1)"
-        )
-
-
-def _check_settings(owner: str, max_iter: object, tol: object, rot_tol: object, damping: object) -> None:
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int):
-        raise TypeError(f"{owner}: max_iter must be an int, got {type(max_iter).__name__}")
-    if max_iter < 0:
-        raise ValueError(f"{owner}: max_iter must be >= 0, got {max_iter}")
-    for name, value in (("tol", tol), ("rot_tol", rot_tol), ("damping", damping)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"{owner}: {name} must be a number, got {type(value).__name__}")
-    for name, value in (("tol", tol), ("rot_tol", rot_tol)):
-        if not (value > 0 and math.isfinite(value)):
-            raise ValueError(f"{owner}: {name} must be a finite number > 0, got {value!r}")
-    if not (damping >= 0 and math.isfinite(damping)):
-        raise ValueError(f"{owner}: damping must be a finite number >= 0, got {damping!r}")
-
-
-def refine_pose(
-    robot: Robot,
-    theta0: Tensor,
-    target: Tensor,
-    *,
-    max_iter: int = 30,
-    tol: float = POSE_TOL,
-    rot_tol: float = POSE_ROT_TOL,
-    damping: float = POSE_DAMPING,
-) -> tuple[Tensor, Tensor]:
-    """Bounded Levenberg-Marquardt refinement of joint angles towards full 6-D target poses.
-
-    Each step solves ``(Jᵀ J + (½|e|² + λ̄) I) Δθ = Jᵀ e`` (Sugihara's damping) for the error ``e`` made of
-    the position difference and the rotation vector ``log(R* Rᵀ)``, both in the base frame, and ``J`` the
-    geometric Jacobian; then continuous joints are wrapped and every other joint is clipped to its limits.
-    For a redundant arm the step is the minimum-norm one, so the answer stays near the seed.
-
-    Args:
-        robot: The robot.
-        theta0: Initial joint angles, inside the limits. Shape ``[..., dof]``.
-        target: Target end-effector poses (homogeneous, base frame). Shape ``[..., 4, 4]``.
-        max_iter: Most iterations.
-        tol: Position tolerance in metres.
-        rot_tol: Orientation tolerance in radians (the angle between the orientations).
-        damping: λ̄, the constant part of the damping.
-
-    Returns:
-        ``(theta [..., dof], converged [...])``; ``theta`` always lies within the joint limits.
-
-    Raises:
-        TypeError: For non-tensor or integer inputs.
-        ValueError: On mismatched shapes, non-finite inputs or bad settings.
-    """
-    _check_pose_targets(target, "refine_pose")
-    if not isinstance(theta0, Tensor) or not theta0.is_floating_point():
-        kind = theta0.dtype if isinstance(theta0, Tensor) else type(theta0).__name__
-        raise TypeError(f"refine_pose: theta0 must be a floating-point tensor, got {kind}")
-    if theta0.shape[-1:] != (robot.dof,) or theta0.shape[:-1] != target.shape[:-2]:
-        raise ValueError(
-            f"refine_pose: theta0 must have shape [..., {robot.dof}] with the leading dimensions of target "
-            f"{tuple(target.shape)}, got {tuple(theta0.shape)}"
-        )
-    if not bool(torch.isfinite(theta0).all()):
-        raise ValueError("refine_pose: theta0 contains NaN or inf; expected finite joint angles")
-    _check_settings("refine_pose", max_iter, tol, rot_tol, damping)
-    lead = theta0.shape[:-1]
-    theta = theta0.reshape(-1, robot.dof)
-    goal = target.reshape(-1, 4, 4).to(theta.dtype)
-    bounds = kernels.joint_bounds(robot.joint_limits, robot.joint_types, theta)
-    out = kernels.refine_batch(
-        robot, kernels.project(theta, bounds), goal, bounds, width=1, rows=6, max_iter=max_iter, tol=tol,
-        rot_tol=rot_tol, damping=damping, reach=robot.reach,
-    )
-    return out.theta.reshape(*lead, robot.dof), out.converged.reshape(lead)
 
 
 class _ImplicitIK(torch.autograd.Function):
@@ -385,7 +116,7 @@ class LearnedIK(nn.Module):
         task: ``"pose"`` or ``"position"`` for a quantizer seed model; must be None or ``"position"`` for a
             local model.
         theta_scale: The factor the quantizer's θ part was scaled by (quantizer seed models).
-        max_iter: Refinement iterations at most (per round of seeds). Default 20 (local model), 30 (quantizer).
+        max_iter: Refinement iterations at most (per round of seeds). Default 20 (local model), :data:`POSE_MAX_ITER`.
         tol: Position tolerance in metres. Default 1e-9 (local model), :data:`POSE_TOL` (quantizer).
         rot_tol: Orientation tolerance in radians. Default 1e-7 (local model), :data:`POSE_ROT_TOL`.
         damping: Damping. Default 1e-12 (local model, DLS), :data:`POSE_DAMPING` (quantizer, LM).
@@ -430,7 +161,7 @@ class LearnedIK(nn.Module):
         elif isinstance(model, (KMeans, SOM)):
             self.task = _check_task(task, "LearnedIK")
             self.register_buffer("prototypes", _prototypes(model, robot, self.task, theta_scale))
-            defaults = (30, POSE_TOL, POSE_ROT_TOL, POSE_DAMPING)
+            defaults = (POSE_MAX_ITER, POSE_TOL, POSE_ROT_TOL, POSE_DAMPING)
         else:
             raise TypeError(
                 f"LearnedIK: model must be a torchik LocalModel, KMeans or SOM, got {type(model).__name__}"
@@ -469,9 +200,10 @@ class LearnedIK(nn.Module):
         """Build a joint-space data set and fit the seed quantizer in one call.
 
         Joint vectors are drawn uniformly within the limits (:func:`torchik.data.make_dataset` with
-        ``sampling="joint"``); the quantizer is fitted on ``[feature; θ · reach / π]``, so that a joint-space
-        distance of π weighs like a feature distance of the arm's reach and prototypes of different branches
-        stay apart.
+        ``sampling="joint"``); the quantizer is fitted on ``[feature; θ · reach / 2π]``, so that a joint-space
+        distance of 2π weighs like a feature distance of the arm's reach and prototypes of different branches
+        stay apart (measured on the UR5: with a weight of π the nearest seed converges for 80 % of the targets
+        instead of 83 %).
 
         Args:
             robot: The robot (any serial URDF; see :func:`torchik.robots.load_robot`).
@@ -510,7 +242,7 @@ class LearnedIK(nn.Module):
             )
         robot64 = robot.to(dtype=torch.float64)
         data = make_dataset(robot64, sampling="joint", task=task, n=n_samples, seed=seed)
-        theta_scale = robot.reach / math.pi
+        theta_scale = robot.reach / (2 * math.pi)
         model.fit(torch.cat([data.x, theta_scale * data.theta], dim=-1))
         return cls(model, robot, task=task, theta_scale=theta_scale)
 
@@ -526,15 +258,20 @@ class LearnedIK(nn.Module):
             return pose_feature(target, self.length)
         return target
 
-    def _seeds(self, target: Tensor, count: int) -> tuple[Tensor, Tensor]:
-        """Seeds ``[B, count, dof]`` (nearest prototypes first) and ``in_domain [B]`` of flat targets."""
-        proto = self.prototypes.to(target.dtype)
+    def _distances(self, target: Tensor) -> tuple[Tensor, Tensor]:
+        """Squared feature distances ``[B, Q]`` of flat targets to the prototypes, and ``in_domain [B]``."""
         feature = self._features(target)
-        d2 = squared_distances(feature, proto[:, : self.feature_dim])
-        count = min(count, proto.shape[0])
-        best, index = torch.topk(d2, count, dim=-1, largest=False)
-        inside = best[:, 0] <= self.domain_radius.to(target.dtype) ** 2
-        return proto[:, self.feature_dim :][index], inside
+        d2 = squared_distances(feature, self.prototypes[:, : self.feature_dim].to(target.dtype))
+        inside = d2.amin(dim=-1) <= self.domain_radius.to(target.dtype) ** 2
+        return d2, inside
+
+    def _seeds(self, d2: Tensor, low: int, high: int) -> Tensor:
+        """θ parts of the prototypes ranked ``low .. high - 1`` by distance. ``[B, Q] -> [B, high - low, dof]``."""
+        if high == 1:  # the common first round at large batches: a min, not a sort
+            index = d2.argmin(dim=-1, keepdim=True)
+        else:
+            index = torch.topk(d2, high, dim=-1, largest=False, sorted=True).indices[:, low:]
+        return self.prototypes[:, self.feature_dim :].to(d2.dtype)[index]
 
     @property
     def _rows(self) -> int:
@@ -552,8 +289,8 @@ class LearnedIK(nn.Module):
         )
 
     def _solve_flat(self, goal: Tensor) -> IKSolution:
-        seeds, inside = self._seeds(goal, SEED_ROUNDS[-1])
-        b, m, dof = seeds.shape
+        d2, inside = self._distances(goal)
+        b, dof = goal.shape[0], self.robot.dof
         theta = torch.empty(b, dof, dtype=goal.dtype, device=goal.device)
         converged = torch.zeros(b, dtype=torch.bool, device=goal.device)
         pending = torch.arange(b, device=goal.device)
@@ -562,13 +299,12 @@ class LearnedIK(nn.Module):
         first = max(1, min(PARALLEL_SEEDS, PARALLEL_ROWS // b))
         low = 0
         for high in (first, *(count for count in SEED_ROUNDS if count > first)):
-            high = min(high, m)
+            high = min(high, d2.shape[1])
             if pending.numel() == 0 or high <= low:
                 break
             width = high - low
-            res = self._refine(
-                seeds[pending, low:high].reshape(-1, dof), goal[pending].repeat_interleave(width, dim=0), width
-            )
+            seeds = self._seeds(d2[pending], low, high)
+            res = self._refine(seeds.reshape(-1, dof), goal[pending].repeat_interleave(width, dim=0), width)
             # The first round's answer stands for targets no seed reaches: refined, within the limits.
             theta[pending] = res.theta if low == 0 else torch.where(res.converged[:, None], res.theta, theta[pending])
             converged[pending] = res.converged
@@ -649,7 +385,8 @@ class LearnedIK(nn.Module):
         dof = self.robot.dof
         if flat.shape[0] == 0:
             return flat.new_zeros(*lead, max_solutions, dof), torch.zeros(*lead, max_solutions, dtype=torch.bool)
-        seeds, _ = self._seeds(flat, ALL_SEEDS)
+        d2, _ = self._distances(flat)
+        seeds = self._seeds(d2, 0, min(ALL_SEEDS, d2.shape[1]))
         b, m, _ = seeds.shape
         res = self._refine(seeds.reshape(-1, dof), flat.repeat_interleave(m, dim=0), 1)
         bounds = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, flat)
@@ -778,8 +515,16 @@ def _prototypes(model: KMeans | SOM, robot: Robot, task: str, theta_scale: float
             f"LearnedIK: the seed model's prototypes must have shape [Q, {width}] ([feature; theta] of task "
             f"{task!r} for {robot.name!r}), got {tuple(proto.shape)}"
         )
-    feature_dim = width - robot.dof
-    return torch.cat([proto[:, :feature_dim], proto[:, feature_dim:] / theta_scale], dim=-1)
+    # A K-means cell mean is not a kinematic pair: the mean pose of a cell is not the pose of its mean θ.
+    # The seeds are looked up by the pose their θ actually reaches (measured on the UR5: 80 % of the nearest
+    # seeds converge instead of 74 %, in 6.4 iterations instead of 7.8).
+    theta = proto[:, width - robot.dof :] / theta_scale
+    theta = kernels.project(theta, kernels.joint_bounds(robot.joint_limits, robot.joint_types, theta))
+    if task == "pose":
+        feature = pose_feature(robot.fk_pose(theta), robot.reach)
+    else:
+        feature = robot.fk(theta)
+    return torch.cat([feature, theta], dim=-1)
 
 
 def _domain_radius(features: Tensor) -> Tensor:
