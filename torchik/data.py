@@ -14,14 +14,13 @@ Grids are built from integer indices times the step, so the counts are exact: pl
 from __future__ import annotations
 
 import math
-import numbers
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from torchik._checks import check_float_dtype, resolve_device
+from torchik._checks import check_float_dtype, check_int, check_number, check_seed, resolve_device
 from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
 
 __all__ = [
@@ -60,24 +59,13 @@ TASKS: tuple[str, ...] = ("position", "pose")
 POSE_FEATURE_DIM = 9
 """Width of :func:`pose_feature`: position (3) and two scaled rotation columns (3 + 3)."""
 
-# torch.Generator.manual_seed accepts exactly this range (negative seeds wrap modulo 2**64).
-_SEED_RANGE = (-(2**63), 2**64)
 
 
-def _check_seed(seed, owner: str) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise TypeError(f"{owner}: seed must be an int, got {type(seed).__name__} {seed!r}")
-    if not _SEED_RANGE[0] <= seed < _SEED_RANGE[1]:
-        raise ValueError(f"{owner}: seed must lie in [-2**63, 2**64), got {seed}")
-    return int(seed)
-
-
-def _check_int(value, owner: str, arg: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{owner}: {arg} must be an int, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise ValueError(f"{owner}: {arg} must be >= {minimum}, got {value}")
-    return int(value)
+def _required_seed(owner: str, seed) -> int:
+    # Data sets and splits are reproducible by contract: unlike the models, they take no fresh seed.
+    if seed is None:
+        raise TypeError(f"{owner}: seed must be an int, got None")
+    return check_seed(owner, "seed", seed)
 
 
 def pose_feature(pose: torch.Tensor, length: float) -> torch.Tensor:
@@ -110,10 +98,7 @@ def pose_feature(pose: torch.Tensor, length: float) -> torch.Tensor:
         raise TypeError(f"pose_feature: pose must be a floating-point tensor, got {_describe(pose)}")
     if pose.ndim < 2 or tuple(pose.shape[-2:]) != (4, 4):
         raise ValueError(f"pose_feature: pose must have shape [..., 4, 4], got {tuple(pose.shape)}")
-    if isinstance(length, bool) or not isinstance(length, numbers.Real):
-        raise TypeError(f"pose_feature: length must be a real number, got {type(length).__name__}")
-    if not (math.isfinite(length) and length > 0):
-        raise ValueError(f"pose_feature: length must be finite and > 0, got {length!r}")
+    length = check_number("pose_feature", "length", length)
     rows = pose[..., :3, :]
     return torch.cat((rows[..., 3], rows[..., 0] * length, rows[..., 1] * length), dim=-1)
 
@@ -266,7 +251,7 @@ def make_dataset(
         sampling: ``"grid"`` or ``"joint"``.
         task: ``"position"`` or ``"pose"`` (one of :data:`TASKS`).
         n: Number of samples (``"joint"`` only), >= 1.
-        seed: Seed of the ``torch.Generator`` (``"joint"`` only), an int in [-2**63, 2**64).
+        seed: Seed of the ``torch.Generator`` (``"joint"`` only), an int in [-2**63, 2**64 - 1].
         joint_ranges: Tensor ``[dof, 2]`` of finite (lower, upper) bounds (``"joint"`` only).
         dtype: Floating-point dtype of the returned tensors.
         device: device of the returned tensors.
@@ -332,8 +317,8 @@ def _grid_dataset(robot: Robot) -> tuple[torch.Tensor, torch.Tensor]:
 def _joint_samples(robot: Robot, n, seed, joint_ranges) -> torch.Tensor:
     if n is None or seed is None:
         raise ValueError(f"make_dataset: sampling='joint' needs n and seed, got n={n!r}, seed={seed!r}")
-    n = _check_int(n, "make_dataset", "n", 1)
-    seed = _check_seed(seed, "make_dataset")
+    n = check_int("make_dataset", "n", n, minimum=1)
+    seed = _required_seed("make_dataset", seed)
     ranges = _check_joint_ranges(robot, joint_ranges, "make_dataset")
     generator = torch.Generator().manual_seed(seed)
     u = torch.rand(n, robot.dof, generator=generator, dtype=torch.float64)
@@ -445,7 +430,7 @@ def _check_joint_ranges(robot: Robot, joint_ranges, owner: str) -> torch.Tensor:
 
 
 def _joint_path(robot: Robot, joint_ranges, n: int, dtype, device) -> IKData:
-    n = _check_int(n, "trajectory", "n", 2)
+    n = check_int("trajectory", "n", n, minimum=2)
     ranges = _check_joint_ranges(robot, joint_ranges, "trajectory")
     mid, half = ranges.mean(dim=-1), (ranges[:, 1] - ranges[:, 0]) / 2
     s = torch.arange(n, dtype=torch.float64)[:, None] / (n - 1)
@@ -483,7 +468,7 @@ def split(
 
     Args:
         data: The data set.
-        seed: Seed of the ``torch.Generator``, an int in [-2**63, 2**64).
+        seed: Seed of the ``torch.Generator``, an int in [-2**63, 2**64 - 1].
         run: Run index (int >= 0) for the per-run re-split of the pool, or ``None``.
         test_fraction: Fraction of samples in the test set, in [0, 1).
         val_fraction: Fraction of samples in the validation set, in [0, 1).
@@ -498,14 +483,11 @@ def split(
     """
     if not isinstance(data, IKData):
         raise TypeError(f"split: data must be an IKData, got {type(data).__name__}")
-    seed = _check_seed(seed, "split")
+    seed = _required_seed("split", seed)
     if run is not None:
-        run = _check_int(run, "split", "run", 0)
-    for arg, value in (("test_fraction", test_fraction), ("val_fraction", val_fraction)):
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError(f"split: {arg} must be a real number, got {type(value).__name__} {value!r}")
-        if not 0 <= value < 1:  # also refuses NaN
-            raise ValueError(f"split: {arg} must lie in [0, 1), got {value!r}")
+        run = check_int("split", "run", run, minimum=0)
+    test_fraction = check_number("split", "test_fraction", test_fraction, positive=False, below=1)
+    val_fraction = check_number("split", "val_fraction", val_fraction, positive=False, below=1)
     n = len(data)
     n_test, n_val = _fraction_count(n, test_fraction), _fraction_count(n, val_fraction)
     if n_test + n_val >= n:

@@ -42,7 +42,6 @@ import importlib.resources
 import io
 import logging
 import math
-import numbers
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,7 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from torchik._checks import check_float_dtype, resolve_device
+from torchik._checks import check_float_dtype, check_number, resolve_device
 
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
@@ -625,10 +624,7 @@ class Robot:
                 not finite.
         """
         self._check_theta(theta, "within_limits", check_finite=False)
-        if isinstance(tol, bool) or not isinstance(tol, numbers.Real):
-            raise TypeError(f"Robot.within_limits: tol must be a real number, got {type(tol).__name__}")
-        if not (math.isfinite(tol) and tol >= 0):
-            raise ValueError(f"Robot.within_limits: tol must be finite and >= 0, got {tol!r}")
+        tol = check_number("Robot.within_limits", "tol", tol, positive=False)
         limits = self.joint_limits.to(dtype=theta.dtype, device=theta.device)
         inside = (theta >= limits[:, 0] - tol) & (theta <= limits[:, 1] + tol)
         continuous = self._kernel(theta).continuous
@@ -790,14 +786,20 @@ def _quiet():
     level = logger.level
     logger.setLevel(logging.CRITICAL + 1)
     try:
+        # errstate: a non-finite origin, refused later, must not make numpy warn on its way there
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            yield
+            with np.errstate(all="ignore"):
+                yield
     finally:
         logger.setLevel(level)
 
 
 def _read_urdf(path: Path) -> bytes:
-    """The file's bytes once they parse as XML with a ``<robot>`` root and no entity declarations."""
+    """The kinematic part of the file: its ``<link>`` names and ``<joint>`` elements, re-serialised.
+
+    The file must parse as XML with a ``<robot>`` root and no entity declarations. Everything else (visuals,
+    inertias, ``<gazebo>``, ``<transmission>``, ...) is dropped, so the parsers behind us never trip over it.
+    """
     from lxml import etree
 
     where = f"URDF file {str(path)!r}"
@@ -816,15 +818,21 @@ def _read_urdf(path: Path) -> bytes:
         raise ValueError(f"load_robot: {where} declares XML entities (<!ENTITY ...>), which torchik refuses")
     if not isinstance(root.tag, str) or etree.QName(root).localname != "robot":
         raise ValueError(f"load_robot: {where} has root element <{root.tag}>, expected <robot>")
-    return data
+    for child in list(root):
+        if child.tag == "link":
+            for part in list(child):
+                child.remove(part)
+        elif child.tag != "joint":
+            root.remove(child)
+    return etree.tostring(root)
 
 
-def _parse_urdf(path: Path) -> yourdfpy.URDF:
+def _parse_urdf(data: bytes, path: Path) -> yourdfpy.URDF:
     import yourdfpy
 
     try:
         with _quiet():
-            return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
+            return yourdfpy.URDF.load(io.BytesIO(data), build_scene_graph=False, load_meshes=False)
     except Exception as err:  # lxml, yourdfpy and OS errors all mean: this file is not a usable URDF
         raise ValueError(f"load_robot: cannot parse URDF file {str(path)!r}: {err}") from err
 
@@ -989,7 +997,7 @@ def load_robot(
                 f"load_robot: {name_str!r} is neither a built-in robot {list(BUILTIN_ROBOTS)} nor a URDF file"
             )
     data = _read_urdf(path)
-    model = _parse_urdf(path)
+    model = _parse_urdf(data, path)
     _check_joints(model, path)
     end_link, path_joints = _serial_path(model, path, end_link)
     _check_path_joints(path_joints, path)
