@@ -6,7 +6,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchik.linalg import damped_least_squares, lstsq, solve_normal_equations
+from torchik.linalg import damped_least_squares, lstsq, lstsq_blocks, solve_normal_equations
 
 
 @settings(max_examples=25, deadline=None)
@@ -56,13 +56,39 @@ def test_unbatched_singular_gram():
 
 
 def test_float32_is_solved_accurately_and_kept():
+    # A quadratic design on t in [0.9, 1.1] has condition ~1.4e3, so its Gram matrix ~2e6: float32 normal
+    # equations lose ~3 of float32's 7 digits, the float64 upcast keeps the least-squares answer of the
+    # float32 inputs to ~1e-7.
     rng = np.random.default_rng(1)
-    a = rng.normal(loc=0.5, scale=0.05, size=(200, 3))
-    a[:, 0] = 1.0
-    x = rng.normal(size=(3, 2))
-    out = lstsq(torch.from_numpy(a).float(), torch.from_numpy(a @ x).float())
+    t = rng.uniform(0.9, 1.1, size=400)
+    a = torch.from_numpy(np.stack([np.ones_like(t), t, t**2], 1)).float()
+    b = a @ torch.from_numpy(rng.normal(size=(3, 2))).float()
+    reference = np.linalg.lstsq(a.double().numpy(), b.double().numpy(), rcond=None)[0]
+    out = lstsq(a, b)
     assert out.solution.dtype == torch.float32
-    np.testing.assert_allclose(out.solution.numpy(), x, rtol=1e-3, atol=1e-3)
+    scale = np.abs(reference).max()
+    assert np.abs(out.solution.double().numpy() - reference).max() / scale < 1e-5
+    # The same normal equations solved in float32 miss by far more: the check above can tell the two apart.
+    naive = torch.linalg.solve(a.T @ a, a.T @ b).double().numpy()
+    assert np.abs(naive - reference).max() / scale > 1e-4
+
+
+def test_lstsq_blocks_equals_lstsq():
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(300, 4, generator=g, dtype=torch.float64)
+    b = torch.randn(300, 2, generator=g, dtype=torch.float64)
+    whole = lstsq(a, b).solution
+    blocks = lstsq_blocks((a[s : s + 70], b[s : s + 70], None) for s in range(0, 300, 70)).solution
+    reference = np.linalg.lstsq(a.numpy(), b.numpy(), rcond=None)[0]
+    np.testing.assert_allclose(blocks.numpy(), reference, rtol=1e-10, atol=1e-12)
+    assert torch.equal(lstsq_blocks([(a, b, None)]).solution, whole)
+    w = torch.rand(300, generator=g, dtype=torch.float64)
+    weighted = lstsq_blocks((a[s : s + 70], b[s : s + 70], w[s : s + 70]) for s in range(0, 300, 70)).solution
+    sw = w.sqrt().numpy()[:, None]
+    reference = np.linalg.lstsq(a.numpy() * sw, b.numpy() * sw, rcond=None)[0]
+    np.testing.assert_allclose(weighted.numpy(), reference, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="no block"):
+        lstsq_blocks([])
 
 
 def test_damped_least_squares_matches_its_formula():

@@ -24,6 +24,10 @@ from torchik.exceptions import NotFittedError
 
 __all__ = ["LocalModel"]
 
+# Elements of one block of point-to-anchor distances (64 MB in float64), and the most points per block.
+_DISTANCE_BLOCK = 1 << 23
+_DISTANCE_ROWS = 8192
+
 
 class LocalModel(nn.Module):
     """Base class of the local models (RBFN, LMN, LLM, KSOM, LWR, CP).
@@ -221,17 +225,23 @@ class LocalModel(nn.Module):
         return 1
 
     # ------------------------------------------------------------------ helpers
-    def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False, chunk: int = 8192) -> Tensor:
+    def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False) -> Tensor:
+        """Distance of each point to its nearest anchor ``[B, m] -> [B]``, over blocks of points and anchors."""
         anchors = self._anchors().to(x.dtype)
+        # A stored sample's distance to itself is zero; its spacing is the distance to the next.
+        k = 2 if training and self._anchors_are_samples and anchors.shape[0] > 1 else 1
+        cols = min(anchors.shape[0], max(k, _DISTANCE_BLOCK >> 10))
+        rows = max(1, min(_DISTANCE_ROWS, _DISTANCE_BLOCK // cols))
         out = []
-        for start in range(0, x.shape[0], chunk):
-            d = torch.cdist(x[start : start + chunk], anchors)
-            if training and self._anchors_are_samples and d.shape[-1] > 1:
-                # A stored sample's distance to itself is zero; its spacing is the distance to the next.
-                d = d.topk(2, dim=-1, largest=False).values[..., 1]
-            else:
-                d = d.amin(dim=-1)
-            out.append(d)
+        for start in range(0, x.shape[0], rows):
+            xb = x[start : start + rows]
+            best = None
+            for a in range(0, anchors.shape[0], cols):
+                d = torch.cdist(xb, anchors[a : a + cols])
+                if best is not None:
+                    d = torch.cat([best, d], dim=1)
+                best = d.topk(k, dim=-1, largest=False).values if k == 2 else d.amin(dim=-1, keepdim=True)
+            out.append(best[:, k - 1])
         return torch.cat(out) if out else x.new_zeros(0)
 
     def _check_training_data(self, x: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:

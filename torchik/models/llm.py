@@ -6,11 +6,14 @@ import torch
 from torch import Tensor
 
 from torchik._checks import check_bool, warn
-from torchik.linalg import add_bias, lstsq
+from torchik.linalg import add_bias, lstsq, lstsq_blocks
 from torchik.models._som_model import SOMModel
 from torchik.quantizers.som import SOMSchedule, sq_distances
 
 __all__ = ["LLM"]
+
+# Elements of one block of the units' [Q, B, p] cell designs (32 MB in float64).
+_BLOCK_ELEMENTS = 1 << 22
 
 
 class LLM(SOMModel):
@@ -81,17 +84,26 @@ class LLM(SOMModel):
         w = self.som.prototypes[0].to(x.dtype)
         q = w.shape[0]
         win = self.som.winner(x)
-        weights = (win[None, :] == torch.arange(q, device=x.device)[:, None]).to(x.dtype)
-        a = add_bias(x[None] - w[:, None]) if self.bias else x.expand(q, *x.shape)
-        res = lstsq(a, theta.expand(q, *theta.shape), weights, warn=False, what="LLM cell")
-        coef, bad = res.solution, res.deficient
+        units = torch.arange(q, device=x.device)[:, None]
+        p = x.shape[1] + 1 if self.bias else x.shape[1]
+
+        def cells(s: int, e: int) -> tuple[Tensor, Tensor, Tensor]:
+            # Every unit's problem over a block of samples, with 0/1 weights selecting its own cell.
+            xb = x[s:e]
+            a = add_bias(xb[None] - w[:, None]) if self.bias else xb.expand(q, *xb.shape)
+            return a, theta[s:e].expand(q, -1, -1), (win[None, s:e] == units).to(x.dtype)
+
+        # Blocks of samples keep the [Q, B, p] designs bounded; one block at the study's sizes.
+        rows = x.shape[0] if x.shape[0] * q * p <= _BLOCK_ELEMENTS else max(1, _BLOCK_ELEMENTS // (q * p))
+        blocks = (cells(s, min(s + rows, x.shape[0])) for s in range(0, x.shape[0], rows))
+        coef, bad = lstsq_blocks(blocks, warn=False, what="LLM cell")
         if bool(bad.any()):
             coef = self._borrow(coef, bad, w, x, theta)
             if self.som.done and not self._warned:
                 self._warned = True
                 warn(
                     f"LLM: {int(bad.sum())} of {q} units have an empty or too small Voronoi cell (fewer than "
-                    f"{a.shape[-1]} independent samples); they use the map of the nearest well-posed unit"
+                    f"{p} independent samples); they use the map of the nearest well-posed unit"
                 )
         self.coef_ = coef
 

@@ -110,7 +110,7 @@ class LMN(GaussianUnits):
             return (z[:, :, None] * local).reshape(xb.shape[0], -1)
 
         # Normal equations accumulated over blocks of samples: no [N, Q p] design matrix for large N.
-        blocks = ((features(x[s : s + rows]), theta[s : s + rows]) for s, rows in sample_blocks(x.shape[0], q * p))
+        blocks = ((features(x[s : s + rows]), theta[s : s + rows], None) for s, rows in sample_blocks(x.shape[0], q * p))
         solution, deficient = lstsq_blocks(blocks, warn=False)
         if warn and bool(deficient):
             warn_user(

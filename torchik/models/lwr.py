@@ -28,6 +28,7 @@ import math
 from typing import Iterable, Sequence
 
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 from torchik._checks import check_bool, check_number
@@ -36,8 +37,12 @@ from torchik.models.base import LocalModel
 
 __all__ = ["LWR"]
 
-# Elements of the [chunk, N] weight matrix processed at once.
+# Elements of the [queries, samples] weight block processed at once, and the most samples per block.
 _CHUNK_ELEMENTS = 1 << 20
+_SAMPLE_BLOCK = 1 << 14
+# Above this many point-sample pairs, nearest-sample distances on the CPU come from a k-d tree (O(N log N))
+# instead of blocked brute force (O(N²) for the training spacing).
+_KDTREE_PAIRS = 1 << 26
 
 
 class LWR(LocalModel):
@@ -184,13 +189,15 @@ class LWR(LocalModel):
         )
         q = (x - centre) / self.bandwidth_
         right = _log_weight_factor(u)
-        rows = max(1, _CHUNK_ELEMENTS // max(u.shape[0], 1))
+        rows = _query_rows(u.shape[0])
         mom = torch.cat([self._moments(q[i : i + rows], right, features) for i in range(0, q.shape[0], rows)])
-        # Rows whose kept weights are all zero or underflowed get the same fit with weights relative to the
-        # largest one, keeping that sample at least when the cutoff drops everything.
-        weak = (mom[:, 0] < math.sqrt(torch.finfo(mom.dtype).tiny)).nonzero().squeeze(1)
-        if weak.numel():
-            mom = mom.index_put((weak,), self._moments(q[weak], right, features, relative=True))
+        # Rows whose kept weights are all zero or underflowed (or overflowed to NaN, far from the data) get the
+        # same fit with weights relative to the largest one, keeping that sample at least when the cutoff
+        # drops everything.
+        weak = (~(mom[:, 0] >= math.sqrt(torch.finfo(mom.dtype).tiny))).nonzero().squeeze(1)
+        for i in range(0, weak.numel(), rows):
+            rows_i = weak[i : i + rows]
+            mom = mom.index_put((rows_i,), self._moments(q[rows_i], right, features, relative=True))
         s0 = mom[:, :1]
         mean_u = mom[:, 1 : 1 + m] / s0
         o = 1 + m + m * m
@@ -205,22 +212,61 @@ class LWR(LocalModel):
         return out
 
     def _moments(self, q: Tensor, right: Tensor, features: Tensor, *, relative: bool = False) -> Tensor:
-        """Weighted moments ``Σ_k ω_k f_k`` of the stored samples for scaled queries ``[B, m] -> [B, F]``."""
-        logits = _log_weight_factor(q, query=True) @ right.t()
+        """Weighted moments ``Σ_k ω_k f_k`` of the stored samples for scaled queries ``[B, m] -> [B, F]``.
+
+        Summed over blocks of stored samples, so no more than ``B x _SAMPLE_BLOCK`` weights exist at once.
+        """
+        left = _log_weight_factor(q, query=True)
+        blocks = _sample_blocks(right.shape[0])
         if relative:
-            top = logits.detach().amax(dim=1, keepdim=True)
+            top = torch.stack([(left @ right[s:e].t()).amax(dim=1) for s, e in blocks]).amax(dim=0)[:, None]
+            far = ~torch.isfinite(top[:, 0])
             log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
-            keep = (logits > log_cut) | (logits == top)
-            w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
-            return torch.where(keep, w, torch.zeros_like(w)) @ features
-        w = logits.exp_()
-        if self.weighted:
-            # threshold keeps w where w > cutoff and zeroes the rest, in one fused pass.
-            return (torch.nn.functional.threshold(w, self._cutoff, 0.0) if self._cutoff > 0 else w) @ features
-        return (w > self._cutoff).to(w.dtype) @ features
+        total = None
+        for s, e in blocks:
+            logits = left @ right[s:e].t()
+            if relative:
+                keep = (logits > log_cut) | (logits == top)
+                w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
+                part = torch.where(keep, w, torch.zeros_like(w)) @ features[s:e]
+            elif self.weighted:
+                w = logits.exp_()
+                # threshold keeps w where w > cutoff and zeroes the rest, in one fused pass.
+                part = (torch.nn.functional.threshold(w, self._cutoff, 0.0) if self._cutoff > 0 else w) @ features[s:e]
+            else:
+                part = (logits.exp_() > self._cutoff).to(logits.dtype) @ features[s:e]
+            total = part if total is None else total + part
+        if relative and bool(far.any()):
+            # So far from the data that ‖q‖² overflows: the limit of the weights is the nearest sample alone.
+            total = total.index_put((far.nonzero().squeeze(1),), features[self._nearest_sample(q[far], right)])
+        return total
+
+    def _nearest_sample(self, q: Tensor, right: Tensor) -> Tensor:
+        """Index of the nearest stored sample for queries whose squared distances overflow ``[B, m] -> [B]``."""
+        u = right[:, : q.shape[1]]
+        # ‖q − u‖² = ‖q‖² + (‖u‖² − 2 q·u): the first term is common, and the rest divided by the query's
+        # magnitude stays finite and keeps its order.
+        scale = q.abs().amax(dim=1, keepdim=True)
+        best = index = None
+        for s, e in _sample_blocks(u.shape[0]):
+            score = u[s:e].square().sum(-1) / scale - 2.0 * (q / scale) @ u[s:e].t()
+            value, block_index = score.min(dim=1)
+            if best is None:
+                best, index = value, block_index
+            else:
+                better = value < best
+                best, index = torch.where(better, value, best), torch.where(better, block_index + s, index)
+        return index
 
     def _anchors(self) -> Tensor:
         return self.x_
+
+    def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False) -> Tensor:
+        if x.device.type != "cpu" or x.shape[0] * self.x_.shape[0] <= _KDTREE_PAIRS:
+            return super()._nearest_anchor_distance(x, training=training)
+        k = 2 if training and self.x_.shape[0] > 1 else 1
+        dist, _ = cKDTree(self.x_.detach().numpy()).query(x.detach().numpy(), k=k)
+        return torch.from_numpy(dist[:, -1] if k == 2 else dist).to(x.dtype)
 
     # ------------------------------------------------------------------ helpers
     def _scaled_samples(self) -> tuple[Tensor, Tensor]:
@@ -229,12 +275,30 @@ class LWR(LocalModel):
         return (self.x_ - centre) / self.bandwidth_, centre
 
     def _chunks(self, x: Tensor, u: Tensor) -> Iterable[Tensor]:
-        """Log-weights ``−½ ‖(x_k − x_q)/σ‖²`` for chunks of queries ``[B_chunk, N]`` (u: ``_scaled_samples``)."""
+        """Log-weights ``−½ ‖(x_k − x_q)/σ‖²`` for blocks of queries and samples (u: ``_scaled_samples``)."""
         q = (x - self.x_.mean(dim=0)) / self.bandwidth_
         right = _log_weight_factor(u)
-        rows = max(1, _CHUNK_ELEMENTS // max(u.shape[0], 1))
+        rows = _query_rows(u.shape[0])
         for start in range(0, q.shape[0], rows):
-            yield _log_weight_factor(q[start : start + rows], query=True) @ right.t()
+            left = _log_weight_factor(q[start : start + rows], query=True)
+            for s, e in _sample_blocks(u.shape[0]):
+                yield left @ right[s:e].t()
+
+
+def _sample_blocks(n: int) -> list[tuple[int, int]]:
+    """``(start, end)`` of the blocks of stored samples (one block for the study's sizes)."""
+    return [(s, min(s + _SAMPLE_BLOCK, n)) for s in range(0, n, _SAMPLE_BLOCK)]
+
+
+def _query_rows(n: int) -> int:
+    """Queries per block: ``_CHUNK_ELEMENTS`` weights for one block of samples, 4 times that for several.
+
+    Large data sets take the larger blocks: the moment products are then wide enough to run near the
+    matrix-product peak (3x faster than 32-query blocks, measured on 2e5 samples).
+    """
+    if n <= _SAMPLE_BLOCK:
+        return max(1, _CHUNK_ELEMENTS // max(n, 1))
+    return 4 * _CHUNK_ELEMENTS // _SAMPLE_BLOCK
 
 
 def _log_weight_factor(v: Tensor, *, query: bool = False) -> Tensor:

@@ -236,7 +236,7 @@ class RBFN(GaussianUnits):
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         # Normal equations accumulated over blocks of samples: no [N, Q] design matrix for large N.
         blocks = (
-            (normalized_basis(x[s : s + rows], self.centers_, self.width_), theta[s : s + rows])
+            (normalized_basis(x[s : s + rows], self.centers_, self.width_), theta[s : s + rows], None)
             for s, rows in sample_blocks(x.shape[0], self.n_centers)
         )
         return lstsq_blocks(blocks, warn=warn, what="RBFN output layer").solution
