@@ -17,6 +17,7 @@ Modules:
   family, diagnostic, report notes); add a model to the study here.
 * :mod:`torchik.study.runner`: the protocol (fitting, selection, testing, ``run_study``).
 * :mod:`torchik.study.cells`: one (model, fit point) cell, fitted by a pure function.
+* :mod:`torchik.study.backends`: where the cells are fitted (this process, worker processes, Ray tasks).
 * :mod:`torchik.study.selection`: the selection rule, :func:`select`.
 * :mod:`torchik.study.config`: the settings (``StudyConfig``) and the seed derivation.
 * :mod:`torchik.study.records`: the frozen records that cross module borders.
@@ -39,6 +40,7 @@ import sys
 from pathlib import Path
 
 from torchik.robots import BUILTIN_ROBOTS, load_robot
+from torchik.study.backends import BACKENDS
 from torchik.study.registry import MODEL_NAMES
 from torchik.study.selection import select
 
@@ -71,6 +73,10 @@ def _parser() -> argparse.ArgumentParser:
                    "to the training inputs, e.g. 0.001,0.005")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for the fits (default: the CPU count, "
                    "at most 8; 1 with --quick, where starting workers costs more than it saves)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="where the cells are fitted: local "
+                   "(--jobs processes) or ray (one Ray task per cell; needs the ray extra)")
+    p.add_argument("--address", default=None, help="--backend ray: a running Ray cluster's address, e.g. "
+                   "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -165,6 +171,8 @@ def _parse(argv: list[str]):
     jobs = args.jobs if args.jobs is not None else (1 if args.quick else max(1, min(os.cpu_count() or 1, 8)))
     if jobs < 1:
         raise _UsageError(f"--jobs: must be >= 1, got {jobs}")
+    if args.address is not None and args.backend != "ray":
+        raise _UsageError(f"--address: applies to --backend ray only, got --backend {args.backend}")
     try:
         noise = tuple(float(s) for s in args.input_noise.split(",") if s.strip())
     except ValueError:
@@ -183,22 +191,26 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         0 on success, 2 on a usage error (one line on stderr).
     """
+    from torchik.study.backends import make_backend
     from torchik.study.config import StudyConfig
     from torchik.study.runner import run_study
 
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
-    except _UsageError as exc:
+        backend = make_backend(args.backend, jobs=jobs, address=args.address)
+    except (_UsageError, ImportError) as exc:
         print(f"torchik study: error: {exc}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    for robot in robots:
-        cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                          input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
-                          joint_ranges=args.joint_ranges, end_link=args.end_link)
-        results = run_study(cfg).summary
-        best = results["ranking"][0]
-        print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
-              f"{Path(args.out) / results['robot']}")
+    with backend:  # one backend (one Ray instance) for every robot
+        for robot in robots:
+            cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
+                              input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
+                              joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
+                              address=args.address)
+            results = run_study(cfg, backend).summary
+            best = results["ranking"][0]
+            print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
+                  f"{Path(args.out) / results['robot']}")
     return 0

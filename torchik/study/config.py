@@ -34,8 +34,11 @@ class StudyConfig:
         out: The output directory; the robot's outputs go to a folder under it.
         input_noise: Standard deviations (metres) of the noise added to the training inputs, one refit each.
         progress: Show a progress bar.
-        jobs: Worker processes for the fits (1: everything in this process). Each worker runs torch
-            single-threaded.
+        jobs: Worker processes of the local backend (1: everything in this process).
+        backend: Where the cells are fitted: ``"local"`` (this machine, ``jobs`` processes) or ``"ray"`` (one
+            Ray task per cell; :mod:`torchik.study.backends`). Every fit runs torch single-threaded on both.
+        address: The Ray cluster's address (``"HEAD:6379"``); ``None`` starts a Ray instance on this machine
+            with every socket on 127.0.0.1. Ray backend only.
         tensorboard: Write TensorBoard event files.
         figures: Write the PNG figures.
         grid_override: Replaces the grid of the named models (tests use tiny grids).
@@ -55,6 +58,8 @@ class StudyConfig:
     input_noise: tuple[float, ...] = ()
     progress: bool = True
     jobs: int = 1
+    backend: str = "local"
+    address: str | None = None
     tensorboard: bool = True
     figures: bool = True
     grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)

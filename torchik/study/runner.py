@@ -11,7 +11,10 @@ best model's θ1 residuals is computed.
 Every fit point's runs are cached as one file ``cache/<model>/<key>.pt`` (validation MSE of every variant
 and the fitted state of every run), written atomically, so a killed study resumes where it stopped and
 the selected model is reloaded, not refitted. Seeds are derived from the study seed, the model's seed
-family, the fit point and the run, so the same seed gives the same numbers.
+family, the fit point and the run, so the same seed gives the same numbers. The cells are fitted on a
+backend (:mod:`torchik.study.backends`: this process, local worker processes or Ray tasks), always with the
+same torch thread count, and this process writes every cache entry, so the numbers and the cache do not
+depend on the backend and a study resumes on another one.
 
 Beyond the study: any URDF robot runs through the same protocol on joint-uniform samples and its
 ``joint_path`` trajectory; ``input_noise`` refits each selected model on noisy training inputs
@@ -25,7 +28,6 @@ from __future__ import annotations
 import math
 import sys
 import warnings
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -34,7 +36,7 @@ from torchik import metrics
 from torchik.robots import load_robot
 from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
-from torchik.study.cells import fit_cell
+from torchik.study.backends import Backend, CellTask, fit_task, make_backend
 from torchik.study.config import StudyConfig
 from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
 from torchik.study.grids import FitPoint, columns
@@ -91,53 +93,35 @@ def _cell_path(root: Path, name: str, point: FitPoint) -> Path:
     return root / "cache" / name / f"{point.key}.pt"
 
 
-def _worker_init() -> None:
-    torch.set_num_threads(1)
-    warnings.simplefilter("ignore")
+def _prefit(backend: Backend, cfg: StudyConfig, splits: Splits, root: Path,
+            bar: _Progress) -> dict[tuple[str, str], CellResult]:
+    """Fit every uncached fit point of every model on ``backend`` at once; this process writes each cache
+    entry as its cell comes back (a failed cell is returned, never cached).
 
-
-def _worker_fit(name: str, point: FitPoint, splits: Splits, seed: int, runs: int, path: Path,
-                meta: dict) -> CellResult | None:
-    cell = fit_cell(name, point, splits, seed=seed, runs=runs)
-    if cell.error is None:
-        save_cell(cell, meta, path)
-        return None
-    return cell
-
-
-def _prefit_parallel(cfg: StudyConfig, splits: Splits, root: Path,
-                     bar: _Progress) -> dict[tuple[str, str], CellResult | None]:
-    """Fit every uncached fit point in ``cfg.jobs`` worker processes; each writes its own cache entry.
-
-    Returns ``(model, key) -> None`` for the points fitted and cached, or the (uncached) cell of a failed one.
+    Returns ``(model, key) -> cell`` for the points fitted now.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    todo = []
+    todo, metas = [], {}
     for name in cfg.models:
         for point in _points(name, cfg, splits.test_x.shape[-1]):
             path = _cell_path(root, name, point)
             meta = cell_meta(point, splits, cfg)
             if load_cell(path, meta) is None:
-                todo.append((name, point, path, meta))
-    if not todo:
-        return {}
+                todo.append(CellTask(name, point))
+                metas[name, point.key] = (path, meta)
     # Big maps and many centres first, so that the last jobs to finish are short ones.
-    todo.sort(key=lambda t: -(t[1].hp.get("units", 0) * 10 + t[1].hp.get("Q", 0)))
+    todo.sort(key=lambda t: -(t.point.hp.get("units", 0) * 10 + t.point.hp.get("Q", 0)))
     done = {}
-    ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads can hang
-    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=ctx, initializer=_worker_init) as pool:
-        futures = {pool.submit(_worker_fit, n, p, splits, cfg.seed, cfg.runs, path, meta): (n, p.key)
-                   for n, p, path, meta in todo}
-        for fut in as_completed(futures):
-            done[futures[fut]] = fut.result()
-            bar.update(cfg.runs, " ".join(futures[fut]))
+    for task, cell in backend.map(todo, splits, seed=cfg.seed, runs=cfg.runs):
+        key = (task.name, task.point.key)
+        if cell.error is None:
+            save_cell(cell, metas[key][1], metas[key][0])
+        done[key] = cell
+        bar.update(cfg.runs, " ".join(key))
     return done
 
 
 def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyConfig, stats: StudyStats,
-                 bar: _Progress, root: Path, prefitted: dict[tuple[str, str], CellResult | None]) -> list[CellResult]:
+                 bar: _Progress, root: Path, prefitted: dict[tuple[str, str], CellResult]) -> list[CellResult]:
     cells = []
     for point in points:
         path = _cell_path(root, name, point)
@@ -150,12 +134,10 @@ def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyCo
         elif cached:
             stats.cached.append((name, point.key))
         else:
-            cell = fit_cell(name, point, splits, seed=cfg.seed, runs=cfg.runs)
+            cell = fit_task(CellTask(name, point), splits, cfg.seed, cfg.runs)
             if cell.error is None:  # a failure is retried on the next run, never cached
                 save_cell(cell, meta, path)
             stats.fitted.append((name, point.key))
-        if cell is None:
-            raise RuntimeError(f"study: the worker's cache entry {path} could not be read back")
         cells.append(cell)
         if not was_prefitted:
             bar.update(cfg.runs, f"{name} {point.key}")
@@ -345,11 +327,14 @@ def _summary(robot, cfg: StudyConfig, splits: Splits, trajs: dict, selections: d
     return results
 
 
-def run_study(cfg: StudyConfig) -> StudyResult:
+def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     """Run the protocol for one robot, write its outputs under ``cfg.out/<robot>/`` and return them.
 
     Args:
         cfg: The study settings.
+        backend: Where the cells are fitted (:mod:`torchik.study.backends`); ``None`` makes the one that
+            ``cfg.backend``, ``cfg.jobs`` and ``cfg.address`` name and closes it before returning. Pass one to
+            reuse it over several studies (e.g. one Ray instance for every robot); it is left open.
 
     Returns:
         The study's result; its ``summary`` is the content of ``results.json``, its ``stats`` says which fit
@@ -366,8 +351,11 @@ def run_study(cfg: StudyConfig) -> StudyResult:
     total = sum(len(_points(n, cfg, task_dim)) * cfg.runs for n in cfg.models)
     bar = _Progress(total, cfg.progress, robot.name)
     selections, tests = {}, {}
+    owned = backend is None
+    if owned:
+        backend = make_backend(cfg.backend, jobs=cfg.jobs, address=cfg.address)
     try:
-        prefitted = _prefit_parallel(replace(cfg, on_cell=None), splits, root, bar) if cfg.jobs > 1 else {}
+        prefitted = _prefit(backend, cfg, splits, root, bar) if backend.remote else {}
         for name in cfg.models:
             points = _points(name, cfg, task_dim)
             cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
@@ -375,6 +363,8 @@ def run_study(cfg: StudyConfig) -> StudyResult:
             tests[name] = test_model(selections[name].model, robot, splits, trajs)
     finally:
         bar.close()
+        if owned:
+            backend.close()
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,

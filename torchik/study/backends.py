@@ -1,0 +1,272 @@
+"""Where the study's cells are fitted: in this process, in local worker processes, or as Ray tasks.
+
+Every (model, fit point) cell is independent of the others (:func:`~torchik.study.cells.fit_cell` is a pure
+function of its arguments), so a backend only maps :class:`CellTask` s to fitted
+:class:`~torchik.study.records.CellResult` s and hands them back as they finish. The driver (the process
+running :func:`~torchik.study.runner.run_study`) writes every cache entry from the returned cells; tasks
+write nothing, so the machines running them need no access to ``--out``.
+
+Every fit runs with torch at :data:`FIT_THREADS` intra-op threads on every backend: the thread count
+changes the last bits of some least-squares fits (RBFN, LWR), and one fixed count is what makes a cell
+fitted in this process, in a worker process or on a Ray node the same bits, so results and cache entries
+do not depend on the backend and a study resumes across backends.
+
+* :class:`LocalBackend`: ``jobs=1`` fits in this process; ``jobs > 1`` in that many spawned processes.
+* :class:`RayBackend`: one ``@ray.remote(num_cpus=...)`` task per cell, on the cluster at ``address`` or on
+  a Ray instance started here. Ray is imported only by this backend (the ``ray`` extra).
+
+A Ray instance started here keeps every socket on 127.0.0.1: Ray's switch
+``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (:data:`LOOPBACK_ENV`) is set in this process's environment before
+Ray is imported (Ray reads it at import, and the processes it starts inherit it), and the dashboard is
+off. The same switch is set when ``address`` names this machine's loopback (a head started with the same
+switch); a multi-machine cluster's address leaves the environment alone.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+from torchik.study.cells import fit_cell
+from torchik.study.grids import FitPoint
+from torchik.study.records import CellResult, Splits
+
+__all__ = ["BACKENDS", "FIT_THREADS", "LOOPBACK_ENV", "CellTask", "Backend", "LocalBackend", "RayBackend",
+           "fit_task", "make_backend"]
+
+#: The backends' names, as ``torchik study --backend`` takes them.
+BACKENDS = ("local", "ray")
+#: torch intra-op threads of every cell fit on every backend (parallelism comes from running cells at once).
+FIT_THREADS = 1
+#: Ray's switch that keeps a single-machine instance's listeners and addresses on 127.0.0.1.
+LOOPBACK_ENV = ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
+
+
+@dataclass(frozen=True)
+class CellTask:
+    """One independent unit of work: the ``runs`` fits of one model at one fit point.
+
+    Attributes:
+        name: The model's registry name.
+        point: The fit point.
+    """
+
+    name: str
+    point: FitPoint
+
+
+@contextmanager
+def _fit_threads():
+    before = torch.get_num_threads()
+    torch.set_num_threads(FIT_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def fit_task(task: CellTask, splits: Splits, seed: int, runs: int) -> CellResult:
+    """:func:`~torchik.study.cells.fit_cell` of one task with torch at :data:`FIT_THREADS` threads (restored
+    afterwards); what every backend runs for a cell."""
+    with _fit_threads():
+        return fit_cell(task.name, task.point, splits, seed=seed, runs=runs)
+
+
+class Backend(Protocol):
+    """What the runner needs of a backend.
+
+    Attributes:
+        remote: Whether cells are fitted outside this process (the runner then submits every uncached
+            cell at once instead of fitting them one by one as it goes).
+    """
+
+    remote: bool
+
+    def map(self, tasks: Sequence[CellTask], splits: Splits, *, seed: int,
+            runs: int) -> Iterator[tuple[CellTask, CellResult]]:
+        """Fit every task; yield ``(task, cell)`` as each finishes (any order)."""
+
+    def close(self) -> None:
+        """Release what the backend started (processes, a Ray instance)."""
+
+
+def _worker_init() -> None:
+    warnings.simplefilter("ignore")  # fit_cell records the fits' warnings in the cell
+
+
+class LocalBackend:
+    """Fit cells on this machine: in this process (``jobs=1``) or in ``jobs`` spawned worker processes.
+
+    Args:
+        jobs: Number of processes fitting cells at once.
+
+    Raises:
+        ValueError: If ``jobs < 1``.
+    """
+
+    def __init__(self, jobs: int = 1) -> None:
+        if isinstance(jobs, bool) or not isinstance(jobs, int):
+            raise TypeError(f"LocalBackend: jobs must be an int, got {type(jobs).__name__}")
+        if jobs < 1:
+            raise ValueError(f"LocalBackend: jobs must be >= 1, got {jobs}")
+        self.jobs = jobs
+        self.remote = jobs > 1
+
+    def map(self, tasks: Sequence[CellTask], splits: Splits, *, seed: int,
+            runs: int) -> Iterator[tuple[CellTask, CellResult]]:
+        """Fit every task; yield ``(task, cell)`` as each finishes (in order for ``jobs=1``)."""
+        if self.jobs == 1:
+            for task in tasks:
+                yield task, fit_task(task, splits, seed, runs)
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads can hang
+        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx, initializer=_worker_init) as pool:
+            futures = {pool.submit(fit_task, task, splits, seed, runs): task for task in tasks}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+
+    def close(self) -> None:
+        """Nothing outlives :meth:`map`."""
+
+    def __enter__(self) -> LocalBackend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _ray_task(task: CellTask, splits: Splits, seed: int, runs: int) -> CellResult:
+    warnings.simplefilter("ignore")
+    return fit_task(task, splits, seed, runs)
+
+
+def _is_loopback(address: str | None) -> bool:
+    if address is None:
+        return True
+    host = address.split("://")[-1].rsplit(":", 1)[0]
+    return host in _LOOPBACK_HOSTS
+
+
+class RayBackend:
+    """Fit every cell as a Ray task (``num_cpus=cpus_per_task``), on a cluster or on a local Ray instance.
+
+    Ray starts (or connects) on the first :meth:`map` that has work, so a study read entirely from its cache
+    starts nothing. :meth:`close` shuts Ray down if this backend initialised it.
+
+    Args:
+        address: A running cluster's address (``"HEAD:6379"``, or ``"auto"`` for the one on this machine);
+            ``None`` starts a Ray instance on this machine with every socket on 127.0.0.1.
+        cpus_per_task: CPUs Ray reserves for each task.
+        num_cpus: CPUs of the instance started when ``address`` is ``None`` (``None``: every CPU).
+
+    Raises:
+        ImportError: If Ray is not installed.
+        ValueError: If ``cpus_per_task`` or ``num_cpus`` is below 1.
+    """
+
+    remote = True
+
+    def __init__(self, address: str | None = None, *, cpus_per_task: int = 1, num_cpus: int | None = None) -> None:
+        if address is not None and not isinstance(address, str):
+            raise TypeError(f"RayBackend: address must be a str or None, got {type(address).__name__}")
+        for arg, value in (("cpus_per_task", cpus_per_task), ("num_cpus", num_cpus)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+                raise TypeError(f"RayBackend: {arg} must be an int, got {type(value).__name__}")
+            if value is not None and value < 1:
+                raise ValueError(f"RayBackend: {arg} must be >= 1, got {value}")
+        if address is not None and num_cpus is not None:
+            raise ValueError("RayBackend: num_cpus sizes a Ray instance started here; with an address the "
+                             "cluster's own CPUs count")
+        if importlib.util.find_spec("ray") is None:
+            raise ImportError("RayBackend: Ray is not installed; install the ray extra: pip install 'torchik[ray]'")
+        self.address = address
+        self.cpus_per_task = cpus_per_task
+        self.num_cpus = num_cpus
+        self._owns_ray = False
+
+    def _ray(self):
+        if _is_loopback(self.address) and self.address != "auto":
+            key, value = LOOPBACK_ENV
+            if "ray" in sys.modules and os.environ.get(key) != value:
+                warnings.warn(f"RayBackend: ray was imported before {key}={value} was set, so the Ray processes "
+                              "started now may listen on every interface; set it in the environment before "
+                              "importing ray", stacklevel=3)
+            os.environ[key] = value
+        import ray
+
+        if not ray.is_initialized():
+            kwargs = {"include_dashboard": False, "log_to_driver": False}
+            if self.address is None:
+                kwargs["num_cpus"] = self.num_cpus
+            ray.init(address=self.address, **kwargs)
+            self._owns_ray = True
+        return ray
+
+    def map(self, tasks: Sequence[CellTask], splits: Splits, *, seed: int,
+            runs: int) -> Iterator[tuple[CellTask, CellResult]]:
+        """Submit every task at once; yield ``(task, cell)`` as each finishes.
+
+        The splits go to Ray's object store once and every task reads them from there; each task runs torch
+        at :data:`FIT_THREADS` threads. A task that raises (a bug, not a failed fit: those come back as cells
+        with an ``error``) re-raises here.
+        """
+        if not tasks:
+            return
+        ray = self._ray()
+        remote = ray.remote(num_cpus=self.cpus_per_task)(_ray_task)
+        data = ray.put(splits)
+        pending = {remote.remote(task, data, seed, runs): task for task in tasks}
+        try:
+            while pending:
+                (ready,), _ = ray.wait(list(pending), num_returns=1)
+                yield pending.pop(ready), ray.get(ready)
+        finally:
+            for ref in pending:  # an interrupted study does not leave its tasks running on the cluster
+                ray.cancel(ref)
+
+    def close(self) -> None:
+        """Shut Ray down if this backend initialised it (a local instance's processes stop with it)."""
+        if self._owns_ray:
+            import ray
+
+            ray.shutdown()
+            self._owns_ray = False
+
+    def __enter__(self) -> RayBackend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def make_backend(kind: str = "local", *, jobs: int = 1, address: str | None = None) -> LocalBackend | RayBackend:
+    """The backend named ``kind`` (one of :data:`BACKENDS`).
+
+    Args:
+        kind: ``"local"`` or ``"ray"``.
+        jobs: Worker processes of the local backend (the Ray backend's parallelism is its cluster's CPUs).
+        address: The Ray cluster's address (``None``: a Ray instance started on this machine).
+
+    Raises:
+        ValueError: If ``kind`` is unknown, or ``address`` is given to the local backend.
+        ImportError: If ``kind`` is ``"ray"`` and Ray is not installed.
+    """
+    if kind not in BACKENDS:
+        raise ValueError(f"make_backend: unknown backend {kind!r}; expected one of {', '.join(BACKENDS)}")
+    if kind == "ray":
+        return RayBackend(address)
+    if address is not None:
+        raise ValueError(f"make_backend: address {address!r} applies to the ray backend only")
+    return LocalBackend(jobs)
