@@ -64,7 +64,7 @@ def pose_error(robot: Robot, pose: Tensor, target: Tensor, orientation: Tensor |
     return torch.cat([err, rot_err], dim=-1)
 
 
-def _check_targets(robot: Robot, x: Tensor, owner: str) -> None:
+def check_targets(robot: Robot, x: Tensor, owner: str) -> None:
     if not isinstance(x, Tensor):
         raise TypeError(f"{owner}: targets must be a torch.Tensor, got {type(x).__name__}")
     if x.ndim == 0 or x.shape[-1] != robot.task_dim:
@@ -124,7 +124,7 @@ def refine(
         >>> bool(ok.all())
         True
     """
-    _check_targets(robot, target, "refine")
+    check_targets(robot, target, "refine")
     if not isinstance(theta0, Tensor) or theta0.shape[-1:] != (robot.dof,):
         shape = tuple(theta0.shape) if isinstance(theta0, Tensor) else type(theta0).__name__
         raise ValueError(f"refine: theta0 must have shape [..., {robot.dof}] for {robot.name!r}, got {shape}")
@@ -192,7 +192,7 @@ def refine(
     return theta.reshape(*lead, robot.dof), converged.reshape(lead)
 
 
-def _check_pose_targets(target: Tensor, owner: str) -> None:
+def check_pose_targets(target: Tensor, owner: str) -> None:
     if not isinstance(target, Tensor):
         raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
     if not target.is_floating_point():
@@ -218,7 +218,7 @@ def _check_pose_targets(target: Tensor, owner: str) -> None:
         )
 
 
-def _check_settings(owner: str, max_iter: object, tol: object, rot_tol: object, damping: object) -> None:
+def check_settings(owner: str, max_iter: object, tol: object, rot_tol: object, damping: object) -> None:
     if isinstance(max_iter, bool) or not isinstance(max_iter, int):
         raise TypeError(f"{owner}: max_iter must be an int, got {type(max_iter).__name__}")
     if max_iter < 0:
@@ -266,7 +266,7 @@ def refine_pose(
         TypeError: For non-tensor or integer inputs.
         ValueError: On mismatched shapes, non-finite inputs or bad settings.
     """
-    _check_pose_targets(target, "refine_pose")
+    check_pose_targets(target, "refine_pose")
     if not isinstance(theta0, Tensor) or not theta0.is_floating_point():
         kind = theta0.dtype if isinstance(theta0, Tensor) else type(theta0).__name__
         raise TypeError(f"refine_pose: theta0 must be a floating-point tensor, got {kind}")
@@ -277,7 +277,7 @@ def refine_pose(
         )
     if not bool(torch.isfinite(theta0).all()):
         raise ValueError("refine_pose: theta0 contains NaN or inf; expected finite joint angles")
-    _check_settings("refine_pose", max_iter, tol, rot_tol, damping)
+    check_settings("refine_pose", max_iter, tol, rot_tol, damping)
     lead = theta0.shape[:-1]
     theta = theta0.reshape(-1, robot.dof)
     goal = target.reshape(-1, 4, 4).to(theta.dtype)

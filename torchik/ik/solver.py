@@ -25,9 +25,9 @@ from torchik.ik.refine import (
     POSE_ROT_TOL,
     POSE_TOL,
     IKSolution,
-    _check_pose_targets,
-    _check_settings,
-    _check_targets,
+    check_pose_targets,
+    check_settings,
+    check_targets,
     refine,
 )
 from torchik.linalg import solve_normal_equations
@@ -167,7 +167,7 @@ class LearnedIK(nn.Module):
                 f"LearnedIK: model must be a torchik LocalModel, KMeans or SOM, got {type(model).__name__}"
             )
         settings = [default if value is None else value for value, default in zip((max_iter, tol, rot_tol, damping), defaults)]
-        _check_settings("LearnedIK", *settings)
+        check_settings("LearnedIK", *settings)
         self.max_iter, self.tol, self.rot_tol, self.damping = settings
         self.model = model if self.prototypes is None else None
         self.robot = robot
@@ -249,9 +249,9 @@ class LearnedIK(nn.Module):
     # ------------------------------------------------------------------ queries
     def _check(self, target: Tensor, owner: str) -> None:
         if self.task == "pose":
-            _check_pose_targets(target, owner)
+            check_pose_targets(target, owner)
         else:
-            _check_targets(self.robot, target, owner)
+            check_targets(self.robot, target, owner)
 
     def _features(self, target: Tensor) -> Tensor:
         if self.task == "pose":
