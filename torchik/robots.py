@@ -52,6 +52,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from torchik._checks import check_float_dtype, resolve_device
+
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
     import yourdfpy
@@ -134,46 +136,34 @@ def builtin_urdf_path(name: str) -> Path:
 _CHUNK = 1 << 15
 """Rows per kernel call: larger batches run in chunks, so the work tensors stay below ~100 MB."""
 
-
-def _check_device(device, owner: str) -> torch.device:
-    """``device`` as a :class:`torch.device` that can hold tensors, or a ValueError/TypeError naming ``owner``."""
-    if not isinstance(device, (str, torch.device)):
-        raise TypeError(f"{owner}: device must be a str or torch.device, got {type(device).__name__}")
-    try:
-        resolved = torch.device(device)
-        torch.empty(0, device=resolved)
-    except (RuntimeError, AssertionError, ValueError) as err:  # unknown names and backends missing here
-        raise ValueError(f"{owner}: device {str(device)!r} is not available: {err}") from None
-    return resolved
-
-
-def _check_dtype(dtype, owner: str) -> torch.dtype:
-    """``dtype`` if it is a floating-point torch dtype, else a TypeError naming ``owner``."""
-    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-        raise TypeError(f"{owner}: dtype must be a floating-point torch.dtype such as torch.float64, got {dtype!r}")
-    return dtype
+_WIDE = 192
+"""Batches larger than this take :func:`_forward_wide` (elementwise products), smaller ones ``bmm`` (fewer ops)."""
 
 
 @dataclass(frozen=True)
 class _Kernel:
     """The constants of one chain, in one dtype and on one device, for :func:`_forward`.
 
-    The transform of actuated joint j at value q is ``(coef(q) @ basis[j] + const[j])`` viewed as 4x4, with
+    The transform of actuated joint j at value q is ``(basis[j] @ coef(q) + const[j])`` viewed as 4x4, with
     ``coef(q) = (cos q, sin q, 1 - cos q, q)``: Rodrigues' formula ``R = cos q I + sin q [k]x + (1 - cos q) k k^T``
     for revolute and continuous joints, the translation ``q k`` for prismatic ones.
 
     Shape:
-        - basis: ``[dof, 4, 16]``
-        - const: ``[dof, 1, 16]``
-        - offsets: ``[dof, 1, 4, 4]``, the joint origins (parent link to joint frame)
+        - basis: ``[dof, 16, 4]``
+        - const: ``[dof, 16, 1]``
+        - one: ``[]``, the number 1
+        - last: ``[4, 1]``, the bottom row [0, 0, 0, 1] of a transform, as a column
+        - offsets: ``[dof, 4, 4]``, the joint origins (parent link to joint frame)
         - steps: base to tip, an ``int`` j for actuated joint j or a ``[1, 4, 4]`` fixed joint's origin
-        - axes: ``[dof, 1, 3, 1]``, joint axes in their joint frames
+        - axes: ``[dof, 4, 2]``, per joint ``[[a, 0], [0, 1]]`` with a the axis in the joint frame
         - revolute: ``[dof, 1, 1]`` bool, or None when no joint is prismatic
         - continuous: ``[dof]`` bool, or None when no joint is continuous
     """
 
     basis: torch.Tensor
     const: torch.Tensor
+    one: torch.Tensor
+    last: torch.Tensor
     offsets: torch.Tensor
     steps: tuple
     axes: torch.Tensor
@@ -187,6 +177,8 @@ class _Kernel:
         return _Kernel(
             basis=move(self.basis),
             const=move(self.const),
+            one=move(self.one),
+            last=move(self.last),
             offsets=move(self.offsets),
             steps=tuple(s if isinstance(s, int) else move(s) for s in self.steps),
             axes=move(self.axes),
@@ -221,15 +213,20 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
             b[2, :3, :3] = torch.outer(k, k)
             c[3, 3] = 1.0
         steps.append(names.index(frame.joint.name))
-        basis.append(b.reshape(4, 16))
-        const.append(c.reshape(1, 16))
-        offsets.append(offset.to(f64).unsqueeze(0))
-        axes.append(k.reshape(1, 3, 1))
+        basis.append(b.reshape(4, 16).t())
+        const.append(c.reshape(16, 1))
+        offsets.append(offset.to(f64))
+        a = torch.zeros(4, 2, dtype=f64)
+        a[:3, 0] = k
+        a[3, 1] = 1.0
+        axes.append(a)
     prismatic = torch.tensor([t == "prismatic" for t in joint_types])
     continuous = torch.tensor([t == "continuous" for t in joint_types])
     return _Kernel(
         basis=torch.stack(basis),
         const=torch.stack(const),
+        one=torch.ones((), dtype=f64),
+        last=torch.tensor([[0.0], [0.0], [0.0], [1.0]], dtype=f64),
         offsets=torch.stack(offsets),
         steps=tuple(steps),
         axes=torch.stack(axes),
@@ -238,30 +235,91 @@ def _kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> _
     )
 
 
-def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
-    q = theta.t()
-    c = torch.cos(q)
-    coef = torch.stack((c, torch.sin(q), 1 - c, q), dim=-1)
-    joint = (coef @ kernel.basis + kernel.const).view(*coef.shape[:2], 4, 4)
-    # Every product below is a batched 4x4 matmul, the same operation pytorch-kinematics chains with.
-    local = (kernel.offsets @ joint).unbind(0)
+def _forward_narrow(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """End pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``, small B.
+
+    Each op costs about a microsecond at batch 1, so the joint transforms are built for all joints at once and
+    the products call ``bmm`` directly. Every 4x4 product is the batched matmul pytorch-kinematics chains with
+    (its per-matrix arithmetic does not depend on the batch), which keeps the poses bit-identical to it.
+    """
+    n, dof = theta.shape
+    c = torch.cos(theta)
+    # [dof, 4, B]: (cos q, sin q, 1 - cos q, q) per joint; kernel.one, not 1: a Python scalar costs a conversion.
+    coef = torch.cat((c, torch.sin(theta), kernel.one - c, theta)).view(4, n, dof).permute(2, 0, 1)
+    joint = torch.baddbmm(kernel.const, kernel.basis, coef)
+    joint = joint.view(dof, 4, 4) if n == 1 else joint.transpose(1, 2).reshape(dof * n, 4, 4)
+    offsets = kernel.offsets if n == 1 else kernel.offsets.unsqueeze(1).expand(dof, n, 4, 4).reshape(dof * n, 4, 4)
+    local = torch.bmm(offsets, joint).view(dof, n, 4, 4).unbind(0)
     pose, frames = None, []
     for step in kernel.steps:
-        t = local[step] if isinstance(step, int) else step
-        pose = t if pose is None else pose @ t
+        if isinstance(step, int):
+            t = local[step]
+        else:
+            t = step if n == 1 else step.expand(n, 4, 4)
+        pose = t if pose is None else torch.bmm(pose, t)
         if isinstance(step, int):
             frames.append(pose)
     if not jacobian:
         return pose, None
-    world = torch.stack(frames)
-    z = (world[..., :3, :3] @ kernel.axes).squeeze(-1)
-    linear = torch.linalg.cross(z, pose[:, :3, 3] - world[..., :3, 3])
+    # One product gives every joint's world axis z = R a (column 0) and origin p (column 1).
+    axes = kernel.axes if n == 1 else kernel.axes.unsqueeze(1).expand(dof, n, 4, 2).reshape(dof * n, 4, 2)
+    zp = torch.bmm(torch.cat(frames), axes)[:, :3].view(dof, n, 3, 2)
+    z = zp[..., 0]
+    linear = torch.linalg.cross(z, pose[:, :3, 3] - zp[..., 1])
     angular = z
     if kernel.revolute is not None:
         linear = torch.where(kernel.revolute, linear, z)
         angular = torch.where(kernel.revolute, z, 0.0)
     return pose, torch.cat((linear, angular), dim=-1).permute(1, 2, 0)
+
+
+def _affine_product(a: torch.Tensor, b: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for affine transforms stored as their top three rows, batch last (``[..., 3, 4, B]``).
+
+    The four terms are summed in the order of a 4x4 matmul, the fourth being column 3 of ``a`` times b's
+    bottom row ``last`` = [0, 0, 0, 1], so the result equals ``bmm``'s bit for bit.
+    """
+    cols = a.unsqueeze(-2).unbind(-3)
+    rows = b.unsqueeze(-3).unbind(-4)
+    return cols[0] * rows[0] + cols[1] * rows[1] + cols[2] * rows[2] + cols[3] * last
+
+
+def _forward_wide(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """:func:`_forward_narrow` for large batches: elementwise products over a contiguous batch dimension.
+
+    The naive 4x4 ``bmm`` costs about 90 ns per product; these products stream over the batch instead.
+    """
+    n, dof = theta.shape
+    c = torch.cos(theta)
+    coef = torch.cat((c, torch.sin(theta), kernel.one - c, theta)).view(4, n, dof).permute(2, 0, 1)
+    joint = torch.baddbmm(kernel.const[:, :12], kernel.basis[:, :12], coef).view(dof, 3, 4, n)
+    local = _affine_product(kernel.offsets[:, :3, :, None], joint, kernel.last).unbind(0)
+    pose, frames = None, []
+    for step in kernel.steps:
+        t = local[step] if isinstance(step, int) else step[0, :3, :, None]
+        pose = t if pose is None else _affine_product(pose, t, kernel.last)
+        if isinstance(step, int):
+            frames.append(pose)
+    bottom = torch.zeros(1, 4, n, dtype=theta.dtype, device=theta.device)
+    bottom[:, 3] = 1.0
+    full = torch.cat((pose, bottom)).permute(2, 0, 1).contiguous()
+    if not jacobian:
+        return full, None
+    world = torch.stack(frames)
+    z = (world[:, :, :3] * kernel.axes[:, None, :3, 0, None]).sum(2)
+    linear = torch.linalg.cross(z, pose[:, 3] - world[:, :, 3], dim=1)
+    angular = z
+    if kernel.revolute is not None:
+        linear = torch.where(kernel.revolute, linear, z)
+        angular = torch.where(kernel.revolute, z, 0.0)
+    return full, torch.cat((linear, angular), dim=1).permute(2, 1, 0)
+
+
+def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
+    if theta.shape[0] > _WIDE:
+        return _forward_wide(kernel, theta, jacobian)
+    return _forward_narrow(kernel, theta, jacobian)
 
 
 class Robot:
@@ -363,8 +421,8 @@ class Robot:
             ValueError: If ``device`` is not available.
         """
         new = copy.copy(self)
-        new.dtype = self.dtype if dtype is None else _check_dtype(dtype, "Robot.to")
-        new.device = self.device if device is None else _check_device(device, "Robot.to")
+        new.dtype = self.dtype if dtype is None else check_float_dtype("Robot.to", "dtype", dtype)
+        new.device = self.device if device is None else resolve_device("Robot.to", "device", device)
         new.joint_limits = self.joint_limits.to(dtype=new.dtype, device=new.device)
         if self.orientation is not None:
             new.orientation = self.orientation.to(dtype=new.dtype, device=new.device)
@@ -392,17 +450,18 @@ class Robot:
             raise ValueError(f"Robot.{method}: theta must be finite, got NaN or inf")
 
     def _run(self, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-        lead = theta.shape[:-1]
-        flat = theta.reshape(-1, self.dof)
         kernel = self._kernel(theta)
+        flat = theta if theta.ndim == 2 else theta.reshape(-1, self.dof)
         if flat.shape[0] <= _CHUNK:
             pose, jac = _forward(kernel, flat, jacobian)
         else:
             parts = [_forward(kernel, chunk, jacobian) for chunk in flat.split(_CHUNK)]
             pose = torch.cat([p for p, _ in parts])
             jac = torch.cat([j for _, j in parts]) if jacobian else None
-        pose = pose.reshape(*lead, 4, 4)
-        return pose, None if jac is None else jac.reshape(*lead, 6, self.dof)
+        if theta.ndim == 2:  # at batch 1 a reshape costs as much as a small product
+            return pose, jac
+        lead = theta.shape[:-1]
+        return pose.reshape(*lead, 4, 4), None if jac is None else jac.reshape(*lead, 6, self.dof)
 
     def fk_pose(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector pose (homogeneous transform in the base frame).
@@ -916,8 +975,8 @@ def load_robot(
         raise TypeError(f"load_robot: name_or_path must be a str or path, got {type(name_or_path).__name__}")
     if end_link is not None and not isinstance(end_link, str):
         raise TypeError(f"load_robot: end_link must be a str or None, got {type(end_link).__name__}")
-    dtype = _check_dtype(dtype, "load_robot")
-    device = _check_device(device, "load_robot")
+    dtype = check_float_dtype("load_robot", "dtype", dtype)
+    device = resolve_device("load_robot", "device", device)
     name_str = os.fspath(name_or_path)
     builtin = name_str in BUILTIN_ROBOTS
     if builtin:
