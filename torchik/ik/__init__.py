@@ -12,7 +12,7 @@ Two uses share one idea, a learned model's estimate refined by an exact iterativ
   Levenberg-Marquardt of :func:`refine_pose` (:mod:`torchik.ik.solver`).
 
 Modules: :mod:`torchik.ik.refine` (the refinements), :mod:`torchik.ik.solver` (``LearnedIK``) and
-:mod:`torchik.ik._kernels` (unchecked batched kernels).
+:mod:`torchik.ik.kernels` (unchecked batched kernels).
 """
 
 from torchik.ik.refine import POSE_ROT_TOL, POSE_TOL, IKSolution, pose_error, refine, refine_pose

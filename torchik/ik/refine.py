@@ -12,7 +12,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchik.ik import _kernels as kernels
+from torchik.ik import kernels
 from torchik.linalg import damped_least_squares
 from torchik.robots import Robot
 
@@ -65,6 +65,7 @@ def pose_error(robot: Robot, pose: Tensor, target: Tensor, orientation: Tensor |
 
 
 def check_targets(robot: Robot, x: Tensor, owner: str) -> None:
+    """Raise TypeError/ValueError (naming ``owner``) unless ``x`` is a finite float tensor ``[..., task_dim]``."""
     if not isinstance(x, Tensor):
         raise TypeError(f"{owner}: targets must be a torch.Tensor, got {type(x).__name__}")
     if x.ndim == 0 or x.shape[-1] != robot.task_dim:
@@ -193,6 +194,7 @@ def refine(
 
 
 def check_pose_targets(target: Tensor, owner: str) -> None:
+    """Raise TypeError/ValueError (naming ``owner``) unless ``target`` is a finite float ``[..., 4, 4]`` rigid transform."""
     if not isinstance(target, Tensor):
         raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
     if not target.is_floating_point():
@@ -219,6 +221,7 @@ def check_pose_targets(target: Tensor, owner: str) -> None:
 
 
 def check_settings(owner: str, max_iter: object, tol: object, rot_tol: object, damping: object) -> None:
+    """Raise TypeError/ValueError (naming ``owner``) unless the refinement settings are valid."""
     if isinstance(max_iter, bool) or not isinstance(max_iter, int):
         raise TypeError(f"{owner}: max_iter must be an int, got {type(max_iter).__name__}")
     if max_iter < 0:

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from torchik.data import make_dataset, pose_feature
 from torchik.exceptions import NotFittedError
-from torchik.ik import _kernels as kernels
+from torchik.ik import kernels
 from torchik.ik.refine import (
     POSE_DAMPING,
     POSE_MAX_ITER,
@@ -171,6 +171,7 @@ class LearnedIK(nn.Module):
         self.max_iter, self.tol, self.rot_tol, self.damping = settings
         self.model = model if self.prototypes is None else None
         self.robot = robot
+        self._bounds_cache: dict[tuple[torch.dtype, torch.device], kernels.JointBounds] = {}
         if self.prototypes is not None:
             self.length = robot.reach
             self.register_buffer("domain_radius", _domain_radius(self.prototypes[:, : self.feature_dim]))
@@ -281,8 +282,15 @@ class LearnedIK(nn.Module):
             return 6
         return self.robot.task_dim
 
+    def _bounds(self, like: Tensor) -> kernels.JointBounds:
+        # Built once per dtype and device: at batch 1 two small host-to-device tensors per call are noticeable.
+        key = (like.dtype, like.device)
+        if key not in self._bounds_cache:
+            self._bounds_cache[key] = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, like)
+        return self._bounds_cache[key]
+
     def _refine(self, seeds: Tensor, goal: Tensor, width: int) -> kernels.Refined:
-        bounds = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, seeds)
+        bounds = self._bounds(seeds)
         return kernels.refine_batch(
             self.robot, kernels.project(seeds, bounds), goal, bounds, width=width, rows=self._rows,
             max_iter=self.max_iter, tol=self.tol, rot_tol=self.rot_tol, damping=self.damping, reach=self.length,
@@ -389,7 +397,7 @@ class LearnedIK(nn.Module):
         seeds = self._seeds(d2, 0, min(ALL_SEEDS, d2.shape[1]))
         b, m, _ = seeds.shape
         res = self._refine(seeds.reshape(-1, dof), flat.repeat_interleave(m, dim=0), 1)
-        bounds = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, flat)
+        bounds = self._bounds(flat)
         theta, valid = kernels.distinct(
             res.theta.reshape(b, m, dof), res.converged.reshape(b, m), bounds.angular, SOLUTION_SEPARATION,
             max_solutions,
@@ -420,7 +428,7 @@ class LearnedIK(nn.Module):
                 # convergence: one or two steps).
                 flat = theta.reshape(-1, self.robot.dof)
                 goal = target.detach().reshape(-1, *self.target_shape)
-                bounds = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, flat)
+                bounds = self._bounds(flat)
                 tight = 1e3 * torch.finfo(flat.dtype).eps
                 polished = kernels.refine_batch(
                     self.robot, flat, goal, bounds, width=1, rows=self._rows, max_iter=POLISH_ITERATIONS,

@@ -33,12 +33,14 @@ class JointBounds(NamedTuple):
         upper: Upper limits. Shape ``[dof]``.
         wrap: True for continuous joints (wrapped into ``[lower, lower + 2π)``). Shape ``[dof]``.
         angular: True for revolute and continuous joints (compared modulo 2π). Shape ``[dof]``.
+        any_wrap: Whether any joint is continuous (a Python bool, so the loop skips the wrap otherwise).
     """
 
     lower: Tensor
     upper: Tensor
     wrap: Tensor
     angular: Tensor
+    any_wrap: bool
 
 
 def joint_bounds(joint_limits: Tensor, joint_types: tuple[str, ...], like: Tensor) -> JointBounds:
@@ -46,58 +48,54 @@ def joint_bounds(joint_limits: Tensor, joint_types: tuple[str, ...], like: Tenso
     limits = joint_limits.to(dtype=like.dtype, device=like.device)
     wrap = torch.tensor([t == "continuous" for t in joint_types], device=like.device)
     angular = torch.tensor([t != "prismatic" for t in joint_types], device=like.device)
-    return JointBounds(limits[:, 0], limits[:, 1], wrap, angular)
+    return JointBounds(limits[:, 0], limits[:, 1], wrap, angular, "continuous" in joint_types)
 
 
 def project(theta: Tensor, bounds: JointBounds) -> Tensor:
     """Wrap continuous joints into their window and clip the others to their limits. Shape ``[..., dof]``."""
-    wrapped = bounds.lower + torch.remainder(theta - bounds.lower, TWO_PI)
-    theta = torch.where(bounds.wrap, wrapped, theta)
-    return torch.minimum(torch.maximum(theta, bounds.lower), bounds.upper)
+    if bounds.any_wrap:
+        wrapped = bounds.lower + torch.remainder(theta - bounds.lower, TWO_PI)
+        theta = torch.where(bounds.wrap, wrapped, theta)
+    return torch.clamp(theta, bounds.lower, bounds.upper)
+
+
+# Entries (2, 1), (0, 2), (1, 0) of a skew-symmetric matrix: its axial vector.
+_AXIAL_ROW, _AXIAL_COL = (2, 0, 1), (1, 2, 0)
 
 
 def rotation_log(rot: Tensor) -> Tensor:
     """Rotation vector (axis times angle in [0, π]) of rotation matrices ``[B, 3, 3]`` -> ``[B, 3]``.
 
-    From the skew part ``v = sin φ · axis`` and the trace ``cos φ``: ``v φ / sin φ``. It is exact except at
-    φ = π, where ``v`` vanishes; a seed upside down from its target is rare among the nearest prototypes and
-    simply fails, and the next seed is tried.
+    From the skew part ``R − Rᵀ``, whose axial vector is ``2 sin φ · axis``, and the trace ``1 + 2 cos φ``:
+    ``φ = atan2(2 sin φ, 2 cos φ)``. It is exact except at φ = π, where the skew part vanishes; a seed upside
+    down from its target is rare among the nearest prototypes and simply fails, and the next seed is tried.
     """
-    v = 0.5 * torch.stack(
-        [rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]], dim=-1
-    )
-    cos = 0.5 * (rot.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0)
-    sin = v.norm(dim=-1, keepdim=True)
-    # φ / sin φ -> 1 as φ -> 0; the clamp keeps 0 / 0 out (v is 0 there, so the product is 0 either way).
-    return v * (torch.atan2(sin, cos[:, None]) / sin.clamp_min(torch.finfo(rot.dtype).tiny))
+    v = (rot - rot.transpose(-1, -2))[:, _AXIAL_ROW, _AXIAL_COL]
+    sin2 = v.norm(dim=-1, keepdim=True)
+    cos2 = rot.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1.0
+    # φ / (2 sin φ) -> 1/2 as φ -> 0; the clamp keeps 0 / 0 out (v is 0 there, so the product is 0 either way).
+    return v * (torch.atan2(sin2, cos2) / sin2.clamp_min(torch.finfo(rot.dtype).tiny))
 
 
-def pose_error(pose: Tensor, target: Tensor, rows: int) -> Tensor:
-    """Error from ``pose`` to ``target``: position difference, then (``rows == 6``) the rotation vector.
+def pose_error(pose: Tensor, goal_p: Tensor, goal_r: Tensor | None) -> Tensor:
+    """Error from ``pose`` to a goal: position difference, then (with ``goal_r``) the rotation vector.
 
     The rotation part is ``log(R* Rᵀ)`` in the base frame, the angular-velocity direction of the geometric
     Jacobian's lower rows, and its norm is the exact angle between the orientations.
 
     Args:
         pose: Current poses. Shape ``[B, 4, 4]``.
-        target: Target poses ``[B, 4, 4]`` (``rows == 6``) or positions ``[B, rows]``.
-        rows: 6 (pose) or the position's width (position target ``[B, rows]``).
+        goal_p: Goal positions. Shape ``[B, p]`` (p = 3, or the task's width without orientation).
+        goal_r: Goal rotations ``[B, 3, 3]``, or None for a position goal.
 
     Returns:
-        The error. Shape ``[B, rows]``.
+        The error. Shape ``[B, 6]`` or ``[B, p]``.
     """
-    if rows < 6:
-        return target - pose[:, :rows, 3]
-    pos = target[:, :3, 3] - pose[:, :3, 3]
-    rot = rotation_log(target[:, :3, :3] @ pose[:, :3, :3].transpose(-1, -2))
+    pos = goal_p - pose[:, : goal_p.shape[1], 3]
+    if goal_r is None:
+        return pos
+    rot = rotation_log(goal_r @ pose[:, :3, :3].transpose(-1, -2))
     return torch.cat([pos, rot], dim=-1)
-
-
-def reached(err: Tensor, tol: float, rot_tol: float) -> Tensor:
-    """True where the position error is at most ``tol`` and the rotation error at most ``rot_tol``. ``[B]``."""
-    if err.shape[1] < 6:
-        return err.norm(dim=-1) <= tol
-    return (err[:, :3].norm(dim=-1) <= tol) & (err[:, 3:].norm(dim=-1) <= rot_tol)
 
 
 ERROR_DAMPING = 0.05
@@ -105,11 +103,10 @@ ERROR_DAMPING = 0.05
 on the UR5 from the nearest prototype: 10.7 iterations on average at ½, 7.6 at 0.05, equal success)."""
 
 
-def lm_step(jac: Tensor, err: Tensor, damping: float) -> Tensor:
-    """Levenberg-Marquardt step ``Jᵀ (J Jᵀ + (w |e|² + λ̄) I)⁻¹ e``. ``[B, r, d], [B, r] -> [B, d]``."""
-    lam = ERROR_DAMPING * (err * err).sum(dim=-1) + damping
+def lm_step(jac: Tensor, err: Tensor, lam: Tensor) -> Tensor:
+    """Levenberg-Marquardt step ``Jᵀ (J Jᵀ + λ I)⁻¹ e`` for per-row damping λ. ``[B, r, d], [B, r], [B] -> [B, d]``."""
     gram = jac @ jac.transpose(-1, -2)
-    gram = gram + lam[:, None, None] * torch.eye(jac.shape[1], dtype=jac.dtype, device=jac.device)
+    gram.diagonal(dim1=-2, dim2=-1).add_(lam[:, None])
     return (jac.transpose(-1, -2) @ spd_solve(gram, err[..., None]))[..., 0]
 
 
@@ -141,6 +138,8 @@ def refine_batch(
     so late iterations cost only the stragglers. A group that never converges answers with its first seed's
     last iterate (refined and within the limits). On the CPU the check runs every iteration (it costs
     nothing there); on an accelerator every fourth, to keep host synchronisations out of most iterations.
+    Each iteration is a few dozen tensor operations: at small batches their fixed cost, not the arithmetic,
+    is the time.
 
     Args:
         robot: The robot.
@@ -148,11 +147,11 @@ def refine_batch(
         target: Targets: poses ``[G · width, 4, 4]`` (``rows == 6``) or positions ``[G · width, rows]``.
         bounds: The joint limits.
         width: Seeds per group.
-        rows: Error rows (see :func:`pose_error`).
+        rows: Error rows: 6 for a pose, else the position's width.
         max_iter: Most iterations.
         tol: Position tolerance.
         rot_tol: Orientation tolerance.
-        damping: λ̄ of :func:`lm_step`.
+        damping: λ̄, the constant part of the damping ``w |e|² + λ̄`` (:data:`ERROR_DAMPING` is w).
         reach: An upper bound of the base-to-tip distance; targets farther away are not refined. None: all.
     """
     dof = theta.shape[1]
@@ -161,21 +160,29 @@ def refine_batch(
     converged = torch.zeros(groups, dtype=torch.bool, device=theta.device)
     index = torch.arange(groups, device=theta.device)
     every = 1 if theta.device.type == "cpu" else 4
-    work, goal = theta, target
+    work = theta
+    goal_p = target[:, :3, 3] if rows == 6 else target
+    goal_r = target[:, :3, :3] if rows == 6 else None
     if reach is not None:
         # Targets beyond the reach are unreachable from any seed: they keep their first seed, unrefined (an
         # error of 1e300 m would overflow the damping).
-        position = goal[:, :3, 3] if rows == 6 else goal
-        near = (position.norm(dim=-1) <= reach).reshape(-1, width)[:, 0]
+        near = (goal_p.norm(dim=-1) <= reach).reshape(-1, width)[:, 0]
         keep = near.repeat_interleave(width)
-        work, goal, index = work[keep], goal[keep], index[near]
+        work, goal_p, index = work[keep], goal_p[keep], index[near]
+        goal_r = None if goal_r is None else goal_r[keep]
+    # Squared tolerances as one matrix product: column 0 sums the position rows over tol², column 1 the
+    # rotation rows over rot_tol²; a row is done when both sums are at most 1.
+    scale = torch.zeros(rows, 2, dtype=theta.dtype, device=theta.device)
+    scale[:3, 0] = 1.0 / tol**2
+    scale[3:, 1] = 1.0 / rot_tol**2
     for iteration in range(max_iter + 1):
         if work.shape[0] == 0:
             break
         pose, jac = robot.pose_and_jacobian(work, check_finite=False)
-        err = pose_error(pose, goal, rows)
+        err = pose_error(pose, goal_p, goal_r)
+        sq = err * err
         if iteration % every == 0 or iteration == max_iter:
-            done = reached(err, tol, rot_tol).reshape(-1, width)
+            done = ((sq @ scale) <= 1.0).all(dim=-1).reshape(-1, width)
             hit = done.any(dim=1)
             if bool(hit.any()):
                 first = done.to(torch.uint8).argmax(dim=1)
@@ -183,10 +190,13 @@ def refine_batch(
                 out[index[hit]] = work[pick[hit]]
                 converged[index[hit]] = True
                 keep = (~hit).repeat_interleave(width)
-                work, goal, jac, err, index = work[keep], goal[keep], jac[keep], err[keep], index[~hit]
+                work, goal_p, jac, err, sq, index = work[keep], goal_p[keep], jac[keep], err[keep], sq[keep], index[~hit]
+                goal_r = None if goal_r is None else goal_r[keep]
             if index.numel() == 0 or iteration == max_iter:
                 break
-        work = project(work + lm_step(jac[:, :rows], err, damping), bounds)
+        lam = ERROR_DAMPING * sq.sum(dim=-1) + damping
+        step = lm_step(jac if rows == 6 else jac[:, :rows], err, lam)
+        work = project(work + step, bounds)
     out[index] = work.reshape(-1, width, dof)[:, 0]
     return Refined(out, converged)
 
