@@ -261,3 +261,14 @@ def test_device_follows_input(device, tree):
     assert pose.device == jac.device == theta.device
     torch.testing.assert_close(pose.cpu(), tree.fk_pose(theta.cpu()), rtol=0, atol=1e-12)
     assert tree.within_limits(theta).device == theta.device and tree.wrap(theta).device == theta.device
+
+
+@pytest.mark.parametrize("batch", [7, 250])
+def test_gradients_of_both_paths_equal_the_jacobian(tree, batch):
+    from torchik import robots
+
+    assert (batch > robots._WIDE) == (batch == 250)
+    theta = random_joints(tree, batch, seed=9).requires_grad_(True)
+    pose, jac = tree.pose_and_jacobian(theta)
+    pose[:, :3, 3].sum().backward()
+    torch.testing.assert_close(theta.grad, jac[:, :3].sum(1).detach(), rtol=0, atol=1e-12)
