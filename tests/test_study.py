@@ -192,7 +192,7 @@ def test_urdf_quick_study(tmp_path):
                        "--models", "RBFN,LMN,LWR,LLM", "--input-noise", "0.001,0.01", "--out", str(tmp_path),
                        "--no-progress"])
     assert code == 0
-    root = tmp_path / "ur5"
+    (root,) = tmp_path.glob("ur5-*")  # a URDF's folder: slug of its name + digest of its content
     results = json.loads((root / "results.json").read_text())
     assert RESULT_KEYS <= set(results) and results["robot"] == "ur5"
     assert results["n_samples"] == 400 and results["split"] == {"train": 240, "val": 80, "test": 80}

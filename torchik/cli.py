@@ -24,6 +24,30 @@ import sys
 from collections.abc import Sequence
 
 
+class _ArgumentError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with an argument error raised (and reported by :func:`main` as one line) instead of printed
+    after the usage."""
+
+    def error(self, message: str):
+        raise _ArgumentError(message)
+
+
+def _seed(text: str) -> int:
+    from torchik.study.config import MAX_SEED
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 2**63 - 1], got {text}")
+    return value
+
+
 def _run_data(args: argparse.Namespace) -> int:
     from torchik.data import make_dataset, split
     from torchik.robots import BUILTIN_ROBOTS
@@ -45,14 +69,20 @@ def _run_data(args: argparse.Namespace) -> int:
 
 def _add_data(subparsers, name: str) -> None:
     parser = subparsers.add_parser(name, help="summary table of the study's three data sets")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the train/val/test split (default 0)")
+    parser.add_argument("--seed", type=_seed, default=0, help="seed of the train/val/test split (default 0)")
     parser.set_defaults(func=_run_data)
 
 
 def _run_figures(args: argparse.Namespace) -> int:
     from torchik.data import plot_datasets
+    from torchik.study.outputs import writable_dir
 
-    for path in plot_datasets(args.out):
+    try:
+        writable_dir(args.out)
+        paths = plot_datasets(args.out)
+    except OSError as exc:  # e.g. the disk filled up while writing
+        raise ValueError(f"--out: cannot write to {args.out!r}: {exc.strerror or exc}") from None
+    for path in paths:
         print(path)
     return 0
 
@@ -86,7 +116,7 @@ def build_parser(*, with_lightning: bool = True) -> argparse.ArgumentParser:
         with_lightning: List the Lightning subcommands (this imports Lightning); ``main`` leaves them out when
             the command is one of its own.
     """
-    parser = argparse.ArgumentParser(prog="torchik", description="Learning robot inverse kinematics with local models.")
+    parser = _Parser(prog="torchik", description="Learning robot inverse kinematics with local models.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_delegated(subparsers, _lightning_subcommands() if with_lightning else ())
     for name, add in _REGISTRARS.items():
@@ -101,7 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: Arguments without the program name; ``None`` reads ``sys.argv``.
 
     Returns:
-        The exit status.
+        The exit status: 2 with one ``torchik: error: ...`` line on stderr for an argument error of ``data`` or
+        ``figures`` (``study`` and the Lightning subcommands report their own the same way).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "study":
@@ -113,8 +144,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from torchik.lightning.cli import main as lightning_main
 
         return lightning_main(argv)
-    args = build_parser(with_lightning=not own).parse_args(argv)
-    return args.func(args)
+    try:
+        args = build_parser(with_lightning=not own).parse_args(argv)
+        return args.func(args)
+    except (_ArgumentError, ValueError) as exc:
+        print(f"torchik: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -38,11 +38,20 @@ import re
 import sys
 from pathlib import Path
 
+import torch
+
 from torchik.robots import BUILTIN_ROBOTS, load_robot
+from torchik.study.config import MAX_SEED, StudyConfig
+from torchik.study.outputs import writable_dir
 from torchik.study.registry import MODEL_NAMES
 from torchik.study.selection import select
+from torchik.study.splits import multi_valued_note
 
 __all__ = ["main", "select"]
+
+#: Largest magnitude of a --joint-ranges bound: far beyond any joint's travel (±16 turns), small enough that
+#: sampled angles and their forward kinematics stay accurate.
+MAX_JOINT_BOUND = 100.0
 
 
 class _UsageError(Exception):
@@ -72,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=None, help="worker processes for the fits (default: the CPU count, "
                    "at most 8; 1 with --quick, where starting workers costs more than it saves)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace the results of other settings in the robot's "
+                   "folder under --out (default: refuse; the same settings resume)")
     return p
 
 
@@ -89,6 +100,8 @@ def _angle(text: str) -> float:
     if m is None:
         raise ValueError(text)
     sign, k, d = m.groups()
+    if d and float(d) == 0:
+        raise ValueError(text)
     value = (float(k) if k not in ("", ".") else 1.0) * math.pi / (float(d) if d else 1.0)
     return -value if sign == "-" else value
 
@@ -105,6 +118,9 @@ def _joint_ranges(text: str) -> tuple[tuple[float, float], ...]:
             raise _UsageError(f"--joint-ranges: {str(exc)!r} is not a number or multiple of pi") from None
         if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
             raise _UsageError(f"--joint-ranges: need finite lo <= hi, got {part.strip()!r}")
+        if max(abs(lo), abs(hi)) > MAX_JOINT_BOUND:
+            raise _UsageError(f"--joint-ranges: bounds must lie within ±{MAX_JOINT_BOUND:g} (rad, or m for a "
+                              f"prismatic joint), got {part.strip()!r}")
         ranges.append((lo, hi))
     return tuple(ranges)
 
@@ -113,8 +129,19 @@ def _urdf_robot(args) -> str:
     """Check a URDF ``--robot`` (loadable, ranges one per joint) before anything is written."""
     try:
         robot = load_robot(args.robot, end_link=args.end_link)
-    except ValueError as exc:
-        raise _UsageError(f"--robot: {' '.join(str(exc).split())}") from None
+    except (ValueError, TypeError, OSError) as exc:
+        raise _UsageError(f"--robot: {_one_line(exc)}") from None
+    limits = robot.joint_limits
+    if not bool(torch.isfinite(limits).all()) or bool((limits[:, 0] > limits[:, 1]).any()):
+        raise _UsageError(f"--robot: {args.robot} has joint limits that are not finite or have lower > upper: "
+                          f"{limits.tolist()}")
+    if robot.dof == 0:
+        raise _UsageError(f"--robot: {args.robot} has no movable joint")
+    with torch.no_grad():
+        x = robot.fk(limits.mean(dim=-1, keepdim=True).T.to(torch.float64))
+    if not bool(torch.isfinite(x).all()):
+        raise _UsageError(f"--robot: forward kinematics of {args.robot} is not finite (a joint axis of 0 0 0 or a "
+                          "NaN origin?)")
     if args.joint_ranges is not None:
         ranges = _joint_ranges(args.joint_ranges)
         if len(ranges) != robot.dof:
@@ -169,9 +196,15 @@ def _parse(argv: list[str]):
         noise = tuple(float(s) for s in args.input_noise.split(",") if s.strip())
     except ValueError:
         raise _UsageError(f"--input-noise: expected comma-separated numbers, got {args.input_noise!r}") from None
-    if any(not (s > 0) for s in noise):
-        raise _UsageError(f"--input-noise: noise levels must be positive, got {args.input_noise!r}")
+    if any(not (s > 0 and math.isfinite(s)) for s in noise):
+        raise _UsageError(f"--input-noise: noise levels must be positive and finite, got {args.input_noise!r}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise _UsageError(f"--seed: must lie in [0, 2**63 - 1], got {args.seed}")
     return args, robots, models, runs, noise, jobs
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,24 +214,35 @@ def main(argv: list[str] | None = None) -> int:
         argv: Command-line arguments (without the program name); ``None`` reads ``sys.argv[1:]``.
 
     Returns:
-        0 on success, 2 on a usage error (one line on stderr).
+        0 on success, 2 on a usage error or a study that cannot run (one ``torchik: error: ...`` line on stderr).
     """
-    from torchik.study.config import StudyConfig
     from torchik.study.runner import run_study
 
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
-    except _UsageError as exc:
-        print(f"torchik study: error: {exc}", file=sys.stderr)
+        writable_dir(args.out)
+    except (_UsageError, ValueError) as exc:
+        print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     for robot in robots:
         cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
                           input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
-                          joint_ranges=args.joint_ranges, end_link=args.end_link)
-        results = run_study(cfg).summary
+                          joint_ranges=args.joint_ranges, end_link=args.end_link, overwrite=args.overwrite)
+        try:
+            if robot not in BUILTIN_ROBOTS:
+                note = multi_valued_note(load_robot(robot, end_link=args.end_link), cfg)
+                if note:
+                    print(f"torchik: warning: {note}", file=sys.stderr)
+            result = run_study(cfg)
+        except (ValueError, TypeError, OSError) as exc:
+            # A library call refused these settings (e.g. too few samples for a model, a folder of other
+            # settings): the user's input, reported as such.
+            print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        results = result.summary
         best = results["ranking"][0]
         print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
-              f"{Path(args.out) / results['robot']}")
+              f"{result.root}")
     return 0

@@ -6,8 +6,9 @@ run (:func:`load_cell`), so a killed study resumes where it stopped.
 
 from __future__ import annotations
 
+import math
 import os
-from dataclasses import asdict
+from dataclasses import fields
 from pathlib import Path
 
 import torch
@@ -32,18 +33,56 @@ def atomic_save(obj, path: Path) -> None:
 
 def save_cell(cell: CellResult, meta: dict, path: Path) -> None:
     """Write one fitted fit point and its cache key ``meta`` to ``path``."""
-    atomic_save({**asdict(cell), "meta": meta}, path)
+    atomic_save({**{f.name: getattr(cell, f.name) for f in fields(cell)}, "meta": meta}, path)
 
 
-def load_cell(path: Path, meta: dict) -> CellResult | None:
-    """The cached fit point at ``path`` if its key equals ``meta``, else ``None`` (it is then refitted)."""
+_FIELDS = frozenset(f.name for f in fields(CellResult)) | {"meta"}
+
+
+def _is_str_list(v) -> bool:
+    return isinstance(v, list) and all(isinstance(s, str) for s in v)
+
+
+def _valid(entry, seeds: list[int], n_variants: int) -> bool:
+    """Whether ``entry`` is a successful cell of ``len(seeds)`` runs and ``n_variants`` variants."""
+    runs = len(seeds)
+    val = entry["val_mse"]
+    if not (isinstance(val, torch.Tensor) and val.dtype == torch.float64 and tuple(val.shape) == (runs, n_variants)
+            and not bool(torch.isnan(val).any()) and bool((val >= 0).all())):
+        return False
+    shown, states, seconds = entry["shown"], entry["states"], entry["seconds"]
+    return (entry["error"] is None and entry["seeds"] == seeds and _is_str_list(entry["warnings"])
+            and isinstance(seconds, float) and math.isfinite(seconds) and seconds >= 0
+            and isinstance(shown, list) and len(shown) == runs
+            and all(isinstance(row, list) and len(row) == n_variants and all(isinstance(d, dict) for d in row)
+                    for row in shown)
+            and isinstance(states, list) and len(states) == runs
+            and all(isinstance(st, dict) and all(isinstance(k, str) for k in st) for st in states))
+
+
+def load_cell(path: Path, meta: dict, *, seeds: list[int], n_variants: int) -> CellResult | None:
+    """The cached fit point at ``path`` if it is a valid record of this cell, else ``None`` (it is refitted).
+
+    Valid means: a file ``torch.load`` reads with ``weights_only=True``, holding exactly the fields of a
+    :class:`~torchik.study.records.CellResult` plus ``meta``, with ``meta`` equal to this cell's key, the
+    expected seeds, a finite, non-negative float64 ``val_mse [runs, n_variants]``, one state per run and no
+    error. Whether the states load into the model is checked by the caller, which knows the model.
+
+    Args:
+        path: The cache file.
+        meta: The cell's key (:func:`cell_meta`).
+        seeds: The seed of every run.
+        n_variants: The fit point's number of variants.
+    """
     if not path.is_file():
         return None
     try:
         entry = torch.load(path, weights_only=True)
-    except Exception:  # a foreign or truncated file is refitted, not trusted
+    except Exception:  # a foreign, truncated or hostile file is refitted, never trusted
         return None
-    if not isinstance(entry, dict) or entry.get("meta") != meta:
+    if not isinstance(entry, dict) or set(entry) != _FIELDS or entry["meta"] != meta:
+        return None
+    if not _valid(entry, seeds, n_variants):
         return None
     return CellResult(**{k: v for k, v in entry.items() if k != "meta"})
 

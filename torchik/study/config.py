@@ -11,7 +11,10 @@ from pathlib import Path
 from torchik.study.grids import FitPoint
 from torchik.study.registry import MODEL_NAMES
 
-__all__ = ["StudyConfig", "derive_seed"]
+__all__ = ["StudyConfig", "derive_seed", "MAX_SEED"]
+
+#: Largest study seed (torch generators take 64-bit seeds; the study keeps them non-negative).
+MAX_SEED = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,7 @@ class StudyConfig:
         tensorboard: Write TensorBoard event files.
         figures: Write the PNG figures.
         grid_override: Replaces the grid of the named models (tests use tiny grids).
+        overwrite: Replace the results of other settings in the robot's folder instead of refusing to.
         on_cell: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
             simulate an interruption.
     """
@@ -58,6 +62,7 @@ class StudyConfig:
     tensorboard: bool = True
     figures: bool = True
     grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
+    overwrite: bool = False
     on_cell: Callable[[str, str, bool], None] | None = None
 
 

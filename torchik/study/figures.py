@@ -46,9 +46,11 @@ def write_figures(root: Path, result: StudyResult) -> dict:
         x = range(len(sel.mu))
         a1.plot(x, sel.mu.numpy(), marker=".")
         a1.axvline(sel.j_star, color="r", ls="--", lw=0.8)
-        a1.set(title=f"{name}: mean validation MSE μj", xlabel="grid column j", ylabel="rad²", yscale="log")
+        # A log axis needs a positive value (a single run has σ = 0 everywhere).
+        a1.set(title=f"{name}: mean validation MSE μj", xlabel="grid column j", ylabel="rad²",
+               yscale="log" if bool((sel.mu > 0).any()) else "linear")
         a2.plot(x, sel.sigma.numpy(), marker=".", color="C1")
-        a2.set(title=f"{name}: std σj", xlabel="grid column j", yscale="log")
+        a2.set(title=f"{name}: std σj", xlabel="grid column j", yscale="log" if bool((sel.sigma > 0).any()) else "linear")
         save(fig, f"val_mse_{name}")
 
     best2 = results["ranking"][:2]

@@ -10,6 +10,7 @@ This module sits at the bottom of :mod:`torchik.study`: it imports nothing of th
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from torch import Tensor
@@ -162,6 +163,7 @@ class StudyResult:
         curves: Model name -> per-step ``(train MSE, validation MSE)`` of the selected cell (iterative models;
             empty without TensorBoard).
         stats: Which fit points were fitted and which were read from the cache.
+        root: The folder the outputs were written to.
         figures: Whether to write the PNG figures.
         tensorboard: Whether to write TensorBoard event files.
     """
@@ -174,5 +176,6 @@ class StudyResult:
     robot: Any
     curves: dict[str, list[tuple[float, float]]]
     stats: StudyStats
+    root: Path
     figures: bool = True
     tensorboard: bool = True

@@ -205,7 +205,8 @@ def _data_set_lines(results: dict) -> list[str]:
     return [f"Data set: {results['n_samples']} joint vectors drawn uniformly in the ranges {ranges} rad"
             f"{' (the URDF limits)' if ds.get('ranges_from') == 'urdf' else ''}, mapped through forward kinematics; "
             f"trajectory: {', '.join(ds['trajectories'])} inside the same ranges. "
-            "The study's comparison columns read — (it did not cover this data set).", ""]
+            "The study's comparison columns read — (it did not cover this data set).", ""] + (
+                [f"**Warning:** {ds['warning'][0].upper()}{ds['warning'][1:]}.", ""] if ds.get("warning") else [])
 
 
 def render_markdown(results: dict) -> str:

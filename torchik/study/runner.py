@@ -34,10 +34,11 @@ from torchik import metrics
 from torchik.robots import load_robot
 from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
-from torchik.study.cells import fit_cell
+from torchik.study.cells import cell_seeds, fit_cell
 from torchik.study.config import StudyConfig
 from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
 from torchik.study.grids import FitPoint, columns
+from torchik.study.outputs import claim, robot_folder, settings_of, study_root
 from torchik.study.records import CellResult, ModelTest, Selection, Splits, StudyResult, StudyStats
 from torchik.study.registry import REGISTRY, get
 from torchik.study.selection import column_stats, select
@@ -47,6 +48,7 @@ from torchik.study.splits import (
     has_study_grid,
     make_dataset,
     make_splits,
+    multi_valued_note,
     noisy_training_inputs,
     trajectories,
 )
@@ -91,6 +93,21 @@ def _cell_path(root: Path, name: str, point: FitPoint) -> Path:
     return root / "cache" / name / f"{point.key}.pt"
 
 
+def _load_valid(name: str, point: FitPoint, path: Path, meta: dict, cfg: StudyConfig) -> CellResult | None:
+    """The cached cell if it is valid and every run's state loads into the model, else ``None``."""
+    seeds = cell_seeds(name, point.key, cfg.seed, cfg.runs)
+    cell = load_cell(path, meta, seeds=seeds, n_variants=len(point.variants))
+    if cell is None:
+        return None
+    spec = get(name)
+    try:
+        for seed, state in zip(seeds, cell.states):
+            spec.build(point.kwargs, seed).load_state_dict(state)
+    except Exception:  # any state that does not load, whatever the model raises, is refitted
+        return None
+    return cell
+
+
 def _worker_init() -> None:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
@@ -119,7 +136,7 @@ def _prefit_parallel(cfg: StudyConfig, splits: Splits, root: Path,
         for point in _points(name, cfg, splits.test_x.shape[-1]):
             path = _cell_path(root, name, point)
             meta = cell_meta(point, splits, cfg)
-            if load_cell(path, meta) is None:
+            if _load_valid(name, point, path, meta, cfg) is None:
                 todo.append((name, point, path, meta))
     if not todo:
         return {}
@@ -143,7 +160,7 @@ def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyCo
         path = _cell_path(root, name, point)
         meta = cell_meta(point, splits, cfg)
         was_prefitted = (name, point.key) in prefitted
-        cell = prefitted.get((name, point.key)) or load_cell(path, meta)
+        cell = prefitted.get((name, point.key)) or _load_valid(name, point, path, meta, cfg)
         cached = cell is not None and not was_prefitted
         if was_prefitted:
             stats.fitted.append((name, point.key))
@@ -164,6 +181,10 @@ def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyCo
     return cells
 
 
+def _xi(cols: list[tuple[int, int, dict]], cells: list[CellResult]) -> torch.Tensor:
+    return torch.stack([cells[i].val_mse[:, v] for i, v, _ in cols], dim=0)  # [J, R]
+
+
 def select_model(name: str, points: list[FitPoint], cells: list[CellResult], splits: Splits) -> Selection:
     """Select one model's column and run from its fitted cells and rebuild the selected model.
 
@@ -181,7 +202,7 @@ def select_model(name: str, points: list[FitPoint], cells: list[CellResult], spl
     """
     spec = get(name)
     cols = columns(points)
-    xi = torch.stack([cells[i].val_mse[:, v] for i, v, _ in cols], dim=0)  # [J, R]
+    xi = _xi(cols, cells)
     mu, sigma = column_stats(xi)
     try:
         j_star, i_star = select(xi)
@@ -196,6 +217,44 @@ def select_model(name: str, points: list[FitPoint], cells: list[CellResult], spl
                      seed=cell.seeds[i_star], selected={**hp, **shown}, model=model, point=point,
                      variant=point.variants[vi], fit_seconds=float(sum(c.seconds for c in cells)),
                      failed={p.key: c.error for p, c in zip(points, cells) if c.error is not None})
+
+
+def _reproduces(sel: Selection, splits: Splits) -> bool:
+    """Whether the rebuilt selected model gives the validation MSE its cell recorded (a cached state that loads
+    but belongs to another model does not)."""
+    i = sel.i_star
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the cell's fit recorded them
+        with torch.no_grad():
+            err = float(metrics.mse(sel.model(splits.val_x[i]), splits.val_theta[i]))
+    want = float(sel.xi[sel.j_star, i])
+    return math.isclose(err, want, rel_tol=1e-9, abs_tol=1e-300) or (not math.isfinite(err) and want == math.inf)
+
+
+def _select_checked(name: str, points: list[FitPoint], cells: list[CellResult], splits: Splits, cfg: StudyConfig,
+                    root: Path, stats: StudyStats) -> Selection:
+    cols = columns(points)
+    try:
+        j_star, _ = select(_xi(cols, cells))
+    except ValueError:
+        return select_model(name, points, cells, splits)  # raises the study's message
+    try:
+        sel = select_model(name, points, cells, splits)
+        if _reproduces(sel, splits):
+            return sel
+    except Exception:  # a cached state that loads but is no fitted model of this cell, whatever it raises
+        pass
+    # The selected cell came from the cache and does not reproduce its own score: refit it and select again.
+    fi = cols[j_star][0]
+    point = points[fi]
+    cells = list(cells)
+    cells[fi] = fit_cell(name, point, splits, seed=cfg.seed, runs=cfg.runs)
+    if cells[fi].error is None:
+        save_cell(cells[fi], cell_meta(point, splits, cfg), _cell_path(root, name, point))
+    if (name, point.key) in stats.cached:
+        stats.cached.remove((name, point.key))
+        stats.fitted.append((name, point.key))
+    return select_model(name, points, cells, splits)
 
 
 def test_model(model, robot, splits: Splits, trajs: dict) -> ModelTest:
@@ -329,6 +388,9 @@ def _summary(robot, cfg: StudyConfig, splits: Splits, trajs: dict, selections: d
     values, bound = metrics.acf(res1, lag)
     results["acf"] = {"model": best, "lags": list(range(lag + 1)), "values": [float(v) for v in values], "bound": bound,
                       "series": "theta1 test residuals, test-set order"}
+    note = multi_valued_note(robot, cfg)
+    if note:
+        results["data_set"]["warning"] = note
     if trajs:
         kind = next(iter(trajs))
         x, th = trajs[kind]
@@ -346,20 +408,31 @@ def _summary(robot, cfg: StudyConfig, splits: Splits, trajs: dict, selections: d
 
 
 def run_study(cfg: StudyConfig) -> StudyResult:
-    """Run the protocol for one robot, write its outputs under ``cfg.out/<robot>/`` and return them.
+    """Run the protocol for one robot, write its outputs under ``cfg.out/<folder>/`` and return them.
+
+    The folder is :func:`~torchik.study.outputs.robot_folder`: the name of a built-in robot, a slug of the
+    URDF's robot name plus a digest of its content otherwise. A folder that holds the results of other
+    settings is refused unless ``cfg.overwrite`` (:func:`~torchik.study.outputs.claim`).
 
     Args:
         cfg: The study settings.
 
     Returns:
         The study's result; its ``summary`` is the content of ``results.json``, its ``stats`` says which fit
-        points were fitted and which were read from the cache.
+        points were fitted and which were read from the cache, its ``root`` is the folder written.
+
+    Raises:
+        ValueError: For a robot that cannot be loaded, settings the data cannot support (e.g. every grid point
+            of a model fails to fit), or a folder of other settings
+            (:class:`~torchik.study.outputs.SettingsConflict`).
+        OSError: If the output folder cannot be written.
     """
     robot = load_robot(cfg.robot, end_link=cfg.end_link)
+    folder = robot_folder(robot, builtin=cfg.robot == robot.name and cfg.end_link is None, end_link=cfg.end_link)
+    root = study_root(cfg.out, folder)
+    claim(root, settings_of(cfg, folder), overwrite=cfg.overwrite)
     dataset, fingerprint = make_dataset(robot, cfg)
     trajs = trajectories(robot, config_joint_ranges(cfg))
-    root = Path(cfg.out) / robot.name
-    root.mkdir(parents=True, exist_ok=True)
     splits = make_splits(dataset, cfg.runs, cfg.seed, fingerprint)
     stats = StudyStats()
     task_dim = splits.test_x.shape[-1]
@@ -371,13 +444,14 @@ def run_study(cfg: StudyConfig) -> StudyResult:
         for name in cfg.models:
             points = _points(name, cfg, task_dim)
             cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
-            selections[name] = select_model(name, points, cells, splits)
+            selections[name] = _select_checked(name, points, cells, splits, cfg, root, stats)
             tests[name] = test_model(selections[name].model, robot, splits, trajs)
     finally:
         bar.close()
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,
-                         robot=robot, curves=curves, stats=stats, figures=cfg.figures, tensorboard=cfg.tensorboard)
+                         robot=robot, curves=curves, stats=stats, root=root, figures=cfg.figures,
+                         tensorboard=cfg.tensorboard)
     report.write_outputs(root, result)
     return result

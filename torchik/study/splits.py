@@ -18,7 +18,7 @@ from torchik.study.config import StudyConfig, derive_seed
 from torchik.study.records import Splits
 
 __all__ = ["Splits", "has_study_grid", "config_joint_ranges", "make_dataset", "data_set_info", "make_splits",
-           "noisy_training_inputs", "trajectories"]
+           "multi_valued_note", "noisy_training_inputs", "trajectories"]
 
 
 def has_study_grid(robot) -> bool:
@@ -41,6 +41,21 @@ def make_dataset(robot, cfg: StudyConfig) -> tuple[tdata.IKData, str]:
     for t in (dataset.x, dataset.theta):
         digest.update(t.contiguous().numpy().tobytes())
     return dataset, digest.hexdigest()
+
+
+def multi_valued_note(robot, cfg: StudyConfig) -> str | None:
+    """The warning of a position-only study over a URDF's full joint limits, ``None`` where it does not apply.
+
+    Over its full limits an arm reaches most positions with several joint vectors (elbow up and down, wrist
+    flips, and a continuum of them for more joints than task dimensions): the inverse map the study learns
+    is multi-valued, a local model averages the branches and its joint errors say little.
+    """
+    if has_study_grid(robot) or cfg.joint_ranges is not None:
+        return None
+    return (f"the position-only inverse of {robot.name} over its full URDF joint limits is multi-valued (several "
+            "joint vectors reach the same position), so each model averages IK branches and its joint errors are "
+            "large; pass --joint-ranges to restrict the study to one branch, or use `torchik ik fit` for full-pose "
+            "IK with every branch")
 
 
 def data_set_info(robot, cfg: StudyConfig, trajs: dict) -> dict:
