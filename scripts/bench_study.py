@@ -2,9 +2,11 @@
 
 Prints the wall time per robot and model (the models' fit time, summed over their grids, and each robot's
 total including testing, figures and TensorBoard) and the three robots' best test MS next to the study's.
-Writes the table as JSON.
+Writes the table as JSON. ``--backend ray`` fits the cells as Ray tasks (a local Ray instance, or the cluster
+at ``--address``); its wall time includes starting Ray.
 
-    python scripts/bench_study.py [--runs 10] [--quick] [--jobs 2] [--json results/bench_study.json] [--keep DIR]
+    python scripts/bench_study.py [--runs 10] [--quick] [--jobs 2] [--backend local|ray] [--address HEAD:6379]
+        [--json results/bench_study.json] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 
 from torchik.robots import BUILTIN_ROBOTS
 from torchik.study import reference
+from torchik.study.backends import BACKENDS, make_backend
 from torchik.study.config import StudyConfig
 from torchik.study.registry import MODEL_NAMES
 from torchik.study.runner import run_study
@@ -31,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--jobs", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
                    help="worker processes (default: the CPU count, at most 8, as torchik study)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="where the cells are fitted")
+    p.add_argument("--address", default=None, help="--backend ray: a running cluster (default: a local instance)")
     p.add_argument("--robots", default=",".join(BUILTIN_ROBOTS))
     p.add_argument("--json", type=Path, default=Path("results/bench_study.json"))
     p.add_argument("--keep", type=Path, default=None, help="write the study here instead of a deleted tmp dir")
@@ -39,11 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     out = args.keep or Path(tempfile.mkdtemp(prefix="torchik-bench-"))
     rows, best = {}, {}
     t_all = time.perf_counter()
+    backend = make_backend(args.backend, jobs=args.jobs, address=args.address)
     try:
         for robot in args.robots.split(","):
-            cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, jobs=args.jobs)
+            cfg = StudyConfig(robot=robot, runs=args.runs, quick=args.quick, out=out, progress=False, jobs=args.jobs,
+                              backend=args.backend, address=args.address)
             t0 = time.perf_counter()
-            study = run_study(cfg)
+            study = run_study(cfg, backend)
             results, stats = study.summary, study.stats
             total = time.perf_counter() - t0
             rows[robot] = {"total_s": total, "cells_fitted": len(stats.fitted),
@@ -56,12 +63,14 @@ def main(argv: list[str] | None = None) -> int:
                            "ranking": results["ranking"], "study_ranking": sorted(ref, key=ref.get)}
             print(f"{robot}: {total:.1f} s", file=sys.stderr)
     finally:
+        backend.close()
         if args.keep is None:
             shutil.rmtree(out, ignore_errors=True)
     wall = time.perf_counter() - t_all
 
-    print(f"\nwall time per robot and model (s; model columns = fit time summed over the grid"
-          f"{f', in {args.jobs} worker processes' if args.jobs > 1 else ''})")
+    where = f"as Ray tasks{f' on {args.address}' if args.address else ''}" if args.backend == "ray" else (
+        f"in {args.jobs} worker processes" if args.jobs > 1 else "in this process")
+    print(f"\nwall time per robot and model (s; model columns = fit time summed over the grid, {where})")
     print(f"{'robot':<10}" + "".join(f"{m:>8}" for m in MODEL_NAMES) + f"{'total':>9}")
     for robot, r in rows.items():
         print(f"{robot:<10}" + "".join(f"{r[m]:8.1f}" for m in MODEL_NAMES) + f"{r['total_s']:9.1f}")
@@ -72,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
               f"ratio {b['ours_ms'] / b['study_ms']:.3g}")
         print(f"{'':<10} ranking ours {','.join(b['ranking'])}  study {','.join(b['study_ranking'])}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"runs": args.runs, "quick": args.quick, "wall_s": wall, "robots": rows,
-                                     "best": best}, indent=2) + "\n")
+    args.json.write_text(json.dumps({"runs": args.runs, "quick": args.quick, "backend": args.backend, "wall_s": wall,
+                                     "robots": rows, "best": best}, indent=2) + "\n")
     return 0
 
 
