@@ -22,13 +22,7 @@ from torch import Tensor
 from torchik._checks import warn as _warn
 
 __all__ = [
-    "LstsqResult",
-    "lstsq",
-    "lstsq_blocks",
-    "solve_normal_equations",
-    "add_bias",
-    "damped_least_squares",
-    "spd_solve",
+    "LstsqResult", "lstsq", "lstsq_blocks", "solve_normal_equations", "add_bias", "damped_least_squares", "spd_solve",
 ]
 
 
@@ -154,31 +148,33 @@ def lstsq(
 
 
 def lstsq_blocks(
-    blocks: Iterable[tuple[Tensor, Tensor]], *, warn: bool = True, what: str = "least-squares problem"
+    blocks: Iterable[tuple[Tensor, Tensor, Tensor | None]], *, warn: bool = True, what: str = "least-squares problem"
 ) -> LstsqResult:
-    """Ordinary least squares ``min_X ||A X - B||²`` with the rows of ``A`` and ``B`` given block by block.
+    """:func:`lstsq` with the rows of ``A``, ``B`` and the weights given block by block.
 
-    The normal equations are accumulated over the blocks, so ``A`` is never formed whole; with a single
-    block this is :func:`lstsq` itself.
+    The normal equations are accumulated over the blocks, so the design matrix is never formed whole; with
+    a single block this is :func:`lstsq` itself, operation for operation.
 
     Args:
-        blocks: Pairs ``(A_b, B_b)`` of row blocks. Shapes ``[N_b, p]`` and ``[N_b, n]``.
-        warn: Issue a ``RuntimeWarning`` when the problem is rank deficient.
-        what: Name of the problem for the warning message.
+        blocks: Triples ``(A_b, B_b, W_b)`` of row blocks; ``W_b`` None for ordinary least squares. Shapes
+            ``[..., N_b, p]``, ``[..., N_b, n]`` and ``[..., N_b]``.
+        warn: Issue a ``RuntimeWarning`` when any problem is rank deficient.
+        what: Name of the problems for the warning message.
 
     Returns:
-        The solution ``[p, n]`` and the rank-deficiency flag ``[]``.
+        The solution ``[..., p, n]`` and the rank-deficiency mask ``[...]``.
 
     Raises:
         ValueError: If there is no block.
     """
     gram = rhs = None
     out_dtype = None
-    for a, b in blocks:
+    for a, b, weights in blocks:
         work = _work_dtype(a.dtype)
         out_dtype = b.dtype
         a, b = a.to(work), b.to(work)
-        g, r = a.transpose(-1, -2) @ a, a.transpose(-1, -2) @ b
+        aw = a if weights is None else a * weights[..., None].to(work)
+        g, r = aw.transpose(-1, -2) @ a, aw.transpose(-1, -2) @ b
         gram, rhs = (g, r) if gram is None else (gram + g, rhs + r)
     if gram is None:
         raise ValueError("lstsq_blocks: got no block of rows")
