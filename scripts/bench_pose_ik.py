@@ -130,12 +130,13 @@ def bench_pk(robot, urdf_text: str, target: torch.Tensor, single: int) -> dict:
 
     chain = _pk_chain(urdf_text, robot.end_link)
     seed = robot.joint_limits.mean(dim=-1)[None]
+    # One solver object, built outside the timed calls (it only holds the chain and the seed).
+    ik = pk.PseudoInverseIK(
+        chain, pos_tolerance=POS_TOL, rot_tolerance=ROT_TOL, retry_configs=seed, joint_limits=robot.joint_limits,
+        max_iterations=50, early_stopping_any_converged=True,
+    )
 
     def solve(poses: torch.Tensor) -> torch.Tensor:
-        ik = pk.PseudoInverseIK(
-            chain, pos_tolerance=POS_TOL, rot_tolerance=ROT_TOL, retry_configs=seed, joint_limits=robot.joint_limits,
-            max_iterations=50, early_stopping_any_converged=True,
-        )
         sol = ik.solve(pk.Transform3d(matrix=poses, dtype=torch.float64))
         return sol.solutions[:, 0]
 

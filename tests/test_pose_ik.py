@@ -173,6 +173,9 @@ def test_solver_follows_input_device(device):
     assert sol.theta.device.type == device.type and sol.converged.device.type == device.type
     theta, valid = solver.solve_all(target.to(device), max_solutions=4)
     assert theta.device.type == device.type and valid.device.type == device.type
+    if device.type != "cpu":
+        with pytest.raises(ValueError, match="prototypes are on"):
+            solver.solve(target)
 
 
 def _ur5_with_continuous_joints(tmp_path):

@@ -31,7 +31,8 @@ class IKSolution(NamedTuple):
     """Answer of :meth:`LearnedIK.solve`.
 
     Attributes:
-        theta: Joint angles; NaN where the target is out of the model's domain. Shape ``[..., dof]``.
+        theta: Joint angles. With a local seed model NaN where the target is out of the model's domain; with
+            a quantizer seed model always finite and within the joint limits. Shape ``[..., dof]``.
         converged: True where the target was reached within the tolerance. Shape ``[...]``.
         in_domain: True where the model knows the target's region. Shape ``[...]``.
     """

@@ -253,26 +253,34 @@ class LearnedIK(nn.Module):
             check_pose_targets(target, owner)
         else:
             check_targets(self.robot, target, owner)
+        if self.prototypes is not None and target.device != self.prototypes.device:
+            raise ValueError(
+                f"{owner}: target is on {target.device} but the solver's prototypes are on "
+                f"{self.prototypes.device}; move one of them (solver.to(device))"
+            )
 
     def _features(self, target: Tensor) -> Tensor:
         if self.task == "pose":
             return pose_feature(target, self.length)
         return target
 
-    def _distances(self, target: Tensor) -> tuple[Tensor, Tensor]:
-        """Squared feature distances ``[B, Q]`` of flat targets to the prototypes, and ``in_domain [B]``."""
-        feature = self._features(target)
-        d2 = squared_distances(feature, self.prototypes[:, : self.feature_dim].to(target.dtype))
-        inside = d2.amin(dim=-1) <= self.domain_radius.to(target.dtype) ** 2
-        return d2, inside
+    def _ranking(self, target: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Prototype ranking scores ``[B, Q]``, the nearest prototype ``[B]`` and ``in_domain [B]`` of flat targets.
 
-    def _seeds(self, d2: Tensor, low: int, high: int) -> Tensor:
-        """θ parts of the prototypes ranked ``low .. high - 1`` by distance. ``[B, Q] -> [B, high - low, dof]``."""
-        if high == 1:  # the common first round at large batches: a min, not a sort
-            index = d2.argmin(dim=-1, keepdim=True)
-        else:
-            index = torch.topk(d2, high, dim=-1, largest=False, sorted=True).indices[:, low:]
-        return self.prototypes[:, self.feature_dim :].to(d2.dtype)[index]
+        The score is ``‖c‖² − 2 x·c``, the squared distance less ``‖x‖²`` (the same for every prototype of a
+        target, so the ranking is the distance's): one matrix product, and ``‖x‖²`` is added to the minima only.
+        """
+        feature = self._features(target)
+        proto = self.prototypes[:, : self.feature_dim].to(target.dtype)
+        score = torch.addmm(proto.pow(2).sum(-1), feature, proto.t(), alpha=-2.0)
+        best, nearest = score.min(dim=-1)
+        inside = best + feature.pow(2).sum(-1) <= self.domain_radius.to(target.dtype) ** 2
+        return score, nearest, inside
+
+    def _seeds(self, score: Tensor, low: int, high: int) -> Tensor:
+        """θ parts of the prototypes ranked ``low .. high - 1``. ``[B, Q] -> [B, high - low, dof]``."""
+        index = torch.topk(score, high, dim=-1, largest=False, sorted=True).indices[:, low:]
+        return self.prototypes[:, self.feature_dim :].to(score.dtype)[index]
 
     @property
     def _rows(self) -> int:
@@ -297,7 +305,7 @@ class LearnedIK(nn.Module):
         )
 
     def _solve_flat(self, goal: Tensor) -> IKSolution:
-        d2, inside = self._distances(goal)
+        score, nearest, inside = self._ranking(goal)
         b, dof = goal.shape[0], self.robot.dof
         theta = torch.empty(b, dof, dtype=goal.dtype, device=goal.device)
         converged = torch.zeros(b, dtype=torch.bool, device=goal.device)
@@ -307,11 +315,14 @@ class LearnedIK(nn.Module):
         first = max(1, min(PARALLEL_SEEDS, PARALLEL_ROWS // b))
         low = 0
         for high in (first, *(count for count in SEED_ROUNDS if count > first)):
-            high = min(high, d2.shape[1])
+            high = min(high, score.shape[1])
             if pending.numel() == 0 or high <= low:
                 break
             width = high - low
-            seeds = self._seeds(d2[pending], low, high)
+            if high == 1:  # the common first round at large batches: the minimum found with the domain test
+                seeds = self.prototypes[:, self.feature_dim :].to(goal.dtype)[nearest[:, None]]
+            else:
+                seeds = self._seeds(score[pending], low, high)
             res = self._refine(seeds.reshape(-1, dof), goal[pending].repeat_interleave(width, dim=0), width)
             # The first round's answer stands for targets no seed reaches: refined, within the limits.
             theta[pending] = res.theta if low == 0 else torch.where(res.converged[:, None], res.theta, theta[pending])
@@ -393,8 +404,8 @@ class LearnedIK(nn.Module):
         dof = self.robot.dof
         if flat.shape[0] == 0:
             return flat.new_zeros(*lead, max_solutions, dof), torch.zeros(*lead, max_solutions, dtype=torch.bool)
-        d2, _ = self._distances(flat)
-        seeds = self._seeds(d2, 0, min(ALL_SEEDS, d2.shape[1]))
+        score, _, _ = self._ranking(flat)
+        seeds = self._seeds(score, 0, min(ALL_SEEDS, score.shape[1]))
         b, m, _ = seeds.shape
         res = self._refine(seeds.reshape(-1, dof), flat.repeat_interleave(m, dim=0), 1)
         bounds = self._bounds(flat)
