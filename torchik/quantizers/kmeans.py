@@ -17,7 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from torchik._checks import check_data, check_device, check_int, check_number, check_seed
-from torchik._state import adopt_saved_buffers, check_saved_class
+from torchik._state import adopt_saved_buffers
 from torchik.exceptions import NotFittedError
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
@@ -297,13 +297,13 @@ class KMeans(nn.Module):
         return x.reshape(-1, d).to(self.prototypes.dtype)
 
     def get_extra_state(self) -> dict:
+        # The number of prototypes a loaded state brings is adopted with them.
         return {"n_clusters": self.n_clusters}
 
     def set_extra_state(self, state: dict) -> None:
         self.n_clusters = check_int("KMeans", "n_clusters", state["n_clusters"])
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-        check_saved_class(self, state_dict, prefix)
         adopt_saved_buffers(self, state_dict, prefix)
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
