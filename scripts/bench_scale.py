@@ -89,17 +89,17 @@ def run_cell(name: str, data_path: str, queries_path: str, iters: int, epochs: i
     base = _status_bytes("VmRSS")
     model = eval(source)  # noqa: S307
     t0 = time.perf_counter()
-    if name in QUANTIZERS:
-        model.fit(x)
-        t1 = time.perf_counter()
-        model.winner(q)
-    else:
-        model.fit(x, theta)
-        t1 = time.perf_counter()
-        model(q)
-    t2 = time.perf_counter()
+    model.fit(x) if name in QUANTIZERS else model.fit(x, theta)
+    fit_s = time.perf_counter() - t0
+    predict = model.winner if name in QUANTIZERS else model
+    # Best of up to three predictions (one when a prediction takes over 5 s): the machine is shared.
+    times = []
+    while len(times) < 3 and sum(times) < 5.0:
+        t0 = time.perf_counter()
+        predict(q)
+        times.append(time.perf_counter() - t0)
     peak = _status_bytes("VmHWM")
-    return {"fit_s": t1 - t0, "query_s": (t2 - t1) / q.shape[0], "peak_above_data_mb": max(0, peak - base) / 2**20}
+    return {"fit_s": fit_s, "query_s": min(times) / q.shape[0], "peak_above_data_mb": max(0, peak - base) / 2**20}
 
 
 def kmeans_vs_sklearn(n: int, q: int, iters: int) -> dict:

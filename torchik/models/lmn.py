@@ -61,7 +61,8 @@ class LMN(GaussianUnits):
             (``[Q, m, n]`` with ``θ_i = xᵀ coef_[i]`` for ``bias=False``).
 
     Shape:
-        ``forward``: ``[..., m] -> [..., n]``.
+        - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
+        - forward: ``x [..., m] -> theta [..., n]``.
 
     Example:
         >>> x = torch.rand(200, 2, dtype=torch.float64)

@@ -67,7 +67,8 @@ class LWR(LocalModel):
         bandwidth_: σ per input. Shape ``[m]``.
 
     Shape:
-        ``forward``: ``[..., m] -> [..., n]``.
+        - fit: ``x [N, m]``, ``theta [N, n]``.
+        - forward: ``x [..., m] -> theta [..., n]``.
 
     Example:
         >>> x = torch.rand(300, 2, dtype=torch.float64)

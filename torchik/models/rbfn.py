@@ -209,7 +209,8 @@ class RBFN(GaussianUnits):
         coef_: Output weights ``w_i``. Shape ``[Q, n]``.
 
     Shape:
-        ``forward``: ``[..., m] -> [..., n]``.
+        - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
+        - forward: ``x [..., m] -> theta [..., n]``.
 
     Example:
         >>> x = torch.rand(200, 2, dtype=torch.float64)

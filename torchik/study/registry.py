@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from torch import Tensor
 
 from torchik.models import CP, KSOM, LLM, LMN, LWR, RBFN
+from torchik.quantizers import SOMSchedule
 from torchik.study.diagnostics import BANDWIDTH, BLEND, Diagnostic
 from torchik.study.grids import (
     QUICK_EPOCHS,
@@ -101,7 +102,7 @@ class ModelSpec:
 
 
 def _som_extra(quick: bool) -> dict:
-    return {"schedule": {"epochs": QUICK_EPOCHS}} if quick else {}
+    return {"schedule": SOMSchedule(epochs=QUICK_EPOCHS)} if quick else {}
 
 
 _AFFINE_NOTE = ("our local maps are affine [1; x] where the study's have no constant term (study.md §5 known issue), "
