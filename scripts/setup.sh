@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create .venv and install torchik with its test and benchmark extras.
+# Create .venv and install torchik with its test, benchmark and GP-baseline extras.
 # The CPU build of torch is installed first so that the permissive torch range in
 # pyproject.toml is already satisfied and no multi-GB CUDA build is downloaded.
 set -euo pipefail
@@ -10,4 +10,4 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet "torch==${TORCH_VERSION:-2.13.0}"
-.venv/bin/python -m pip install --quiet -e ".[test,bench]"
+.venv/bin/python -m pip install --quiet -e ".[test,bench,gp]"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +13,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from torchik.lightning.cli import main
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
 
 
 def _events(log_dir: Path) -> EventAccumulator:
@@ -88,3 +90,67 @@ def test_error_from_a_subprocess_has_no_traceback():
     assert out.returncode == 2
     assert "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1].startswith("torchik: error: IKDataModule: unknown robot 'nope'")
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    code = "import sys; from torchik.cli import main; sys.exit(main(sys.argv[1:]))"
+    # This checkout's torchik, not whichever one the environment has installed.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=cwd, env=env)
+
+
+# What Lightning and the frameworks print that a torchik user should not see.
+NOISE = ("Tip", "litlogger", "litmodels", "GPU available", "TPU available", "deprecated", "dirpath has changed",
+         "Be aware", "Params", "Traceback")
+
+
+def test_fit_and_test_print_no_banners_and_end_with_a_metric_summary(tmp_path):
+    config = str(CONFIGS / "planar2r" / "lwr.yaml")
+    quiet = ["--trainer.enable_progress_bar", "false"]
+    fit = _cli("fit", "--config", config, *quiet, cwd=tmp_path)
+    assert fit.returncode == 0, fit.stderr
+    output = fit.stdout + fit.stderr
+    assert not [word for word in NOISE if word in output], output
+    last = fit.stdout.strip().splitlines()[-1]
+    assert last.startswith("torchik fit: LWR on planar2r: 1 epochs, train/mse ") and "val/mse " in last
+
+    (ckpt,) = (tmp_path / "lightning_logs" / "version_0" / "checkpoints").glob("*.ckpt")
+    test = _cli("test", "--config", config, *quiet, "--ckpt_path", str(ckpt), cwd=tmp_path)
+    assert test.returncode == 0, test.stderr
+    output = test.stdout + test.stderr
+    assert not [word for word in NOISE if word in output], output
+    last = test.stdout.strip().splitlines()[-1]
+    assert last.startswith("torchik test: LWR on planar2r: test/mse ")
+    # test/mse is the sum of the per-joint MSE, test/ms their mean: with two joints, twice as large.
+    mse, ms = (float(part.split()[1]) for part in last.split(": ", 2)[2].split(", "))
+    assert mse == pytest.approx(2 * ms, rel=1e-3)
+
+
+def _garbage(tmp_path: Path) -> str:
+    path = tmp_path / "garbage.ckpt"
+    path.write_bytes(bytes(range(256)) * 4)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (lambda p: ["fit", "--trainer.max_epochs", "-5"], "max_epochs"),
+        (lambda p: ["fit", "--trainer.accelerator", "gpu"], "gpu"),
+        (lambda p: ["test", "--ckpt_path", "/missing.ckpt"], "no such checkpoint file"),
+        (lambda p: ["test", "--ckpt_path", _garbage(p)], "not a readable checkpoint"),
+    ],
+    ids=["negative-max-epochs", "gpu-without-one", "missing-ckpt", "garbage-ckpt"],
+)
+def test_trainer_and_checkpoint_mistakes_are_one_error_line(args, match, tmp_path, monkeypatch, capfd):
+    argv = args(tmp_path)
+    if "gpu" in argv and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    monkeypatch.chdir(tmp_path)
+    code = main([argv[0], "--config", str(CONFIGS / "planar2r" / "lwr.yaml"), *argv[1:],
+                 "--trainer.enable_progress_bar", "false"])
+    out, err = capfd.readouterr()
+    assert code == 2
+    assert "Traceback" not in out + err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("torchik: error: ") and match in lines[0]

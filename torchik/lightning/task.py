@@ -159,6 +159,13 @@ class LocalModelTask(pl.LightningModule):
         # An explicit dict keeps the module object itself out of the checkpoint's hyper-parameters.
         self.save_hyperparameters({"model": spec})
 
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # The callbacks' states (checkpoint folder, learning curves) belong to the training run. Evaluation
+        # runs log to a folder of their own, so restoring them would only make ModelCheckpoint warn that
+        # its dirpath changed; resuming fit keeps them.
+        if self._trainer is not None and self.trainer.state.fn != "fit":
+            checkpoint.pop("callbacks", None)
+
     # ------------------------------------------------------------------ inference
     def forward(self, x: Tensor) -> Tensor:
         """Predict joint angles. Shape ``[..., m] -> [..., n]``."""

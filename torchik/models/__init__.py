@@ -7,16 +7,22 @@
 * :class:`LWR`: locally weighted regression (lazy, one weighted least-squares fit per query).
 * :class:`CP`: counterpropagation (SOM on [x; theta], the winner's theta-part).
 
+Two baselines share their contract: :class:`GP` (exact Gaussian-process regression, hyper-parameters from
+the marginal likelihood through GPyTorch, imported only by ``GP.fit``) and :class:`MLP` (a SiLU perceptron
+trained full batch with Adam).
+
 All derive from :class:`LocalModel`: ``fit(x, theta) -> self``, ``forward(x)``, ``in_domain(x)``, and the
 step-wise ``start`` / ``step`` pair. Importing this package imports neither Lightning nor matplotlib.
 """
 
 from torchik.models.base import LocalModel
 from torchik.models.cp import CP
+from torchik.models.gp import GP
 from torchik.models.ksom import KSOM
 from torchik.models.llm import LLM
 from torchik.models.lmn import LMN
 from torchik.models.lwr import LWR
+from torchik.models.mlp import MLP
 from torchik.models.rbfn import RBFN
 
-__all__ = ["LocalModel", "RBFN", "LMN", "LLM", "KSOM", "LWR", "CP"]
+__all__ = ["LocalModel", "RBFN", "LMN", "LLM", "KSOM", "LWR", "CP", "GP", "MLP"]
