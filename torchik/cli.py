@@ -2,18 +2,20 @@
 
 Subcommands:
     study     The reference study's whole comparative protocol, report and figures (:mod:`torchik.study`).
+    ik        Pose IK for serial arms: ``torchik ik fit`` (:mod:`torchik.ik_cli`).
     fit, validate, test, predict
               One model on one robot from a YAML config, through the LightningCLI (:mod:`torchik.lightning.cli`).
     data      Summary table of the study's three data sets.
     figures   PNG figures of the data sets and trajectories (``--out DIR``).
 
 ``study`` and the Lightning subcommands own their argument parsing; :func:`main` hands them the rest of the
-command line.
+command line. The Lightning subcommands' names live in :data:`torchik.lightning.cli.SUBCOMMANDS`, read only
+when a command line needs them, so that ``torchik data`` does not import Lightning.
 
-Each subcommand is registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a callable taking
-the parsed ``argparse.Namespace`` and returning an exit status) as the parser default. To add a subcommand
-(``study``, the Lightning ``fit``/``validate``/``test``/``predict``), write such a function, import heavy
-dependencies inside its ``func`` only (so ``torchik data`` stays light), and append it to ``_SUBCOMMANDS``.
+``data`` and ``figures`` are each registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a
+callable taking the parsed ``argparse.Namespace`` and returning an exit status) as the parser default; to add
+such a subcommand, write one, import heavy dependencies inside its ``func`` only, and add it to
+``_REGISTRARS`` under its name.
 """
 
 from __future__ import annotations
@@ -21,6 +23,30 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+
+
+class _ArgumentError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with an argument error raised (and reported by :func:`main` as one line) instead of printed
+    after the usage."""
+
+    def error(self, message: str):
+        raise _ArgumentError(message)
+
+
+def _seed(text: str) -> int:
+    from torchik.study.config import MAX_SEED
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 2**63 - 1], got {text}")
+    return value
 
 
 def _run_data(args: argparse.Namespace) -> int:
@@ -42,45 +68,61 @@ def _run_data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_data(subparsers) -> None:
-    parser = subparsers.add_parser("data", help="summary table of the study's three data sets")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the train/val/test split (default 0)")
+def _add_data(subparsers, name: str) -> None:
+    parser = subparsers.add_parser(name, help="summary table of the study's three data sets")
+    parser.add_argument("--seed", type=_seed, default=0, help="seed of the train/val/test split (default 0)")
     parser.set_defaults(func=_run_data)
 
 
 def _run_figures(args: argparse.Namespace) -> int:
     from torchik.data import plot_datasets
+    from torchik.study.outputs import writable_dir
 
-    for path in plot_datasets(args.out):
+    try:
+        writable_dir(args.out)
+        paths = plot_datasets(args.out)
+    except OSError as exc:  # e.g. the disk filled up while writing
+        raise ValueError(f"--out: cannot write to {args.out!r}: {exc.strerror or exc}") from None
+    for path in paths:
         print(path)
     return 0
 
 
-def _add_figures(subparsers) -> None:
-    parser = subparsers.add_parser("figures", help="PNG figures of the data sets and their trajectories")
+def _add_figures(subparsers, name: str) -> None:
+    parser = subparsers.add_parser(name, help="PNG figures of the data sets and their trajectories")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
     parser.set_defaults(func=_run_figures)
 
 
-_LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
+def _lightning_subcommands() -> tuple[str, ...]:
+    from torchik.lightning.cli import SUBCOMMANDS
+
+    return SUBCOMMANDS
 
 
-def _add_delegated(subparsers) -> None:
+def _add_delegated(subparsers, lightning: tuple[str, ...]) -> None:
     # Listed for ``torchik --help``; main() hands these command lines over before argparse sees them.
     subparsers.add_parser("study", help="the reference study's protocol, report and figures (torchik study -h)")
-    for name in _LIGHTNING_SUBCOMMANDS:
+    subparsers.add_parser("ik", help="fit and test a pose IK solver for a URDF (torchik ik fit -h)")
+    for name in lightning:
         subparsers.add_parser(name, help=f"LightningCLI {name} from a YAML config (torchik {name} -h)")
 
 
-_SUBCOMMANDS = [_add_delegated, _add_data, _add_figures]
+_REGISTRARS = {"data": _add_data, "figures": _add_figures}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``torchik`` argument parser with every registered subcommand."""
-    parser = argparse.ArgumentParser(prog="torchik", description="Learning robot inverse kinematics with local models.")
+def build_parser(*, with_lightning: bool = True) -> argparse.ArgumentParser:
+    """The ``torchik`` argument parser with every registered subcommand.
+
+    Args:
+        with_lightning: List the Lightning subcommands (this imports Lightning); ``main`` leaves them out when
+            the command is one of its own.
+    """
+    parser = _Parser(prog="torchik", description="Learning robot inverse kinematics with local models.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in _SUBCOMMANDS:
-        add(subparsers)
+    _add_delegated(subparsers, _lightning_subcommands() if with_lightning else ())
+    for name, add in _REGISTRARS.items():
+        add(subparsers, name)
     return parser
 
 
@@ -91,19 +133,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: Arguments without the program name; ``None`` reads ``sys.argv``.
 
     Returns:
-        The exit status.
+        The exit status: 2 with one ``torchik: error: ...`` line on stderr for an argument error of ``data`` or
+        ``figures`` (``study`` and the Lightning subcommands report their own the same way).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "study":
         from torchik.study import main as study_main
 
         return study_main(argv[1:])
-    if argv and argv[0] in _LIGHTNING_SUBCOMMANDS:
+    if argv and argv[0] == "ik":
+        from torchik.ik_cli import main as ik_main
+
+        return ik_main(argv[1:])
+    own = bool(argv) and argv[0] in _REGISTRARS
+    if argv and not own and argv[0] in _lightning_subcommands():
         from torchik.lightning.cli import main as lightning_main
 
         return lightning_main(argv)
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        args = build_parser(with_lightning=not own).parse_args(argv)
+        return args.func(args)
+    except (_ArgumentError, ValueError) as exc:
+        print(f"torchik: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

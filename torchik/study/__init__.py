@@ -13,8 +13,15 @@ path (the study's comparison columns then read "—")::
 
 Modules:
 
-* :mod:`torchik.study.runner`: the protocol (settings, seeds, fitting, selection, testing, ``run_study``).
-* :mod:`torchik.study.grids`: the models' hyper-parameter grids.
+* :mod:`torchik.study.registry`: the models the study runs, one record each (class, grid, variants, seed
+  family, diagnostic, report notes); add a model to the study here.
+* :mod:`torchik.study.runner`: the protocol (fitting, selection, testing, ``run_study``).
+* :mod:`torchik.study.cells`: one (model, fit point) cell, fitted by a pure function.
+* :mod:`torchik.study.backends`: where the cells are fitted (this process, worker processes, Ray tasks).
+* :mod:`torchik.study.selection`: the selection rule, :func:`select`.
+* :mod:`torchik.study.config`: the settings (``StudyConfig``) and the seed derivation.
+* :mod:`torchik.study.records`: the frozen records that cross module borders.
+* :mod:`torchik.study.grids`: the building blocks of the hyper-parameter grids.
 * :mod:`torchik.study.splits`: the data set, the per-run splits, the noisy training inputs, the trajectories.
 * :mod:`torchik.study.cache`: the per-fit-point cache files and their keys.
 * :mod:`torchik.study.diagnostics`: the measurements behind the report's discussion of gaps.
@@ -32,12 +39,21 @@ import re
 import sys
 from pathlib import Path
 
-from torchik.study.grids import MODEL_NAMES
+import torch
 
-__all__ = ["main", "ROBOTS"]
+from torchik.robots import BUILTIN_ROBOTS, load_robot
+from torchik.study.backends import BACKENDS, make_backend
+from torchik.study.config import MAX_SEED, StudyConfig
+from torchik.study.outputs import writable_dir
+from torchik.study.registry import MODEL_NAMES
+from torchik.study.selection import select
+from torchik.study.splits import multi_valued_note
 
-#: Robots the study runs on.
-ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
+__all__ = ["main", "select"]
+
+#: Largest magnitude of a --joint-ranges bound: far beyond any joint's travel (±16 turns), small enough that
+#: sampled angles and their forward kinematics stay accurate.
+MAX_JOINT_BOUND = 100.0
 
 
 class _UsageError(Exception):
@@ -51,7 +67,8 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torchik study", description="Run the reference study's protocol and write its report.")
-    p.add_argument("--robot", default="planar2r", help=f"one of {', '.join(ROBOTS)}, 'all' or the path of a URDF file")
+    p.add_argument("--robot", default="planar2r",
+                   help=f"one of {', '.join(BUILTIN_ROBOTS)}, 'all' or the path of a URDF file")
     p.add_argument("--samples", type=int, default=2000, help="URDF robots: joint-uniform samples (default 2000)")
     p.add_argument("--joint-ranges", default=None, help='URDF robots: "lo:hi,lo:hi,..." in radians, one per '
                    "joint (numbers or multiples of pi such as -pi/2); default the URDF limits")
@@ -65,7 +82,13 @@ def _parser() -> argparse.ArgumentParser:
                    "to the training inputs, e.g. 0.001,0.005")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for the fits (default: the CPU count, "
                    "at most 8; 1 with --quick, where starting workers costs more than it saves)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="where the cells are fitted: local "
+                   "(--jobs processes) or ray (one Ray task per cell; needs the ray extra)")
+    p.add_argument("--address", default=None, help="--backend ray: a running Ray cluster's address, e.g. "
+                   "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace the results of other settings in the robot's "
+                   "folder under --out (default: refuse; the same settings resume)")
     return p
 
 
@@ -83,6 +106,8 @@ def _angle(text: str) -> float:
     if m is None:
         raise ValueError(text)
     sign, k, d = m.groups()
+    if d and float(d) == 0:
+        raise ValueError(text)
     value = (float(k) if k not in ("", ".") else 1.0) * math.pi / (float(d) if d else 1.0)
     return -value if sign == "-" else value
 
@@ -99,18 +124,30 @@ def _joint_ranges(text: str) -> tuple[tuple[float, float], ...]:
             raise _UsageError(f"--joint-ranges: {str(exc)!r} is not a number or multiple of pi") from None
         if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
             raise _UsageError(f"--joint-ranges: need finite lo <= hi, got {part.strip()!r}")
+        if max(abs(lo), abs(hi)) > MAX_JOINT_BOUND:
+            raise _UsageError(f"--joint-ranges: bounds must lie within ±{MAX_JOINT_BOUND:g} (rad, or m for a "
+                              f"prismatic joint), got {part.strip()!r}")
         ranges.append((lo, hi))
     return tuple(ranges)
 
 
 def _urdf_robot(args) -> str:
     """Check a URDF ``--robot`` (loadable, ranges one per joint) before anything is written."""
-    from torchik.robots import load_robot
-
     try:
         robot = load_robot(args.robot, end_link=args.end_link)
-    except ValueError as exc:
-        raise _UsageError(f"--robot: {' '.join(str(exc).split())}") from None
+    except (ValueError, TypeError, OSError) as exc:
+        raise _UsageError(f"--robot: {_one_line(exc)}") from None
+    limits = robot.joint_limits
+    if not bool(torch.isfinite(limits).all()) or bool((limits[:, 0] > limits[:, 1]).any()):
+        raise _UsageError(f"--robot: {args.robot} has joint limits that are not finite or have lower > upper: "
+                          f"{limits.tolist()}")
+    if robot.dof == 0:
+        raise _UsageError(f"--robot: {args.robot} has no movable joint")
+    with torch.no_grad():
+        x = robot.fk(limits.mean(dim=-1, keepdim=True).T.to(torch.float64))
+    if not bool(torch.isfinite(x).all()):
+        raise _UsageError(f"--robot: forward kinematics of {args.robot} is not finite (a joint axis of 0 0 0 or a "
+                          "NaN origin?)")
     if args.joint_ranges is not None:
         ranges = _joint_ranges(args.joint_ranges)
         if len(ranges) != robot.dof:
@@ -137,10 +174,11 @@ def _glue_values(argv: list[str]) -> list[str]:
 
 def _parse(argv: list[str]):
     args = _parser().parse_args(_glue_values(argv))
-    robots = list(ROBOTS) if args.robot == "all" else [args.robot]
-    is_urdf = args.robot not in (*ROBOTS, "all") and (args.robot.lower().endswith(".urdf") or os.path.exists(args.robot))
-    if args.robot != "all" and args.robot not in ROBOTS and not is_urdf:
-        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(ROBOTS)}, all, "
+    robots = list(BUILTIN_ROBOTS) if args.robot == "all" else [args.robot]
+    is_urdf = args.robot not in (*BUILTIN_ROBOTS, "all") and (args.robot.lower().endswith(".urdf")
+                                                               or os.path.exists(args.robot))
+    if args.robot != "all" and args.robot not in BUILTIN_ROBOTS and not is_urdf:
+        raise _UsageError(f"--robot: unknown robot {args.robot!r}; expected one of {', '.join(BUILTIN_ROBOTS)}, all, "
                           "or the path of a URDF file")
     if is_urdf:
         _urdf_robot(args)
@@ -160,13 +198,21 @@ def _parse(argv: list[str]):
     jobs = args.jobs if args.jobs is not None else (1 if args.quick else max(1, min(os.cpu_count() or 1, 8)))
     if jobs < 1:
         raise _UsageError(f"--jobs: must be >= 1, got {jobs}")
+    if args.address is not None and args.backend != "ray":
+        raise _UsageError(f"--address: applies to --backend ray only, got --backend {args.backend}")
     try:
         noise = tuple(float(s) for s in args.input_noise.split(",") if s.strip())
     except ValueError:
         raise _UsageError(f"--input-noise: expected comma-separated numbers, got {args.input_noise!r}") from None
-    if any(not (s > 0) for s in noise):
-        raise _UsageError(f"--input-noise: noise levels must be positive, got {args.input_noise!r}")
+    if any(not (s > 0 and math.isfinite(s)) for s in noise):
+        raise _UsageError(f"--input-noise: noise levels must be positive and finite, got {args.input_noise!r}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise _UsageError(f"--seed: must lie in [0, 2**63 - 1], got {args.seed}")
     return args, robots, models, runs, noise, jobs
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,23 +222,38 @@ def main(argv: list[str] | None = None) -> int:
         argv: Command-line arguments (without the program name); ``None`` reads ``sys.argv[1:]``.
 
     Returns:
-        0 on success, 2 on a usage error (one line on stderr).
+        0 on success, 2 on a usage error or a study that cannot run (one ``torchik: error: ...`` line on stderr).
     """
-    from torchik.study.runner import StudyConfig, run_study
+    from torchik.study.runner import run_study
 
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
-    except _UsageError as exc:
-        print(f"torchik study: error: {exc}", file=sys.stderr)
+        writable_dir(args.out)
+        backend = make_backend(args.backend, jobs=jobs, address=args.address)
+    except (_UsageError, ValueError, ImportError) as exc:
+        print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    for robot in robots:
-        cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                          input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
-                          joint_ranges=args.joint_ranges, end_link=args.end_link)
-        results, _ = run_study(cfg)
-        best = results["ranking"][0]
-        print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
-              f"{Path(args.out) / results['robot']}")
+    with backend:  # one backend (one Ray instance) for every robot
+        for robot in robots:
+            cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
+                              input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
+                              joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
+                              address=args.address, overwrite=args.overwrite)
+            try:
+                if robot not in BUILTIN_ROBOTS:
+                    note = multi_valued_note(load_robot(robot, end_link=args.end_link), cfg)
+                    if note:
+                        print(f"torchik: warning: {note}", file=sys.stderr)
+                result = run_study(cfg, backend)
+            except (ValueError, TypeError, OSError) as exc:
+                # A library call refused these settings (e.g. too few samples for a model, a folder of other
+                # settings): the user's input, reported as such.
+                print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
+                return 2
+            results = result.summary
+            best = results["ranking"][0]
+            print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
+                  f"{result.root}")
     return 0

@@ -6,44 +6,89 @@ run (:func:`load_cell`), so a killed study resumes where it stopped.
 
 from __future__ import annotations
 
+import math
 import os
+from dataclasses import fields
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 
+from torchik.study.config import StudyConfig
 from torchik.study.grids import FitPoint
-from torchik.study.splits import Splits
+from torchik.study.records import CellResult, Splits
 
-if TYPE_CHECKING:
-    from torchik.study.runner import StudyConfig
-
-__all__ = ["CACHE_VERSION", "atomic_save", "load_cell", "cell_meta"]
+__all__ = ["CACHE_VERSION", "atomic_save", "save_cell", "load_cell", "cell_meta"]
 
 #: Bump when the cache layout or the meaning of a cached number changes.
 CACHE_VERSION = 1
 
 
 def atomic_save(obj, path: Path) -> None:
+    """``torch.save(obj, path)`` through a temporary file and a rename, so ``path`` is never half-written."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
 
 
-def load_cell(path: Path, meta: dict):
+def save_cell(cell: CellResult, meta: dict, path: Path) -> None:
+    """Write one fitted fit point and its cache key ``meta`` to ``path``."""
+    atomic_save({**{f.name: getattr(cell, f.name) for f in fields(cell)}, "meta": meta}, path)
+
+
+_FIELDS = frozenset(f.name for f in fields(CellResult)) | {"meta"}
+
+
+def _is_str_list(v) -> bool:
+    return isinstance(v, list) and all(isinstance(s, str) for s in v)
+
+
+def _valid(entry, seeds: list[int], n_variants: int) -> bool:
+    """Whether ``entry`` is a successful cell of ``len(seeds)`` runs and ``n_variants`` variants."""
+    runs = len(seeds)
+    val = entry["val_mse"]
+    if not (isinstance(val, torch.Tensor) and val.dtype == torch.float64 and tuple(val.shape) == (runs, n_variants)
+            and not bool(torch.isnan(val).any()) and bool((val >= 0).all())):
+        return False
+    shown, states, seconds = entry["shown"], entry["states"], entry["seconds"]
+    return (entry["error"] is None and entry["seeds"] == seeds and _is_str_list(entry["warnings"])
+            and isinstance(seconds, float) and math.isfinite(seconds) and seconds >= 0
+            and isinstance(shown, list) and len(shown) == runs
+            and all(isinstance(row, list) and len(row) == n_variants and all(isinstance(d, dict) for d in row)
+                    for row in shown)
+            and isinstance(states, list) and len(states) == runs
+            and all(isinstance(st, dict) and all(isinstance(k, str) for k in st) for st in states))
+
+
+def load_cell(path: Path, meta: dict, *, seeds: list[int], n_variants: int) -> CellResult | None:
+    """The cached fit point at ``path`` if it is a valid record of this cell, else ``None`` (it is refitted).
+
+    Valid means: a file ``torch.load`` reads with ``weights_only=True``, holding exactly the fields of a
+    :class:`~torchik.study.records.CellResult` plus ``meta``, with ``meta`` equal to this cell's key, the
+    expected seeds, a finite, non-negative float64 ``val_mse [runs, n_variants]``, one state per run and no
+    error. Whether the states load into the model is checked by the caller, which knows the model.
+
+    Args:
+        path: The cache file.
+        meta: The cell's key (:func:`cell_meta`).
+        seeds: The seed of every run.
+        n_variants: The fit point's number of variants.
+    """
     if not path.is_file():
         return None
     try:
         entry = torch.load(path, weights_only=True)
-    except Exception:  # a foreign or truncated file is refitted, not trusted
+    except Exception:  # a foreign, truncated or hostile file is refitted, never trusted
         return None
-    return entry if entry.get("meta") == meta else None
-
-
+    if not isinstance(entry, dict) or set(entry) != _FIELDS or entry["meta"] != meta:
+        return None
+    if not _valid(entry, seeds, n_variants):
+        return None
+    return CellResult(**{k: v for k, v in entry.items() if k != "meta"})
 
 
 def cell_meta(point: FitPoint, splits: Splits, cfg: StudyConfig) -> dict:
+    """The cache key of one fit point under the settings ``cfg``."""
     meta = {
         "version": CACHE_VERSION,
         "seed": cfg.seed,
