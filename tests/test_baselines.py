@@ -122,18 +122,18 @@ def test_bad_inputs_raise_clear_errors(make, data):
         model.fit(torch.where(torch.arange(len(x))[:, None] == 3, math.nan, x), theta)
     with pytest.raises(ValueError, match="same number of samples"):
         model.fit(x, theta[:-1])
-    with pytest.raises(TypeError, match="floating-point"):
+    with pytest.raises(TypeError, match="float32 or float64"):
         model.fit(x.long(), theta)
     with pytest.raises(TypeError, match="pair"):
         model.fit(x, theta, val=x)
-    with pytest.raises(ValueError, match=r"x_val of shape \[V, 2\]"):
+    with pytest.raises(ValueError, match=r"x_val of shape \[\.\.\., 2\]"):
         model.fit(x, theta, val=(x[:, :1], theta))
     with pytest.raises(ValueError, match="theta_val contains NaN"):
         model.fit(x, theta, val=(x[:3], torch.full((3, 2), math.nan, dtype=x.dtype)))
     model.fit(x, theta)
     with pytest.raises(ValueError, match=r"\[\.\.\., 2\]"):
         model(x[:, :1])
-    with pytest.raises(TypeError, match="floating-point"):
+    with pytest.raises(TypeError, match="float32 or float64"):
         model(x.long())
 
 

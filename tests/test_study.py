@@ -63,14 +63,14 @@ def test_quick_study_outputs(quick_run):
     best = results["ranking"][0]
     assert {"ecdf.png", "acf.png", f"joints_{best}.png", f"scatter_{best}.png", f"cartesian_{best}.png"} <= figures
     assert {f"val_mse_{n}.png" for n in registry.MODEL_NAMES} <= figures
-    assert list((root / "tensorboard").glob("events.out.tfevents.*"))
+    assert list((root / "tensorboard" / "run_000").glob("events.out.tfevents.*"))
 
 
 def test_tensorboard_has_run_curves_and_figures(quick_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     _, root = quick_run
-    acc = EventAccumulator(str(root / "tensorboard"), size_guidance={"images": 0, "scalars": 0})
+    acc = EventAccumulator(str(root / "tensorboard" / "run_000"), size_guidance={"images": 0, "scalars": 0})
     acc.Reload()
     tags = acc.Tags()
     assert "RBFN/val_mse/run00" in tags["scalars"] and "RBFN/val_mse/run01" in tags["scalars"]

@@ -30,7 +30,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from torchik.models.base import LocalModel, check_positive_int
+from torchik._checks import check_choice, check_data, check_int, check_number
+from torchik.models.base import LocalModel
 
 __all__ = ["GP", "check_validation_pair"]
 
@@ -42,14 +43,9 @@ _CHUNK_ELEMENTS = 1 << 22
 
 
 def _check_factors(name: str, values: Sequence[float]) -> tuple[float, ...]:
-    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
-        raise TypeError(f"GP: {name} must be a sequence of numbers, got {type(values).__name__}")
-    out = tuple(values)
-    if not out or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in out):
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or not values:
         raise TypeError(f"GP: {name} must be a non-empty sequence of numbers, got {values!r}")
-    if not all(math.isfinite(v) and v > 0 for v in out):
-        raise ValueError(f"GP: {name} must hold positive finite numbers, got {values!r}")
-    return tuple(float(v) for v in out)
+    return tuple(check_number("GP", name, v) for v in values)
 
 
 def _kernel(kind: str, sq_dist: Tensor, outputscale: Tensor) -> Tensor:
@@ -119,11 +115,9 @@ class GP(LocalModel):
         domain_factor: float = 1.5,
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
-        if kernel not in KERNELS:
-            raise ValueError(f"GP: kernel must be one of {KERNELS}, got {kernel!r}")
-        self.kernel = kernel
-        self.hyper_samples = check_positive_int("GP", "hyper_samples", hyper_samples, minimum=2)
-        self.hyper_iter = check_positive_int("GP", "hyper_iter", hyper_iter)
+        self.kernel = check_choice("GP", "kernel", kernel, KERNELS)
+        self.hyper_samples = check_int("GP", "hyper_samples", hyper_samples, minimum=2)
+        self.hyper_iter = check_int("GP", "hyper_iter", hyper_iter)
         self.val_scales = _check_factors("val_scales", val_scales)
         self.val_noise = _check_factors("val_noise", val_noise)
         self._val: tuple[Tensor, Tensor] | None = None
@@ -156,15 +150,9 @@ class GP(LocalModel):
         finally:
             self._val = None
 
-    def get_extra_state(self) -> dict:
+    def _predict_options(self) -> dict:
         # The kernel decides the predictions, so a saved model carries it.
         return {"kernel": self.kernel}
-
-    def set_extra_state(self, state: dict) -> None:
-        kernel = state.get("kernel") if isinstance(state, dict) else None
-        if kernel not in KERNELS:
-            raise ValueError(f"GP: saved state names kernel {kernel!r}, expected one of {KERNELS}")
-        self.kernel = kernel
 
     # ------------------------------------------------------------------ LocalModel hooks
     def _min_samples(self) -> int:
@@ -318,15 +306,9 @@ def check_validation_pair(owner: str, val, x: Tensor, theta: Tensor) -> tuple[Te
         raise TypeError(f"{owner}.fit: val must be a pair (x_val, theta_val) or None, got {type(val).__name__}")
     x_val, theta_val = val
     for arg, t, ref in (("x_val", x_val, x), ("theta_val", theta_val, theta)):
-        if not isinstance(t, Tensor):
-            raise TypeError(f"{owner}.fit: {arg} must be a torch.Tensor, got {type(t).__name__}")
-        if not t.is_floating_point():
-            raise TypeError(f"{owner}.fit: {arg} must be a floating-point tensor, got {t.dtype}")
-        width = ref.shape[-1]
-        if t.ndim != 2 or t.shape[0] == 0 or t.shape[1] != width:
-            raise ValueError(f"{owner}.fit: expected {arg} of shape [V, {width}] with V >= 1, got {tuple(t.shape)}")
-        if not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{owner}.fit: {arg} contains NaN or inf; expected finite values")
+        check_data(f"{owner}.fit", arg, t, width=ref.shape[-1])
+        if t.shape[0] == 0:
+            raise ValueError(f"{owner}.fit: {arg} is empty; expected at least one validation sample")
     if x_val.shape[0] != theta_val.shape[0]:
         raise ValueError(
             f"{owner}.fit: x_val and theta_val must have the same number of samples, "

@@ -23,7 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from torchik.models.base import LocalModel, check_positive_int
+from torchik._checks import check_int, check_number
+from torchik.models.base import LocalModel
 from torchik.models.gp import check_validation_pair
 
 __all__ = ["MLP"]
@@ -75,14 +76,10 @@ class MLP(LocalModel):
         super().__init__(seed=seed, domain_factor=domain_factor)
         if isinstance(hidden, (str, bytes)) or not isinstance(hidden, Sequence) or not hidden:
             raise TypeError(f"MLP: hidden must be a non-empty sequence of ints, got {hidden!r}")
-        self.hidden = tuple(check_positive_int("MLP", "hidden", h) for h in hidden)
-        self.epochs = check_positive_int("MLP", "epochs", epochs)
-        if isinstance(lr, bool) or not isinstance(lr, (int, float)):
-            raise TypeError(f"MLP: lr must be a number, got {type(lr).__name__}")
-        if not (math.isfinite(lr) and lr > 0):
-            raise ValueError(f"MLP: lr must be a positive finite number, got {lr}")
-        self.lr = float(lr)
-        self.patience = check_positive_int("MLP", "patience", patience)
+        self.hidden = tuple(check_int("MLP", "hidden", h) for h in hidden)
+        self.epochs = check_int("MLP", "epochs", epochs)
+        self.lr = check_number("MLP", "lr", lr)
+        self.patience = check_int("MLP", "patience", patience)
         self._val: tuple[Tensor, Tensor] | None = None
         for name in ("x_train_", "x_mean_", "x_scale_", "theta_mean_", "theta_scale_"):
             self.register_buffer(name, torch.empty(0))

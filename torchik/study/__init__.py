@@ -256,4 +256,5 @@ def main(argv: list[str] | None = None) -> int:
             best = results["ranking"][0]
             print(f"{results['robot']}: best {best} test MS {results['models'][best]['test_ms']:.4e} rad² -> "
                   f"{result.root}")
+            print(f"report: {result.root / 'report.md'}")
     return 0

@@ -17,7 +17,7 @@ import torch
 
 from torchik.study.records import StudyResult
 
-__all__ = ["write_figures", "write_tensorboard"]
+__all__ = ["new_run_dir", "write_figures", "write_tensorboard"]
 
 
 def write_figures(root: Path, result: StudyResult) -> dict:
@@ -132,13 +132,30 @@ def write_figures(root: Path, result: StudyResult) -> dict:
     return figs
 
 
-def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> None:
-    """Write TensorBoard event files under ``root/tensorboard``: every run's validation MSE over the grid, the
-    selected cells' per-step curves, the test MS and the figures ``figs``."""
+def new_run_dir(parent: Path) -> Path:
+    """A fresh ``parent/run_NNN`` folder (one more than the highest present), created.
+
+    One TensorBoard run per study invocation: writing a second invocation's events into the same folder would
+    draw both invocations' curves as one run, doubling every point.
+    """
+    parent.mkdir(parents=True, exist_ok=True)
+    taken = [int(p.name[4:]) for p in parent.glob("run_*") if p.name[4:].isdigit()]
+    run = parent / f"run_{max(taken, default=-1) + 1:03d}"
+    run.mkdir()
+    return run
+
+
+def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
+    """Write TensorBoard event files into a new run folder ``root/tensorboard/run_NNN``: every run's validation
+    MSE over the grid, the selected cells' per-step curves, the test MS and the figures ``figs``.
+
+    Returns:
+        The run folder written.
+    """
     from torch.utils.tensorboard import SummaryWriter
 
     results, selections, curves = result.summary, result.selections, result.curves
-    tbdir = root / "tensorboard"
+    tbdir = new_run_dir(root / "tensorboard")
     writer = SummaryWriter(log_dir=str(tbdir))
     try:
         for name, sel in selections.items():
@@ -160,3 +177,4 @@ def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> None:
             writer.add_figure(f"figures/{fname}", fig, close=False)
     finally:
         writer.close()
+    return tbdir

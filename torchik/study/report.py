@@ -340,7 +340,7 @@ def render_markdown(results: dict) -> str:
         lines.append(f"- The best model differs: ours {ranking[0]}, the study's {study_order[0]}.")
     if ref == "planar2r":
         lines.append("- Planar trajectory distances are compared in cm, the study's unit (ours are computed in m).")
-    lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/`.", ""]
+    lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/` (one `run_NNN` folder per invocation).", ""]
     return "\n".join(lines)
 
 
