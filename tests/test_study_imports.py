@@ -98,7 +98,10 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_registry_covers_every_model():
-    assert sorted(MODEL_NAMES) == sorted(n for n in torchik.models.__all__ if n != "LocalModel")
+    # The study's six local models, each exported by torchik.models (the GP/MLP baselines are not study models).
+    six = ["CP", "KSOM", "LLM", "LMN", "LWR", "RBFN"]
+    assert sorted(MODEL_NAMES) == six
+    assert set(six) <= set(torchik.models.__all__)
 
 
 def test_model_names_live_in_the_registry_and_the_reference_data():
