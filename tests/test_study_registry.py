@@ -10,6 +10,7 @@ import torch
 from torchik.models import RBFN
 from torchik.study import config, registry, runner
 from torchik.study.cells import cell_seeds
+from torchik.study.grids import FitPoint
 
 
 def test_records_build_their_class_and_reject_unknown_names():
@@ -53,3 +54,11 @@ def test_a_new_model_needs_only_its_registry_record(tmp_path, monkeypatch):
     # Its runs draw from its own seed family, not the study RBFN's centres.
     assert sel.seed == config.derive_seed(1, "SMALL", sel.point.key, sel.i_star)
     assert cell_seeds("RBFN_SMALL", "Q004", 1, 2) != cell_seeds("RBFN", "Q004", 1, 2)
+
+
+@pytest.mark.parametrize("name", ["../x", "a/b", "", ".hidden", "x" * 65])
+def test_names_that_could_be_paths_are_refused(name):
+    with pytest.raises(ValueError, match="file-name-safe"):
+        registry.ModelSpec(name=name, cls=RBFN, grid=lambda m, quick: [])
+    with pytest.raises(ValueError, match="file-name-safe"):
+        FitPoint(key=name)

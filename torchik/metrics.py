@@ -36,11 +36,16 @@ def joint_mse(theta_pred: Tensor, theta_true: Tensor) -> Tensor:
     """Per-joint mean squared error ξ(θk) = (1/N) Σ_t (θk(t) − θ̂k(t))² (rad²).
 
     Args:
-        theta_pred: Predicted joint angles. Shape ``[..., N, n]``.
-        theta_true: True joint angles. Shape ``[..., N, n]``.
+        theta_pred: Predicted joint angles.
+        theta_true: True joint angles.
 
     Returns:
-        The MSE of every joint. Shape ``[..., n]``.
+        The MSE of every joint.
+
+    Shape:
+        - theta_pred: ``[..., N, n]`` (or ``[N]`` for one joint)
+        - theta_true: ``[..., N, n]``
+        - output: ``[..., n]``
 
     Raises:
         ValueError: On mismatched shapes or zero samples.
@@ -58,11 +63,19 @@ def mse(theta_pred: Tensor, theta_true: Tensor) -> Tensor:
     Equals ``n * selection_metric(joint_mse(...))`` for ``n`` joints.
 
     Args:
-        theta_pred: Predicted joint angles. Shape ``[..., N, n]``.
-        theta_true: True joint angles. Shape ``[..., N, n]``.
+        theta_pred: Predicted joint angles.
+        theta_true: True joint angles.
 
     Returns:
-        The mean squared error norm. Shape ``[...]``.
+        The mean squared error norm.
+
+    Shape:
+        - theta_pred: ``[..., N, n]``
+        - theta_true: ``[..., N, n]``
+        - output: ``[...]``
+
+    Raises:
+        ValueError: On mismatched shapes or zero samples.
     """
     return joint_mse(theta_pred, theta_true).sum(dim=-1)
 
@@ -71,10 +84,17 @@ def selection_metric(joint_mse: Tensor) -> Tensor:
     """Selection metric MS = (1/n) Σk ξ(θk), the mean of the per-joint test MSE.
 
     Args:
-        joint_mse: Per-joint MSE. Shape ``[..., n]``.
+        joint_mse: Per-joint MSE.
 
     Returns:
-        MS. Shape ``[...]``.
+        MS.
+
+    Shape:
+        - joint_mse: ``[..., n]``
+        - output: ``[...]``
+
+    Raises:
+        ValueError: If ``joint_mse`` is not a tensor with a non-empty last dimension.
     """
     if not isinstance(joint_mse, Tensor) or joint_mse.ndim < 1 or joint_mse.shape[-1] == 0:
         raise ValueError(f"selection_metric: expected a tensor of shape [..., n] with n >= 1, got {joint_mse!r}")
@@ -85,11 +105,19 @@ def task_distance(x_estimated: Tensor, x_desired: Tensor) -> Tensor:
     """Mean Euclidean distance (1/N) Σ ‖x_d(t) − x(t)‖ between two task-space paths.
 
     Args:
-        x_estimated: Reached positions, e.g. forward kinematics of predicted angles. Shape ``[N, task_dim]``.
-        x_desired: Desired positions. Shape ``[N, task_dim]``.
+        x_estimated: Reached positions, e.g. forward kinematics of predicted angles.
+        x_desired: Desired positions.
 
     Returns:
-        d, a scalar in the positions' unit.
+        d in the positions' unit.
+
+    Shape:
+        - x_estimated: ``[N, m]``
+        - x_desired: ``[N, m]``
+        - output: ``[]``
+
+    Raises:
+        ValueError: If the shapes differ or are not ``[N, m]``.
     """
     if x_estimated.shape != x_desired.shape or x_estimated.ndim != 2:
         raise ValueError(
@@ -103,12 +131,21 @@ def trajectory_distance(robot: _ForwardKinematics, theta_pred: Tensor, x_desired
     """Mean Euclidean task-space distance d = (1/N) Σ ‖x_d(t) − fk(θ̂(t))‖ (§6.4).
 
     Args:
-        robot: Anything with ``fk(theta) -> [..., task_dim]``.
-        theta_pred: Predicted joint angles along the trajectory. Shape ``[N, n]``.
-        x_desired: Desired end-effector positions. Shape ``[N, task_dim]``.
+        robot: Anything with ``fk(theta) -> [..., m]``.
+        theta_pred: Predicted joint angles along the trajectory.
+        x_desired: Desired end-effector positions.
 
     Returns:
-        d, a scalar in the robot's length unit (metres).
+        d in the robot's length unit (metres).
+
+    Shape:
+        - theta_pred: ``[N, n]``
+        - x_desired: ``[N, m]``
+        - output: ``[]``
+
+    Raises:
+        TypeError: If ``theta_pred`` or ``x_desired`` is not a tensor.
+        ValueError: If the shapes are not ``[N, n]`` and ``[N, m]`` with the same N.
     """
     if not isinstance(theta_pred, Tensor) or not isinstance(x_desired, Tensor):
         raise TypeError("trajectory_distance: theta_pred and x_desired must be torch.Tensors")
@@ -124,11 +161,18 @@ def ks_test(a: Tensor, b: Tensor) -> tuple[float, float]:
     """Two-sample Kolmogorov–Smirnov test (two-sided, exact/asymptotic as SciPy chooses).
 
     Args:
-        a: First sample, flattened. Shape ``[...]``.
-        b: Second sample, flattened. Shape ``[...]``.
+        a: First sample, flattened.
+        b: Second sample, flattened.
 
     Returns:
         ``(statistic, pvalue)``; reject equal distributions at level α when ``pvalue < α``.
+
+    Shape:
+        - a: ``[...]``
+        - b: ``[...]``
+
+    Raises:
+        ValueError: If a sample is empty.
     """
     from scipy.stats import ks_2samp
 
@@ -144,12 +188,19 @@ def acf(residuals: Tensor, max_lag: int) -> tuple[Tensor, float]:
     """Sample autocorrelation r(τ) = Σ_t (e_t − ē)(e_{t+τ} − ē) / Σ_t (e_t − ē)², τ = 0..max_lag.
 
     Args:
-        residuals: A residual series. Shape ``[N]``.
+        residuals: A residual series.
         max_lag: Largest lag, ``0 <= max_lag < N``.
 
     Returns:
-        ``(values, bound)``: the autocorrelations (``values[0] == 1``), shape ``[max_lag + 1]``, and the
-        95 % bound 1.96/√N of a white-noise series.
+        ``(values, bound)``: the autocorrelations (``values[0] == 1``) and the 95 % bound 1.96/√N of a
+        white-noise series.
+
+    Shape:
+        - residuals: ``[N]``
+        - values: ``[max_lag + 1]``
+
+    Raises:
+        ValueError: If ``residuals`` is not ``[N]`` or ``max_lag`` is not an int in ``[0, N - 1]``.
     """
     if not isinstance(residuals, Tensor) or residuals.ndim != 1:
         raise ValueError(f"acf: expected residuals of shape [N], got {getattr(residuals, 'shape', residuals)!r}")

@@ -44,7 +44,12 @@ def fit_cell(name: str, point: FitPoint, splits: Splits, *, seed: int, runs: int
         runs: Number of runs.
 
     Returns:
-        The fitted cell; ``val_mse`` has shape ``[runs, len(point.variants)]``.
+        The fitted cell.
+
+    Shape:
+        - splits: ``runs`` (or more) runs of ``[N_train, m]`` / ``[N_train, n]`` training and ``[N_val, m]`` /
+          ``[N_val, n]`` validation tensors
+        - output.val_mse: ``[runs, V]`` with V = ``len(point.variants)``
     """
     spec = get(name)
     seeds = cell_seeds(name, point.key, seed, runs)

@@ -60,7 +60,12 @@ def test_ms(model, splits: Splits) -> float | None:
 
 def boundary_shares(tests: dict[str, ModelTest], splits: Splits) -> dict:
     """Share of each model's squared test error carried by the planar arm's test samples near the boundary,
-    θ2 < BOUNDARY_MARGIN (outer reach) or θ2 > π − BOUNDARY_MARGIN (folded)."""
+    θ2 < BOUNDARY_MARGIN (outer reach) or θ2 > π − BOUNDARY_MARGIN (folded).
+
+    Shape:
+        - splits.test_theta: ``[N_test, 2]``
+        - tests[name].residuals: ``[N_test, 2]``
+    """
     th2 = splits.test_theta[:, 1]
     near = (th2 < BOUNDARY_MARGIN) | (th2 > math.pi - BOUNDARY_MARGIN)
     shares = {}

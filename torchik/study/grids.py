@@ -10,11 +10,16 @@ Which model uses which grid, and why, is written in its entry of :mod:`torchik.s
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-__all__ = ["QUICK_EPOCHS", "FitPoint", "columns", "ksom_k_values", "unit_points", "square_map_points",
+__all__ = ["QUICK_EPOCHS", "SAFE_NAME", "FitPoint", "columns", "ksom_k_values", "unit_points", "square_map_points",
            "winner_points", "cutoff_points"]
+
+#: A file-name-safe identifier: fit point keys and model names become cache and figure file names.
+SAFE_NAME = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}"
+_SAFE_NAME = re.compile(SAFE_NAME)
 
 #: SOM epochs of the quick grids (the models' default, 50, in the full grids).
 QUICK_EPOCHS = 10
@@ -35,6 +40,14 @@ class FitPoint:
     kwargs: dict = field(default_factory=dict)
     hp: dict = field(default_factory=dict)
     variants: tuple[dict, ...] = ({},)
+
+    def __post_init__(self) -> None:
+        # The key names a cache file: it must not be able to name a path.
+        if not isinstance(self.key, str) or not _SAFE_NAME.fullmatch(self.key):
+            raise ValueError(f"FitPoint: key must be a file-name-safe identifier (letters, digits, _ . -, not "
+                             f"starting with . or -), got {self.key!r}")
+        if not self.variants:
+            raise ValueError("FitPoint: variants must hold at least one entry ({} for none)")
 
 
 def ksom_k_values(units: int, task_dim: int) -> list[int]:

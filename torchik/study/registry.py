@@ -23,6 +23,7 @@ The quick grids keep a few points of each and train the SOMs for ``QUICK_EPOCHS`
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -32,6 +33,7 @@ from torchik.models import CP, KSOM, LLM, LMN, LWR, RBFN
 from torchik.study.diagnostics import BANDWIDTH, BLEND, Diagnostic
 from torchik.study.grids import (
     QUICK_EPOCHS,
+    SAFE_NAME,
     FitPoint,
     cutoff_points,
     square_map_points,
@@ -84,6 +86,14 @@ class ModelSpec:
     diagnostic: Diagnostic | None = None
     note_when_lower: str | None = None
     robot_notes: tuple[tuple[str, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        # The name becomes cache folder and figure file names: it must not be able to name a path.
+        if not isinstance(self.name, str) or not re.fullmatch(SAFE_NAME, self.name):
+            raise ValueError(f"ModelSpec: name must be a file-name-safe identifier (letters, digits, _ . -), "
+                             f"got {self.name!r}")
+        if not isinstance(self.cls, type):
+            raise TypeError(f"ModelSpec({self.name}): cls must be a model class, got {type(self.cls).__name__}")
 
     def build(self, kwargs: dict, seed: int):
         """A fresh, unfitted model ``cls(**kwargs, seed=seed)``."""

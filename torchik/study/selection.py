@@ -15,11 +15,19 @@ def column_stats(xi: Tensor) -> tuple[Tensor, Tensor]:
     turning the whole column into inf or NaN.
 
     Args:
-        xi: Validation MSE, grid columns × runs. Shape ``[J, R]``.
+        xi: Validation MSE, grid columns × runs.
 
     Returns:
-        ``(mu, sigma)``: the mean (NaN for a column without a finite run) and the standard deviation (0 for a
-        column with fewer than two finite runs). Shapes ``[J]`` and ``[J]``.
+        ``(mu, sigma)``: the mean (NaN for a column without a finite run) and the sample standard deviation
+        (0 for a column with fewer than two finite runs).
+
+    Shape:
+        - xi: ``[J, R]``
+        - mu, sigma: ``[J]``
+
+    Raises:
+        TypeError: If ``xi`` is not a floating-point tensor.
+        ValueError: If ``xi`` is not two-dimensional.
     """
     _check_xi("column_stats", xi)
     finite = torch.isfinite(xi)
@@ -36,10 +44,13 @@ def select(xi: Tensor) -> tuple[int, int]:
     Ties go to the lowest index, in both steps.
 
     Args:
-        xi: Validation MSE, grid columns × runs. Shape ``[J, R]``.
+        xi: Validation MSE, grid columns × runs.
 
     Returns:
         ``(j_star, i_star)``.
+
+    Shape:
+        - xi: ``[J, R]``
 
     Raises:
         TypeError: If ``xi`` is not a floating-point tensor.

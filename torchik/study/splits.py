@@ -27,7 +27,11 @@ def has_study_grid(robot) -> bool:
 
 
 def config_joint_ranges(cfg: StudyConfig) -> Tensor | None:
-    """The configured joint ranges as a ``[dof, 2]`` float64 tensor, ``None`` for the URDF limits."""
+    """The configured joint ranges as a float64 tensor, ``None`` for the URDF limits.
+
+    Shape:
+        - output: ``[dof, 2]`` (lower, upper)
+    """
     return None if cfg.joint_ranges is None else torch.tensor(cfg.joint_ranges, dtype=torch.float64)
 
 
@@ -110,8 +114,14 @@ def noisy_training_inputs(splits: Splits, sigma: float, seed: int) -> Splits:
 
 
 def trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[Tensor, Tensor]]:
-    """``kind -> (x_desired [T, m], theta_desired [T, n])``: the study's two trajectories of a built-in robot,
-    the ``joint_path`` inside ``joint_ranges`` (``[dof, 2]``) of any other."""
+    """``kind -> (x_desired, theta_desired)``: the study's two trajectories of a built-in robot, the
+    ``joint_path`` inside ``joint_ranges`` of any other.
+
+    Shape:
+        - joint_ranges: ``[dof, 2]``
+        - x_desired: ``[T, m]``
+        - theta_desired: ``[T, n]``
+    """
     if not has_study_grid(robot):
         traj = tdata.trajectory(robot, tdata.JOINT_PATH, joint_ranges=joint_ranges)
         return {tdata.JOINT_PATH: (traj.x, traj.theta)}
