@@ -87,6 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="--backend ray: a running Ray cluster's address, e.g. "
                    "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-baselines", action="store_true", help="do not fit the GP and MLP baselines")
     p.add_argument("--overwrite", action="store_true", help="replace the results of other settings in the robot's "
                    "folder under --out (default: refuse; the same settings resume)")
     return p
@@ -239,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
                               input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
+                              baselines=not args.no_baselines,
                               joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
                               address=args.address, overwrite=args.overwrite)
             try:

@@ -44,6 +44,8 @@ class StudyConfig:
             with every socket on 127.0.0.1. Ray backend only.
         tensorboard: Write TensorBoard event files.
         figures: Write the PNG figures.
+        baselines: Also fit the baselines of :data:`torchik.study.registry.BASELINES` (GP, MLP) once, on run 0's
+            split, and report them beside the study's models (``torchik study`` does unless ``--no-baselines``).
         grid_override: Replaces the grid of the named models (tests use tiny grids).
         overwrite: Replace the results of other settings in the robot's folder instead of refusing to.
         on_cell: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
@@ -66,6 +68,7 @@ class StudyConfig:
     address: str | None = None
     tensorboard: bool = True
     figures: bool = True
+    baselines: bool = False
     grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
     overwrite: bool = False
     on_cell: Callable[[str, str, bool], None] | None = None

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from torch import Tensor
 
-from torchik.models import CP, KSOM, LLM, LMN, LWR, RBFN
+from torchik.models import CP, GP, KSOM, LLM, LMN, LWR, MLP, RBFN
 from torchik.quantizers import SOMSchedule
 from torchik.study.diagnostics import BANDWIDTH, BLEND, Diagnostic
 from torchik.study.grids import (
@@ -40,7 +40,8 @@ from torchik.study.grids import (
     winner_points,
 )
 
-__all__ = ["ModelSpec", "REGISTRY", "MODEL_NAMES", "get", "set_winners", "set_weight_cutoff"]
+__all__ = ["BaselineSpec", "BASELINES", "ModelSpec", "REGISTRY", "MODEL_NAMES", "get", "set_winners",
+           "set_weight_cutoff"]
 
 
 def set_winners(model, variant: dict, x_val: Tensor) -> dict:
@@ -143,3 +144,35 @@ def get(name: str) -> ModelSpec:
         return REGISTRY[name]
     except KeyError:
         raise ValueError(f"study registry: unknown model {name!r}; expected one of {list(MODEL_NAMES)}") from None
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """A reference model fitted once beside the study's models, outside its protocol (no grid, no runs).
+
+    Attributes:
+        name: The key in ``results.json``'s ``baselines``.
+        cls: The model class; ``fit(x, theta, val=(x_val, theta_val))`` must accept a validation pair.
+        kwargs: Its hyper-parameters for a full study (the class defaults where empty).
+        quick_kwargs: Its hyper-parameters for ``--quick`` smoke runs.
+    """
+
+    name: str
+    cls: type
+    kwargs: tuple[tuple[str, object], ...] = ()
+    quick_kwargs: tuple[tuple[str, object], ...] = ()
+
+    def settings(self, quick: bool) -> dict:
+        """The hyper-parameters used (``quick`` or full)."""
+        return dict(self.quick_kwargs if quick else self.kwargs)
+
+    def build(self, quick: bool, seed: int):
+        """A fresh, unfitted model."""
+        return self.cls(**self.settings(quick), seed=seed)
+
+
+#: The baselines ``torchik study`` reports beside the study's models (accuracy issue #11).
+BASELINES: dict[str, BaselineSpec] = {spec.name: spec for spec in (
+    BaselineSpec(name="GP", cls=GP, quick_kwargs=(("hyper_samples", 100), ("hyper_iter", 10))),
+    BaselineSpec(name="MLP", cls=MLP, quick_kwargs=(("hidden", (32, 32)), ("epochs", 200))),
+)}

@@ -340,8 +340,38 @@ def render_markdown(results: dict) -> str:
         lines.append(f"- The best model differs: ours {ranking[0]}, the study's {study_order[0]}.")
     if ref == "planar2r":
         lines.append("- Planar trajectory distances are compared in cm, the study's unit (ours are computed in m).")
+    lines += _baseline_lines(results)
     lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/` (one `run_NNN` folder per invocation).", ""]
     return "\n".join(lines)
+
+
+def _baseline_lines(results: dict) -> list[str]:
+    """The baselines' table (``results["baselines"]``), against the best of the study's models."""
+    baselines = results.get("baselines")
+    if not baselines or not results["ranking"]:
+        return []
+    best = results["ranking"][0]
+    best_ms = results["models"][best]["test_ms"]
+    lines = [
+        "",
+        "## Baselines (outside the study's protocol)",
+        "",
+        f"Fitted once on run 0's training split, selected on its validation split (MLP: the epoch with the least "
+        f"validation MSE; GP: length-scale and noise factors), scored on the same test set. Ratio = our best "
+        f"study model ({best}) / the baseline.",
+        "",
+        "| baseline | settings | test MS (rad²) | per-joint MSE (rad²) | ratio | fit (s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, b in baselines.items():
+        settings = _hp(b["settings"]) if b["settings"] else "defaults"
+        if "error" in b:
+            lines.append(f"| {name} | {settings} | not fitted: {b['error']} | | | |")
+            continue
+        joints = ", ".join(f"{v:.2e}" for v in b["test_joint_mse"])
+        lines.append(f"| {name} | {settings} | {_e(b['test_ms'])} | {joints} | {_ratio(best_ms, b['test_ms'])} | "
+                     f"{b['fit_seconds']:.1f} |")
+    return lines
 
 
 def write_outputs(root: Path, result: StudyResult) -> None:

@@ -37,6 +37,7 @@ from torchik.robots import load_robot
 from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
 from torchik.study.backends import Backend, CellTask, fit_task, make_backend
+from torchik.study.baselines import fit_baselines
 from torchik.study.cells import cell_seeds, fit_cell
 from torchik.study.config import StudyConfig
 from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
@@ -442,6 +443,8 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
         if owned:
             backend.close()
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
+    if cfg.baselines:
+        summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,
                          robot=robot, curves=curves, stats=stats, root=root, figures=cfg.figures,
