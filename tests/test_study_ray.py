@@ -15,6 +15,8 @@ import os
 import subprocess
 import sys
 import time
+import types
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -278,3 +280,24 @@ def test_local_workers_give_the_in_process_bits(study_runs, tmp_path):
     assert len(pooled.stats.fitted) == 4
     ours = _strip_timings(pooled.summary)["models"]["RBFN"]
     assert ours == _strip_timings(study_runs["local"].summary)["models"]["RBFN"]
+
+
+@pytest.mark.parametrize(
+    "address, loopback",
+    [(None, True), ("127.0.0.1:6379", True), ("localhost:6379", True), ("ray://127.0.0.1:10001", True),
+     ("10.1.2.3:6379", False), ("head.example:6379", False), ("auto", False)],
+)
+def test_which_addresses_get_the_loopback_switch(address, loopback):
+    assert backends._is_loopback(address) is loopback
+
+
+def test_switch_set_after_ray_import_warns(monkeypatch):
+    key, value = backends.LOOPBACK_ENV
+    monkeypatch.setitem(sys.modules, "ray", types.ModuleType("ray"))
+    monkeypatch.delenv(key, raising=False)
+    with pytest.warns(UserWarning, match="imported before"):
+        backends._set_loopback_switch()
+    assert os.environ[key] == value
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        backends._set_loopback_switch()  # already set: nothing to warn about

@@ -153,10 +153,21 @@ def _ray_task(task: CellTask, splits: Splits, seed: int, runs: int) -> CellResul
 
 
 def _is_loopback(address: str | None) -> bool:
+    """Whether ``address`` (``None``: a Ray instance started here) keeps Ray on this machine's loopback."""
     if address is None:
         return True
     host = address.split("://")[-1].rsplit(":", 1)[0]
     return host in _LOOPBACK_HOSTS
+
+
+def _set_loopback_switch() -> None:
+    key, value = LOOPBACK_ENV
+    if "ray" in sys.modules and os.environ.get(key) != value:
+        # Ray reads the switch when it is imported; processes it starts now still inherit it, the driver not.
+        warnings.warn(f"RayBackend: ray was imported before {key}={value} was set, so the Ray processes started "
+                      "now may listen on every interface; set it in the environment before importing ray",
+                      stacklevel=2)
+    os.environ[key] = value
 
 
 class RayBackend:
@@ -197,13 +208,8 @@ class RayBackend:
         self._owns_ray = False
 
     def _ray(self):
-        if _is_loopback(self.address) and self.address != "auto":
-            key, value = LOOPBACK_ENV
-            if "ray" in sys.modules and os.environ.get(key) != value:
-                warnings.warn(f"RayBackend: ray was imported before {key}={value} was set, so the Ray processes "
-                              "started now may listen on every interface; set it in the environment before "
-                              "importing ray", stacklevel=3)
-            os.environ[key] = value
+        if _is_loopback(self.address):
+            _set_loopback_switch()
         import ray
 
         if not ray.is_initialized():
