@@ -268,8 +268,10 @@ def test_backend_argument_errors():
         backends.LocalBackend(0)
     with pytest.raises(TypeError, match="jobs must be an int"):
         backends.LocalBackend(2.0)
-    with pytest.raises(ValueError, match="cpus_per_task must be >= 1, got 0"):
-        backends.RayBackend(cpus_per_task=0)
+    with pytest.raises(ValueError, match="num_cpus must be >= 1, got 0"):
+        backends.RayBackend(num_cpus=0)
+    with pytest.raises(TypeError, match="address must be a str"):
+        backends.RayBackend(6379)
     with pytest.raises(ValueError, match="num_cpus"):
         backends.RayBackend("127.0.0.1:6379", num_cpus=2)
 

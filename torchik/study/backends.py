@@ -12,7 +12,7 @@ fitted in this process, in a worker process or on a Ray node the same bits, so r
 do not depend on the backend and a study resumes across backends.
 
 * :class:`LocalBackend`: ``jobs=1`` fits in this process; ``jobs > 1`` in that many spawned processes.
-* :class:`RayBackend`: one ``@ray.remote(num_cpus=...)`` task per cell, on the cluster at ``address`` or on
+* :class:`RayBackend`: one ``@ray.remote(num_cpus=FIT_THREADS)`` task per cell, on the cluster at ``address`` or on
   a Ray instance started here. Ray is imported only by this backend (the ``ray`` extra).
 
 A Ray instance started here keeps every socket on 127.0.0.1: Ray's switch
@@ -171,7 +171,10 @@ def _set_loopback_switch() -> None:
 
 
 class RayBackend:
-    """Fit every cell as a Ray task (``num_cpus=cpus_per_task``), on a cluster or on a local Ray instance.
+    """Fit every cell as a Ray task, on a cluster or on a local Ray instance.
+
+    Each task reserves :data:`FIT_THREADS` CPUs (``@ray.remote(num_cpus=FIT_THREADS)``) and runs torch at as
+    many threads, so Ray runs as many cells at once as the cluster has CPUs.
 
     Ray starts (or connects) on the first :meth:`map` that has work, so a study read entirely from its cache
     starts nothing. :meth:`close` shuts Ray down if this backend initialised it.
@@ -179,31 +182,28 @@ class RayBackend:
     Args:
         address: A running cluster's address (``"HEAD:6379"``, or ``"auto"`` for the one on this machine);
             ``None`` starts a Ray instance on this machine with every socket on 127.0.0.1.
-        cpus_per_task: CPUs Ray reserves for each task.
         num_cpus: CPUs of the instance started when ``address`` is ``None`` (``None``: every CPU).
 
     Raises:
         ImportError: If Ray is not installed.
-        ValueError: If ``cpus_per_task`` or ``num_cpus`` is below 1.
+        ValueError: If ``num_cpus`` is below 1, or given with an ``address``.
     """
 
     remote = True
 
-    def __init__(self, address: str | None = None, *, cpus_per_task: int = 1, num_cpus: int | None = None) -> None:
+    def __init__(self, address: str | None = None, *, num_cpus: int | None = None) -> None:
         if address is not None and not isinstance(address, str):
             raise TypeError(f"RayBackend: address must be a str or None, got {type(address).__name__}")
-        for arg, value in (("cpus_per_task", cpus_per_task), ("num_cpus", num_cpus)):
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
-                raise TypeError(f"RayBackend: {arg} must be an int, got {type(value).__name__}")
-            if value is not None and value < 1:
-                raise ValueError(f"RayBackend: {arg} must be >= 1, got {value}")
+        if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int)):
+            raise TypeError(f"RayBackend: num_cpus must be an int, got {type(num_cpus).__name__}")
+        if num_cpus is not None and num_cpus < 1:
+            raise ValueError(f"RayBackend: num_cpus must be >= 1, got {num_cpus}")
         if address is not None and num_cpus is not None:
             raise ValueError("RayBackend: num_cpus sizes a Ray instance started here; with an address the "
                              "cluster's own CPUs count")
         if importlib.util.find_spec("ray") is None:
             raise ImportError("RayBackend: Ray is not installed; install the ray extra: pip install 'torchik[ray]'")
         self.address = address
-        self.cpus_per_task = cpus_per_task
         self.num_cpus = num_cpus
         self._owns_ray = False
 
@@ -231,7 +231,7 @@ class RayBackend:
         if not tasks:
             return
         ray = self._ray()
-        remote = ray.remote(num_cpus=self.cpus_per_task)(_ray_task)
+        remote = ray.remote(num_cpus=FIT_THREADS)(_ray_task)
         data = ray.put(splits)
         pending = {remote.remote(task, data, seed, runs): task for task in tasks}
         try:
