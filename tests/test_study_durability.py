@@ -107,24 +107,24 @@ def test_every_corrupt_cache_record_is_refitted(tmp_path):
 
 # ------------------------------------------------------------------------------------------- two settings
 def test_other_settings_are_refused_unless_overwrite(tmp_path, capsys):
-    argv = ["--models", "RBFN", "--quick", "--seed", "1", "--out", str(tmp_path), "--no-progress"]
-    assert study.main([*argv, "--runs", "1"]) == 0
-    root = tmp_path / "planar2r"
-    before = {p: (root / p).read_bytes() for p in ("results.json", "report.md")}
-    capsys.readouterr()
+    first = runner.run_study(_cfg(tmp_path, runs=1))
+    before = {p: (first.root / p).read_bytes() for p in ("results.json", "report.md")}
 
-    assert study.main([*argv, "--runs", "2"]) == 2
+    argv = ["--models", "RBFN", "--quick", "--seed", "5", "--runs", "2", "--out", str(tmp_path), "--no-progress"]
+    assert study.main(argv) == 2  # refused before anything is fitted or written
     err = capsys.readouterr().err
     assert err.startswith("torchik: error: ") and "other settings" in err and "--overwrite" in err
-    assert len(err.strip().splitlines()) == 1
-    assert {p: (root / p).read_bytes() for p in before} == before  # nothing replaced
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert {p: (first.root / p).read_bytes() for p in before} == before
+    with pytest.raises(ValueError, match="other settings"):
+        runner.run_study(_cfg(tmp_path, runs=2))
 
-    assert study.main([*argv, "--runs", "2", "--overwrite"]) == 0
-    assert json.loads((root / "results.json").read_text())["protocol"]["runs"] == 2
+    second = runner.run_study(_cfg(tmp_path, runs=2, overwrite=True))
+    assert json.loads((second.root / "results.json").read_text())["protocol"]["runs"] == 2
     # The same settings again: a resume, every cell read from the cache.
-    again = runner.run_study(config.StudyConfig(robot="planar2r", models=("RBFN",), runs=2, quick=True, seed=1,
-                                                out=tmp_path, progress=False))
+    again = runner.run_study(_cfg(tmp_path, runs=2))
     assert again.stats.fitted == [] and again.stats.cached
+    assert _strip(again.summary) == _strip(second.summary)
 
 
 def test_a_foreign_folder_is_not_written_into(tmp_path):
