@@ -5,8 +5,9 @@ Data: UR5 joint-space samples (one IK branch, wrist held fixed, as in the README
 fit on 2,000 samples (which compiles the SOM loop); the memory reported is the peak resident memory of the
 timed fit and prediction minus the resident memory before it (Linux ``VmHWM``, reset through
 ``/proc/self/clear_refs``), so it is what the model needs above the data. The growth exponent of each curve
-is the least-squares slope of log(cost) against log(N) over the measured sizes; the table compares it with the
-algorithm's order and flags a curve that grows faster (slope above the order + 0.25).
+is the least-squares slope of log(cost) against log(N) over the measured sizes, and the slope between the two
+largest sizes ("last", where fixed overheads no longer hide the growth); the table compares them with the
+algorithm's order and flags a curve whose last slope exceeds the order + 0.25.
 
 Fixed work per fit, so that the curves show the cost per step: K-means runs ``--kmeans-iter`` iterations
 (``tol=0``), the SOMs ``--som-epochs`` epochs. A cell whose fit would take more than about two minutes at
@@ -180,19 +181,26 @@ def main() -> int:
                       f"peak +{r['peak_above_data_mb']:8.0f} MB", flush=True)
 
     summary = {}
-    print(f"\n{'model':<8} {'fit exp':>8} {'order':>6} {'query exp':>10} {'order':>6} {'memory exp':>11}  flag")
+    print(f"\n{'model':<8} {'fit exp':>8} {'last':>6} {'order':>6} {'query exp':>10} {'last':>6} {'order':>6} "
+          f"{'memory exp':>11}  flag")
     for name in args.models:
         done = [n for n in args.sizes if "fit_s" in rows[name].get(n, {})]
         fit_e = slope(done, [rows[name][n]["fit_s"] for n in done])
         query_e = slope(done, [rows[name][n]["query_s"] for n in done])
         mem_e = slope(done, [rows[name][n]["peak_above_data_mb"] for n in done])
+        # Between the two largest sizes fixed overheads no longer hide the growth: the flag uses that slope.
+        last = done[-2:]
+        fit_last = slope(last, [rows[name][n]["fit_s"] for n in last])
+        query_last = slope(last, [rows[name][n]["query_s"] for n in last])
         _, fit_order, query_order = MODELS[name]
-        flag = [w for w, e, o in (("fit", fit_e, fit_order), ("query", query_e, query_order)) if e is not None and e > o + 0.25]
-        summary[name] = {"fit_exponent": fit_e, "fit_order": fit_order, "query_exponent": query_e,
-                         "query_order": query_order, "memory_exponent": mem_e, "faster_than_order": flag}
+        flag = [w for w, e, o in (("fit", fit_last, fit_order), ("query", query_last, query_order))
+                if e is not None and e > o + 0.25]
+        summary[name] = {"fit_exponent": fit_e, "fit_exponent_last": fit_last, "fit_order": fit_order,
+                         "query_exponent": query_e, "query_exponent_last": query_last, "query_order": query_order,
+                         "memory_exponent": mem_e, "faster_than_order": flag}
         fmt = lambda v: f"{v:.2f}" if v is not None else "-"  # noqa: E731
-        print(f"{name:<8} {fmt(fit_e):>8} {fit_order:>6} {fmt(query_e):>10} {query_order:>6} {fmt(mem_e):>11}  "
-              f"{', '.join(flag)}")
+        print(f"{name:<8} {fmt(fit_e):>8} {fmt(fit_last):>6} {fit_order:>6} {fmt(query_e):>10} {fmt(query_last):>6} "
+              f"{query_order:>6} {fmt(mem_e):>11}  {', '.join(flag)}")
 
     sk = None
     if not args.no_sklearn:
