@@ -241,3 +241,11 @@ def test_a_device_mismatch_is_a_clear_error(make):
         model(x.cuda())
     with pytest.raises(ValueError, match="one device"):
         make().fit(x, theta.cuda())
+
+
+def test_a_state_saved_before_the_options_travelled_still_loads(data):
+    model = KSOM((3, 3), k=4, schedule=SHORT, seed=0).fit(*data)
+    legacy = {k: v for k, v in model.state_dict().items() if not k.endswith("_extra_state")}
+    fresh = KSOM((3, 3), k=4)
+    fresh.load_state_dict(legacy)
+    torch.testing.assert_close(fresh(data[0]), model(data[0]), rtol=0, atol=0)

@@ -35,3 +35,14 @@ def check_saved_class(module: nn.Module, state_dict: Mapping[str, object], prefi
             f"{type(module).__name__}.load_state_dict: the state was saved from a {saved['class']}, "
             f"not a {type(module).__name__}"
         )
+
+
+def allow_legacy_state(state_dict: Mapping[str, object], prefix: str, missing_keys: list[str]) -> None:
+    """Accept a state saved before the hyper-parameters travelled in it (no ``_extra_state`` entry).
+
+    Such a state loads as it always did: the instance keeps its own constructor hyper-parameters. Call it
+    after the base ``_load_from_state_dict``, which lists the entry as missing.
+    """
+    key = prefix + "_extra_state"
+    if key not in state_dict and key in missing_keys:
+        missing_keys.remove(key)

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from torchik._checks import check_data, check_device, check_number, check_seed
-from torchik._state import adopt_saved_buffers, check_saved_class
+from torchik._state import adopt_saved_buffers, allow_legacy_state, check_saved_class
 from torchik.exceptions import NotFittedError
 
 __all__ = ["LocalModel"]
@@ -292,3 +292,4 @@ class LocalModel(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+        allow_legacy_state(state_dict, prefix, missing_keys)

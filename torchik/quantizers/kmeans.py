@@ -17,7 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from torchik._checks import check_data, check_device, check_int, check_number, check_seed
-from torchik._state import adopt_saved_buffers
+from torchik._state import adopt_saved_buffers, allow_legacy_state
 from torchik.exceptions import NotFittedError
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
@@ -308,6 +308,7 @@ class KMeans(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+        allow_legacy_state(state_dict, prefix, missing_keys)
 
 
 def _blocked_nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:

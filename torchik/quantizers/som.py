@@ -39,7 +39,7 @@ import torch
 from torch import Tensor, nn
 
 from torchik._checks import check_choice, check_data, check_device, check_int, check_number, check_seed
-from torchik._state import adopt_saved_buffers
+from torchik._state import adopt_saved_buffers, allow_legacy_state
 from torchik.exceptions import NotFittedError
 from torchik.quantizers._som_kernels import one_thread, online_epoch, sq_distances
 
@@ -486,6 +486,7 @@ class SOM(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+        allow_legacy_state(state_dict, prefix, missing_keys)
 
 
 def _check_grid(owner: str, grid: object) -> tuple[int, int]:
