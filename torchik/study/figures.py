@@ -33,24 +33,30 @@ def write_figures(root: Path, result: StudyResult) -> dict:
     figs = {}
 
     def save(fig, name):
-        # tight_layout costs more than all the quick study's fits; fixed margins are good enough here.
+        # tight_layout costs more than all the quick study's fits; fixed margins, and a tight bounding box at
+        # save so that no label is clipped.
         fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.9, wspace=0.35, hspace=0.35)
         path = figdir / f"{name}.png"
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-        fig.savefig(tmp, dpi=80)
+        fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
         os.replace(tmp, path)
         figs[name] = fig
 
     for name, sel in selections.items():
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-        x = range(len(sel.mu))
+        x, xlabel, ticks = hyper_parameter_axis(sel.columns)
         a1.plot(x, sel.mu.numpy(), marker=".")
-        a1.axvline(sel.j_star, color="r", ls="--", lw=0.8)
+        a1.axvline(x[sel.j_star], color="r", ls="--", lw=0.8)
         # A log axis needs a positive value (a single run has σ = 0 everywhere).
-        a1.set(title=f"{name}: mean validation MSE μj", xlabel="grid column j", ylabel="rad²",
+        a1.set(title=f"{name}: mean validation MSE μj", xlabel=xlabel, ylabel="μj (rad²)",
                yscale="log" if bool((sel.mu > 0).any()) else "linear")
         a2.plot(x, sel.sigma.numpy(), marker=".", color="C1")
-        a2.set(title=f"{name}: std σj", xlabel="grid column j", yscale="log" if bool((sel.sigma > 0).any()) else "linear")
+        a2.set(title=f"{name}: std σj", xlabel=xlabel, ylabel="σj (rad²)",
+               yscale="log" if bool((sel.sigma > 0).any()) else "linear")
+        if ticks is not None:
+            step = max(1, len(ticks) // 12)
+            for ax in (a1, a2):
+                ax.set_xticks(x[::step], ticks[::step], rotation=60, ha="right", fontsize=6)
         save(fig, f"val_mse_{name}")
 
     best2 = results["ranking"][:2]
@@ -66,7 +72,8 @@ def write_figures(root: Path, result: StudyResult) -> dict:
                 if theta is not None:
                     ax.plot(theta[:, k].numpy(), "k-", lw=1, label="desired")
                 ax.plot(pred[:, k].numpy(), "r--", lw=1, label="estimated")
-                ax.set_ylabel(f"θ{k + 1}", fontsize=8)
+                ax.set_ylabel(f"θ{k + 1} (rad)", fontsize=8)
+            axes[-1, c].set_xlabel("trajectory point", fontsize=8)
             axes[0, c].set_title(f"{name}: {kind}", fontsize=9)
         axes[0, 0].legend(fontsize=7)
         save(fig, f"joints_{name}")
@@ -82,6 +89,8 @@ def write_figures(root: Path, result: StudyResult) -> dict:
                 lo, hi = float(theta[:, k].min()), float(theta[:, k].max())
                 ax.plot([lo, hi], [lo, hi], "k-", lw=0.6)
                 ax.set_title(f"{kind} θ{k + 1}", fontsize=8)
+                ax.set_xlabel("desired (rad)", fontsize=7)
+                ax.set_ylabel("estimated (rad)", fontsize=7)
         fig.suptitle(f"{name}: estimated vs desired", fontsize=9)
         save(fig, f"scatter_{name}")
         # Figure 28: the Cartesian paths, desired and reached (FK of the prediction).
@@ -93,10 +102,15 @@ def write_figures(root: Path, result: StudyResult) -> dict:
                 ax.plot(xd[:, 0], xd[:, 1], "k-", lw=1, label="desired")
                 ax.plot(xe[:, 0], xe[:, 1], "r--", lw=1, label="estimated")
                 ax.set_aspect("equal")
+                ax.set(xlabel="x (m)", ylabel="y (m)")
             else:
                 ax = fig.add_subplot(1, len(kinds), c + 1, projection="3d")
                 ax.plot(xd[:, 0], xd[:, 1], xd[:, 2], "k-", lw=1, label="desired")
                 ax.plot(xe[:, 0], xe[:, 1], xe[:, 2], "r--", lw=1, label="estimated")
+                # Equal scales on the three axes: autoscaling would stretch a few-millimetre error to the
+                # size of the path.
+                ax.set_aspect("equal")
+                ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
             ax.set_title(f"{name}: {kind}", fontsize=9)
         ax.legend(fontsize=7)
         save(fig, f"cartesian_{name}")
@@ -127,9 +141,47 @@ def write_figures(root: Path, result: StudyResult) -> dict:
     ax.stem(acf_["lags"], acf_["values"], basefmt=" ")
     for s in (1, -1):
         ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8)
-    ax.set(title=f"ACF of {acf_['model']} θ1 test residuals", xlabel="lag", ylabel="r(τ)")
+    ax.set(title=f"ACF of {acf_['model']} θ1 test residuals", xlabel="lag τ (test samples)", ylabel="r(τ)")
     save(fig, "acf")
     return figs
+
+
+DPI = 150
+"""Resolution of the saved figures (dots per inch)."""
+
+
+def hyper_parameter_axis(columns: list[tuple[int, int, dict]]) -> tuple[list, str, list[str] | None]:
+    """The x axis of a validation curve: the real hyper-parameter of each ξ column, not its index.
+
+    A grid over one numeric hyper-parameter (Q, a map's unit count standing for its P×P grid, a cutoff step K)
+    is drawn against its values; a grid over several (KSOM's map × K) gets one tick per column, labelled with
+    the decoded values (``6×6, K=16``).
+
+    Args:
+        columns: The ξ-matrix columns ``(fit point index, variant index, hyper-parameters)``.
+
+    Returns:
+        The x positions, the axis label, and the tick labels (None for a numeric axis).
+    """
+    hps = [dict(c[2]) for c in columns]
+    for hp in hps:
+        if "units" in hp:
+            hp.pop("grid", None)  # the unit count and the square grid say the same thing
+    varying = [k for k in dict.fromkeys(k for hp in hps for k in hp) if len({repr(hp.get(k)) for hp in hps}) > 1]
+    if len(varying) == 1 and all(isinstance(hp.get(varying[0]), (int, float)) for hp in hps):
+        key = varying[0]
+        label = {"units": "map units (P×P)"}.get(key, key)
+        return [hp[key] for hp in hps], label, None
+    labels = [", ".join(_hp_text(k, v) for k, v in c[2].items() if k != "units") or str(j)
+              for j, c in enumerate(columns)]
+    names = list(dict.fromkeys("map P×P" if k == "units" else k for k in varying))
+    return list(range(len(columns))), " × ".join(names) or "grid column", labels
+
+
+def _hp_text(key: str, value) -> str:
+    if key == "grid" and isinstance(value, (list, tuple)):
+        return "×".join(str(v) for v in value)
+    return f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
 
 
 def new_run_dir(parent: Path) -> Path:
