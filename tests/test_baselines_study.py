@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+import torch
 
 from torchik.study import config, registry, runner
 
@@ -47,3 +48,18 @@ def test_every_invocation_writes_a_new_tensorboard_run(tmp_path):
     assert runs == ["run_000", "run_001"] and second.root == first.root
     for run in runs:
         assert len(list((first.root / "tensorboard" / run).glob("events.out.tfevents.*"))) == 1
+
+
+def test_joint_structure_finds_constant_and_tracking_joints():
+    from torchik.study.report import joint_structure_lines
+    from torchik.study.splits import joint_structure
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.rand(50, dtype=torch.float64, generator=g), torch.rand(50, dtype=torch.float64, generator=g)
+    theta = torch.stack([a, b, torch.full_like(a, 0.3), 2.0 - 0.5 * a], dim=-1)  # θ3 constant, θ4 = affine(θ1)
+    js = joint_structure(theta)
+    assert js["constant_joints"] == [3] and js["distinct_joints"] == 2
+    assert [j[:2] for j in js["tracking_joints"]] == [[4, 1]] and js["tracking_joints"][0][2] == pytest.approx(-1.0)
+    (line, _) = joint_structure_lines({"joint_structure": js})
+    assert "θ3 is constant" in line and "θ4 tracks θ1" in line and "4 joints" in line and "2 distinct" in line
+    assert joint_structure_lines({"joint_structure": joint_structure(theta[:, :2])}) == []

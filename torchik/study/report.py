@@ -209,6 +209,22 @@ def _data_set_lines(results: dict) -> list[str]:
                 [f"**Warning:** {ds['warning'][0].upper()}{ds['warning'][1:]}.", ""] if ds.get("warning") else [])
 
 
+def joint_structure_lines(results: dict) -> list[str]:
+    """What the MS averages: the data set's constant joints and joints that track another, if any."""
+    js = results.get("joint_structure")
+    if not js or not (js["constant_joints"] or js["tracking_joints"]):
+        return []
+    n = js["distinct_joints"] + len(js["constant_joints"]) + len(js["tracking_joints"])
+    parts = []
+    if js["constant_joints"]:
+        names = ", ".join(f"θ{k}" for k in js["constant_joints"])
+        parts.append(f"{names} {'is' if len(js['constant_joints']) == 1 else 'are'} constant over the data set")
+    for joint, other, corr in js["tracking_joints"]:
+        parts.append(f"θ{joint} tracks θ{other} (correlation {corr:+.4f})")
+    return [f"Joints: {'; '.join(parts)}. Every MS below is the mean over all {n} joints, so it averages "
+            f"{js['distinct_joints']} distinct joint maps (a constant joint is learned exactly and lowers it).", ""]
+
+
 def render_markdown(results: dict) -> str:
     """The report: tables mirroring the study's Tables 3–12, ours beside theirs, and a discussion."""
     robot = results["robot"]
@@ -227,6 +243,7 @@ def render_markdown(results: dict) -> str:
         "theirs. Joint errors in rad².",
         "",
         *_data_set_lines(results),
+        *joint_structure_lines(results),
         "## Selected hyper-parameters (study Tables 3–5)",
         "",
         "| model | ours | best run | ξ_i*j* ours | study | ξ_i*j* study | ratio |",

@@ -49,6 +49,7 @@ from torchik.study.selection import column_stats, select
 from torchik.study.splits import (
     config_joint_ranges,
     data_set_info,
+    joint_structure,
     has_study_grid,
     make_dataset,
     make_splits,
@@ -443,6 +444,8 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
         if owned:
             backend.close()
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
+    summary["joint_structure"] = joint_structure(torch.cat([splits.train_theta[0], splits.val_theta[0],
+                                                            splits.test_theta]))
     if cfg.baselines:
         summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}

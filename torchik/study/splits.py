@@ -17,8 +17,8 @@ from torchik import data as tdata
 from torchik.study.config import StudyConfig, derive_seed
 from torchik.study.records import Splits
 
-__all__ = ["Splits", "has_study_grid", "config_joint_ranges", "make_dataset", "data_set_info", "make_splits",
-           "multi_valued_note", "noisy_training_inputs", "trajectories"]
+__all__ = ["Splits", "has_study_grid", "config_joint_ranges", "make_dataset", "data_set_info", "joint_structure",
+           "make_splits", "multi_valued_note", "noisy_training_inputs", "trajectories"]
 
 
 def has_study_grid(robot) -> bool:
@@ -120,3 +120,31 @@ def trajectories(robot, joint_ranges: Tensor | None = None) -> dict[str, tuple[T
         traj = tdata.trajectory(robot, kind)
         out[kind] = (traj.x, traj.theta)
     return out
+
+
+def joint_structure(theta: Tensor, *, tol: float = 1e-9, tracking: float = 0.999) -> dict:
+    """Joints that carry no information of their own over a data set.
+
+    Args:
+        theta: Joint angles of the whole data set. Shape ``[N, n]``.
+        tol: A joint whose range is at most ``tol`` rad is constant.
+        tracking: A joint whose correlation with an earlier, non-constant joint reaches ``tracking`` in absolute
+            value tracks it.
+
+    Returns:
+        ``constant_joints`` (1-based), ``tracking_joints`` (``[joint, tracked joint, correlation]``) and
+        ``distinct_joints``, the number of joints left.
+    """
+    span = theta.amax(0) - theta.amin(0)
+    varying = [k for k in range(theta.shape[1]) if float(span[k]) > tol]
+    constant = [k + 1 for k in range(theta.shape[1]) if k not in varying]
+    tracks = []
+    if len(varying) > 1:
+        corr = torch.corrcoef(theta[:, varying].t().double())
+        for b in range(1, len(varying)):
+            for a in range(b):
+                if abs(float(corr[a, b])) >= tracking:
+                    tracks.append([varying[b] + 1, varying[a] + 1, float(corr[a, b])])
+                    break
+    return {"constant_joints": constant, "tracking_joints": tracks,
+            "distinct_joints": theta.shape[1] - len(constant) - len(tracks)}
