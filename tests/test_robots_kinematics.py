@@ -132,6 +132,18 @@ def test_tree_kinematics_equal_the_urdf_equations(tree):
     torch.testing.assert_close(tree.fk(theta), pose[:, :3, 3], rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("batch", [1, 7])
+def test_numpy_kernel_equals_the_urdf_equations(tree, batch):
+    theta = random_joints(tree, batch, seed=3)
+    theta[:, 0] = torch.linspace(-7, 7, batch, dtype=torch.float64)
+    pose, jac = tree.pose_and_jacobian_numpy(theta.numpy())
+    assert pose.shape == (batch, 4, 4) and jac.shape == (batch, 6, tree.dof)
+    for q, p, j in zip(theta, pose, jac):
+        ref_pose, ref_jac = reference_fk(TREE_PATH, q.tolist())
+        torch.testing.assert_close(torch.from_numpy(p), ref_pose, rtol=0, atol=1e-13)
+        torch.testing.assert_close(torch.from_numpy(j), ref_jac, rtol=0, atol=1e-13)
+
+
 def test_prismatic_columns_are_the_axis_and_zero(tree):
     theta = random_joints(tree, 8, seed=2)
     pose, jac = tree.pose_and_jacobian(theta)

@@ -321,6 +321,52 @@ def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torc
     return _forward_narrow(kernel, theta, jacobian)
 
 
+def _numpy_kernel(kernel: _Kernel) -> tuple:
+    """The float64 arrays :func:`_forward_numpy` reads: basis, const, offsets, steps, axes, revolute (or None)."""
+    steps = tuple(s if isinstance(s, int) else s[0].numpy() for s in kernel.steps)
+    revolute = None if kernel.revolute is None else kernel.revolute.numpy()[:, 0, 0]
+    return kernel.basis.numpy(), kernel.const.numpy(), kernel.offsets.numpy(), steps, kernel.axes.numpy(), revolute
+
+
+def _forward_numpy(arrays: tuple, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_forward_narrow` in NumPy float64 for a handful of rows: pose ``[B, 4, 4]``, Jacobian ``[B, 6, dof]``.
+
+    A NumPy call on a few small arrays costs a fraction of a torch call's dispatch, which is the whole time
+    of an IK step at batch 1. The arithmetic is the same up to rounding (the sums may run in another order),
+    so it serves iterations whose answer is judged against a tolerance, not bit-exact kinematics.
+    """
+    basis, const, offsets, steps, axes, revolute = arrays
+    n, dof = theta.shape
+    coef = np.empty((n, dof, 4, 1))
+    c = np.cos(theta)
+    coef[:, :, 0, 0] = c
+    coef[:, :, 1, 0] = np.sin(theta)
+    coef[:, :, 2, 0] = 1.0 - c
+    coef[:, :, 3, 0] = theta
+    local = offsets @ (basis @ coef + const).reshape(n, dof, 4, 4)
+    frames = np.empty((n, dof, 4, 4))
+    pose = None
+    for step in steps:
+        t = local[:, step] if isinstance(step, int) else step
+        pose = t if pose is None else pose @ t
+        if isinstance(step, int):
+            frames[:, step] = pose
+    if pose.ndim == 2:  # a chain of fixed joints only has no batch dimension yet
+        pose = np.broadcast_to(pose, (n, 4, 4))
+    zp = frames @ axes  # [B, dof, 4, 2]: each joint's world axis z (column 0) and origin p (column 1)
+    z = zp[..., :3, 0]
+    r = pose[:, None, :3, 3] - zp[..., :3, 1]
+    jac = np.empty((n, dof, 6))
+    jac[..., 0] = z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1]
+    jac[..., 1] = z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2]
+    jac[..., 2] = z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]
+    jac[..., 3:] = z
+    if revolute is not None:
+        jac[:, ~revolute, :3] = z[:, ~revolute]
+        jac[:, ~revolute, 3:] = 0.0
+    return pose, jac.transpose(0, 2, 1)
+
+
 class Robot:
     """A serial-chain robot: forward kinematics, Jacobian and (for the built-ins) closed-form IK.
 
@@ -382,6 +428,7 @@ class Robot:
         # detour does not lose the float64 offsets.
         master = _kernel_from_chain(chain, self.joint_types)
         self._kernels: dict[tuple[torch.dtype, torch.device], _Kernel] = {(torch.float64, torch.device("cpu")): master}
+        self._numpy_arrays: tuple | None = None
         self._ik_solver = ik_solver
 
     def __repr__(self) -> str:
@@ -461,6 +508,22 @@ class Robot:
             return pose, jac
         lead = theta.shape[:-1]
         return pose.reshape(*lead, 4, 4), None if jac is None else jac.reshape(*lead, 6, self.dof)
+
+    def pose_and_jacobian_numpy(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pose_and_jacobian` of a few float64 NumPy rows, without torch's per-call overhead.
+
+        For iterative solvers at batch 1, where a torch call's fixed cost dominates. Unchecked; equal to
+        :meth:`pose_and_jacobian` up to rounding (about 1e-15), not bit for bit.
+
+        Args:
+            theta: Joint values, float64. Shape ``[B, dof]``.
+
+        Returns:
+            ``(pose [B, 4, 4], jacobian [B, 6, dof])``, float64 arrays.
+        """
+        if self._numpy_arrays is None:
+            self._numpy_arrays = _numpy_kernel(self._kernels[(torch.float64, torch.device("cpu"))])
+        return _forward_numpy(self._numpy_arrays, theta)
 
     def fk_pose(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector pose (homogeneous transform in the base frame).

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -154,6 +155,11 @@ def refine_batch(
         damping: λ̄, the constant part of the damping ``w |e|² + λ̄`` (:data:`ERROR_DAMPING` is w).
         reach: An upper bound of the base-to-tip distance; targets farther away are not refined. None: all.
     """
+    if rows == 6 and theta.shape[0] <= NUMPY_ROWS and theta.device.type == "cpu" and theta.dtype == torch.float64:
+        return _refine_numpy(
+            robot, theta, target, bounds, width=width, max_iter=max_iter, tol=tol, rot_tol=rot_tol,
+            damping=damping, reach=reach,
+        )
     dof = theta.shape[1]
     groups = theta.shape[0] // width
     out = theta[::width].clone()
@@ -199,6 +205,71 @@ def refine_batch(
         work = project(work + step, bounds)
     out[index] = work.reshape(-1, width, dof)[:, 0]
     return Refined(out, converged)
+
+
+NUMPY_ROWS = 64
+"""Float64 CPU pose batches of at most this many rows are refined in NumPy (:func:`_refine_numpy`): there a
+step is some 60 small calls, and a NumPy call costs a fraction of a torch call's dispatch."""
+
+
+def _rotation_log_numpy(rot: np.ndarray) -> np.ndarray:
+    """:func:`rotation_log` in NumPy. ``[B, 3, 3] -> [B, 3]``."""
+    v = np.stack((rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]), axis=-1)
+    sin2 = np.sqrt((v * v).sum(-1, keepdims=True))
+    cos2 = np.trace(rot, axis1=-2, axis2=-1)[:, None] - 1.0
+    return v * (np.arctan2(sin2, cos2) / np.maximum(sin2, np.finfo(np.float64).tiny))
+
+
+def _refine_numpy(
+    robot, theta: Tensor, target: Tensor, bounds: JointBounds, *, width: int, max_iter: int, tol: float,
+    rot_tol: float, damping: float, reach: float | None,
+) -> Refined:
+    """:func:`refine_batch` for small float64 CPU pose batches, in NumPy (same steps, same answers up to rounding)."""
+    dof = theta.shape[1]
+    work = theta.detach().numpy().copy()
+    goal = target.detach().numpy()
+    lower, upper = bounds.lower.numpy(), bounds.upper.numpy()
+    wrap = bounds.wrap.numpy() if bounds.any_wrap else None
+    out = work[::width].copy()
+    converged = np.zeros(out.shape[0], dtype=bool)
+    index = np.arange(out.shape[0])
+    goal_p, goal_r = goal[:, :3, 3], goal[:, :3, :3]
+    if reach is not None:
+        with np.errstate(over="ignore"):  # a target 1e300 m away is simply not near
+            near = (np.sqrt((goal_p * goal_p).sum(-1)) <= reach).reshape(-1, width)[:, 0]
+        keep = np.repeat(near, width)
+        work, goal_p, goal_r, index = work[keep], goal_p[keep], goal_r[keep], index[near]
+    tol2, rot_tol2 = tol * tol, rot_tol * rot_tol
+    eye = np.eye(6)
+    for iteration in range(max_iter + 1):
+        if work.shape[0] == 0:
+            break
+        pose, jac = robot.pose_and_jacobian_numpy(work)
+        err = np.concatenate(
+            (goal_p - pose[:, :3, 3], _rotation_log_numpy(goal_r @ pose[:, :3, :3].transpose(0, 2, 1))), axis=-1
+        )
+        sq = err * err
+        done = ((sq[:, :3].sum(-1) <= tol2) & (sq[:, 3:].sum(-1) <= rot_tol2)).reshape(-1, width)
+        hit = done.any(axis=1)
+        if hit.any():
+            pick = np.arange(hit.shape[0]) * width + done.argmax(axis=1)
+            out[index[hit]] = work[pick[hit]]
+            converged[index[hit]] = True
+            keep = np.repeat(~hit, width)
+            work, goal_p, goal_r, jac, err, sq, index = (
+                work[keep], goal_p[keep], goal_r[keep], jac[keep], err[keep], sq[keep], index[~hit]
+            )
+        if index.shape[0] == 0 or iteration == max_iter:
+            break
+        lam = ERROR_DAMPING * sq.sum(-1) + damping
+        jt = jac.transpose(0, 2, 1)
+        gram = jac @ jt + lam[:, None, None] * eye
+        work = work + (jt @ np.linalg.solve(gram, err[..., None]))[..., 0]
+        if wrap is not None:
+            work = np.where(wrap, lower + np.remainder(work - lower, TWO_PI), work)
+        work = np.clip(work, lower, upper)
+    out[index] = work.reshape(-1, width, dof)[:, 0]
+    return Refined(torch.from_numpy(out), torch.from_numpy(converged))
 
 
 def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
