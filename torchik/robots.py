@@ -322,10 +322,17 @@ def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torc
 
 
 def _numpy_kernel(kernel: _Kernel) -> tuple:
-    """The float64 arrays :func:`_forward_numpy` reads: basis, const, offsets, steps, axes, revolute (or None)."""
+    """The float64 arrays :func:`_forward_numpy` reads: offset-times-basis, offset-times-const, steps, axes, revolute.
+
+    The origin is folded into each joint's basis (``O (B c + C) = (O B) c + O C``), one product less per step.
+    """
+    dof = kernel.offsets.shape[0]
+    basis = kernel.basis.numpy().reshape(dof, 4, 4, 4).transpose(0, 3, 1, 2)  # [dof, m, 4, 4]: B_m as matrices
+    folded = (kernel.offsets.numpy()[:, None] @ basis).reshape(dof, 4, 16)  # [dof, m, 16]
+    const = (kernel.offsets.numpy() @ kernel.const.numpy().reshape(dof, 4, 4)).reshape(dof, 16)
     steps = tuple(s if isinstance(s, int) else s[0].numpy() for s in kernel.steps)
     revolute = None if kernel.revolute is None else kernel.revolute.numpy()[:, 0, 0]
-    return kernel.basis.numpy(), kernel.const.numpy(), kernel.offsets.numpy(), steps, kernel.axes.numpy(), revolute
+    return folded, const, steps, kernel.axes.numpy(), revolute
 
 
 def _forward_numpy(arrays: tuple, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -335,36 +342,37 @@ def _forward_numpy(arrays: tuple, theta: np.ndarray) -> tuple[np.ndarray, np.nda
     of an IK step at batch 1. The arithmetic is the same up to rounding (the sums may run in another order),
     so it serves iterations whose answer is judged against a tolerance, not bit-exact kinematics.
     """
-    basis, const, offsets, steps, axes, revolute = arrays
+    folded, const, steps, axes, revolute = arrays
     n, dof = theta.shape
-    coef = np.empty((n, dof, 4, 1))
-    c = np.cos(theta)
-    coef[:, :, 0, 0] = c
-    coef[:, :, 1, 0] = np.sin(theta)
-    coef[:, :, 2, 0] = 1.0 - c
-    coef[:, :, 3, 0] = theta
-    local = offsets @ (basis @ coef + const).reshape(n, dof, 4, 4)
-    frames = np.empty((n, dof, 4, 4))
+    coef = np.empty((dof, n, 4))
+    c = np.cos(theta.T)
+    coef[:, :, 0] = c
+    coef[:, :, 1] = np.sin(theta.T)
+    coef[:, :, 2] = 1.0 - c
+    coef[:, :, 3] = theta.T
+    # [dof, B, 4] @ [dof, 4, 16]: each joint's local transform (origin times joint motion), flattened.
+    local = (coef @ folded + const[:, None]).reshape(dof, n, 4, 4)
+    frames = np.empty((dof, n, 4, 4))
     pose = None
     for step in steps:
-        t = local[:, step] if isinstance(step, int) else step
+        t = local[step] if isinstance(step, int) else step
         pose = t if pose is None else pose @ t
         if isinstance(step, int):
-            frames[:, step] = pose
+            frames[step] = pose
     if pose.ndim == 2:  # a chain of fixed joints only has no batch dimension yet
         pose = np.broadcast_to(pose, (n, 4, 4))
-    zp = frames @ axes  # [B, dof, 4, 2]: each joint's world axis z (column 0) and origin p (column 1)
-    z = zp[..., :3, 0]
-    r = pose[:, None, :3, 3] - zp[..., :3, 1]
-    jac = np.empty((n, dof, 6))
-    jac[..., 0] = z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1]
-    jac[..., 1] = z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2]
-    jac[..., 2] = z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]
-    jac[..., 3:] = z
+    zp = frames @ axes[:, None]  # [dof, B, 4, 2]: each joint's world axis z (column 0) and origin p (column 1)
+    z = zp[:, :, :3, 0]
+    r = pose[:, :3, 3] - zp[:, :, :3, 1]
+    jac = np.empty((6, dof, n))
+    jac[0] = z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1]
+    jac[1] = z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2]
+    jac[2] = z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]
+    jac[3:] = z.transpose(2, 0, 1)
     if revolute is not None:
-        jac[:, ~revolute, :3] = z[:, ~revolute]
-        jac[:, ~revolute, 3:] = 0.0
-    return pose, jac.transpose(0, 2, 1)
+        jac[:3, ~revolute] = z[~revolute].transpose(2, 0, 1)
+        jac[3:, ~revolute] = 0.0
+    return pose, jac.transpose(2, 0, 1)
 
 
 class Robot:

@@ -216,7 +216,7 @@ per query against 62 µs in torch; iiwa 14, 54 against 66). The bound keeps the 
 
 def _rotation_log_numpy(rot: np.ndarray) -> np.ndarray:
     """:func:`rotation_log` in NumPy. ``[B, 3, 3] -> [B, 3]``."""
-    v = np.stack((rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]), axis=-1)
+    v = (rot - rot.transpose(0, 2, 1))[:, _AXIAL_ROW, _AXIAL_COL]
     sin2 = np.sqrt((v * v).sum(-1, keepdims=True))
     cos2 = np.trace(rot, axis1=-2, axis2=-1)[:, None] - 1.0
     return v * (np.arctan2(sin2, cos2) / np.maximum(sin2, np.finfo(np.float64).tiny))
