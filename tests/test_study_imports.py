@@ -98,7 +98,10 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_registry_covers_every_model():
-    assert sorted(MODEL_NAMES) == sorted(n for n in torchik.models.__all__ if n != "LocalModel")
+    # Every exported model is one of the study's models or one of its baselines.
+    from torchik.study.registry import BASELINES
+
+    assert sorted([*MODEL_NAMES, *BASELINES]) == sorted(n for n in torchik.models.__all__ if n != "LocalModel")
 
 
 def test_model_names_live_in_the_registry_and_the_reference_data():
