@@ -91,7 +91,16 @@ def run_robot(robot: str) -> list[dict]:
         row["reference_ms"] = ref.get(robot)
         row["ratio"] = row["test_ms"] / row["reference_ms"] if row["reference_ms"] else None
         row["target_ratio"] = target
+        _print_row(row)
     return rows
+
+
+def _print_row(r: dict) -> None:
+    ref = f"{r['reference_ms']:.2e}" if r["reference_ms"] else "-"
+    ratio = f"{r['ratio']:.2f}" if r["ratio"] is not None else "-"
+    target = f"<={r['target_ratio']}" if r["target_ratio"] else "-"
+    print(f"{r['robot']:9} {r['model']:28} {r['variant']:9} {r['test_ms']:9.2e} {ref:>9} {ratio:>6} {target:>6} "
+          f"{r['fit_seconds']:7.2f}", flush=True)
 
 
 def main() -> None:
@@ -100,15 +109,9 @@ def main() -> None:
     parser.add_argument("--out", default="results/bench_accuracy.json")
     args = parser.parse_args()
     rows = []
+    print(f"{'robot':9} {'model':28} {'variant':9} {'test MS':>9} {'issue':>9} {'ratio':>6} {'target':>6} {'fit s':>7}")
     for robot in args.robots.split(","):
         rows.extend(run_robot(robot))
-    print(f"{'robot':9} {'model':28} {'variant':9} {'test MS':>9} {'issue':>9} {'ratio':>6} {'target':>6} {'fit s':>7}")
-    for r in rows:
-        ref = f"{r['reference_ms']:.2e}" if r["reference_ms"] else "-"
-        ratio = f"{r['ratio']:.2f}" if r["ratio"] is not None else "-"
-        target = f"<={r['target_ratio']}" if r["target_ratio"] else "-"
-        print(f"{r['robot']:9} {r['model']:28} {r['variant']:9} {r['test_ms']:9.2e} {ref:>9} {ratio:>6} {target:>6} "
-              f"{r['fit_seconds']:7.2f}")
     for robot in dict.fromkeys(r["robot"] for r in rows):
         local = [r for r in rows if r["robot"] == robot and r["variant"] != "baseline"]
         best = min(local, key=lambda r: r["test_ms"])
