@@ -98,10 +98,10 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_registry_covers_every_model():
-    # The study's six local models, each exported by torchik.models (the GP/MLP baselines are not study models).
-    six = ["CP", "KSOM", "LLM", "LMN", "LWR", "RBFN"]
-    assert sorted(MODEL_NAMES) == six
-    assert set(six) <= set(torchik.models.__all__)
+    # Every exported model is one of the study's models or one of its baselines.
+    from torchik.study.registry import BASELINES
+
+    assert sorted([*MODEL_NAMES, *BASELINES]) == sorted(n for n in torchik.models.__all__ if n != "LocalModel")
 
 
 def test_model_names_live_in_the_registry_and_the_reference_data():
