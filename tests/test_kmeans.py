@@ -114,3 +114,26 @@ def test_bad_types_and_data():
         KMeans(2).winner(torch.rand(3, 2))
     with pytest.raises(NotFittedError):
         KMeans(2).step(torch.rand(3, 2))
+
+
+def test_large_run_split_over_threads_matches_brute_force():
+    # N > 2**22 / Q, so the samples are scored in small blocks on one slice per thread.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        g = torch.Generator().manual_seed(4)
+        x = torch.rand(4500, 3, generator=g, dtype=torch.float64)
+        km = KMeans(1000, max_iter=2, tol=0.0, seed=0).start(x)
+        start = km.prototypes.clone()
+        d2 = ((x[:, None, :] - start[None, :, :]) ** 2).sum(-1)
+        assert torch.equal(km.labels_, d2.argmin(-1))
+        torch.testing.assert_close(km.distortion_, d2.amin(-1).mean())
+        km.step(x)
+        labels = d2.argmin(-1)
+        for i in range(0, 1000, 97):  # moved cells sit at the mean of their samples
+            if (labels == i).any():
+                torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0))
+        d2 = ((x[:, None, :] - km.prototypes[None, :, :]) ** 2).sum(-1)
+        assert torch.equal(km.labels_, d2.argmin(-1))
+    finally:
+        torch.set_num_threads(threads)

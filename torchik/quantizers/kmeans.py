@@ -13,6 +13,8 @@ the farthest samples in turn); the distortion still never increases, since re-se
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import torch
 from torch import Tensor, nn
 
@@ -22,8 +24,13 @@ from torchik.exceptions import NotFittedError
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
 
-# Elements of one block of the [N, Q] score matrix (32 MB in float64).
+# Elements of one block of the [N, Q] score matrix (32 MB in float64), for queries.
 _BLOCK_ELEMENTS = 1 << 22
+# Elements of one block of training scores when the samples are split over threads: below ATen's parallel
+# grain (32768), so the product and the arg-min of a block run on the calling thread with no team to
+# synchronize, and small enough (256 KiB) that the scores the product writes are still in cache when the
+# arg-min reads them. Per-op threading on 32 MB blocks made a Lloyd pass several times slower at Q = 1000.
+_THREAD_BLOCK_ELEMENTS = 1 << 15
 
 
 def squared_distances(x: Tensor, c: Tensor) -> Tensor:
@@ -68,6 +75,8 @@ class _Samples:
     scores are formed for blocks of samples (one block at the study's sizes), so memory stays O(N + Q d)
     above the data, and the work buffers are allocated once per run: at the study's sizes allocation is a
     visible share of an iteration.
+    Larger runs on several CPU threads score one slice of samples per thread in blocks small enough to stay
+    in that core's cache.
     """
 
     def __init__(self, x: Tensor, n_clusters: int) -> None:
@@ -79,8 +88,18 @@ class _Samples:
         n = x.shape[0]
         self.rows = min(n, max(1, _BLOCK_ELEMENTS // n_clusters))
         self._c_aug = x.new_empty(n_clusters, self.d + 1)
-        self._scores = x.new_empty(self.rows, n_clusters)
         self.sums = x.new_empty(n_clusters, self.d + 1)
+        # Large runs on the CPU split the samples into one slice per intra-op thread, each scored in
+        # cache-sized blocks (as scikit-learn's Lloyd does with its OpenMP chunks); the ops release the GIL.
+        threads = torch.get_num_threads() if x.device.type == "cpu" else 1
+        if n > self.rows and threads > 1:
+            self.threads = threads
+            self.rows = max(1, _THREAD_BLOCK_ELEMENTS // n_clusters)
+            bounds = [n * t // threads for t in range(threads + 1)]
+            self._slices = [(lo, hi, x.new_empty(self.rows, n_clusters)) for lo, hi in zip(bounds, bounds[1:])]
+        else:
+            self.threads = 1
+            self._slices = [(0, n, x.new_empty(self.rows, n_clusters))]
 
     def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
         """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]``."""
@@ -88,15 +107,26 @@ class _Samples:
         torch.sum(c * c, dim=-1, keepdim=True, out=self._c_aug[:, self.d :])
         n = self.aug.shape[0]
         if self.rows == n:
-            torch.mm(self.aug, self._c_aug.t(), out=self._scores)
-            return self._scores.min(-1)
+            scores = self._slices[0][2]
+            torch.mm(self.aug, self._c_aug.t(), out=scores)
+            return scores.min(-1)
         score = self.x.new_empty(n)
         index = torch.empty(n, dtype=torch.long, device=self.x.device)
-        for s in range(0, n, self.rows):
-            e = min(s + self.rows, n)
-            block = self._scores[: e - s]
-            torch.mm(self.aug[s:e], self._c_aug.t(), out=block)
-            torch.min(block, -1, out=(score[s:e], index[s:e]))
+
+        def run(part: tuple[int, int, Tensor]) -> None:
+            lo, hi, scores = part
+            for s in range(lo, hi, self.rows):
+                e = min(s + self.rows, hi)
+                block = scores[: e - s]
+                torch.mm(self.aug[s:e], self._c_aug.t(), out=block)
+                torch.min(block, -1, out=(score[s:e], index[s:e]))
+
+        if self.threads == 1:
+            run(self._slices[0])
+        else:
+            with ThreadPoolExecutor(self.threads) as pool:
+                for done in [pool.submit(run, part) for part in self._slices]:
+                    done.result()
         return score, index
 
     def distortion(self, score: Tensor) -> float:
