@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import pickle
 import sys
 import warnings
 from collections.abc import Iterator, Sequence
@@ -103,6 +104,13 @@ def _worker_init() -> None:
     warnings.simplefilter("ignore")  # fit_cell records the fits' warnings in the cell
 
 
+def _fit_pickled(task: CellTask, splits: bytes, seed: int, runs: int) -> bytes:
+    # Tensors cross the process boundary as plain pickles (their bytes inline): multiprocessing's own reducer
+    # passes every tensor storage as a file descriptor, and a study's thousands of fitted states exhaust them
+    # ("received 0 items of ancdata").
+    return pickle.dumps(fit_task(task, pickle.loads(splits), seed, runs))
+
+
 class LocalBackend:
     """Fit cells on this machine: in this process (``jobs=1``) or in ``jobs`` spawned worker processes.
 
@@ -133,9 +141,10 @@ class LocalBackend:
 
         ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads can hang
         with ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx, initializer=_worker_init) as pool:
-            futures = {pool.submit(fit_task, task, splits, seed, runs): task for task in tasks}
+            blob = pickle.dumps(splits)
+            futures = {pool.submit(_fit_pickled, task, blob, seed, runs): task for task in tasks}
             for fut in as_completed(futures):
-                yield futures[fut], fut.result()
+                yield futures[fut], pickle.loads(fut.result())  # our own workers' output
 
     def close(self) -> None:
         """Nothing outlives :meth:`map`."""
