@@ -54,6 +54,12 @@ def pose_error(robot: Robot, pose: Tensor, target: Tensor, orientation: Tensor |
         target: Target positions. Shape ``[B, task_dim]``.
         orientation: Target rotation, or None for position only. Shape ``[3, 3]``.
 
+    Shape:
+        - pose: ``[B, 4, 4]``
+        - target: ``[B, task_dim]``
+        - orientation: ``[3, 3]``
+        - output: ``[B, task_dim]`` or ``[B, task_dim + 3]``
+
     Returns:
         The stacked error. Shape ``[B, task_dim]`` or ``[B, task_dim + 3]``.
     """
@@ -110,6 +116,11 @@ def refine(
         max_step: Largest joint step per iteration (Euclidean norm, radians).
         orientation: ``"robot"`` uses ``robot.orientation`` (None for the planar arm and plain URDFs); a
             ``[3, 3]`` rotation or None overrides it.
+
+    Shape:
+        - theta0: ``[..., dof]``
+        - target: ``[..., task_dim]``
+        - output: ``([..., dof], [...])``
 
     Returns:
         ``(theta, converged)`` with shapes ``[..., dof]`` and ``[...]``.
@@ -262,6 +273,11 @@ def refine_pose(
         tol: Position tolerance in metres.
         rot_tol: Orientation tolerance in radians (the angle between the orientations).
         damping: λ̄, the constant part of the damping.
+
+    Shape:
+        - theta0: ``[..., dof]``
+        - target: ``[..., 4, 4]``
+        - output: ``([..., dof], [...])``
 
     Returns:
         ``(theta [..., dof], converged [...])``; ``theta`` always lies within the joint limits.

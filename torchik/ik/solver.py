@@ -344,6 +344,10 @@ class LearnedIK(nn.Module):
         Args:
             target: Poses ``[..., 4, 4]`` (``task="pose"``) or positions ``[..., task_dim]``.
 
+        Shape:
+            - target: ``[..., 4, 4]`` (pose task) or ``[..., task_dim]`` (position task)
+            - output: ``theta [..., dof]``, ``converged [...]``, ``in_domain [...]``
+
         Returns:
             :class:`IKSolution` with ``theta [..., dof]``, ``converged [...]`` and ``in_domain [...]``.
 
@@ -388,6 +392,10 @@ class LearnedIK(nn.Module):
             target: Poses ``[..., 4, 4]`` (``task="pose"``) or positions ``[..., task_dim]``.
             max_solutions: S, the number of solution slots.
 
+        Shape:
+            - target: ``[..., 4, 4]`` (pose task) or ``[..., task_dim]`` (position task)
+            - output: ``([..., S, dof], [..., S])``
+
         Returns:
             ``(theta [..., S, dof], valid [..., S])``; valid solutions first, invalid slots NaN.
 
@@ -424,6 +432,10 @@ class LearnedIK(nn.Module):
 
         Args:
             target: Poses ``[..., 4, 4]`` or positions ``[..., task_dim]``.
+
+        Shape:
+            - target: ``[..., 4, 4]`` (pose task) or ``[..., task_dim]`` (position task)
+            - output: ``[..., dof]``
 
         Returns:
             Joint angles. Shape ``[..., dof]``.
