@@ -25,6 +25,11 @@ SPECS = [
     ("LLM", "torchik.models.llm", "LLM", ((3, 3),), {"schedule": SOMSchedule(epochs=4)}),
     ("KSOM", "torchik.models.ksom", "KSOM", ((3, 3), 4), {"schedule": SOMSchedule(epochs=4)}),
     ("CP", "torchik.models.cp", "CP", ((3, 3),), {"schedule": SOMSchedule(epochs=4)}),
+    # The tuning settings beyond the study (issue #11).
+    ("RBFN-tuned", "torchik.models.rbfn", "RBFN", (8,), {"width_factor": 4.0, "ridge": 1e-6}),
+    ("LMN-global-tuned", "torchik.models.lmn", "LMN", (6,), {"fitting": "global", "width_factor": 3.0, "ridge": 1e-6}),
+    ("LLM-quadratic", "torchik.models.llm", "LLM", ((2, 2),), {"degree": 2, "schedule": SOMSchedule(epochs=4)}),
+    ("KSOM-quadratic", "torchik.models.ksom", "KSOM", ((3, 3), 7), {"degree": 2, "schedule": SOMSchedule(epochs=4)}),
 ]
 
 

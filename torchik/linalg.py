@@ -22,7 +22,8 @@ from torch import Tensor
 from torchik._checks import warn as _warn
 
 __all__ = [
-    "LstsqResult", "lstsq", "lstsq_blocks", "solve_normal_equations", "add_bias", "damped_least_squares", "spd_solve",
+    "LstsqResult", "lstsq", "lstsq_blocks", "normal_equations", "solve_normal_equations", "add_bias",
+    "quadratic_features", "damped_least_squares", "spd_solve",
 ]
 
 
@@ -167,6 +168,27 @@ def lstsq_blocks(
     Raises:
         ValueError: If there is no block.
     """
+    gram, rhs, out_dtype = normal_equations(blocks)
+    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
+    return LstsqResult(solution.to(out_dtype), deficient)
+
+
+def normal_equations(blocks: Iterable[tuple[Tensor, Tensor, Tensor | None]]) -> tuple[Tensor, Tensor, torch.dtype]:
+    """The normal equations ``(Aᵀ W A, Aᵀ W B)`` accumulated over row blocks, as :func:`lstsq_blocks` forms them.
+
+    For a caller that changes them before solving (a ridge penalty added to the Gram matrix) with
+    :func:`solve_normal_equations`.
+
+    Args:
+        blocks: Triples ``(A_b, B_b, W_b)`` of row blocks, as for :func:`lstsq_blocks`.
+
+    Returns:
+        The Gram matrices ``[..., p, p]`` and right-hand sides ``[..., p, n]`` in the working precision
+        (float64 for lower-precision inputs), and the dtype of ``B`` (the solution's dtype).
+
+    Raises:
+        ValueError: If there is no block.
+    """
     gram = rhs = None
     out_dtype = None
     for a, b, weights in blocks:
@@ -178,13 +200,28 @@ def lstsq_blocks(
         gram, rhs = (g, r) if gram is None else (gram + g, rhs + r)
     if gram is None:
         raise ValueError("lstsq_blocks: got no block of rows")
-    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
-    return LstsqResult(solution.to(out_dtype), deficient)
+    return gram, rhs, out_dtype
 
 
 def add_bias(x: Tensor) -> Tensor:
     """Prepend a constant 1 to the last dimension: ``[..., m] -> [..., 1 + m]``."""
     return torch.cat([torch.ones_like(x[..., :1]), x], dim=-1)
+
+
+def quadratic_features(d: Tensor) -> Tensor:
+    """The quadratic monomials ``d_j d_k`` (``j <= k``, the upper triangle, row by row) of the last dimension.
+
+    For ``m = 2`` the columns are ``d_1², d_1 d_2, d_2²``; there are ``m (m + 1) / 2``. The local maps of
+    degree 2 (LLM, KSOM) are linear in ``[1; d; quadratic_features(d)]``.
+
+    Args:
+        d: Offsets. Shape ``[..., m]``.
+
+    Returns:
+        The monomials. Shape ``[..., m (m + 1) / 2]``.
+    """
+    rows, cols = torch.triu_indices(d.shape[-1], d.shape[-1], device=d.device)
+    return d[..., rows] * d[..., cols]
 
 
 def damped_least_squares(jac: Tensor, err: Tensor, damping: float) -> Tensor:

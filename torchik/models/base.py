@@ -144,8 +144,7 @@ class LocalModel(nn.Module):
                 f"but start() was called with widths {self._training_shape}"
             )
         done = bool(self._step(x, theta))
-        self._features = torch.tensor([x.shape[-1], theta.shape[-1]], dtype=torch.long, device=x.device)
-        self.domain_radius = self.domain_factor * self._nearest_anchor_distance(x, training=True).amax()
+        self._mark_fitted(x, theta.shape[-1])
         return done
 
     def forward(self, x: Tensor) -> Tensor:
@@ -225,6 +224,11 @@ class LocalModel(nn.Module):
         return 1
 
     # ------------------------------------------------------------------ helpers
+    def _mark_fitted(self, x: Tensor, n_out: int) -> None:
+        """Record the fitted widths and learn the domain radius (the end of every step, or of a ``fit``)."""
+        self._features = torch.tensor([x.shape[-1], n_out], dtype=torch.long, device=x.device)
+        self.domain_radius = self.domain_factor * self._nearest_anchor_distance(x, training=True).amax()
+
     def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False) -> Tensor:
         """Distance of each point to its nearest anchor ``[B, m] -> [B]``, over blocks of points and anchors."""
         anchors = self._anchors().to(x.dtype)
@@ -274,7 +278,7 @@ class LocalModel(nn.Module):
         return x.reshape(-1, self.in_features).to(self._buffer_dtype())
 
     def get_extra_state(self) -> dict:
-        """The class name and the predict-time hyper-parameters (``_predict_options``), so a state is a whole model."""
+        """The class name and the hyper-parameters a saved model carries (``_predict_options``), so a state is a whole model."""
         return {"class": type(self).__name__, **self._predict_options()}
 
     def set_extra_state(self, state: dict) -> None:
@@ -283,7 +287,9 @@ class LocalModel(nn.Module):
                 setattr(self, key, value)
 
     def _predict_options(self) -> dict:
-        """Hyper-parameters the forward pass reads, saved with the state and adopted on load."""
+        """Hyper-parameters saved with the state and adopted on load: those the forward pass reads, and the
+        fit-time settings that made the learned buffers (a state saved before a setting existed keeps the
+        instance's own value)."""
         return {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):

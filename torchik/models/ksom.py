@@ -6,8 +6,9 @@ import torch
 from torch import Tensor
 
 from torchik._checks import check_bool, check_int
-from torchik.linalg import lstsq
+from torchik.linalg import lstsq, quadratic_features
 from torchik.models._som_model import SOMModel
+from torchik.models.llm import check_degree
 from torchik.quantizers.som import SOMSchedule, sq_distances
 
 __all__ = ["KSOM"]
@@ -30,12 +31,21 @@ class KSOM(SOMModel):
     the nearest prototype's ``theta`` and ``k = 2`` interpolates along the line through two prototypes.
     All queries are solved in one batched least-squares call.
 
+    With ``degree=2`` (beyond the study) the local map also has the quadratic terms of the offsets
+    ``d_j = w_x,j − x`` of the neighbours from the query: ``theta`` is the value at ``d = 0`` of the
+    least-squares fit ``θ ≈ b + Aᵀ d + Cᵀ q(d)``, ``q(d)`` the monomials ``d_a d_b`` (``a <= b``), with the
+    intercept b unpenalized as above (features and targets centred on the neighbours' means) and the
+    offsets divided by their root mean square per query (no well-posed solution changes). That needs
+    ``k >= 1 + m + m (m + 1) / 2`` neighbours (6 for m = 2, 10 for m = 3) in general position; with fewer,
+    the coefficients are the minimum-norm least-squares solution, as for the affine map.
+
     Args:
         grid: SOM grid ``(P1, P2)``; the study selected 529 units / K = 100 (planar), 121 / 4 (PUMA 560)
             and 36 / 16 (HP6).
         k: Number of nearest units per query, ``1 <= k <= P1 * P2``. Settable after fit, so that several
             values can be evaluated on one trained map.
         bias: Fit the affine map (True) or the study's linear ``theta = M x`` (False).
+        degree: 1 (affine or linear map, the study's) or 2 (quadratic terms added; needs ``bias=True``).
         schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
             neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator; None draws one.
@@ -67,15 +77,18 @@ class KSOM(SOMModel):
         k: int = 8,
         *,
         bias: bool = True,
+        degree: int = 1,
         schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         check_bool("KSOM", "bias", bias)
+        degree = check_degree("KSOM", degree, bias)
         super().__init__(
             grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
+        self.degree = degree
         self.k = k
 
     @property
@@ -91,16 +104,18 @@ class KSOM(SOMModel):
         self._k = value
 
     def _model_options(self) -> tuple:
-        return (self.bias,)
+        return (self.bias, self.degree)
 
     def _predict_options(self) -> dict:
-        return {"bias": self.bias, "k": self.k}
+        return {"bias": self.bias, "k": self.k, "degree": self.degree}
 
     def set_extra_state(self, state: dict) -> None:
         # Not compared with this instance's grid: the map adopts its saved grid after this (submodules load
         # after their parent), and the saved k fits the saved grid.
         self.bias = check_bool("KSOM", "bias", state["bias"])
         self._k = check_int("KSOM", "k", state["k"])
+        # A state saved before degree existed holds affine (or linear) maps.
+        self.degree = check_degree("KSOM", state.get("degree", 1), self.bias)
 
     def _predict(self, x: Tensor) -> Tensor:
         m = x.shape[-1]
@@ -108,6 +123,8 @@ class KSOM(SOMModel):
         px, pt = protos[:, :m], protos[:, m:]
         idx = sq_distances(x[None], px[None])[0].topk(self.k, dim=-1, largest=False).indices
         nx, nt = px[idx], pt[idx]
+        if self.degree == 2:
+            return self._predict_quadratic(x, nx, nt)
         # A system that is rank deficient by construction (too few neighbours) is documented, not warned.
         warn = self.k > m if self.bias else self.k >= m
         if self.bias:
@@ -116,3 +133,16 @@ class KSOM(SOMModel):
             return mt + ((x - mx)[:, None, :] @ coef)[:, 0]
         coef = lstsq(nx, nt, warn=warn, what="KSOM query").solution
         return (x[:, None, :] @ coef)[:, 0]
+
+    def _predict_quadratic(self, x: Tensor, nx: Tensor, nt: Tensor) -> Tensor:
+        """Value at the query of the quadratic fit through the neighbours ``nx [B, k, m]``, ``nt [B, k, n]``."""
+        m = x.shape[-1]
+        d = nx - x[:, None, :]
+        scale = d.pow(2).sum(-1).mean(-1).sqrt()
+        d = d / torch.where(scale > 0, scale, torch.ones_like(scale))[:, None, None]
+        f = torch.cat([d, quadratic_features(d)], dim=-1)
+        fm, mt = f.mean(1), nt.mean(1)
+        warn = self.k > f.shape[-1]  # fewer neighbours than coefficients is documented, not warned
+        coef = lstsq(f - fm[:, None], nt - mt[:, None], warn=warn, what="KSOM query").solution
+        # The fit's value at d = 0, where every feature is 0.
+        return mt - (fm[:, None, :] @ coef)[:, 0]

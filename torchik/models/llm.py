@@ -5,15 +5,39 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchik._checks import check_bool, warn
-from torchik.linalg import add_bias, lstsq, lstsq_blocks
+from torchik._checks import check_bool, check_int, warn
+from torchik.linalg import add_bias, lstsq, lstsq_blocks, quadratic_features
 from torchik.models._som_model import SOMModel
 from torchik.quantizers.som import SOMSchedule, sq_distances
 
-__all__ = ["LLM"]
+__all__ = ["LLM", "local_design"]
 
 # Elements of one block of the units' [Q, B, p] cell designs (32 MB in float64).
 _BLOCK_ELEMENTS = 1 << 22
+
+
+def local_design(d: Tensor, degree: int) -> Tensor:
+    """The local map's design ``[1; d]`` (degree 1) or ``[1; d; quadratic_features(d)]`` (degree 2).
+
+    Args:
+        d: Offsets from the unit's prototype. Shape ``[..., m]``.
+        degree: 1 or 2.
+
+    Returns:
+        The design rows. Shape ``[..., 1 + m]`` or ``[..., 1 + m + m (m + 1) / 2]``.
+    """
+    a = add_bias(d)
+    return a if degree == 1 else torch.cat([a, quadratic_features(d)], dim=-1)
+
+
+def check_degree(owner: str, degree: object, bias: bool) -> int:
+    """The local maps' degree, 1 or 2 (2 needs the affine form ``bias=True``)."""
+    degree = check_int(owner, "degree", degree)
+    if degree not in (1, 2):
+        raise ValueError(f"{owner}: degree must be 1 (affine local maps) or 2 (quadratic), got {degree}")
+    if degree == 2 and not bias:
+        raise ValueError(f"{owner}: degree=2 needs bias=True (quadratic terms of x − w_i extend the affine map)")
+    return degree
 
 
 class LLM(SOMModel):
@@ -26,7 +50,16 @@ class LLM(SOMModel):
         theta = A_i* [1; x - w_i*]      (bias=True, the default: an affine map centred on the prototype)
         theta = A_i* x                  (bias=False: the study's equation, no constant term)
 
-    (study §5, "Known issue": torchik fits affine local maps by default.) All ``Q`` cell problems are solved
+    (study §5, "Known issue": torchik fits affine local maps by default.) With ``degree=2`` (beyond the study)
+    each map also has the quadratic terms of ``d = x - w_i`` (``d_j d_k``, ``j <= k``)::
+
+        theta = A_i* [1; d; d_1², d_1 d_2, ..., d_m²]
+
+    which needs ``1 + m + m (m + 1) / 2`` independent samples in a cell (6 for m = 2, 10 for m = 3). A unit
+    whose cell has fewer keeps its affine map (fitted, or borrowed as below) with zero quadratic terms,
+    and a ``RuntimeWarning`` counts such units. The quadratic fit is solved on offsets divided by one
+    scale (the root mean squared distance of the samples to their winners), which changes no
+    well-posed solution but keeps the Gram matrices well scaled. All ``Q`` cell problems are solved
     in one batched weighted least-squares call (0/1 weights). The maps are refitted after every SOM epoch.
     A unit whose cell is empty or too small (fewer samples than coefficients, or collinear samples) has no
     well-posed fit: it takes the map of the nearest unit (in input space) whose fit is well posed,
@@ -36,6 +69,7 @@ class LLM(SOMModel):
     Args:
         grid: SOM grid ``(P1, P2)``; the study selected 121 units (planar) and 64 (PUMA 560, HP6).
         bias: Fit affine maps ``A_i [1; x - w_i]`` (True) or the study's linear ``A_i x`` (False).
+        degree: 1 (affine or linear maps, the study's) or 2 (quadratic terms added; needs ``bias=True``).
         schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
             neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator (SOM initialization and sample order); None draws one.
@@ -43,7 +77,8 @@ class LLM(SOMModel):
 
     Attributes:
         som: The trained map; ``som.prototypes`` ``[Q, m]`` are the ``in_domain`` anchors.
-        coef_: The units' maps ``A_i``. Shape ``[Q, 1 + m, n]`` (bias) or ``[Q, m, n]``.
+        coef_: The units' maps ``A_i``. Shape ``[Q, 1 + m, n]`` (bias), ``[Q, m, n]`` (no bias) or
+            ``[Q, 1 + m + m (m + 1) / 2, n]`` (degree 2).
 
     Shape:
         - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
@@ -62,50 +97,79 @@ class LLM(SOMModel):
         grid: tuple[int, int] = (8, 8),
         *,
         bias: bool = True,
+        degree: int = 1,
         schedule: SOMSchedule | None = None,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         check_bool("LLM", "bias", bias)
+        degree = check_degree("LLM", degree, bias)
         super().__init__(
             grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
+        self.degree = degree
         self._warned = False
         self.register_buffer("coef_", torch.empty(0))
 
     def _model_options(self) -> tuple:
-        return (self.bias,)
+        return (self.bias, self.degree)
 
     def _predict_options(self) -> dict:
-        return {"bias": self.bias}
+        return {"bias": self.bias, "degree": self.degree}
 
     def _refit(self, x: Tensor, theta: Tensor) -> None:
         w = self.som.prototypes[0].to(x.dtype)
         q = w.shape[0]
         win = self.som.winner(x)
+        final = self.som.done and not self._warned
+        design = (lambda d: add_bias(d)) if self.bias else None
+        coef, bad = self._cell_fits(x, theta, w, win, design)
+        p = coef.shape[1]
+        messages = []
+        if bool(bad.any()):
+            coef = self._borrow(coef, bad, w, x, theta)
+            messages.append(
+                f"LLM: {int(bad.sum())} of {q} units have an empty or too small Voronoi cell (fewer than "
+                f"{p} independent samples); they use the map of the nearest well-posed unit"
+            )
+        if self.degree == 2:
+            # Offsets in units of their root mean square (one scalar), then the coefficients scaled back.
+            scale = (x - w[win]).pow(2).sum(-1).mean().sqrt()
+            scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+            quad, bad2 = self._cell_fits(x, theta, w, win, lambda d: local_design(d / scale, 2))
+            m = x.shape[1]
+            powers = torch.cat([x.new_zeros(1), x.new_ones(m), x.new_full((m * (m + 1) // 2,), 2.0)])
+            quad = quad / scale.pow(powers)[None, :, None]
+            affine = torch.cat([coef, coef.new_zeros(q, quad.shape[1] - p, coef.shape[2])], dim=1)
+            coef = torch.where(bad2[:, None, None], affine, quad)
+            if bool(bad2.any()):
+                messages.append(
+                    f"LLM: {int(bad2.sum())} of {q} units have fewer than {quad.shape[1]} independent samples "
+                    "for a quadratic map; they keep their affine map"
+                )
+        if final and messages:
+            self._warned = True
+            for message in messages:
+                warn(message)
+        self.coef_ = coef
+
+    def _cell_fits(self, x: Tensor, theta: Tensor, w: Tensor, win: Tensor, design) -> tuple[Tensor, Tensor]:
+        """Every unit's least-squares map on its own cell; ``design(d)`` of the offsets (None: the plain x)."""
+        q = w.shape[0]
         units = torch.arange(q, device=x.device)[:, None]
-        p = x.shape[1] + 1 if self.bias else x.shape[1]
+        p = design(x[:1] - w[:1]).shape[-1] if design is not None else x.shape[1]
 
         def cells(s: int, e: int) -> tuple[Tensor, Tensor, Tensor]:
             # Every unit's problem over a block of samples, with 0/1 weights selecting its own cell.
             xb = x[s:e]
-            a = add_bias(xb[None] - w[:, None]) if self.bias else xb.expand(q, *xb.shape)
+            a = design(xb[None] - w[:, None]) if design is not None else xb.expand(q, *xb.shape)
             return a, theta[s:e].expand(q, -1, -1), (win[None, s:e] == units).to(x.dtype)
 
         # Blocks of samples keep the [Q, B, p] designs bounded; one block at the study's sizes.
         rows = x.shape[0] if x.shape[0] * q * p <= _BLOCK_ELEMENTS else max(1, _BLOCK_ELEMENTS // (q * p))
         blocks = (cells(s, min(s + rows, x.shape[0])) for s in range(0, x.shape[0], rows))
-        coef, bad = lstsq_blocks(blocks, warn=False, what="LLM cell")
-        if bool(bad.any()):
-            coef = self._borrow(coef, bad, w, x, theta)
-            if self.som.done and not self._warned:
-                self._warned = True
-                warn(
-                    f"LLM: {int(bad.sum())} of {q} units have an empty or too small Voronoi cell (fewer than "
-                    f"{p} independent samples); they use the map of the nearest well-posed unit"
-                )
-        self.coef_ = coef
+        return lstsq_blocks(blocks, warn=False, what="LLM cell")
 
     def _borrow(self, coef: Tensor, bad: Tensor, w: Tensor, x: Tensor, theta: Tensor) -> Tensor:
         good = (~bad).nonzero().squeeze(-1)
@@ -127,5 +191,5 @@ class LLM(SOMModel):
     def _predict(self, x: Tensor) -> Tensor:
         win = self.som.winner(x)
         w = self.som.prototypes[0, win]
-        design = add_bias(x - w) if self.bias else x
+        design = local_design(x - w, self.degree) if self.bias else x
         return torch.einsum("bp,bpn->bn", design, self.coef_[win])

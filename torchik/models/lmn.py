@@ -20,6 +20,15 @@ blended output ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]``, which is linear in th
 of local model networks by Murray-Smith and Johansen). The local (study) fit ignores the blending: with the
 default width each prediction mixes several neighbours' maps extrapolated out of their cells, which on the
 planar arm makes it ten times worse than using the winner's map alone; the global fit removes that error.
+
+Beyond the study, ``width_factor`` widens the units and ``ridge`` regularizes the maps. In the global fit the
+penalty is ``λ Σ_j s_j ‖P β_{·j}‖²`` over the units' coefficients β of each local feature j (offset, and the
+slope of each input or each input's linear coefficient), ``P = I − 11ᵀ/Q``: the units' deviations from their
+mean map are penalized, not the mean map (``torchik.models.rbfn.add_consensus_ridge``). In the local fit
+each cell's correction of the global map is penalized on its slopes, ``λ s_i ‖Δ A_i‖²`` with ``s_i`` the
+mean diagonal of the cell's slope Gram matrix (``tr(Σ_k d_k d_kᵀ) / m`` over the cell's samples,
+``d_k = x_k − c_i``, or ``x_k`` for ``bias=False``): the offset is free and a large λ gives every cell the
+global slopes.
 """
 
 from __future__ import annotations
@@ -29,8 +38,8 @@ from torch import Tensor
 
 from torchik._checks import check_bool, check_choice
 from torchik._checks import warn as warn_user
-from torchik.linalg import add_bias, lstsq, lstsq_blocks, solve_normal_equations
-from torchik.models.rbfn import GaussianUnits, normalized_basis, normalized_mixture, sample_blocks
+from torchik.linalg import add_bias, lstsq, normal_equations, solve_normal_equations
+from torchik.models.rbfn import GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, sample_blocks
 
 __all__ = ["LMN"]
 
@@ -45,6 +54,8 @@ class LMN(GaussianUnits):
         n_centers: Number of centres Q (>= 1, at most the number of training samples).
         width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)`` (see
             ``torchik.models.rbfn.default_width``).
+        width_factor: Multiplies the width, the rule's or the given one (> 0; 1 is the study's).
+        ridge: λ >= 0 of the ridge penalty of the module docstring (0: ordinary least squares, the study's).
         bias: Fit affine local maps on ``[1; x − c_i]`` (True) or linear maps on ``x`` (False).
         fitting: ``"local"`` (the study: each map by least squares on its own cell) or ``"global"`` (all maps
             jointly through the normalized-Gaussian blend; ``Q (1 + m)`` coefficients per joint, so keep
@@ -77,6 +88,8 @@ class LMN(GaussianUnits):
         n_centers: int,
         *,
         width: float | None = None,
+        width_factor: float = 1.0,
+        ridge: float = 0.0,
         bias: bool = True,
         fitting: str = "local",
         max_iter: int = 100,
@@ -87,13 +100,14 @@ class LMN(GaussianUnits):
         check_bool("LMN", "bias", bias)
         check_choice("LMN", "fitting", fitting, ("local", "global"))
         super().__init__(
-            n_centers, width=width, max_iter=max_iter, tol=tol, seed=seed, domain_factor=domain_factor
+            n_centers, width=width, width_factor=width_factor, ridge=ridge, max_iter=max_iter, tol=tol,
+            seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
         self.fitting = fitting
 
     def _predict_options(self) -> dict:
-        return {"bias": self.bias}
+        return {**super()._predict_options(), "bias": self.bias, "fitting": self.fitting}
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         if self.fitting == "global":
@@ -112,7 +126,10 @@ class LMN(GaussianUnits):
 
         # Normal equations accumulated over blocks of samples: no [N, Q p] design matrix for large N.
         blocks = ((features(x[s : s + rows]), theta[s : s + rows], None) for s, rows in sample_blocks(x.shape[0], q * p))
-        solution, deficient = lstsq_blocks(blocks, warn=False)
+        gram, rhs, dtype = normal_equations(blocks)
+        add_consensus_ridge(gram, q, p, self.ridge)
+        solution, deficient = solve_normal_equations(gram, rhs, warn=False)
+        solution = solution.to(dtype)
         if warn and bool(deficient):
             warn_user(
                 f"LMN: the global fit of {q} local maps ({q * p} coefficients per joint from "
@@ -141,7 +158,15 @@ class LMN(GaussianUnits):
         residual = (theta - torch.einsum("kp,kpn->kn", design, prior[labels])).to(work)
         gram = a.new_zeros(q, p * p).index_add_(0, labels, (a[:, :, None] * a[:, None, :]).reshape(-1, p * p))
         rhs = a.new_zeros(q, p * n).index_add_(0, labels, (a[:, :, None] * residual[:, None, :]).reshape(-1, p * n))
-        delta, deficient = solve_normal_equations(gram.reshape(q, p, p), rhs.reshape(q, p, n), warn=False)
+        gram = gram.reshape(q, p, p)
+        if self.ridge > 0:
+            # λ s_i on the diagonal of the slope rows (all rows without bias); s_i their mean diagonal.
+            first = 1 if self.bias else 0
+            slopes = gram.diagonal(dim1=-2, dim2=-1)[:, first:]
+            penalty = gram.new_zeros(q, p)
+            penalty[:, first:] = self.ridge * slopes.mean(-1, keepdim=True)
+            gram = gram + torch.diag_embed(penalty)
+        delta, deficient = solve_normal_equations(gram, rhs.reshape(q, p, n), warn=False)
         n_bad = int(deficient.sum())
         if warn and n_bad:
             warn_user(

@@ -2,7 +2,7 @@
 
 The centres ``c_i`` are the prototypes of a batch K-means quantizer; the basis responses
 ``z_i(x) = exp(−‖x − c_i‖² / (2γ²))`` are normalized to sum 1 and the output layer is linear,
-``θ = M [1; z]``, fitted by ordinary least squares.
+``θ = M [1; z]``, fitted by ordinary least squares (or ridge regression, ``ridge > 0``, beyond the study).
 
 Because the normalized responses sum to 1, the constant row of ``[1; z]`` is the sum of the others and the
 study's design matrix is rank deficient by exactly one: every least-squares solution gives the same
@@ -22,11 +22,13 @@ import torch
 from torch import Tensor
 
 from torchik._checks import check_int, check_number
-from torchik.linalg import lstsq_blocks
+from torchik.linalg import normal_equations, solve_normal_equations
 from torchik.models.base import LocalModel
 from torchik.quantizers.kmeans import KMeans
 
-__all__ = ["GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks"]
+__all__ = [
+    "GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks", "add_consensus_ridge",
+]
 
 _CHUNK = 8192
 # Elements of one block of [N, Q] responses in a fit (32 MB in float64): larger fits accumulate over blocks.
@@ -101,6 +103,37 @@ def sample_blocks(n: int, q: int) -> list[tuple[int, int]]:
     return [(s, rows) for s in range(0, n, rows)]
 
 
+def add_consensus_ridge(gram: Tensor, q: int, p: int, ridge: float) -> Tensor:
+    """The ridge penalty of the models on normalized Gaussian units, added to their normal equations.
+
+    The coefficients are ``Q`` units × ``p`` per-unit features (row ``i p + j`` of ``gram`` is unit i's
+    feature j). For each feature j the units' coefficients ``β_{·j}`` are penalized by
+    ``λ s_j ‖P β_{·j}‖²`` with ``P = I − 11ᵀ/Q`` (the deviation from the units' mean) and ``s_j`` the mean
+    of the Gram matrix's diagonal over feature j's rows (the units' mean squared feature, summed over the
+    samples): ``λ s_j P`` is added to feature j's ``[Q, Q]`` block. The mean over the units is not penalized:
+    since the normalized responses sum to 1, it is the bias of ``θ = b + Σ_i z_i m_i`` (RBFN, ``p = 1``), or
+    the shared affine map of LMN. ``s_j`` makes λ free of the number of samples and of the features' units.
+
+    Args:
+        gram: Normal-equation matrix, modified in place. Shape ``[Q p, Q p]``.
+        q: Number of units Q.
+        p: Features per unit.
+        ridge: λ >= 0; 0 returns ``gram`` unchanged.
+
+    Returns:
+        ``gram``.
+    """
+    if ridge == 0 or q < 2:
+        return gram
+    proj = torch.eye(q, dtype=gram.dtype, device=gram.device) - 1.0 / q
+    for j in range(p):
+        idx = torch.arange(q, device=gram.device) * p + j
+        block = (idx[:, None], idx[None, :])
+        s_j = gram[idx, idx].mean()
+        gram.index_put_(block, gram[block] + ridge * s_j * proj)
+    return gram
+
+
 class _LogitMap:
     """``−‖x − c_i‖² / (2γ²)`` up to a per-row constant, shifted so that each row's largest logit is 0.
 
@@ -131,11 +164,23 @@ class GaussianUnits(LocalModel):
     """Shared training of the models on normalized Gaussian units over K-means centres (RBFN, LMN).
 
     One step is one K-means iteration, the width update (the ``γ = d_max / √(2Q)`` rule unless a width is
-    given) and the subclass's closed-form ``_refit``.
+    given, times ``width_factor``) and the subclass's closed-form ``_refit``. ``fit`` runs the K-means
+    iterations alone and refits once, after the last: the intermediate output layers of ``step`` are only
+    wanted by loops that evaluate the model after every step (validation curves, Lightning epochs), and
+    ``fit``'s result is the same as that of ``start`` and ``step`` until convergence.
     """
 
     def __init__(
-        self, n_centers: int, *, width: float | None, max_iter: int, tol: float, seed: int | None, domain_factor: float
+        self,
+        n_centers: int,
+        *,
+        width: float | None,
+        width_factor: float = 1.0,
+        ridge: float = 0.0,
+        max_iter: int,
+        tol: float,
+        seed: int | None,
+        domain_factor: float,
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
         name = type(self).__name__
@@ -144,6 +189,8 @@ class GaussianUnits(LocalModel):
         max_iter = check_int(name, "max_iter", max_iter)
         tol = check_number(name, "tol", tol, positive=False)
         self.width = None if width is None else check_number(name, "width", width)
+        self.width_factor = check_number(name, "width_factor", width_factor)
+        self.ridge = check_number(name, "ridge", ridge, positive=False)
         self.kmeans = KMeans(n_centers, max_iter=max_iter, tol=tol, seed=seed)
         self.register_buffer("width_", torch.empty(0))
         self.register_buffer("coef_", torch.empty(0))
@@ -161,6 +208,33 @@ class GaussianUnits(LocalModel):
     def max_steps(self) -> int:
         return self.kmeans.max_iter
 
+    def fit(self, x: Tensor, theta: Tensor) -> "GaussianUnits":
+        """Fit the model: K-means until convergence or ``max_iter``, then one closed-form refit.
+
+        The result equals ``start`` followed by ``step`` until it returns True (or ``max_steps`` steps).
+
+        Args:
+            x: End-effector positions. Shape ``[N, m]``.
+            theta: Joint angles. Shape ``[N, n]``.
+
+        Returns:
+            self, fitted.
+
+        Raises:
+            ValueError: On mismatched shapes, NaN or inf, or fewer samples than centres.
+        """
+        self.start(x, theta)
+        x, theta = self._check_training_data(x, theta)
+        for _ in range(self.max_steps):
+            if self.kmeans.step(x):
+                break
+        self._finish(x, theta, warn=True)
+        self._mark_fitted(x, theta.shape[-1])
+        return self
+
+    def _predict_options(self) -> dict:
+        return {"width_factor": self.width_factor, "ridge": self.ridge}
+
     def _start(self, x: Tensor, theta: Tensor) -> None:
         if self.n_centers > x.shape[0]:
             raise ValueError(
@@ -172,13 +246,18 @@ class GaussianUnits(LocalModel):
     def _step(self, x: Tensor, theta: Tensor) -> bool:
         converged = self.kmeans.step(x)
         final = converged or int(self.kmeans.n_iter_) >= self.kmeans.max_iter
-        if self.width is None:
-            self.width_ = default_width(self.centers_, self.kmeans.distortion_)
-        else:
-            self.width_ = torch.tensor(self.width, dtype=x.dtype, device=x.device)
         # Rank-deficiency warnings only for the final refit, not for every intermediate K-means step.
-        self.coef_ = self._refit(x, theta, warn=final)
+        self._finish(x, theta, warn=final)
         return converged
+
+    def _finish(self, x: Tensor, theta: Tensor, *, warn: bool) -> None:
+        """The width of the current centres and the closed-form refit."""
+        if self.width is None:
+            width = default_width(self.centers_, self.kmeans.distortion_)
+        else:
+            width = torch.tensor(self.width, dtype=x.dtype, device=x.device)
+        self.width_ = width * self.width_factor
+        self.coef_ = self._refit(x, theta, warn=warn)
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         raise NotImplementedError
@@ -192,12 +271,22 @@ class RBFN(GaussianUnits):
 
     ``θ(x) = M [1; z(x)]`` with ``z_i(x) = exp(−‖x − c_i‖² / (2γ²)) / Σ_j exp(−‖x − c_j‖² / (2γ²))``;
     the bias is folded into the unit weights (see the module docstring), so ``θ(x) = Σ_i z_i(x) w_i``.
-    One training step is one K-means iteration followed by the least-squares refit of the output layer.
+    One training step is one K-means iteration followed by the least-squares refit of the output layer;
+    ``fit`` refits once, after the last iteration (see ``GaussianUnits``).
+
+    Beyond the study, ``width_factor`` widens the units and ``ridge`` regularizes the output layer: the
+    weights solve ``(ΦᵀΦ + λ s P) w = Φᵀθ`` with ``Φ`` the ``[N, Q]`` normalized responses,
+    ``s = tr(ΦᵀΦ) / Q`` and ``P = I − 11ᵀ/Q``. That is ridge regression on the study's form
+    ``θ = b + Σ_i z_i m_i`` with the penalty ``λ s ‖m‖²`` and the bias b unpenalized (minimizing over b
+    leaves ``‖P w‖²``, ``w_i = b + m_i``); see ``add_consensus_ridge``. Wide units make ``ΦᵀΦ`` badly
+    conditioned, and the ridge is what keeps the weights bounded there.
 
     Args:
         n_centers: Number of centres Q (>= 1, at most the number of training samples).
         width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)``, recomputed as the
             centres move (see ``default_width`` for Q = 1).
+        width_factor: Multiplies the width, the rule's or the given one (> 0; 1 is the study's).
+        ridge: λ >= 0 of the output layer's ridge penalty above (0: ordinary least squares, the study's).
         max_iter: Most K-means iterations (training steps).
         tol: K-means relative tolerance on the quantization error.
         seed: Seed of the model's generator (initial centres).
@@ -205,7 +294,7 @@ class RBFN(GaussianUnits):
 
     Attributes:
         centers_: The centres, the K-means prototypes. Shape ``[Q, m]``.
-        width_: The width γ in use (a scalar buffer).
+        width_: The width in use, ``width_factor`` times γ (a scalar buffer).
         coef_: Output weights ``w_i``. Shape ``[Q, n]``.
 
     Shape:
@@ -225,13 +314,16 @@ class RBFN(GaussianUnits):
         n_centers: int,
         *,
         width: float | None = None,
+        width_factor: float = 1.0,
+        ridge: float = 0.0,
         max_iter: int = 100,
         tol: float = 1e-4,
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         super().__init__(
-            n_centers, width=width, max_iter=max_iter, tol=tol, seed=seed, domain_factor=domain_factor
+            n_centers, width=width, width_factor=width_factor, ridge=ridge, max_iter=max_iter, tol=tol,
+            seed=seed, domain_factor=domain_factor,
         )
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
@@ -240,7 +332,9 @@ class RBFN(GaussianUnits):
             (normalized_basis(x[s : s + rows], self.centers_, self.width_), theta[s : s + rows], None)
             for s, rows in sample_blocks(x.shape[0], self.n_centers)
         )
-        return lstsq_blocks(blocks, warn=warn, what="RBFN output layer").solution
+        gram, rhs, dtype = normal_equations(blocks)
+        add_consensus_ridge(gram, self.n_centers, 1, self.ridge)
+        return solve_normal_equations(gram, rhs, warn=warn, what="RBFN output layer").solution.to(dtype)
 
     def _predict(self, x: Tensor) -> Tensor:
         return normalized_mixture(x, self.centers_, self.width_, self.coef_)
