@@ -288,3 +288,50 @@ def test_ksom_state_saved_before_degree_loads_as_affine():
     loaded.load_state_dict(state)
     assert loaded.degree == 1 and loaded.k == 6
     torch.testing.assert_close(loaded(x), model(x), rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------------------------------------- linalg additions
+def test_solve_normal_equations_rcond_lowers_the_rank_floor():
+    from torchik.linalg import solve_normal_equations
+
+    gram = torch.diag(torch.tensor([1.0, 1e-14], dtype=torch.float64))
+    rhs = torch.tensor([[2.0], [3e-14]], dtype=torch.float64)
+    default = solve_normal_equations(gram, rhs, warn=False)
+    assert bool(default.deficient) and float(default.solution[1, 0]) == 0.0  # truncated: minimum norm
+    lowered = solve_normal_equations(gram, rhs, warn=False, rcond=1e-16)
+    assert not bool(lowered.deficient)
+    torch.testing.assert_close(lowered.solution, torch.tensor([[2.0], [3.0]], dtype=torch.float64))
+
+
+def test_quadratic_features_are_the_upper_triangle_row_by_row():
+    from torchik.linalg import quadratic_features
+
+    d = torch.tensor([[2.0, 3.0, 5.0]])
+    torch.testing.assert_close(quadratic_features(d), torch.tensor([[4.0, 6.0, 10.0, 9.0, 15.0, 25.0]]))
+
+
+def test_normal_equations_are_the_accumulated_gram_and_rhs():
+    from torchik.linalg import normal_equations
+
+    g = torch.Generator().manual_seed(0)
+    a, b, w = (torch.rand(30, 4, generator=g), torch.rand(30, 2, generator=g), torch.rand(30, generator=g))
+    gram, rhs, dtype = normal_equations([(a[:10], b[:10], w[:10]), (a[10:], b[10:], w[10:])])
+    assert gram.dtype == torch.float64 and dtype == torch.float32
+    ad, bd, wd = a.double(), b.double(), w.double()
+    torch.testing.assert_close(gram, ad.T @ (wd[:, None] * ad))
+    torch.testing.assert_close(rhs, ad.T @ (wd[:, None] * bd))
+
+
+def test_tiny_ridges_are_solved_under_the_default_rank_floor():
+    # Wide units: the Gram matrix's small eigenvalues sit below the default floor, and a ridge of 1e-12
+    # must decide the solution rather than the floor's truncation.
+    x, t = planar()
+    model = RBFN(40, width_factor=8.0, ridge=1e-12, seed=0).fit(x, t)
+    z = responses(x, model.centers_, float(model.width_))
+    a = torch.cat([torch.ones(len(x), 1, dtype=x.dtype), z], 1)
+    s = torch.trace(z.T @ z) / 40
+    penalty = torch.diag(torch.cat([torch.zeros(1, dtype=x.dtype), torch.full((40,), 1e-12 * float(s), dtype=x.dtype)]))
+    beta = torch.linalg.solve(a.T @ a + penalty, a.T @ t)
+    torch.testing.assert_close(model(x), a @ beta, rtol=0, atol=1e-5)
+    truncated = RBFN(40, width_factor=8.0, seed=0).fit(x, t)
+    assert float(((model(x) - a @ beta) ** 2).mean()) < float(((truncated(x) - a @ beta) ** 2).mean())

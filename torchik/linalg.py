@@ -51,7 +51,12 @@ def _work_dtype(dtype: torch.dtype) -> torch.dtype:
 
 
 def solve_normal_equations(
-    gram: Tensor, rhs: Tensor, *, warn: bool = True, what: str = "least-squares problem"
+    gram: Tensor,
+    rhs: Tensor,
+    *,
+    warn: bool = True,
+    what: str = "least-squares problem",
+    rcond: float | None = None,
 ) -> LstsqResult:
     """Solve a batch of normal equations ``G X = R`` with symmetric positive semi-definite ``G``.
 
@@ -63,6 +68,9 @@ def solve_normal_equations(
         rhs: Right-hand sides ``AᵀWB``. Shape ``[..., p, n]``.
         warn: Issue a ``RuntimeWarning`` when any problem is rank deficient.
         what: Name of the problems for the warning message.
+        rcond: Relative eigenvalue floor (to the largest diagonal entry of ``G``) below which a direction
+            counts as absent; None is ``1e3 p ε`` of the working precision. A caller that added a ridge
+            penalty to ``G`` knows its smallest eigenvalue and may lower the floor under the ridge.
 
     Returns:
         The solution ``[..., p, n]`` and the rank-deficiency mask ``[...]``.
@@ -78,6 +86,7 @@ def solve_normal_equations(
     unbatched = gram.ndim == 2
     gram = gram.to(_work_dtype(gram.dtype)).reshape(-1, p, p) if unbatched else gram.to(_work_dtype(gram.dtype))
     rhs = rhs.to(gram.dtype)[None] if unbatched else rhs.to(gram.dtype)
+    floor = _rcond(gram.dtype, p) if rcond is None else float(rcond)
     diag = gram.diagonal(dim1=-2, dim2=-1)
     scale = diag.amax(dim=-1).clamp_min(torch.finfo(gram.dtype).tiny)
     chol, info = torch.linalg.cholesky_ex(gram)
@@ -85,14 +94,14 @@ def solve_normal_equations(
     # smallest eigenvalue from above, so a tiny pivot flags a near-singular Gram matrix.
     pivots = chol.diagonal(dim1=-2, dim2=-1)
     min_pivot_sq = (pivots.amin(dim=-1) ** 2).nan_to_num(0.0)
-    deficient = (info != 0) | (min_pivot_sq <= _rcond(gram.dtype, p) * scale)
+    deficient = (info != 0) | (min_pivot_sq <= floor * scale)
     eye = torch.eye(p, dtype=gram.dtype, device=gram.device)
     safe_chol = torch.where(deficient[..., None, None], eye, chol)
     solution = torch.cholesky_solve(rhs, safe_chol)
     if bool(deficient.any()):
         bad = deficient.nonzero(as_tuple=True)
         evals, evecs = torch.linalg.eigh(gram[bad])
-        keep = evals > _rcond(gram.dtype, p) * scale[bad][..., None]
+        keep = evals > floor * scale[bad][..., None]
         inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
         pinv = (evecs * inv[..., None, :]) @ evecs.transpose(-1, -2)
         solution = solution.index_put(bad, pinv @ rhs[bad])

@@ -39,7 +39,9 @@ from torch import Tensor
 from torchik._checks import check_bool, check_choice
 from torchik._checks import warn as warn_user
 from torchik.linalg import add_bias, lstsq, normal_equations, solve_normal_equations
-from torchik.models.rbfn import GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, sample_blocks
+from torchik.models.rbfn import (
+    GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, ridge_rcond, sample_blocks,
+)
 
 __all__ = ["LMN"]
 
@@ -128,7 +130,7 @@ class LMN(GaussianUnits):
         blocks = ((features(x[s : s + rows]), theta[s : s + rows], None) for s, rows in sample_blocks(x.shape[0], q * p))
         gram, rhs, dtype = normal_equations(blocks)
         add_consensus_ridge(gram, q, p, self.ridge)
-        solution, deficient = solve_normal_equations(gram, rhs, warn=False)
+        solution, deficient = solve_normal_equations(gram, rhs, warn=False, rcond=ridge_rcond(self.ridge, q * p))
         solution = solution.to(dtype)
         if warn and bool(deficient):
             warn_user(

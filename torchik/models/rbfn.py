@@ -134,6 +134,20 @@ def add_consensus_ridge(gram: Tensor, q: int, p: int, ridge: float) -> Tensor:
     return gram
 
 
+def ridge_rcond(ridge: float, p: int) -> float | None:
+    """The rank floor of ``solve_normal_equations`` for normal equations with a ridge λ added.
+
+    The penalty bounds the penalized directions' eigenvalues from below by about ``λ s``, so the default
+    floor (``1e3 p ε``, which truncates anything flatter, and dominates a ridge below it) is lowered to
+    ``λ / 100``, but not below ``10 p ε``, the rounding of the accumulated Gram matrix: under that, a ridge
+    of ``1e-14`` would amplify rounding errors instead of damping them. None (the default floor) for no ridge.
+    """
+    if ridge == 0:
+        return None
+    eps = torch.finfo(torch.float64).eps
+    return min(1e3 * p * eps, max(ridge / 100, 10 * p * eps))
+
+
 class _LogitMap:
     """``−‖x − c_i‖² / (2γ²)`` up to a per-row constant, shifted so that each row's largest logit is 0.
 
@@ -334,7 +348,8 @@ class RBFN(GaussianUnits):
         )
         gram, rhs, dtype = normal_equations(blocks)
         add_consensus_ridge(gram, self.n_centers, 1, self.ridge)
-        return solve_normal_equations(gram, rhs, warn=warn, what="RBFN output layer").solution.to(dtype)
+        rcond = ridge_rcond(self.ridge, self.n_centers)
+        return solve_normal_equations(gram, rhs, warn=warn, what="RBFN output layer", rcond=rcond).solution.to(dtype)
 
     def _predict(self, x: Tensor) -> Tensor:
         return normalized_mixture(x, self.centers_, self.width_, self.coef_)
