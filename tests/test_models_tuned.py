@@ -335,3 +335,34 @@ def test_tiny_ridges_are_solved_under_the_default_rank_floor():
     torch.testing.assert_close(model(x), a @ beta, rtol=0, atol=1e-5)
     truncated = RBFN(40, width_factor=8.0, seed=0).fit(x, t)
     assert float(((model(x) - a @ beta) ** 2).mean()) < float(((truncated(x) - a @ beta) ** 2).mean())
+
+
+# ---------------------------------------------------------------------------------------------- refit
+@pytest.mark.parametrize("cls, extra", [(RBFN, {}), (LMN, {}), (LMN, {"fitting": "global"})])
+def test_refit_with_new_width_and_ridge_equals_a_fresh_fit(cls, extra):
+    x, t = planar()
+    model = cls(12, seed=4, **extra).fit(x, t)
+    model.width_factor, model.ridge = 3.0, 1e-8
+    assert model.refit(x, t) is model
+    fresh = cls(12, width_factor=3.0, ridge=1e-8, seed=4, **extra).fit(x, t)
+    torch.testing.assert_close(model.coef_, fresh.coef_, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(model(x), fresh(x), rtol=1e-12, atol=1e-12)
+
+
+def test_refit_after_loading_a_state_and_its_errors():
+    x, t = planar()
+    model = LMN(10, seed=1).fit(x, t)
+    loaded = LMN(10)
+    loaded.load_state_dict(model.state_dict())
+    loaded.ridge = 0.5
+    loaded.refit(x, t)
+    torch.testing.assert_close(loaded(x), LMN(10, ridge=0.5, seed=1).fit(x, t)(x), rtol=1e-10, atol=1e-12)
+    from torchik.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError, match="before refit"):
+        RBFN(5).refit(x, t)
+    with pytest.raises(ValueError, match="fitted with widths"):
+        model.refit(x[:, :1], t)
+    model.ridge = -1.0
+    with pytest.raises(ValueError, match="ridge must be"):
+        model.refit(x, t)

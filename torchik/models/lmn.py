@@ -114,7 +114,11 @@ class LMN(GaussianUnits):
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         if self.fitting == "global":
             return self._fit_global(x, theta, warn=warn)
-        return self._fit_cells(x, theta, self.kmeans.labels_, warn=warn)
+        # The K-means cells of the training samples; a refit after loading a state finds them anew.
+        labels = self.kmeans._labels
+        if labels is None or labels.shape[0] != x.shape[0]:
+            labels = self.kmeans.winner(x)
+        return self._fit_cells(x, theta, labels, warn=warn)
 
     def _fit_global(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from torchik._checks import check_int, check_number
+from torchik.exceptions import NotFittedError
 from torchik.linalg import normal_equations, solve_normal_equations
 from torchik.models.base import LocalModel
 from torchik.quantizers.kmeans import KMeans
@@ -244,6 +245,37 @@ class GaussianUnits(LocalModel):
                 break
         self._finish(x, theta, warn=True)
         self._mark_fitted(x, theta.shape[-1])
+        return self
+
+    def refit(self, x: Tensor, theta: Tensor) -> "GaussianUnits":
+        """Re-solve the closed-form part on the current centres, after changing ``width_factor`` or ``ridge``.
+
+        No K-means step runs: the centres do not depend on the width or the ridge, so this equals a fresh
+        ``fit`` with the new settings and the same seed, at the cost of one least-squares solve. It lets a
+        sweep evaluate several widths and ridges on one set of centres.
+
+        Args:
+            x: The training positions given to ``fit``. Shape ``[N, m]``.
+            theta: The training joint angles given to ``fit``. Shape ``[N, n]``.
+
+        Returns:
+            self, refitted.
+
+        Raises:
+            NotFittedError: If the model was not fitted.
+            ValueError: If x and theta are not the fit's widths, or not finite.
+        """
+        if not self.is_fitted:
+            raise NotFittedError(f"{type(self).__name__}: call fit(x, theta) before refit()")
+        x, theta = self._check_training_data(x, theta)
+        if (x.shape[-1], theta.shape[-1]) != (self.in_features, self.out_features):
+            raise ValueError(
+                f"{type(self).__name__}.refit: got x [N, {x.shape[-1]}] and theta [N, {theta.shape[-1]}], "
+                f"but the model was fitted with widths ({self.in_features}, {self.out_features})"
+            )
+        self.width_factor = check_number(type(self).__name__, "width_factor", self.width_factor)
+        self.ridge = check_number(type(self).__name__, "ridge", self.ridge, positive=False)
+        self._finish(x, theta, warn=True)
         return self
 
     def _predict_options(self) -> dict:
