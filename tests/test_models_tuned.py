@@ -366,3 +366,17 @@ def test_refit_after_loading_a_state_and_its_errors():
     model.ridge = -1.0
     with pytest.raises(ValueError, match="ridge must be"):
         model.refit(x, t)
+
+
+@pytest.mark.parametrize("make", [lambda: LLM((3, 3), degree=2, schedule=SHORT, seed=2),
+                                  lambda: KSOM((4, 4), k=7, schedule=SHORT, seed=2)])
+def test_som_model_fit_equals_start_and_step(make):
+    x, t = planar(300)
+    fitted = make().fit(x, t)
+    stepped = make().start(x, t)
+    for _ in range(stepped.max_steps):
+        if stepped.step(x, t):
+            break
+    torch.testing.assert_close(fitted.som.prototypes, stepped.som.prototypes, rtol=0, atol=0)
+    torch.testing.assert_close(fitted(x), stepped(x), rtol=0, atol=0)
+    torch.testing.assert_close(fitted.domain_radius, stepped.domain_radius, rtol=0, atol=0)

@@ -78,6 +78,24 @@ class SOMModel(LocalModel):
         return w * self.scale_ + self.center_ if self._augmented else w
 
     # ------------------------------------------------------------------ training
+    def fit(self, x: Tensor, theta: Tensor) -> "SOMModel":
+        """Fit the model: all SOM epochs, then one closed-form refit (``fit_ensemble`` of this model alone).
+
+        The result equals ``start`` followed by ``step`` until it returns True; ``step`` refits after every
+        epoch, which only loops that evaluate the model after every epoch need.
+
+        Args:
+            x: End-effector positions. Shape ``[N, m]``.
+            theta: Joint angles. Shape ``[N, n]``.
+
+        Returns:
+            self, fitted.
+
+        Raises:
+            ValueError: On mismatched shapes, NaN or inf, or fewer samples than units.
+        """
+        return type(self).fit_ensemble([self], [x], [theta])[0]
+
     def _som_data(self, x: Tensor, theta: Tensor) -> Tensor:
         if not self._augmented:
             return x
