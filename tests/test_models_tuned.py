@@ -380,3 +380,17 @@ def test_som_model_fit_equals_start_and_step(make):
     torch.testing.assert_close(fitted.som.prototypes, stepped.som.prototypes, rtol=0, atol=0)
     torch.testing.assert_close(fitted(x), stepped(x), rtol=0, atol=0)
     torch.testing.assert_close(fitted.domain_radius, stepped.domain_radius, rtol=0, atol=0)
+
+
+def test_degree_changed_after_fit():
+    x, t = planar(300)
+    ksom = KSOM((4, 4), k=10, schedule=SHORT, seed=0).fit(x, t)
+    quadratic = KSOM((4, 4), k=10, degree=2, schedule=SHORT, seed=0).fit(x, t)
+    ksom.degree = 2  # nothing is fitted per degree: the same as fitting with degree 2
+    torch.testing.assert_close(ksom(x), quadratic(x), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="degree must be 1"):
+        ksom.degree = 3
+    llm = LLM((2, 2), schedule=SHORT, seed=0).fit(x, t)
+    llm.degree = 2
+    with pytest.raises(ValueError, match="refit after changing degree"):
+        llm(x)

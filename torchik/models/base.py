@@ -4,7 +4,8 @@ A local model learns the inverse kinematic map ``theta = f⁻¹(x)`` from sample
 a sequence of *steps*: one K-means iteration or one SOM epoch followed by the closed-form least-squares
 refit of the local maps (lazy models such as LWR finish in one step). ``fit`` runs ``start`` and then
 ``step`` until the model reports convergence or ``max_steps`` is reached; a training loop that wants to log
-after every epoch calls ``start`` and ``step`` itself.
+after every epoch calls ``start`` and ``step`` itself. Models whose intermediate refits only serve such loops
+(RBFN, LMN, the SOM models) override ``fit`` to refit once, after the last step, with the same result.
 
 Everything a model learns is a registered buffer, so ``state_dict`` / ``load_state_dict`` round-trips a
 fitted model into a fresh, unfitted instance (buffers whose shape depends on the data are resized on

@@ -46,6 +46,7 @@ class KSOM(SOMModel):
             values can be evaluated on one trained map.
         bias: Fit the affine map (True) or the study's linear ``theta = M x`` (False).
         degree: 1 (affine or linear map, the study's) or 2 (quadratic terms added; needs ``bias=True``).
+            Nothing is fitted per degree, so it can be changed after fit, like ``k``.
         schedule: The SOM's training schedule (``torchik.quantizers.SOMSchedule``: epochs, learning rate,
             neighbourhood, mode); None means its defaults (50 online epochs).
         seed: Seed of the model's generator; None draws one.
@@ -83,13 +84,21 @@ class KSOM(SOMModel):
         domain_factor: float = 1.5,
     ) -> None:
         check_bool("KSOM", "bias", bias)
-        degree = check_degree("KSOM", degree, bias)
         super().__init__(
             grid, schedule=schedule, seed=seed, domain_factor=domain_factor,
         )
         self.bias = bias
         self.degree = degree
         self.k = k
+
+    @property
+    def degree(self) -> int:
+        """Degree of each query's local map, 1 (affine or linear) or 2 (quadratic, needs ``bias=True``)."""
+        return self._degree
+
+    @degree.setter
+    def degree(self, value: int) -> None:
+        self._degree = check_degree("KSOM", value, self.bias)
 
     @property
     def k(self) -> int:

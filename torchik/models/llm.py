@@ -192,4 +192,9 @@ class LLM(SOMModel):
         win = self.som.winner(x)
         w = self.som.prototypes[0, win]
         design = local_design(x - w, self.degree) if self.bias else x
+        if design.shape[-1] != self.coef_.shape[1]:
+            raise ValueError(
+                f"LLM: the maps were fitted with {self.coef_.shape[1]} coefficients per joint, but degree="
+                f"{self.degree}, bias={self.bias} needs {design.shape[-1]}: refit after changing degree or bias"
+            )
         return torch.einsum("bp,bpn->bn", design, self.coef_[win])
