@@ -42,6 +42,7 @@ def quad(d: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- width_factor
+@pytest.mark.filterwarnings("ignore:.*rank deficient:RuntimeWarning")  # wide units: expected here
 @pytest.mark.parametrize("cls", [RBFN, LMN])
 def test_width_factor_multiplies_the_rule_and_the_given_width(cls):
     x, t = planar()
@@ -200,6 +201,7 @@ def test_quadratic_maps_reproduce_quadratic_functions(m):
     torch.testing.assert_close(llm(q), expected, rtol=0, atol=1e-9)
 
 
+@pytest.mark.filterwarnings("ignore:LLM.*Voronoi cell:RuntimeWarning")  # the affine reference's small cells
 def test_llm_small_cells_keep_their_affine_map_and_warn():
     x, t = planar(120)
     with warnings.catch_warnings(record=True) as caught:
@@ -322,6 +324,7 @@ def test_normal_equations_are_the_accumulated_gram_and_rhs():
     torch.testing.assert_close(rhs, ad.T @ (wd[:, None] * bd))
 
 
+@pytest.mark.filterwarnings("ignore:.*rank deficient:RuntimeWarning")  # the truncated comparison fit
 def test_tiny_ridges_are_solved_under_the_default_rank_floor():
     # Wide units: the Gram matrix's small eigenvalues sit below the default floor, and a ridge of 1e-12
     # must decide the solution rather than the floor's truncation.
