@@ -279,7 +279,8 @@ class LocalModel(nn.Module):
         return x.reshape(-1, self.in_features).to(self._buffer_dtype())
 
     def get_extra_state(self) -> dict:
-        """The class name and the hyper-parameters a saved model carries (``_predict_options``), so a state is a whole model."""
+        """The class name and the hyper-parameters a saved model carries (``_predict_options``): a state is a
+        whole model."""
         return {"class": type(self).__name__, **self._predict_options()}
 
     def set_extra_state(self, state: dict) -> None:

@@ -60,7 +60,8 @@ class LLM(SOMModel):
     and a ``RuntimeWarning`` counts such units. The quadratic fit is solved on offsets divided by one
     scale (the root mean squared distance of the samples to their winners), which changes no
     well-posed solution but keeps the Gram matrices well scaled. All ``Q`` cell problems are solved
-    in one batched weighted least-squares call (0/1 weights). ``step`` refits the maps after every SOM epoch; ``fit`` once, after the last.
+    in one batched weighted least-squares call (0/1 weights). ``step`` refits the maps after every SOM epoch,
+    ``fit`` once, after the last.
     A unit whose cell is empty or too small (fewer samples than coefficients, or collinear samples) has no
     well-posed fit: it takes the map of the nearest unit (in input space) whose fit is well posed,
     re-centred on its own prototype, or the global fit if there is none; a ``RuntimeWarning`` says so once,

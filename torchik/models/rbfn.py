@@ -28,7 +28,8 @@ from torchik.models.base import LocalModel
 from torchik.quantizers.kmeans import KMeans
 
 __all__ = [
-    "GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks", "add_consensus_ridge",
+    "GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks",
+    "add_consensus_ridge", "ridge_rcond",
 ]
 
 _CHUNK = 8192
