@@ -22,7 +22,8 @@ from torch import Tensor
 from torchik._checks import warn as _warn
 
 __all__ = [
-    "LstsqResult", "lstsq", "lstsq_blocks", "solve_normal_equations", "add_bias", "damped_least_squares", "spd_solve",
+    "LstsqResult", "lstsq", "lstsq_blocks", "normal_equations", "solve_normal_equations", "add_bias",
+    "quadratic_features", "damped_least_squares", "spd_solve",
 ]
 
 
@@ -50,7 +51,12 @@ def _work_dtype(dtype: torch.dtype) -> torch.dtype:
 
 
 def solve_normal_equations(
-    gram: Tensor, rhs: Tensor, *, warn: bool = True, what: str = "least-squares problem"
+    gram: Tensor,
+    rhs: Tensor,
+    *,
+    warn: bool = True,
+    what: str = "least-squares problem",
+    rcond: float | None = None,
 ) -> LstsqResult:
     """Solve a batch of normal equations ``G X = R`` with symmetric positive semi-definite ``G``.
 
@@ -62,6 +68,9 @@ def solve_normal_equations(
         rhs: Right-hand sides ``AᵀWB``. Shape ``[..., p, n]``.
         warn: Issue a ``RuntimeWarning`` when any problem is rank deficient.
         what: Name of the problems for the warning message.
+        rcond: Relative eigenvalue floor (to the largest diagonal entry of ``G``) below which a direction
+            counts as absent; None is ``1e3 p ε`` of the working precision. A caller that added a ridge
+            penalty to ``G`` knows its smallest eigenvalue and may lower the floor under the ridge.
 
     Returns:
         The solution ``[..., p, n]`` and the rank-deficiency mask ``[...]``.
@@ -77,6 +86,7 @@ def solve_normal_equations(
     unbatched = gram.ndim == 2
     gram = gram.to(_work_dtype(gram.dtype)).reshape(-1, p, p) if unbatched else gram.to(_work_dtype(gram.dtype))
     rhs = rhs.to(gram.dtype)[None] if unbatched else rhs.to(gram.dtype)
+    floor = _rcond(gram.dtype, p) if rcond is None else float(rcond)
     diag = gram.diagonal(dim1=-2, dim2=-1)
     scale = diag.amax(dim=-1).clamp_min(torch.finfo(gram.dtype).tiny)
     chol, info = torch.linalg.cholesky_ex(gram)
@@ -84,14 +94,14 @@ def solve_normal_equations(
     # smallest eigenvalue from above, so a tiny pivot flags a near-singular Gram matrix.
     pivots = chol.diagonal(dim1=-2, dim2=-1)
     min_pivot_sq = (pivots.amin(dim=-1) ** 2).nan_to_num(0.0)
-    deficient = (info != 0) | (min_pivot_sq <= _rcond(gram.dtype, p) * scale)
+    deficient = (info != 0) | (min_pivot_sq <= floor * scale)
     eye = torch.eye(p, dtype=gram.dtype, device=gram.device)
     safe_chol = torch.where(deficient[..., None, None], eye, chol)
     solution = torch.cholesky_solve(rhs, safe_chol)
     if bool(deficient.any()):
         bad = deficient.nonzero(as_tuple=True)
         evals, evecs = torch.linalg.eigh(gram[bad])
-        keep = evals > _rcond(gram.dtype, p) * scale[bad][..., None]
+        keep = evals > floor * scale[bad][..., None]
         inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)), torch.zeros_like(evals))
         pinv = (evecs * inv[..., None, :]) @ evecs.transpose(-1, -2)
         solution = solution.index_put(bad, pinv @ rhs[bad])
@@ -167,6 +177,27 @@ def lstsq_blocks(
     Raises:
         ValueError: If there is no block.
     """
+    gram, rhs, out_dtype = normal_equations(blocks)
+    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
+    return LstsqResult(solution.to(out_dtype), deficient)
+
+
+def normal_equations(blocks: Iterable[tuple[Tensor, Tensor, Tensor | None]]) -> tuple[Tensor, Tensor, torch.dtype]:
+    """The normal equations ``(Aᵀ W A, Aᵀ W B)`` accumulated over row blocks, as :func:`lstsq_blocks` forms them.
+
+    For a caller that changes them before solving (a ridge penalty added to the Gram matrix) with
+    :func:`solve_normal_equations`.
+
+    Args:
+        blocks: Triples ``(A_b, B_b, W_b)`` of row blocks, as for :func:`lstsq_blocks`.
+
+    Returns:
+        The Gram matrices ``[..., p, p]`` and right-hand sides ``[..., p, n]`` in the working precision
+        (float64 for lower-precision inputs), and the dtype of ``B`` (the solution's dtype).
+
+    Raises:
+        ValueError: If there is no block.
+    """
     gram = rhs = None
     out_dtype = None
     for a, b, weights in blocks:
@@ -178,13 +209,28 @@ def lstsq_blocks(
         gram, rhs = (g, r) if gram is None else (gram + g, rhs + r)
     if gram is None:
         raise ValueError("lstsq_blocks: got no block of rows")
-    solution, deficient = solve_normal_equations(gram, rhs, warn=warn, what=what)
-    return LstsqResult(solution.to(out_dtype), deficient)
+    return gram, rhs, out_dtype
 
 
 def add_bias(x: Tensor) -> Tensor:
     """Prepend a constant 1 to the last dimension: ``[..., m] -> [..., 1 + m]``."""
     return torch.cat([torch.ones_like(x[..., :1]), x], dim=-1)
+
+
+def quadratic_features(d: Tensor) -> Tensor:
+    """The quadratic monomials ``d_j d_k`` (``j <= k``, the upper triangle, row by row) of the last dimension.
+
+    For ``m = 2`` the columns are ``d_1², d_1 d_2, d_2²``; there are ``m (m + 1) / 2``. The local maps of
+    degree 2 (LLM, KSOM) are linear in ``[1; d; quadratic_features(d)]``.
+
+    Args:
+        d: Offsets. Shape ``[..., m]``.
+
+    Returns:
+        The monomials. Shape ``[..., m (m + 1) / 2]``.
+    """
+    rows, cols = torch.triu_indices(d.shape[-1], d.shape[-1], device=d.device)
+    return d[..., rows] * d[..., cols]
 
 
 def damped_least_squares(jac: Tensor, err: Tensor, damping: float) -> Tensor:
