@@ -103,13 +103,18 @@ def test_affine_maps_are_reproduced(a, b, seed):
             torch.testing.assert_close(model.fit(x, theta)(queries), expected, rtol=0, atol=1e-8)
 
 
-def _lwr_reference(x, t, q, sigma, cutoff, weighted):
+def _lwr_reference(x, t, q, sigma, cutoff, weighted, degree=1):
     out = []
     for xq in q:
         d = x - xq
         w = np.exp(-0.5 * ((d / sigma) ** 2).sum(1))
         keep = w > cutoff
-        a = np.hstack([np.ones((keep.sum(), 1)), d[keep]])
+        dk = d[keep]
+        cols = [np.ones((keep.sum(), 1)), dk]
+        if degree == 2:
+            m = x.shape[1]
+            cols += [dk[:, i : i + 1] * dk[:, j : j + 1] for i in range(m) for j in range(i, m)]
+        a = np.hstack(cols)
         sw = np.sqrt(w[keep])[:, None] if weighted else np.ones((keep.sum(), 1))
         out.append(np.linalg.lstsq(a * sw, t[keep] * sw, rcond=None)[0][0])
     return np.array(out)
@@ -123,6 +128,59 @@ def test_lwr_equals_reference(weighted, cutoff):
     model = LWR(bandwidth=[0.2, 0.3, 0.25], cutoff=cutoff, weighted=weighted).fit(x, theta)
     expected = _lwr_reference(x.numpy(), theta.numpy(), queries.numpy(), np.array([0.2, 0.3, 0.25]), cutoff, weighted)
     np.testing.assert_allclose(model(queries).numpy(), expected, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+@pytest.mark.parametrize("cutoff", [0.0, 0.3])
+@pytest.mark.parametrize("m", [2, 3])
+def test_lwr_degree_two_equals_explicit_quadratic_fit(weighted, cutoff, m):
+    # Reference: for each query, lstsq on [1, d, d_i d_j (i <= j)] of the kept samples, weighted by sqrt(w).
+    x, theta = _data(n=150, m=m)
+    queries = torch.rand(7, m, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 0.6 + 0.2
+    sigma = np.array([0.3, 0.25, 0.35][:m])
+    model = LWR(bandwidth=list(sigma), degree=2, cutoff=cutoff, weighted=weighted).fit(x, theta)
+    expected = _lwr_reference(x.numpy(), theta.numpy(), queries.numpy(), sigma, cutoff, weighted, degree=2)
+    np.testing.assert_allclose(model(queries).numpy(), expected, rtol=1e-9, atol=1e-10)
+    # The quadratic fit is a different answer from the affine one on curved data.
+    affine = _lwr_reference(x.numpy(), theta.numpy(), queries.numpy(), sigma, cutoff, weighted)
+    assert np.abs(expected - affine).max() > 1e-4
+
+
+def test_lwr_degree_two_reproduces_a_quadratic_exactly():
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand(200, 2, generator=g, dtype=torch.float64)
+    theta = torch.stack([1 + x[:, 0] - 2 * x[:, 1] + 3 * x[:, 0] * x[:, 1], x[:, 0] ** 2 - x[:, 1] ** 2], dim=-1)
+    queries = torch.rand(10, 2, generator=g, dtype=torch.float64)
+    expected = torch.stack([1 + queries[:, 0] - 2 * queries[:, 1] + 3 * queries.prod(-1),
+                            queries[:, 0] ** 2 - queries[:, 1] ** 2], dim=-1)
+    out = LWR(bandwidth=0.2, degree=2).fit(x, theta)(queries)
+    torch.testing.assert_close(out, expected, rtol=0, atol=1e-9)
+    # The affine local fit cannot: its error is of the order of the curvature times σ².
+    assert (LWR(bandwidth=0.2).fit(x, theta)(queries) - expected).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("given", [None, [0.2, 0.3]])
+def test_lwr_bandwidth_factor_multiplies_sigma(given):
+    x, theta = _data(n=120, m=2)
+    base = x.numpy().std(0, ddof=1) if given is None else np.array(given)
+    model = LWR(bandwidth=given, bandwidth_factor=0.5, cutoff=0.1).fit(x, theta)
+    np.testing.assert_allclose(model.bandwidth_.numpy(), 0.5 * base, rtol=1e-12)
+    queries = x[:5] + 0.01
+    expected = _lwr_reference(x.numpy(), theta.numpy(), queries.numpy(), 0.5 * base, 0.1, True)
+    np.testing.assert_allclose(model(queries).numpy(), expected, rtol=1e-9, atol=1e-10)
+
+
+def test_lwr_degree_and_factor_survive_a_state_round_trip():
+    x, theta = _data(n=80, m=2)
+    model = LWR(bandwidth_factor=0.7, degree=2, cutoff=0.05).fit(x, theta)
+    fresh = LWR()
+    fresh.load_state_dict(model.state_dict())
+    assert fresh.degree == 2 and fresh.bandwidth_factor == 0.7 and fresh.cutoff == 0.05
+    torch.testing.assert_close(fresh.bandwidth_, model.bandwidth_, rtol=0, atol=0)
+    torch.testing.assert_close(fresh(x[:20]), model(x[:20]), rtol=0, atol=0)
+    # The degree is a predict-time option, like the cutoff.
+    model.degree = 1
+    torch.testing.assert_close(model(x[:20]), LWR(bandwidth_factor=0.7, cutoff=0.05).fit(x, theta)(x[:20]))
 
 
 def test_lwr_default_bandwidth_is_input_std():
@@ -206,10 +264,26 @@ def test_lmn_empty_cell_gives_no_nan_and_warns():
         (lambda: LWR(bandwidth=[0.1, math.nan]), "bandwidth"),
         (lambda: LWR(cutoff=1.0), "cutoff"),
         (lambda: LWR(cutoff=-0.1), "cutoff"),
+        (lambda: LWR(bandwidth_factor=0.0), "bandwidth_factor"),
+        (lambda: LWR(bandwidth_factor=-2.0), "bandwidth_factor"),
+        (lambda: LWR(bandwidth_factor=math.inf), "bandwidth_factor"),
+        (lambda: LWR(degree=0), "degree"),
+        (lambda: LWR(degree=3), "degree"),
+        (lambda: LWR(search="kdtree"), "search"),
     ],
 )
 def test_bad_hyper_parameters(build, name):
     with pytest.raises(ValueError, match=name):
+        build()
+
+
+@pytest.mark.parametrize(
+    "build, name",
+    [(lambda: LWR(degree=2.0), "degree"), (lambda: LWR(degree=True), "degree"),
+     (lambda: LWR(bandwidth_factor="2"), "bandwidth_factor"), (lambda: LWR(search=1), "search")],
+)
+def test_bad_hyper_parameter_types(build, name):
+    with pytest.raises(TypeError, match=name):
         build()
 
 

@@ -1,25 +1,46 @@
 """LWR: locally weighted regression (Schaal, Atkeson and Vijayakumar), a lazy local model (study §5).
 
 For a query ``x_q`` every stored sample gets the weight ``w_k = exp(−½ (x_k − x_q)ᵀ D (x_k − x_q))`` with
-``D = diag(1/σ_j²)``; samples with ``w_k ≤ w_cut`` are dropped; an affine map is fitted on the rows
-``[1; x_k − x_q]`` and the prediction is its constant term, the map's value at ``x_q``.
+``D = diag(1/σ_j²)``; samples with ``w_k ≤ w_cut`` are dropped; a local polynomial is fitted on the rows
+``[1; x_k − x_q]`` (``degree=1``, the study's affine map) or ``[1; x_k − x_q; upper((x_k − x_q)(x_k − x_q)ᵀ)]``
+(``degree=2``, local quadratic terms), and the prediction is its constant term, the fit's value at ``x_q``.
 
 **Known issue** (study §5): the study's formula fits the kept samples by plain least squares; Schaal's LWR
 weights the fit by ``w``. ``weighted=True`` (default) is Schaal's, ``weighted=False`` the study's.
 
-Speed: no loop over queries. The weights of a chunk of queries are one ``[B, N]`` matrix and every
-per-query normal equation is built from weighted moments of the stored samples (one matrix product of the
-weights with ``[1, x, x xᵀ, θ, x θᵀ]``). The intercept is eliminated first, which leaves the weighted
-covariance system ``C A = S`` of size m per query, solved for all queries in one ``solve_normal_equations``
-call; the prediction is then ``θ̄_w + (x_q − x̄_w)ᵀ A``, algebraically the constant term of the fit on
-``[1; x_k − x_q]``. Moments are taken in coordinates centred on the training mean and scaled by σ, which keeps
-the covariance free of cancellation; predictions do not depend on that choice.
+Speed: no loop over queries. Three paths give the same answer, and ``search="auto"`` picks the cheapest:
+
+* **Dense moments** (``degree=1``, any device): the weights of a chunk of queries are one ``[B, N]`` matrix and
+  every per-query normal equation is built from weighted moments of the stored samples (one matrix product of
+  the weights with ``[1, x, x xᵀ, θ, x θᵀ]``), summed over blocks of samples. Moments are taken in
+  coordinates centred on the training mean and scaled by σ.
+* **Dense pairs** (``degree=2``, any device): the regressors of every (query, sample) pair are formed in
+  query-centred, σ-scaled coordinates for blocks of queries and samples and their moments accumulated with
+  batched matrix products.
+* **Neighbour lists** (CPU only): a k-d tree (``scipy.spatial.cKDTree``) on the σ-scaled inputs, built at
+  fit in O(N log N), gives each query the samples inside the radius beyond which a weight cannot matter;
+  they are gathered into padded ``[B, K]`` blocks and fitted as in the pair path. With ``w_cut > 0`` the
+  radius is ``r = √(−2 ln w_cut)`` in σ units, so exactly the samples with ``w_k > w_cut`` are kept and the
+  answer equals the dense one up to rounding. With ``w_cut = 0`` the radius is
+  ``r_q² = d_min² + 2 ln(N / 1e-12)`` (``d_min``: the query's nearest-sample distance in σ units), so every
+  dropped sample weighs less than ``1e-12 / N`` of the largest weight and all dropped samples together less
+  than ``1e-12`` of it: each weighted moment changes by at most that fraction of the largest weight times
+  the dropped samples' regressor magnitude, which is what the prediction can differ from the dense sum.
+  ``auto`` takes this path on the CPU when there are at least ``2**14`` samples and the radius of a few
+  probe queries holds at most a quarter of them (elsewhere, e.g. a wide bandwidth with ``w_cut = 0``, the
+  dense path is cheaper). On CUDA ``auto`` always takes a dense path (chunked, no host copies); ``"tree"``
+  there is refused rather than copying the data to the host.
+
+In every path the intercept is eliminated first, which leaves the weighted covariance system ``C A = S`` of
+the regressors, solved for all queries of a block in one ``solve_normal_equations`` call; the prediction
+is then ``θ̄_w − ā_wᵀ A`` (the regressors vanish at the query), algebraically the constant term of the fit.
 
 Fallbacks: a query whose weights all fall at or below the cutoff keeps its most heavily weighted
-sample(s), so it is never left without data; a query whose kept samples do not determine the slope (fewer
-than m + 1, or collinear) gets the minimum-norm slope, and with a single kept sample the prediction is that
-sample's θ. Weights are normalized by each query's largest weight before the fit (a common factor does not
-change a weighted least-squares solution), so queries far from the data give no 0/0.
+sample(s), so it is never left without data (the neighbour path finds them with a nearest-neighbour query,
+keeping up to four exactly tied samples); a query whose kept samples do not determine the regressors'
+coefficients (too few, or collinear) gets the minimum-norm coefficients, and with a single kept sample the
+prediction is that sample's θ. Weights are normalized by each query's largest weight before the fit (a
+common factor does not change a weighted least-squares solution), so queries far from the data give no 0/0.
 """
 
 from __future__ import annotations
@@ -27,11 +48,12 @@ from __future__ import annotations
 import math
 from typing import Iterable, Sequence
 
+import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from torchik._checks import check_bool, check_number
+from torchik._checks import check_bool, check_choice, check_int, check_number
 from torchik.linalg import solve_normal_equations
 from torchik.models.base import LocalModel
 
@@ -43,28 +65,53 @@ _SAMPLE_BLOCK = 1 << 14
 # Above this many point-sample pairs, nearest-sample distances on the CPU come from a k-d tree (O(N log N))
 # instead of blocked brute force (O(N²) for the training spacing).
 _KDTREE_PAIRS = 1 << 26
+# Neighbour-list path: the fewest samples it is tried for, the largest fraction of the samples a query's
+# radius may hold on average (probed on a few queries) for it to beat the dense path, the number of probe
+# queries, the total weight it may neglect with cutoff = 0 (relative to the query's largest weight), and
+# the (query, neighbour) slots of one gathered block.
+_TREE_MIN_SAMPLES = 1 << 14
+_TREE_FRACTION = 0.25
+_TREE_PROBES = 32
+_TAIL = 1e-12
+_PAIR_ELEMENTS = 1 << 20
+# Relative widening of the neighbour radius, so that rounding in the tree never drops a sample whose
+# weight, computed here, is above the cutoff (the kept set is then decided by that weight alone).
+_RADIUS_SLACK = 1e-9
+# Nearest samples a query with nothing above the cutoff keeps when they are exactly tied.
+_TIES = 4
+
+_SEARCHES = ("auto", "dense", "tree")
 
 
 class LWR(LocalModel):
-    """Locally weighted regression: a weighted affine fit around every query (study §5, LWR).
+    """Locally weighted regression: a weighted local polynomial fit around every query (study §5, LWR).
 
-    ``θ(x_q) = b_q`` where ``[b_q; A_q] = argmin Σ_{k: w_k > w_cut} ω_k ‖θ_k − b − A (x_k − x_q)‖²`` with
-    ``w_k = exp(−½ Σ_j (x_kj − x_qj)² / σ_j²)`` and ``ω_k = w_k`` (``weighted=True``) or 1 (``weighted=False``).
-    Fitting only stores the samples; all work happens at prediction.
+    ``θ(x_q) = b_q`` where ``[b_q; A_q] = argmin Σ_{k: w_k > w_cut} ω_k ‖θ_k − b − A φ(x_k − x_q)‖²`` with
+    ``w_k = exp(−½ Σ_j (x_kj − x_qj)² / σ_j²)``, ``ω_k = w_k`` (``weighted=True``) or 1 (``weighted=False``),
+    and ``φ(d) = d`` (``degree=1``) or ``φ(d) = [d; d_i d_j for i ≤ j]`` (``degree=2``).
+    Fitting only stores the samples (and, on the CPU for large N, builds a k-d tree); all work happens at
+    prediction.
 
     Args:
         bandwidth: σ, one scalar for all inputs or one per input (> 0, finite); None uses the per-input
             standard deviation of the training inputs (the study's ``D = diag(1/σ_j²)``).
+        bandwidth_factor: Multiplies σ, whether it comes from the standard-deviation rule or is given
+            (> 0, finite; 1 is the study's rule). Read at fit: ``bandwidth_`` holds the product.
+        degree: 1 for the local affine fit (the study's), 2 to add the local quadratic terms. Can be changed
+            after fitting.
         cutoff: Weight threshold ``w_cut`` in [0, 1); samples with ``w_k ≤ w_cut`` are dropped. Can be changed
             after fitting (``model.cutoff = ...``); see ``mean_weight`` and ``cutoff_grid``.
         weighted: Weight the local fit by ``w`` (Schaal) or not (the study's plain least squares).
+        search: How each query finds its samples: ``"auto"`` (the cheapest, see the module notes),
+            ``"dense"`` (all stored samples, any device) or ``"tree"`` (k-d tree neighbour lists, CPU only).
+            Gives the same predictions up to rounding (and, with ``cutoff=0``, the documented tail).
         seed: Unused by the algorithm (it is deterministic); kept for the common interface.
         domain_factor: See ``LocalModel``.
 
     Attributes:
         x_: Stored training inputs. Shape ``[N, m]``.
         theta_: Stored training outputs. Shape ``[N, n]``.
-        bandwidth_: σ per input. Shape ``[m]``.
+        bandwidth_: σ per input, ``bandwidth_factor`` included. Shape ``[m]``.
 
     Shape:
         - fit: ``x [N, m]``, ``theta [N, n]``.
@@ -76,6 +123,8 @@ class LWR(LocalModel):
         >>> model = LWR(bandwidth=0.1).fit(x, theta)
         >>> model(x[:5]).shape
         torch.Size([5, 2])
+        >>> LWR(bandwidth_factor=0.5, degree=2).fit(x, theta)(x[:5]).shape
+        torch.Size([5, 2])
     """
 
     _anchors_are_samples = True
@@ -84,15 +133,23 @@ class LWR(LocalModel):
         self,
         *,
         bandwidth: float | Sequence[float] | None = None,
+        bandwidth_factor: float = 1.0,
+        degree: int = 1,
         cutoff: float = 0.0,
         weighted: bool = True,
+        search: str = "auto",
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
         self.bandwidth = self._check_bandwidth(bandwidth)
+        self.bandwidth_factor = check_number("LWR", "bandwidth_factor", bandwidth_factor)
+        self.degree = degree
         self.cutoff = cutoff
         self.weighted = check_bool("LWR", "weighted", weighted)
+        self.search = search
+        self._tree: cKDTree | None = None
+        self._tree_key: tuple | None = None
         self.register_buffer("x_", torch.empty(0))
         self.register_buffer("theta_", torch.empty(0))
         self.register_buffer("bandwidth_", torch.empty(0))
@@ -106,6 +163,27 @@ class LWR(LocalModel):
     @cutoff.setter
     def cutoff(self, value: float) -> None:
         self._cutoff = check_number("LWR", "cutoff", value, positive=False, below=1.0)
+
+    @property
+    def degree(self) -> int:
+        """Degree of the local polynomial, 1 (affine) or 2 (quadratic); may be changed after fitting."""
+        return self._degree
+
+    @degree.setter
+    def degree(self, value: int) -> None:
+        value = check_int("LWR", "degree", value)
+        if value not in (1, 2):
+            raise ValueError(f"LWR: degree must be 1 (local affine) or 2 (local quadratic), got {value}")
+        self._degree = value
+
+    @property
+    def search(self) -> str:
+        """Neighbour search, ``"auto"``, ``"dense"`` or ``"tree"``; may be changed after fitting."""
+        return self._search
+
+    @search.setter
+    def search(self, value: str) -> None:
+        self._search = check_choice("LWR", "search", value, _SEARCHES)
 
     @staticmethod
     def _check_bandwidth(bandwidth: float | Sequence[float] | None) -> tuple[float, ...] | None:
@@ -121,8 +199,10 @@ class LWR(LocalModel):
         return tuple(check_number("LWR", "bandwidth", v) for v in values)
 
     def _predict_options(self) -> dict:
-        # The cutoff and the weighting decide the predictions, so a saved model carries them.
-        return {"cutoff": self._cutoff, "weighted": self.weighted}
+        # The cutoff, the weighting and the degree decide the predictions, so a saved model carries them;
+        # the factor is already in bandwidth_ and is saved so that the loaded model reports it.
+        return {"cutoff": self._cutoff, "weighted": self.weighted, "degree": self._degree,
+                "bandwidth_factor": self.bandwidth_factor}
 
     # ------------------------------------------------------------------ study helpers
     def mean_weight(self, x: Tensor) -> Tensor:
@@ -170,14 +250,28 @@ class LWR(LocalModel):
             sigma = torch.where(sigma > 0, sigma, torch.ones_like(sigma))
         else:
             sigma = torch.tensor(self.bandwidth, dtype=x.dtype, device=x.device).expand(x.shape[1]).clone()
-        self.bandwidth_ = sigma
+        self.bandwidth_ = sigma * self.bandwidth_factor
         self.x_ = x.clone()
         self.theta_ = theta.clone()
+        self._tree = self._tree_key = None
+        if self._search != "dense" and x.device.type == "cpu" and (
+            self._search == "tree" or x.shape[0] >= _TREE_MIN_SAMPLES
+        ):
+            self._neighbour_tree(self._scaled_samples()[0])
         return True
 
     def _predict(self, x: Tensor) -> Tensor:
-        m, n = x.shape[1], self.theta_.shape[1]
         u, centre = self._scaled_samples()
+        q = (x - centre) / self.bandwidth_
+        if self._use_tree(q, u):
+            return self._predict_tree(q, u)
+        if self._degree == 1:
+            return self._predict_moments(q, u)
+        return self._predict_pairs(q, u)
+
+    # ------------------------------------------------------------------ dense moments (degree 1)
+    def _predict_moments(self, q: Tensor, u: Tensor) -> Tensor:
+        m, n = q.shape[1], self.theta_.shape[1]
         features = torch.cat(
             [
                 torch.ones_like(u[:, :1]),
@@ -188,7 +282,6 @@ class LWR(LocalModel):
             ],
             dim=1,
         )
-        q = (x - centre) / self.bandwidth_
         right = _log_weight_factor(u)
         rows = _query_rows(u.shape[0])
         mom = torch.cat([self._moments(q[i : i + rows], right, features) for i in range(0, q.shape[0], rows)])
@@ -242,6 +335,182 @@ class LWR(LocalModel):
             total = total.index_put((far.nonzero().squeeze(1),), features[self._nearest_sample(q[far], right)])
         return total
 
+    # ------------------------------------------------------------------ pair moments (degree 2, neighbour lists)
+    def _pair_moments(self, q: Tensor, u: Tensor, theta: Tensor, valid: Tensor | None, top: Tensor | None = None):
+        """Moments of the regressors of (query, sample) pairs in query-centred, σ-scaled coordinates.
+
+        Args:
+            q: Scaled queries. Shape ``[B, m]``.
+            u: Their samples, scaled (``[B, K, m]``, or ``[1, K, m]`` for the same samples for all queries).
+            theta: The samples' outputs. Shape ``[B or 1, K, n]``.
+            valid: Which of the K slots hold a sample (None: all). Shape ``[B, K]``.
+            top: Each query's largest log-weight over all its samples; None takes it over these K.
+
+        Returns:
+            ``M = Σ_k ω_k a_k [a_kᵀ, θ_kᵀ]`` with ``a_k = [1; φ(d_k)]`` (``[B, 1+p, 1+p+n]``) and ``top`` ``[B]``.
+            Weights are relative to ``exp(top)``; the sample(s) at ``top`` are kept whatever the cutoff.
+        """
+        d = u - q[:, None, :]
+        logits = -0.5 * d.square().sum(-1)
+        if valid is not None:
+            logits = logits.masked_fill(~valid, -math.inf)
+        if top is None:
+            top = logits.amax(dim=1)
+        log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
+        keep = (logits > log_cut) | (logits == top[:, None])
+        if valid is not None:
+            keep = keep & valid
+        w = (logits - top[:, None]).exp() if self.weighted else torch.ones_like(logits)
+        w = torch.where(keep, w, torch.zeros_like(w))
+        a = torch.cat([torch.ones_like(d[..., :1]), _regressors(d, self._degree)], dim=-1)
+        rhs = torch.cat([a, theta.expand(d.shape[0], -1, -1)], dim=-1)
+        return (a * w[..., None]).transpose(1, 2) @ rhs, top
+
+    def _finish(self, mom: Tensor) -> Tensor:
+        """Prediction from pair moments ``[B, 1+p, 1+p+n] -> [B, n]`` (intercept eliminated, see module notes)."""
+        p = mom.shape[1] - 1
+        s0 = mom[:, 0, 0][:, None]
+        mean_a = mom[:, 0, 1 : 1 + p] / s0
+        mean_t = mom[:, 0, 1 + p :] / s0
+        cov = mom[:, 1:, 1 : 1 + p] / s0[:, :, None] - mean_a[:, :, None] * mean_a[:, None, :]
+        cross = mom[:, 1:, 1 + p :] / s0[:, :, None] - mean_a[:, :, None] * mean_t[:, None, :]
+        cov = 0.5 * (cov + cov.transpose(1, 2))
+        coef = solve_normal_equations(cov, cross, what="LWR local fit").solution
+        return mean_t - (mean_a[:, None, :] @ coef)[:, 0]
+
+    def _predict_pairs(self, q: Tensor, u: Tensor) -> Tensor:
+        """Dense pair path: every stored sample for every query, in blocks of queries and samples."""
+        n = self.theta_.shape[1]
+        p = _regressor_count(q.shape[1], self._degree)
+        cols = min(u.shape[0], max(1, _PAIR_ELEMENTS // (2 + 2 * p + n)))
+        rows = max(1, _PAIR_ELEMENTS // cols)
+        blocks = [(s, min(s + cols, u.shape[0])) for s in range(0, u.shape[0], cols)]
+        out = []
+        for i in range(0, q.shape[0], rows):
+            qb = q[i : i + rows]
+            top = None
+            if len(blocks) > 1:
+                top = torch.stack(
+                    [(-0.5 * (u[None, s:e] - qb[:, None]).square().sum(-1)).amax(dim=1) for s, e in blocks]
+                ).amax(dim=0)
+            mom = None
+            for s, e in blocks:
+                part, top = self._pair_moments(qb, u[None, s:e], self.theta_[None, s:e], None, top)
+                mom = part if mom is None else mom + part
+            out.append(self._finish_far(qb, mom, top, u))
+        return torch.cat(out)
+
+    def _finish_far(self, q: Tensor, mom: Tensor, top: Tensor, u: Tensor) -> Tensor:
+        """``_finish``, with queries so far from the data that their log-weights overflow given the nearest θ."""
+        far = ~torch.isfinite(top)
+        if not bool(far.any()):
+            return self._finish(mom)
+        out = torch.empty(q.shape[0], self.theta_.shape[1], dtype=mom.dtype, device=mom.device)
+        near = (~far).nonzero().squeeze(1)
+        if near.numel():
+            out[near] = self._finish(mom[near])
+        out[far] = self.theta_[self._nearest_sample(q[far], _log_weight_factor(u))]
+        return out
+
+    # ------------------------------------------------------------------ neighbour lists (CPU)
+    def _neighbour_tree(self, u: Tensor) -> cKDTree:
+        """The k-d tree on the scaled samples, built once per stored data (rebuilt after a load or ``.to``)."""
+        key = (self.x_.data_ptr(), self.x_._version, self.bandwidth_.data_ptr(), self.bandwidth_._version,
+               tuple(self.x_.shape), self.x_.dtype)
+        if self._tree is None or self._tree_key != key:
+            self._tree = cKDTree(u.detach().to(torch.float64).numpy())
+            self._tree_key = key
+        return self._tree
+
+    def _radius(self, tree: cKDTree, qn: np.ndarray) -> np.ndarray:
+        """Per-query neighbour radius in σ units (see the module notes), widened by ``_RADIUS_SLACK``."""
+        if self._cutoff > 0:
+            r = np.full(qn.shape[0], math.sqrt(-2.0 * math.log(self._cutoff)))
+        else:
+            dmin, _ = tree.query(qn, k=1)
+            r = np.sqrt(np.square(dmin) + 2.0 * math.log(tree.n / _TAIL))
+        return r * (1.0 + _RADIUS_SLACK)
+
+    def _use_tree(self, q: Tensor, u: Tensor) -> bool:
+        if self._search == "dense":
+            return False
+        if q.device.type != "cpu":
+            if self._search == "tree":
+                raise ValueError(
+                    f"LWR: search='tree' runs on the CPU, but the model is on {q.device}; use search='auto' or "
+                    "'dense' there (the dense path stays on the device)"
+                )
+            return False
+        if self._search == "tree":
+            return True
+        if u.shape[0] < _TREE_MIN_SAMPLES:
+            return False
+        tree = self._neighbour_tree(u)
+        probe = q[torch.linspace(0, q.shape[0] - 1, min(_TREE_PROBES, q.shape[0])).long()]
+        qn = probe.detach().to(torch.float64).numpy()
+        if not np.isfinite(qn).all():
+            return False
+        counts = tree.query_ball_point(qn, self._radius(tree, qn), return_length=True)
+        return float(np.mean(counts)) <= _TREE_FRACTION * u.shape[0]
+
+    def _predict_tree(self, q: Tensor, u: Tensor) -> Tensor:
+        """Neighbour-list path: per query the samples inside its radius, fitted in padded blocks."""
+        tree = self._neighbour_tree(u)
+        qn = q.detach().to(torch.float64).numpy()
+        finite = np.isfinite(qn).all(axis=1) & (np.abs(qn).max(axis=1, initial=0.0) < 1e150)
+        out = torch.empty(q.shape[0], self.theta_.shape[1], dtype=q.dtype)
+        if not finite.all():
+            # Far beyond the data (the distances overflow): the limit is the nearest sample alone.
+            far = torch.from_numpy(~finite)
+            out[far] = self.theta_[self._nearest_sample(q[far], _log_weight_factor(u))]
+        rows_left = np.flatnonzero(finite)
+        radius = self._radius(tree, qn[rows_left]) if rows_left.size else np.zeros(0)
+        chunk = 64
+        start = 0
+        while start < rows_left.size:
+            rows = rows_left[start : start + chunk]
+            lists = tree.query_ball_point(qn[rows], radius[start : start + chunk], return_sorted=False)
+            counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+            empty = np.flatnonzero(counts == 0)
+            if empty.size:
+                # Nothing above the cutoff: the nearest sample(s) (exact ties kept) stand in, as in the dense path.
+                k = min(_TIES, tree.n)
+                dist, idx = tree.query(qn[rows[empty]], k=k)
+                dist, idx = dist.reshape(empty.size, k), idx.reshape(empty.size, k)
+                for e, dd, ii in zip(empty, dist, idx):
+                    lists[e] = ii[dd == dd[0]].tolist()
+                    counts[e] = len(lists[e])
+            flat = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))
+            self._fit_lists(q, u, rows, counts, flat, out)
+            start += rows.size
+            # The next chunk holds about _PAIR_ELEMENTS pairs at this chunk's mean count.
+            chunk = int(min(4096, max(8, _PAIR_ELEMENTS // max(1.0, float(counts.mean())))))
+        return out
+
+    def _fit_lists(self, q: Tensor, u: Tensor, rows: np.ndarray, counts: np.ndarray, flat: np.ndarray,
+                   out: Tensor) -> None:
+        """Fit the queries ``rows`` from their concatenated neighbour lists, in padded blocks sorted by length."""
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        order = np.argsort(counts, kind="stable")
+        i = 0
+        while i < order.size:
+            # Grow the block while its padded size (rows x longest list) stays within _PAIR_ELEMENTS.
+            j = i + 1
+            while j < order.size and (j + 1 - i) * counts[order[j]] <= _PAIR_ELEMENTS:
+                j += 1
+            block = order[i:j]
+            width = int(counts[block].max())
+            index = np.zeros((block.size, width), dtype=np.int64)
+            valid = np.arange(width)[None, :] < counts[block][:, None]
+            index[valid] = np.concatenate([flat[offsets[b] : offsets[b + 1]] for b in block])
+            idx = torch.from_numpy(index)
+            mask = torch.from_numpy(valid)
+            qb = q[torch.from_numpy(rows[block])]
+            mom, _ = self._pair_moments(qb, u[idx], self.theta_[idx], mask)
+            out[torch.from_numpy(rows[block])] = self._finish(mom)
+            i = j
+
+    # ------------------------------------------------------------------ shared
     def _nearest_sample(self, q: Tensor, right: Tensor) -> Tensor:
         """Index of the nearest stored sample for queries whose squared distances overflow ``[B, m] -> [B]``."""
         u = right[:, : q.shape[1]]
@@ -284,6 +553,19 @@ class LWR(LocalModel):
             left = _log_weight_factor(q[start : start + rows], query=True)
             for s, e in _sample_blocks(u.shape[0]):
                 yield left @ right[s:e].t()
+
+
+def _regressor_count(m: int, degree: int) -> int:
+    """Width p of ``φ(d)``: m, plus the m(m+1)/2 products of the upper triangle for degree 2."""
+    return m + (m * (m + 1) // 2 if degree == 2 else 0)
+
+
+def _regressors(d: Tensor, degree: int) -> Tensor:
+    """``φ(d)``: ``d``, and for degree 2 also ``d_i d_j`` for ``i ≤ j`` (row-major upper triangle) ``[..., p]``."""
+    if degree == 1:
+        return d
+    i, j = torch.triu_indices(d.shape[-1], d.shape[-1], device=d.device)
+    return torch.cat([d, d[..., i] * d[..., j]], dim=-1)
 
 
 def _sample_blocks(n: int) -> list[tuple[int, int]]:
