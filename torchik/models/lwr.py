@@ -45,6 +45,7 @@ common factor does not change a weighted least-squares solution), so queries far
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Iterable, Sequence
 
@@ -150,6 +151,7 @@ class LWR(LocalModel):
         self.search = search
         self._tree: cKDTree | None = None
         self._tree_key: tuple | None = None
+        self._packed: Tensor | None = None
         self.register_buffer("x_", torch.empty(0))
         self.register_buffer("theta_", torch.empty(0))
         self.register_buffer("bandwidth_", torch.empty(0))
@@ -253,7 +255,7 @@ class LWR(LocalModel):
         self.bandwidth_ = sigma * self.bandwidth_factor
         self.x_ = x.clone()
         self.theta_ = theta.clone()
-        self._tree = self._tree_key = None
+        self._tree = self._tree_key = self._packed = None
         if self._search != "dense" and x.device.type == "cpu" and (
             self._search == "tree" or x.shape[0] >= _TREE_MIN_SAMPLES
         ):
@@ -298,6 +300,8 @@ class LWR(LocalModel):
         mean_t = mom[:, o : o + n] / s0
         cov = mom[:, 1 + m : o].reshape(-1, m, m) / s0[:, :, None] - mean_u[:, :, None] * mean_u[:, None, :]
         cross = mom[:, o + n :].reshape(-1, m, n) / s0[:, :, None] - mean_u[:, :, None] * mean_t[:, None, :]
+        second = mom[:, 1 + m : o].reshape(-1, m, m).diagonal(dim1=1, dim2=2) / s0
+        cov, cross = _drop_rounding_noise(cov, cross, second)
         slope = solve_normal_equations(cov, cross, what="LWR local fit").solution
         offset = q - mean_u
         out = mean_t
@@ -316,11 +320,16 @@ class LWR(LocalModel):
             top = torch.stack([(left @ right[s:e].t()).amax(dim=1) for s, e in blocks]).amax(dim=0)[:, None]
             far = ~torch.isfinite(top[:, 0])
             log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
+            # Log-weights from the product form carry a rounding error of a few eps·(‖q‖² + ‖u‖²), which can
+            # differ between equal samples in different rows of the product: samples within it of the top count
+            # as tied with it.
+            tie = 64 * torch.finfo(q.dtype).eps * (left[:, -2:-1].abs() + right[:, -1].abs().amax() + 1.0)
+            top_tied = top - tie
         total = None
         for s, e in blocks:
             logits = left @ right[s:e].t()
             if relative:
-                keep = (logits > log_cut) | (logits == top)
+                keep = (logits > log_cut) | (logits >= top_tied)
                 w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
                 part = torch.where(keep, w, torch.zeros_like(w)) @ features[s:e]
             elif self.weighted:
@@ -336,13 +345,14 @@ class LWR(LocalModel):
         return total
 
     # ------------------------------------------------------------------ pair moments (degree 2, neighbour lists)
-    def _pair_moments(self, q: Tensor, u: Tensor, theta: Tensor, valid: Tensor | None, top: Tensor | None = None):
+    def _pair_moments(self, q: Tensor, ut: Tensor, theta: Tensor, valid: Tensor | None, top: Tensor | None = None):
         """Moments of the regressors of (query, sample) pairs in query-centred, σ-scaled coordinates.
 
         Args:
             q: Scaled queries. Shape ``[B, m]``.
-            u: Their samples, scaled (``[B, K, m]``, or ``[1, K, m]`` for the same samples for all queries).
-            theta: The samples' outputs. Shape ``[B or 1, K, n]``.
+            ut: Their samples, scaled and transposed (``[B, m, K]``, or ``[1, m, K]`` for the same samples
+                for every query).
+            theta: The samples' outputs. Shape ``[B, K, n]``, or ``[K, n]`` for the same samples.
             valid: Which of the K slots hold a sample (None: all). Shape ``[B, K]``.
             top: Each query's largest log-weight over all its samples; None takes it over these K.
 
@@ -350,8 +360,8 @@ class LWR(LocalModel):
             ``M = Σ_k ω_k a_k [a_kᵀ, θ_kᵀ]`` with ``a_k = [1; φ(d_k)]`` (``[B, 1+p, 1+p+n]``) and ``top`` ``[B]``.
             Weights are relative to ``exp(top)``; the sample(s) at ``top`` are kept whatever the cutoff.
         """
-        d = u - q[:, None, :]
-        logits = -0.5 * d.square().sum(-1)
+        d = ut - q[:, :, None]
+        logits = -0.5 * (d * d).sum(1)
         if valid is not None:
             logits = logits.masked_fill(~valid, -math.inf)
         if top is None:
@@ -362,9 +372,10 @@ class LWR(LocalModel):
             keep = keep & valid
         w = (logits - top[:, None]).exp() if self.weighted else torch.ones_like(logits)
         w = torch.where(keep, w, torch.zeros_like(w))
-        a = torch.cat([torch.ones_like(d[..., :1]), _regressors(d, self._degree)], dim=-1)
-        rhs = torch.cat([a, theta.expand(d.shape[0], -1, -1)], dim=-1)
-        return (a * w[..., None]).transpose(1, 2) @ rhs, top
+        # Regressors as rows [B, 1+p, K]: every row is contiguous, and the moments are two batched products.
+        a = _regressor_rows(d, self._degree)
+        aw = a * w[:, None, :]
+        return torch.cat([aw @ a.transpose(1, 2), aw @ theta], dim=2), top
 
     def _finish(self, mom: Tensor) -> Tensor:
         """Prediction from pair moments ``[B, 1+p, 1+p+n] -> [B, n]`` (intercept eliminated, see module notes)."""
@@ -375,6 +386,8 @@ class LWR(LocalModel):
         cov = mom[:, 1:, 1 : 1 + p] / s0[:, :, None] - mean_a[:, :, None] * mean_a[:, None, :]
         cross = mom[:, 1:, 1 + p :] / s0[:, :, None] - mean_a[:, :, None] * mean_t[:, None, :]
         cov = 0.5 * (cov + cov.transpose(1, 2))
+        second = mom[:, 1:, 1 : 1 + p].diagonal(dim1=1, dim2=2) / s0
+        cov, cross = _drop_rounding_noise(cov, cross, second)
         coef = solve_normal_equations(cov, cross, what="LWR local fit").solution
         return mean_t - (mean_a[:, None, :] @ coef)[:, 0]
 
@@ -385,17 +398,18 @@ class LWR(LocalModel):
         cols = min(u.shape[0], max(1, _PAIR_ELEMENTS // (2 + 2 * p + n)))
         rows = max(1, _PAIR_ELEMENTS // cols)
         blocks = [(s, min(s + cols, u.shape[0])) for s in range(0, u.shape[0], cols)]
+        ut = u.t().contiguous()
         out = []
         for i in range(0, q.shape[0], rows):
             qb = q[i : i + rows]
             top = None
             if len(blocks) > 1:
                 top = torch.stack(
-                    [(-0.5 * (u[None, s:e] - qb[:, None]).square().sum(-1)).amax(dim=1) for s, e in blocks]
+                    [(-0.5 * (ut[None, :, s:e] - qb[:, :, None]).square().sum(1)).amax(dim=1) for s, e in blocks]
                 ).amax(dim=0)
             mom = None
             for s, e in blocks:
-                part, top = self._pair_moments(qb, u[None, s:e], self.theta_[None, s:e], None, top)
+                part, top = self._pair_moments(qb, ut[None, :, s:e], self.theta_[s:e], None, top)
                 mom = part if mom is None else mom + part
             out.append(self._finish_far(qb, mom, top, u))
         return torch.cat(out)
@@ -414,11 +428,20 @@ class LWR(LocalModel):
 
     # ------------------------------------------------------------------ neighbour lists (CPU)
     def _neighbour_tree(self, u: Tensor) -> cKDTree:
-        """The k-d tree on the scaled samples, built once per stored data (rebuilt after a load or ``.to``)."""
+        """The k-d tree on the scaled samples, built once per stored data (rebuilt after a load or ``.to``).
+
+        The samples are first put in the order of a tree on them (``_packed``: ``[u, θ]`` rows in that order),
+        and the tree used is built on that copy, so the neighbours of a query are mostly adjacent rows and
+        gathering them reads memory nearly in sequence.
+        """
         key = (self.x_.data_ptr(), self.x_._version, self.bandwidth_.data_ptr(), self.bandwidth_._version,
                tuple(self.x_.shape), self.x_.dtype)
         if self._tree is None or self._tree_key != key:
-            self._tree = cKDTree(u.detach().to(torch.float64).numpy())
+            self._tree = None  # free the old one before building
+            u64 = u.detach().to(torch.float64).numpy()
+            order = torch.from_numpy(cKDTree(u64).indices.astype(np.int64))
+            self._packed = torch.cat([u.detach(), self.theta_], dim=1)[order].contiguous()
+            self._tree = cKDTree(self._packed[:, : u.shape[1]].to(torch.float64).numpy())
             self._tree_key = key
         return self._tree
 
@@ -480,34 +503,35 @@ class LWR(LocalModel):
                 for e, dd, ii in zip(empty, dist, idx):
                     lists[e] = ii[dd == dd[0]].tolist()
                     counts[e] = len(lists[e])
-            flat = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))
-            self._fit_lists(q, u, rows, counts, flat, out)
+            flat = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))
+            self._fit_lists(q, rows, counts, flat, out)
             start += rows.size
             # The next chunk holds about _PAIR_ELEMENTS pairs at this chunk's mean count.
             chunk = int(min(4096, max(8, _PAIR_ELEMENTS // max(1.0, float(counts.mean())))))
         return out
 
-    def _fit_lists(self, q: Tensor, u: Tensor, rows: np.ndarray, counts: np.ndarray, flat: np.ndarray,
+    def _fit_lists(self, q: Tensor, rows: np.ndarray, counts: np.ndarray, flat: np.ndarray,
                    out: Tensor) -> None:
         """Fit the queries ``rows`` from their concatenated neighbour lists, in padded blocks sorted by length."""
-        offsets = np.concatenate([[0], np.cumsum(counts)])
+        m = q.shape[1]
+        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
         order = np.argsort(counts, kind="stable")
+        sorted_counts = counts[order]
         i = 0
         while i < order.size:
-            # Grow the block while its padded size (rows x longest list) stays within _PAIR_ELEMENTS.
-            j = i + 1
-            while j < order.size and (j + 1 - i) * counts[order[j]] <= _PAIR_ELEMENTS:
-                j += 1
+            # The block grows while its padded size (rows x longest list, the last row's) stays in _PAIR_ELEMENTS.
+            j = i + max(1, int(np.searchsorted(sorted_counts[i:] * np.arange(1, order.size - i + 1),
+                                               _PAIR_ELEMENTS, side="right")))
             block = order[i:j]
-            width = int(counts[block].max())
-            index = np.zeros((block.size, width), dtype=np.int64)
-            valid = np.arange(width)[None, :] < counts[block][:, None]
-            index[valid] = np.concatenate([flat[offsets[b] : offsets[b + 1]] for b in block])
-            idx = torch.from_numpy(index)
-            mask = torch.from_numpy(valid)
-            qb = q[torch.from_numpy(rows[block])]
-            mom, _ = self._pair_moments(qb, u[idx], self.theta_[idx], mask)
-            out[torch.from_numpy(rows[block])] = self._finish(mom)
+            width = int(sorted_counts[j - 1])
+            slots = np.arange(width)
+            valid = slots[None, :] < counts[block][:, None]
+            index = flat[np.where(valid, offsets[block][:, None] + slots[None, :], 0)]
+            rows_b = torch.from_numpy(rows[block])
+            gathered = self._packed[torch.from_numpy(index)]
+            mom, _ = self._pair_moments(q[rows_b], gathered[..., :m].transpose(1, 2), gathered[..., m:],
+                                        torch.from_numpy(valid))
+            out[rows_b] = self._finish(mom)
             i = j
 
     # ------------------------------------------------------------------ shared
@@ -555,17 +579,43 @@ class LWR(LocalModel):
                 yield left @ right[s:e].t()
 
 
+def _drop_rounding_noise(cov: Tensor, cross: Tensor, second: Tensor) -> tuple[Tensor, Tensor]:
+    """Zero the rows and columns of regressors whose weighted variance is rounding noise.
+
+    The covariance ``E[a aᵀ] − ā āᵀ`` is a difference of moments: where the kept samples do not vary along a
+    regressor (one sample, or exact duplicates), what remains is rounding of the size ``eps·E[a_j²]``, and the
+    relative rank test of ``solve_normal_equations`` would take it for data. Zeroed, the direction is
+    absent, and the minimum-norm solution gives it no coefficient.
+
+    Args:
+        cov: Weighted covariances. Shape ``[B, p, p]``.
+        cross: Weighted cross-covariances with θ. Shape ``[B, p, n]``.
+        second: The regressors' weighted second moments ``E[a_j²]``. Shape ``[B, p]``.
+    """
+    noise = cov.diagonal(dim1=1, dim2=2) <= 1e3 * torch.finfo(cov.dtype).eps * second.abs()
+    if not bool(noise.any()):
+        return cov, cross
+    keep = (~noise).to(cov.dtype)
+    return cov * keep[:, :, None] * keep[:, None, :], cross * keep[:, :, None]
+
+
 def _regressor_count(m: int, degree: int) -> int:
     """Width p of ``φ(d)``: m, plus the m(m+1)/2 products of the upper triangle for degree 2."""
     return m + (m * (m + 1) // 2 if degree == 2 else 0)
 
 
-def _regressors(d: Tensor, degree: int) -> Tensor:
-    """``φ(d)``: ``d``, and for degree 2 also ``d_i d_j`` for ``i ≤ j`` (row-major upper triangle) ``[..., p]``."""
-    if degree == 1:
-        return d
-    i, j = torch.triu_indices(d.shape[-1], d.shape[-1], device=d.device)
-    return torch.cat([d, d[..., i] * d[..., j]], dim=-1)
+def _regressor_rows(d: Tensor, degree: int) -> Tensor:
+    """``[1; φ(d)]`` as rows ``[B, m, K] -> [B, 1+p, K]``: ``d``, and for degree 2 ``d_i d_j`` for ``i ≤ j`` (row-major)."""
+    m = d.shape[1]
+    a = d.new_empty(d.shape[0], 1 + _regressor_count(m, degree), d.shape[2])
+    a[:, 0] = 1.0
+    a[:, 1 : 1 + m] = d
+    if degree == 2:
+        row = 1 + m
+        for i in range(m):
+            torch.mul(d[:, i : i + 1], d[:, i:], out=a[:, row : row + m - i])
+            row += m - i
+    return a
 
 
 def _sample_blocks(n: int) -> list[tuple[int, int]]:
