@@ -44,11 +44,27 @@ MODELS = {
     "LLM": ("LLM((8, 8), schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
     "KSOM": ("KSOM((8, 8), k=8, schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
     "CP": ("CP((8, 8), schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
-    "LWR": ("LWR()", 1, 1),
+    # LWR's bandwidth shrinks with N as a user would set it (see LWR_BANDWIDTH below); its neighbourhoods then
+    # hold ~N·σ³ ∝ N^(4/7) samples, which is the order of a query once the k-d tree path takes over (N ≥ 2**14;
+    # below that the dense path costs ∝ N per query). The fit stores the samples and builds k-d trees.
+    "LWR": ("LWR(bandwidth_factor=LWR_FACTOR, cutoff=LWR_CUTOFF)", 1, 4 / 7),
     "KMeans": ("KMeans(50, max_iter=ITER, tol=0.0, seed=0)", 1, 0),
     "SOM": ("SOM((8, 8), schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
 }
 QUANTIZERS = ("KMeans", "SOM")
+
+# LWR at N samples: σ = LWR_FACTOR(N) × the per-input std and w_cut = LWR_CUTOFF. The tuned LWR grid (issue #11,
+# notes in the README's "The models") selects factors 1/16 .. 1/4 at the study's ~700–1200 samples; the
+# asymptotically MSE-optimal bandwidth of a local linear fit shrinks as N^(−1/(m+4)) (m = 3 inputs here), so
+# the factor is 0.25 at N = 1000 and 0.25 × 1000^(−1/7) ≈ 0.093 at N = 1e6. The cutoff 1e-4 changed the tuned
+# models' validation MS by under 3 % against 0, and bounds each query's neighbourhood to the radius
+# √(−2 ln 1e-4) ≈ 4.3 σ (with cutoff 0 it is ≈ 9.1 σ, ten times the samples).
+LWR_CUTOFF = 1e-4
+
+
+def lwr_factor(n: int) -> float:
+    """The bandwidth factor LWR is benchmarked with at N = n training samples (see LWR_CUTOFF)."""
+    return 0.25 * (n / 1000) ** (-1 / 7)
 
 
 def ur5_data(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,6 +98,7 @@ def run_cell(name: str, data_path: str, queries_path: str, iters: int, epochs: i
     x, theta = torch.load(data_path)
     q = torch.load(queries_path)
     source = MODELS[name][0].replace("ITER", str(iters)).replace("EPOCHS", str(epochs))
+    source = source.replace("LWR_FACTOR", repr(lwr_factor(x.shape[0]))).replace("LWR_CUTOFF", repr(LWR_CUTOFF))
     # A warm-up on a slice compiles the SOM loop and fills the allocator's caches, so neither is timed.
     warm = eval(source)  # noqa: S307
     warm.fit(x[:2000]) if name in QUANTIZERS else warm.fit(x[:2000], theta[:2000])
@@ -199,8 +216,8 @@ def main() -> int:
                          "query_exponent": query_e, "query_exponent_last": query_last, "query_order": query_order,
                          "memory_exponent": mem_e, "faster_than_order": flag}
         fmt = lambda v: f"{v:.2f}" if v is not None else "-"  # noqa: E731
-        print(f"{name:<8} {fmt(fit_e):>8} {fmt(fit_last):>6} {fit_order:>6} {fmt(query_e):>10} {fmt(query_last):>6} "
-              f"{query_order:>6} {fmt(mem_e):>11}  {', '.join(flag)}")
+        print(f"{name:<8} {fmt(fit_e):>8} {fmt(fit_last):>6} {fit_order:>6.3g} {fmt(query_e):>10} {fmt(query_last):>6} "
+              f"{query_order:>6.3g} {fmt(mem_e):>11}  {', '.join(flag)}")
 
     sk = None
     if not args.no_sklearn:
@@ -210,6 +227,8 @@ def main() -> int:
 
     record = {"sizes": args.sizes, "queries": args.queries, "kmeans_iter": args.kmeans_iter,
               "som_epochs": args.som_epochs, "threads": torch.get_num_threads(), "cells": rows, "summary": summary,
+              "lwr": {"cutoff": LWR_CUTOFF, "bandwidth_factor": {str(n): lwr_factor(n) for n in args.sizes},
+                      "rule": "0.25 * (N / 1000) ** (-1 / 7) times the per-input std"},
               "kmeans_vs_sklearn": sk, "command": " ".join(sys.argv)}
     out.write_text(json.dumps(record, indent=1, default=str))
     _plot(rows, args.models, out.with_suffix(".png"))

@@ -44,15 +44,19 @@ def _reference(x, t, q, sigma, cutoff, degree=1, weighted=True):
 
 
 def _spy_widths(model):
-    """Record the neighbour-list widths the pair path is given (how many samples a query's fit reads)."""
+    """Record how many samples each block of local fits reads (the neighbour lists' longest, or all)."""
     widths = []
-    inner = model._pair_moments
+    pairs, lists = model._pair_moments, model._list_moments
 
-    def spy(q, ut, theta, valid, top=None):
+    def spy_pairs(q, ut, theta, valid, top=None):
         widths.append(int(ut.shape[-1]) if valid is None else int(valid.sum(1).max()))
-        return inner(q, ut, theta, valid, top)
+        return pairs(q, ut, theta, valid, top)
 
-    model._pair_moments = spy
+    def spy_lists(q, g, valid):
+        widths.append(int(valid.sum(1).max()))
+        return lists(q, g, valid)
+
+    model._pair_moments, model._list_moments = spy_pairs, spy_lists
     return widths
 
 

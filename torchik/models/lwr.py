@@ -27,8 +27,8 @@ Speed: no loop over queries. Three paths give the same answer, and ``search="aut
   than ``1e-12`` of it: each weighted moment changes by at most that fraction of the largest weight times
   the dropped samples' regressor magnitude, which is what the prediction can differ from the dense sum.
   ``auto`` takes this path on the CPU when there are at least ``2**14`` samples and the radius of a few
-  probe queries holds at most a quarter of them (elsewhere, e.g. a wide bandwidth with ``w_cut = 0``, the
-  dense path is cheaper). On CUDA ``auto`` always takes a dense path (chunked, no host copies); ``"tree"``
+  probe queries holds on average at most 5 % of them (``degree=1``) or 40 % (``degree=2``), the measured
+  break-even points; elsewhere, e.g. a wide bandwidth with ``w_cut = 0``, the dense path is cheaper. On CUDA ``auto`` always takes a dense path (chunked, no host copies); ``"tree"``
   there is refused rather than copying the data to the host.
 
 In every path the intercept is eliminated first, which leaves the weighted covariance system ``C A = S`` of
@@ -70,8 +70,10 @@ _KDTREE_PAIRS = 1 << 26
 # radius may hold on average (probed on a few queries) for it to beat the dense path, the number of probe
 # queries, the total weight it may neglect with cutoff = 0 (relative to the query's largest weight), and
 # the (query, neighbour) slots of one gathered block.
+# The fractions are the measured break-even (UR5 data, 1e5 samples, 2 threads): a gathered neighbour costs
+# about 15x a sample of the dense degree-1 moments, and about as much as a pair of the dense degree-2 path.
 _TREE_MIN_SAMPLES = 1 << 14
-_TREE_FRACTION = 0.25
+_TREE_FRACTION = {1: 0.05, 2: 0.4}
 _TREE_PROBES = 32
 _TAIL = 1e-12
 _PAIR_ELEMENTS = 1 << 20
@@ -430,7 +432,7 @@ class LWR(LocalModel):
     def _neighbour_tree(self, u: Tensor) -> cKDTree:
         """The k-d tree on the scaled samples, built once per stored data (rebuilt after a load or ``.to``).
 
-        The samples are first put in the order of a tree on them (``_packed``: ``[u, θ]`` rows in that order),
+        The samples are first put in the order of a tree on them (``_packed``: ``[1, u, θ]`` rows in that order),
         and the tree used is built on that copy, so the neighbours of a query are mostly adjacent rows and
         gathering them reads memory nearly in sequence.
         """
@@ -440,8 +442,8 @@ class LWR(LocalModel):
             self._tree = None  # free the old one before building
             u64 = u.detach().to(torch.float64).numpy()
             order = torch.from_numpy(cKDTree(u64).indices.astype(np.int64))
-            self._packed = torch.cat([u.detach(), self.theta_], dim=1)[order].contiguous()
-            self._tree = cKDTree(self._packed[:, : u.shape[1]].to(torch.float64).numpy())
+            self._packed = torch.cat([torch.ones_like(u[:, :1]), u.detach(), self.theta_], dim=1)[order].contiguous()
+            self._tree = cKDTree(self._packed[:, 1 : 1 + u.shape[1]].to(torch.float64).numpy())
             self._tree_key = key
         return self._tree
 
@@ -474,7 +476,7 @@ class LWR(LocalModel):
         if not np.isfinite(qn).all():
             return False
         counts = tree.query_ball_point(qn, self._radius(tree, qn), return_length=True)
-        return float(np.mean(counts)) <= _TREE_FRACTION * u.shape[0]
+        return float(np.mean(counts)) <= _TREE_FRACTION[self._degree] * u.shape[0]
 
     def _predict_tree(self, q: Tensor, u: Tensor) -> Tensor:
         """Neighbour-list path: per query the samples inside its radius, fitted in padded blocks."""
@@ -513,7 +515,6 @@ class LWR(LocalModel):
     def _fit_lists(self, q: Tensor, rows: np.ndarray, counts: np.ndarray, flat: np.ndarray,
                    out: Tensor) -> None:
         """Fit the queries ``rows`` from their concatenated neighbour lists, in padded blocks sorted by length."""
-        m = q.shape[1]
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
         order = np.argsort(counts, kind="stable")
         sorted_counts = counts[order]
@@ -528,11 +529,33 @@ class LWR(LocalModel):
             valid = slots[None, :] < counts[block][:, None]
             index = flat[np.where(valid, offsets[block][:, None] + slots[None, :], 0)]
             rows_b = torch.from_numpy(rows[block])
-            gathered = self._packed[torch.from_numpy(index)]
-            mom, _ = self._pair_moments(q[rows_b], gathered[..., :m].transpose(1, 2), gathered[..., m:],
-                                        torch.from_numpy(valid))
-            out[rows_b] = self._finish(mom)
+            gathered = self._packed.index_select(0, torch.from_numpy(index).view(-1)).view(block.size, width, -1)
+            out[rows_b] = self._finish(self._list_moments(q[rows_b], gathered, torch.from_numpy(valid)))
             i = j
+
+    def _list_moments(self, q: Tensor, g: Tensor, valid: Tensor) -> Tensor:
+        """``_pair_moments`` for gathered rows ``g = [1, u, θ]`` of the neighbours ``[B, K, 1+m+n]`` (overwritten).
+
+        The rows stay in ``[B, K, ·]`` layout: ``u`` becomes ``d = u − q`` in place, so ``g`` is already
+        ``[a, θ]`` for the affine fit, and the moments are one batched product ``(ω a)ᵀ [a, θ]``.
+        """
+        m = q.shape[1]
+        g[..., 1 : 1 + m] -= q[:, None, :]
+        d = g[..., 1 : 1 + m]
+        sq = d[..., 0] * d[..., 0]
+        for j in range(1, m):
+            sq.addcmul_(d[..., j], d[..., j])
+        logits = sq.mul_(-0.5).masked_fill_(~valid, -math.inf)
+        top = logits.amax(dim=1, keepdim=True)
+        log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
+        keep = ((logits > log_cut) | (logits == top)) & valid
+        w = (logits - top).exp_() if self.weighted else torch.ones_like(logits)
+        w = w.masked_fill_(~keep, 0.0)
+        if self._degree == 2:
+            i, j = torch.triu_indices(m, m)
+            g = torch.cat([g[..., : 1 + m], d[..., i] * d[..., j], g[..., 1 + m :]], dim=-1)
+        p = _regressor_count(m, self._degree)
+        return (g[..., : 1 + p] * w[..., None]).transpose(1, 2) @ g
 
     # ------------------------------------------------------------------ shared
     def _nearest_sample(self, q: Tensor, right: Tensor) -> Tensor:
