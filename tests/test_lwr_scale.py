@@ -200,3 +200,20 @@ def test_bad_search_value():
     with pytest.raises(TypeError, match="search"):
         model.search = None
     assert math.isfinite(lwr_module._TAIL)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_gradients_with_respect_to_the_queries(degree):
+    # The neighbour path is differentiable like the dense one; both against central differences (cutoff 0,
+    # where the prediction is smooth in the query).
+    x, theta = _data(3000)
+    q = (torch.rand(4, 3, generator=torch.Generator().manual_seed(6), dtype=torch.float64) * 0.6 + 0.2)
+    grads = {}
+    for search in ("tree", "dense"):
+        model = LWR(bandwidth=0.05, degree=degree, search=search).fit(x, theta)
+        qq = q.clone().requires_grad_()
+        (grads[search],) = torch.autograd.grad(model(qq)[:, 1].sum(), qq)
+    torch.testing.assert_close(grads["tree"], grads["dense"], rtol=1e-7, atol=1e-9)
+    h = 1e-5
+    fd = torch.stack([(model(q + h * e)[:, 1] - model(q - h * e)[:, 1]) / (2 * h) for e in torch.eye(3, dtype=q.dtype)], 1)
+    torch.testing.assert_close(grads["tree"], fd, rtol=1e-5, atol=1e-7)

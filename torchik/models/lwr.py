@@ -28,12 +28,15 @@ Speed: no loop over queries. Three paths give the same answer, and ``search="aut
   the dropped samples' regressor magnitude, which is what the prediction can differ from the dense sum.
   ``auto`` takes this path on the CPU when there are at least ``2**14`` samples and the radius of a few
   probe queries holds on average at most 5 % of them (``degree=1``) or 40 % (``degree=2``), the measured
-  break-even points; elsewhere, e.g. a wide bandwidth with ``w_cut = 0``, the dense path is cheaper. On CUDA ``auto`` always takes a dense path (chunked, no host copies); ``"tree"``
-  there is refused rather than copying the data to the host.
+  break-even points; elsewhere, e.g. a wide bandwidth with ``w_cut = 0``, the dense path is cheaper. On
+  CUDA ``auto`` always takes a dense path (chunked, no host copies); ``"tree"`` there is refused rather than
+  copying the data to the host.
 
 In every path the intercept is eliminated first, which leaves the weighted covariance system ``C A = S`` of
 the regressors, solved for all queries of a block in one ``solve_normal_equations`` call; the prediction
-is then ``θ̄_w − ā_wᵀ A`` (the regressors vanish at the query), algebraically the constant term of the fit.
+is then ``θ̄_w + (a(x_q) − ā_w)ᵀ A`` (``a(x_q)`` is zero for the query-centred regressors), algebraically
+the constant term of the fit. A regressor whose weighted variance is at the rounding level of its second
+moment (a single kept sample, exact duplicates) is treated as absent rather than as data.
 
 Fallbacks: a query whose weights all fall at or below the cutoff keeps its most heavily weighted
 sample(s), so it is never left without data (the neighbour path finds them with a nearest-neighbour query,
@@ -549,8 +552,9 @@ class LWR(LocalModel):
         top = logits.amax(dim=1, keepdim=True)
         log_cut = math.log(self._cutoff) if self._cutoff > 0 else -math.inf
         keep = ((logits > log_cut) | (logits == top)) & valid
-        w = (logits - top).exp_() if self.weighted else torch.ones_like(logits)
-        w = w.masked_fill_(~keep, 0.0)
+        # Out of place from here: the weights' exp output is needed for the gradient with respect to the queries.
+        w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
+        w = torch.where(keep, w, torch.zeros_like(w))
         if self._degree == 2:
             i, j = torch.triu_indices(m, m)
             g = torch.cat([g[..., : 1 + m], d[..., i] * d[..., j], g[..., 1 + m :]], dim=-1)
@@ -629,16 +633,10 @@ def _regressor_count(m: int, degree: int) -> int:
 
 def _regressor_rows(d: Tensor, degree: int) -> Tensor:
     """``[1; φ(d)]`` as rows ``[B, m, K] -> [B, 1+p, K]``: ``d``, and for degree 2 ``d_i d_j`` for ``i ≤ j`` (row-major)."""
-    m = d.shape[1]
-    a = d.new_empty(d.shape[0], 1 + _regressor_count(m, degree), d.shape[2])
-    a[:, 0] = 1.0
-    a[:, 1 : 1 + m] = d
+    parts = [torch.ones_like(d[:, :1]), d]
     if degree == 2:
-        row = 1 + m
-        for i in range(m):
-            torch.mul(d[:, i : i + 1], d[:, i:], out=a[:, row : row + m - i])
-            row += m - i
-    return a
+        parts += [d[:, i : i + 1] * d[:, i:] for i in range(d.shape[1])]
+    return torch.cat(parts, dim=1)
 
 
 def _sample_blocks(n: int) -> list[tuple[int, int]]:
