@@ -215,5 +215,6 @@ def test_gradients_with_respect_to_the_queries(degree):
         (grads[search],) = torch.autograd.grad(model(qq)[:, 1].sum(), qq)
     torch.testing.assert_close(grads["tree"], grads["dense"], rtol=1e-7, atol=1e-9)
     h = 1e-5
-    fd = torch.stack([(model(q + h * e)[:, 1] - model(q - h * e)[:, 1]) / (2 * h) for e in torch.eye(3, dtype=q.dtype)], 1)
+    steps = torch.eye(3, dtype=q.dtype) * h
+    fd = torch.stack([(model(q + e)[:, 1] - model(q - e)[:, 1]) / (2 * h) for e in steps], dim=1)
     torch.testing.assert_close(grads["tree"], fd, rtol=1e-5, atol=1e-7)

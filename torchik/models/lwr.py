@@ -632,7 +632,7 @@ def _regressor_count(m: int, degree: int) -> int:
 
 
 def _regressor_rows(d: Tensor, degree: int) -> Tensor:
-    """``[1; φ(d)]`` as rows ``[B, m, K] -> [B, 1+p, K]``: ``d``, and for degree 2 ``d_i d_j`` for ``i ≤ j`` (row-major)."""
+    """``[1; φ(d)]`` as rows ``[B, m, K] -> [B, 1+p, K]``: ``d``, and for degree 2 ``d_i d_j``, ``i ≤ j``, row-major."""
     parts = [torch.ones_like(d[:, :1]), d]
     if degree == 2:
         parts += [d[:, i : i + 1] * d[:, i:] for i in range(d.shape[1])]
