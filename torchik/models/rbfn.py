@@ -16,19 +16,20 @@ nearest centre's weight instead of 0/0.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
 from torch import Tensor
 
-from torchik._checks import check_int, check_number
+from torchik._checks import check_bool, check_int, check_number
 from torchik.exceptions import NotFittedError
 from torchik.linalg import normal_equations, solve_normal_equations
 from torchik.models.base import LocalModel
 from torchik.quantizers.kmeans import KMeans
 
 __all__ = [
-    "GaussianUnits", "RBFN", "default_width", "normalized_basis", "normalized_mixture", "sample_blocks", "add_consensus_ridge",
+    "GaussianUnits", "RBFN", "default_width", "monomials", "normalized_basis", "normalized_mixture", "sample_blocks", "add_consensus_ridge",
 ]
 
 _CHUNK = 8192
@@ -147,6 +148,33 @@ def ridge_rcond(ridge: float, p: int) -> float | None:
         return None
     eps = torch.finfo(torch.float64).eps
     return min(1e3 * p * eps, max(ridge / 100, 10 * p * eps))
+
+
+def monomials(z: Tensor, degree: int, *, constant: bool = True) -> Tensor:
+    """All monomials of the columns of ``z`` up to total ``degree``, in graded order ``[1, z_1, …, z_1², z_1 z_2, …]``.
+
+    Args:
+        z: Inputs. Shape ``[N, m]``.
+        degree: Highest total degree (>= 0).
+        constant: Include the constant monomial 1.
+
+    Returns:
+        Shape ``[N, T]`` with ``T = C(m + degree, degree)`` (one fewer without the constant).
+    """
+    cols = [torch.ones_like(z[:, :1])] if constant else []
+    for d in range(1, degree + 1):
+        for combo in itertools.combinations_with_replacement(range(z.shape[1]), d):
+            col = z[:, combo[0]]
+            for j in combo[1:]:
+                col = col * z[:, j]
+            cols.append(col[:, None])
+    return torch.cat(cols, dim=1) if cols else z[:, :0]
+
+
+def gaussian_basis(x: Tensor, centers: Tensor, width: Tensor) -> Tensor:
+    """The plain (unnormalized) Gaussian responses ``exp(−‖x − c_i‖² / (2γ²))``. Shapes ``[N, m] -> [N, Q]``."""
+    d2 = (x[:, None, :] - centers.to(x.dtype)[None]).square().sum(-1)
+    return torch.exp(d2 * (-0.5 / width.to(x.dtype) ** 2))
 
 
 class _LogitMap:
@@ -327,12 +355,22 @@ class RBFN(GaussianUnits):
     leaves ``‖P w‖²``, ``w_i = b + m_i``); see ``add_consensus_ridge``. Wide units make ``ΦᵀΦ`` badly
     conditioned, and the ridge is what keeps the weights bounded there.
 
+    Also beyond the study, the classical RBF network with a polynomial tail: ``trend=d`` adds a global
+    polynomial of total degree d in the standardized inputs ``u = (x − μ) / s`` (μ, s: the training inputs'
+    mean and standard deviation), ``θ(x) = Σ_i φ_i(x) w_i + Σ_t p_t(u) b_t``, fitted jointly by least squares
+    with the polynomial part unpenalized by the ridge. Normalized units already sum to 1, so their tail
+    drops the constant monomial (the units' mean is the bias). Units that extrapolate as a constant (the
+    normalized ones) or decay to 0 (``normalized=False``, plain Gaussians ``φ_i = exp(−‖x − c_i‖² / (2γ²))``,
+    whose ridge is ``λ s ‖w‖²`` with ``s = tr(ΦᵀΦ) / Q``) leave the smooth global part of the map to the tail.
+
     Args:
         n_centers: Number of centres Q (>= 1, at most the number of training samples).
         width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)``, recomputed as the
             centres move (see ``default_width`` for Q = 1).
         width_factor: Multiplies the width, the rule's or the given one (> 0; 1 is the study's).
         ridge: λ >= 0 of the output layer's ridge penalty above (0: ordinary least squares, the study's).
+        normalized: Normalized Gaussian units (True, the study's) or plain Gaussians (False).
+        trend: Degree (0..4) of the global polynomial tail above, or None for none (the study's).
         max_iter: Most K-means iterations (training steps).
         tol: K-means relative tolerance on the quantization error.
         seed: Seed of the model's generator (initial centres).
@@ -342,6 +380,8 @@ class RBFN(GaussianUnits):
         centers_: The centres, the K-means prototypes. Shape ``[Q, m]``.
         width_: The width in use, ``width_factor`` times γ (a scalar buffer).
         coef_: Output weights ``w_i``. Shape ``[Q, n]``.
+        trend_coef_: Coefficients ``b_t`` of the polynomial tail. Shape ``[T, n]`` (``T = 0`` without one).
+        trend_center_, trend_scale_: μ and s of the tail's standardization. Shape ``[m]`` (empty without one).
 
     Shape:
         - fit: ``x [N, m]``, ``theta [N, n]`` with ``N >= Q``.
@@ -362,6 +402,8 @@ class RBFN(GaussianUnits):
         width: float | None = None,
         width_factor: float = 1.0,
         ridge: float = 0.0,
+        normalized: bool = True,
+        trend: int | None = None,
         max_iter: int = 100,
         tol: float = 1e-4,
         seed: int | None = None,
@@ -371,17 +413,62 @@ class RBFN(GaussianUnits):
             n_centers, width=width, width_factor=width_factor, ridge=ridge, max_iter=max_iter, tol=tol,
             seed=seed, domain_factor=domain_factor,
         )
+        self.normalized = check_bool("RBFN", "normalized", normalized)
+        if trend is not None:
+            trend = check_int("RBFN", "trend", trend, minimum=0)
+            if trend > 4:
+                raise ValueError(f"RBFN: trend must be None or a polynomial degree in 0..4, got {trend}")
+        self.trend = trend
+        self.register_buffer("trend_coef_", torch.empty(0))
+        self.register_buffer("trend_center_", torch.empty(0))
+        self.register_buffer("trend_scale_", torch.empty(0))
+
+    def _predict_options(self) -> dict:
+        return {**super()._predict_options(), "normalized": self.normalized, "trend": self.trend}
+
+    def _units(self, x: Tensor) -> Tensor:
+        if self.normalized:
+            return normalized_basis(x, self.centers_, self.width_)
+        return gaussian_basis(x, self.centers_, self.width_)
+
+    def _tail(self, x: Tensor) -> Tensor:
+        u = (x - self.trend_center_.to(x.dtype)) / self.trend_scale_.to(x.dtype)
+        return monomials(u, self.trend, constant=not self.normalized)
 
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
+        q = self.n_centers
+        if self.trend is None:
+            self.trend_center_, self.trend_scale_ = x.new_zeros(0), x.new_zeros(0)
+            self.trend_coef_ = theta.new_zeros(0, theta.shape[1])
+        else:
+            scale = x.std(dim=0) if x.shape[0] > 1 else torch.ones_like(x[0])
+            # A constant input carries no trend; a unit scale keeps the standardization finite.
+            self.trend_center_, self.trend_scale_ = x.mean(dim=0), torch.where(scale > 0, scale, torch.ones_like(scale))
+
+        def design(xb: Tensor) -> Tensor:
+            units = self._units(xb)
+            return units if self.trend is None else torch.cat([units, self._tail(xb)], dim=1)
+
         # Normal equations accumulated over blocks of samples: no [N, Q] design matrix for large N.
-        blocks = (
-            (normalized_basis(x[s : s + rows], self.centers_, self.width_), theta[s : s + rows], None)
-            for s, rows in sample_blocks(x.shape[0], self.n_centers)
-        )
+        blocks = ((design(x[s : s + rows]), theta[s : s + rows], None) for s, rows in sample_blocks(x.shape[0], q))
         gram, rhs, dtype = normal_equations(blocks)
-        add_consensus_ridge(gram, self.n_centers, 1, self.ridge)
-        rcond = ridge_rcond(self.ridge, self.n_centers)
-        return solve_normal_equations(gram, rhs, warn=warn, what="RBFN output layer", rcond=rcond).solution.to(dtype)
+        if self.normalized:
+            add_consensus_ridge(gram, q, 1, self.ridge)
+        elif self.ridge > 0:
+            # Plain Gaussians have no sum-to-one bias to spare: the ridge is on all unit weights.
+            idx = torch.arange(q, device=gram.device)
+            gram[idx, idx] += self.ridge * gram[idx, idx].mean()
+        rcond = ridge_rcond(self.ridge, gram.shape[-1])
+        coef = solve_normal_equations(gram, rhs, warn=warn, what="RBFN output layer", rcond=rcond).solution.to(dtype)
+        self.trend_coef_ = coef[q:]
+        return coef[:q]
 
     def _predict(self, x: Tensor) -> Tensor:
-        return normalized_mixture(x, self.centers_, self.width_, self.coef_)
+        if self.normalized:
+            out = normalized_mixture(x, self.centers_, self.width_, self.coef_)
+        else:
+            out = torch.cat([gaussian_basis(x[s : s + _CHUNK], self.centers_, self.width_) @ self.coef_
+                             for s in range(0, x.shape[0], _CHUNK)]) if x.shape[0] else x.new_zeros(0, self.coef_.shape[1])
+        if self.trend is not None:
+            out = out + self._tail(x) @ self.trend_coef_
+        return out
