@@ -437,6 +437,7 @@ class Robot:
         master = _kernel_from_chain(chain, self.joint_types)
         self._kernels: dict[tuple[torch.dtype, torch.device], _Kernel] = {(torch.float64, torch.device("cpu")): master}
         self._numpy_arrays: tuple | None = None
+        self._chain_arrays: tuple | None = None
         self._ik_solver = ik_solver
 
     def __repr__(self) -> str:
@@ -532,6 +533,34 @@ class Robot:
         if self._numpy_arrays is None:
             self._numpy_arrays = _numpy_kernel(self._kernels[(torch.float64, torch.device("cpu"))])
         return _forward_numpy(self._numpy_arrays, theta)
+
+    def serial_chain_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The chain as plain float64 arrays, base to tip, for compiled kernels (:mod:`torchik.ik.fast`).
+
+        Read from the same pytorch-kinematics chain as the torch kernel: step s multiplies the pose by
+        ``origins[s]`` and then, if ``joint[s] >= 0``, by the motion of actuated joint ``joint[s]`` about (or,
+        prismatic, along) its unit ``axis`` in the joint frame (Rodrigues' rotation or the translation q·axis).
+
+        Returns:
+            ``(origins [S, 4, 4], joint [S] int64, axis [dof, 3], prismatic [dof] bool)``, read-only arrays;
+            ``joint[s]`` is -1 for a fixed joint, whose whole transform is ``origins[s]``.
+        """
+        if self._chain_arrays is None:
+            master = self._kernels[(torch.float64, torch.device("cpu"))]
+            origins = np.empty((len(master.steps), 4, 4))
+            joint = np.full(len(master.steps), -1, dtype=np.int64)
+            for s, step in enumerate(master.steps):
+                if isinstance(step, int):
+                    origins[s], joint[s] = master.offsets[step].numpy(), step
+                else:
+                    origins[s] = step[0].numpy()
+            axis = np.ascontiguousarray(master.axes[:, :3, 0].numpy())
+            prismatic = np.array([t == "prismatic" for t in self.joint_types], dtype=np.bool_)
+            arrays = (origins, joint, axis, prismatic)
+            for a in arrays:
+                a.setflags(write=False)
+            self._chain_arrays = arrays
+        return self._chain_arrays
 
     def fk_pose(self, theta: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:
         """End-effector pose (homogeneous transform in the base frame).

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchik.ik import fast
 from torchik.linalg import spd_solve
 
 TWO_PI = 2 * math.pi
@@ -142,6 +143,12 @@ def refine_batch(
     Each iteration is a few dozen tensor operations: at small batches their fixed cost, not the arithmetic,
     is the time.
 
+    Float64 CPU pose batches without autograd take a faster path with the same iterations: the compiled
+    kernel of :mod:`torchik.ik.fast` when numba is installed (:data:`torchik.ik.fast.ENABLED`; a group's seeds
+    are then tried one after the other, in order, instead of in lockstep), else NumPy up to
+    :data:`NUMPY_ROWS` rows. Inputs that require grad stay on torch, so the answer is differentiable (through
+    the unrolled iterations).
+
     Args:
         robot: The robot.
         theta: Seeds, inside the limits. Shape ``[G · width, dof]``.
@@ -155,7 +162,17 @@ def refine_batch(
         damping: λ̄, the constant part of the damping ``w |e|² + λ̄`` (:data:`ERROR_DAMPING` is w).
         reach: An upper bound of the base-to-tip distance; targets farther away are not refined. None: all.
     """
-    if rows == 6 and theta.shape[0] <= NUMPY_ROWS and theta.device.type == "cpu" and theta.dtype == torch.float64:
+    plain = theta.device.type == "cpu" and theta.dtype == torch.float64 and not (
+        torch.is_grad_enabled() and (theta.requires_grad or target.requires_grad)
+    )
+    if rows == 6 and plain and fast.ENABLED:
+        dof = theta.shape[1]
+        out, ok = fast.refine_groups(
+            robot, theta.detach().numpy().reshape(-1, width, dof), target.detach().numpy()[::width], bounds,
+            max_iter=max_iter, tol=tol, rot_tol=rot_tol, damping=damping, reach=reach,
+        )
+        return Refined(torch.from_numpy(out), torch.from_numpy(ok))
+    if rows == 6 and plain and theta.shape[0] <= NUMPY_ROWS:
         return _refine_numpy(
             robot, theta, target, bounds, width=width, max_iter=max_iter, tol=tol, rot_tol=rot_tol,
             damping=damping, reach=reach,

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchik.ik import kernels
+from torchik.ik import fast, kernels
 from torchik.linalg import damped_least_squares
 from torchik.robots import Robot
 
@@ -213,6 +213,12 @@ def check_pose_targets(target: Tensor, owner: str) -> None:
         raise TypeError(f"{owner}: target must be a floating-point tensor, got {target.dtype}")
     if target.ndim < 2 or target.shape[-2:] != (4, 4):
         raise ValueError(f"{owner}: target poses must have shape [..., 4, 4], got {tuple(target.shape)}")
+    tol = max(1e-6, 100 * torch.finfo(target.dtype).eps)
+    if fast.ENABLED and target.dtype == torch.float64 and target.device.type == "cpu":
+        # The same tests in one compiled call (the torch ones below cost ~40 µs at batch 1); they only run
+        # again, below, to say what is wrong.
+        if fast.rigid_ok(target.detach().numpy().reshape(-1, 4, 4), tol):
+            return
     if not bool(torch.isfinite(target).all()):
         raise ValueError(f"{owner}: target contains NaN or inf; expected finite poses")
     if target.numel() == 0:
@@ -221,7 +227,6 @@ def check_pose_targets(target: Tensor, owner: str) -> None:
     rot = target[..., :3, :3]
     eye = torch.eye(3, dtype=target.dtype, device=target.device)
     bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=target.dtype, device=target.device)
-    tol = max(1e-6, 100 * torch.finfo(target.dtype).eps)
     orthonormal = (rot.transpose(-1, -2) @ rot - eye).abs().amax(dim=(-2, -1)) <= tol
     right_handed = (torch.cross(rot[..., 0], rot[..., 1], dim=-1) * rot[..., 2]).sum(-1) > 0
     last_row = (target[..., 3, :] - bottom).abs().amax(dim=-1) <= tol
@@ -260,10 +265,16 @@ def refine_pose(
 ) -> tuple[Tensor, Tensor]:
     """Bounded Levenberg-Marquardt refinement of joint angles towards full 6-D target poses.
 
-    Each step solves ``(Jᵀ J + (½|e|² + λ̄) I) Δθ = Jᵀ e`` (Sugihara's damping) for the error ``e`` made of
-    the position difference and the rotation vector ``log(R* Rᵀ)``, both in the base frame, and ``J`` the
-    geometric Jacobian; then continuous joints are wrapped and every other joint is clipped to its limits.
-    For a redundant arm the step is the minimum-norm one, so the answer stays near the seed.
+    Each step solves ``(Jᵀ J + (w|e|² + λ̄) I) Δθ = Jᵀ e`` (Sugihara's damping, with the weight w of
+    :data:`torchik.ik.kernels.ERROR_DAMPING`) for the error ``e`` made of the position difference and the
+    rotation vector ``log(R* Rᵀ)``, both in the base frame, and ``J`` the geometric Jacobian; then continuous
+    joints are wrapped and every other joint is clipped to its limits. For a redundant arm the step is the
+    minimum-norm one, so the answer stays near the seed.
+
+    Autograd: where ``theta0`` or ``target`` requires grad (and grad mode is on), the iterations run in torch
+    and ``theta`` carries the gradient of the unrolled iterations (at a converged 6-DOF answer, the
+    implicit-function theorem's ``dθ = J⁻¹ ξ``; clipped joints get none). Otherwise float64 CPU batches take
+    the compiled path of :mod:`torchik.ik.fast` (or NumPy without numba), whose answer has no history.
 
     Args:
         robot: The robot.

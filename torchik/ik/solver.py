@@ -13,12 +13,13 @@ from __future__ import annotations
 import math
 import os
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from torchik.data import make_dataset, pose_feature
 from torchik.exceptions import NotFittedError
-from torchik.ik import kernels
+from torchik.ik import fast, kernels
 from torchik.ik.refine import (
     POSE_DAMPING,
     POSE_MAX_ITER,
@@ -172,6 +173,7 @@ class LearnedIK(nn.Module):
         self.model = model if self.prototypes is None else None
         self.robot = robot
         self._bounds_cache: dict[tuple[torch.dtype, torch.device], kernels.JointBounds] = {}
+        self._fast_cache: tuple | None = None
         if self.prototypes is not None:
             self.length = robot.reach
             self.register_buffer("domain_radius", _domain_radius(self.prototypes[:, : self.feature_dim]))
@@ -304,7 +306,31 @@ class LearnedIK(nn.Module):
             max_iter=self.max_iter, tol=self.tol, rot_tol=self.rot_tol, damping=self.damping, reach=self.length,
         )
 
+    def _fast_arrays(self) -> tuple:
+        """Prototypes and bounds as the compiled kernel reads them (float64 NumPy), rebuilt when the buffers change."""
+        proto = self.prototypes
+        key = (proto.data_ptr(), proto._version, proto.dtype, proto.device, self.domain_radius.item())
+        if self._fast_cache is None or self._fast_cache[0] != key:
+            p = proto.detach().to(device="cpu", dtype=torch.float64).numpy()
+            feature, theta = p[:, : self.feature_dim], p[:, self.feature_dim :]
+            arrays = (np.ascontiguousarray(feature.T), (feature * feature).sum(-1), np.ascontiguousarray(theta))
+            bounds = fast.numpy_bounds(kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, proto.cpu().double()))
+            self._fast_cache = (key, arrays, bounds, float(self.domain_radius) ** 2)
+        return self._fast_cache[1:]
+
+    def _solve_fast(self, goal: Tensor) -> IKSolution:
+        """The compiled path of :meth:`solve` (float64 CPU poses): each target tries its nearest seeds in order."""
+        arrays, bounds, radius2 = self._fast_arrays()
+        theta, converged, nearest, _ = fast.solve_ranked(
+            self.robot, goal.numpy(), self.length, arrays, SEED_ROUNDS[-1], bounds, max_iter=self.max_iter,
+            tol=self.tol, rot_tol=self.rot_tol, damping=self.damping, reach=self.length,
+        )
+        inside = torch.from_numpy(nearest <= radius2)
+        return IKSolution(torch.from_numpy(theta), torch.from_numpy(converged), inside)
+
     def _solve_flat(self, goal: Tensor) -> IKSolution:
+        if self.task == "pose" and fast.ENABLED and goal.dtype == torch.float64 and goal.device.type == "cpu":
+            return self._solve_fast(goal)
         score, nearest, inside = self._ranking(goal)
         b, dof = goal.shape[0], self.robot.dof
         theta = torch.empty(b, dof, dtype=goal.dtype, device=goal.device)

@@ -1,0 +1,484 @@
+"""Compiled CPU fast path of the pose solver (optional: numba, ``pip install torchik[fast]``).
+
+One compiled kernel does a whole query: the serial-chain forward kinematics and geometric Jacobian (from
+:meth:`torchik.robots.Robot.serial_chain_arrays`, the joint data the torch kernel reads from pytorch-kinematics'
+parsed chain), the bounded Levenberg-Marquardt of :mod:`torchik.ik.kernels` (same damping ``w |e|² + λ̄``, same
+6×6 system ``(J Jᵀ + λ I) x = e`` solved by Cholesky, same wrap and clip after each step), and the seeds tried
+one after the other until one converges. A query costs microseconds and no Python at all, where the NumPy and
+torch paths spend about 0.1 ms of interpreter and dispatch time per step at batch 1. Batches run in parallel
+over queries (``prange``) on :func:`torch.get_num_threads` threads, so ``torch.set_num_threads(1)`` makes the
+whole solver single-threaded.
+
+:data:`ENABLED` is the switch: True when numba imports and the environment variable ``TORCHIK_NUMBA`` is not
+``0``. Without numba (or with the switch off) the solver takes the NumPy and torch paths, which give the same
+answers within the tolerances (the iterations are the same; only the seeds of a query are tried one by one
+here, in ranking order, instead of several in lockstep). The path is used for float64 CPU pose targets
+without autograd; float32, CUDA and differentiable calls stay on torch.
+
+The kernels here are unchecked: the callers (:class:`torchik.ik.LearnedIK`, :func:`torchik.ik.refine_pose`)
+validate shapes, dtypes and values first.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # the optional extra
+    import numba
+    from numba import njit, prange
+except ImportError:  # pragma: no cover - exercised by the fallback tests through ENABLED
+    numba = None
+
+__all__ = ["AVAILABLE", "ENABLED", "fk_jacobian", "numpy_bounds", "refine_groups", "rigid_ok", "solve_ranked", "threads"]
+
+AVAILABLE = numba is not None
+"""Whether numba could be imported."""
+ENABLED = AVAILABLE and os.environ.get("TORCHIK_NUMBA", "1") != "0"
+"""Whether the pose solver takes the compiled path (tests switch it off to check the fallback)."""
+PARALLEL_MIN = 8
+"""Queries from which a call runs the parallel kernel (when more than one thread is allowed)."""
+SORTED_SEEDS = 8
+"""Seeds found by rescanning the prototype scores; a query that needs more sorts its scores once."""
+
+_TWO_PI = 2 * math.pi
+_TINY = np.finfo(np.float64).tiny
+
+
+def threads() -> int:
+    """Threads a parallel kernel may use: torch's setting, at most numba's pool."""
+    import torch
+
+    return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)) if AVAILABLE else 1
+
+
+if AVAILABLE:
+
+    @njit(cache=True, nogil=True)
+    def _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps):
+        """Pose (``rot [3, 3]``, ``pos [3]``) and each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``."""
+        for i in range(3):
+            for j in range(3):
+                rot[i, j] = 1.0 if i == j else 0.0
+            pos[i] = 0.0
+        local = np.empty((3, 4))
+        tmp = np.empty((3, 4))
+        for s in range(origins.shape[0]):
+            o = origins[s]
+            q = joint[s]
+            if q < 0:
+                for i in range(3):
+                    for j in range(4):
+                        local[i, j] = o[i, j]
+            else:
+                kx, ky, kz = axis[q, 0], axis[q, 1], axis[q, 2]
+                if prismatic[q]:
+                    # origin times the translation q·k
+                    t = theta[q]
+                    for i in range(3):
+                        for j in range(3):
+                            local[i, j] = o[i, j]
+                        local[i, 3] = o[i, 3] + t * (o[i, 0] * kx + o[i, 1] * ky + o[i, 2] * kz)
+                else:
+                    c, sn = math.cos(theta[q]), math.sin(theta[q])
+                    v = 1.0 - c
+                    # Rodrigues: c I + s [k]x + (1 - c) k kᵀ
+                    m00, m01, m02 = c + v * kx * kx, v * kx * ky - sn * kz, v * kx * kz + sn * ky
+                    m10, m11, m12 = v * ky * kx + sn * kz, c + v * ky * ky, v * ky * kz - sn * kx
+                    m20, m21, m22 = v * kz * kx - sn * ky, v * kz * ky + sn * kx, c + v * kz * kz
+                    for i in range(3):
+                        a0, a1, a2 = o[i, 0], o[i, 1], o[i, 2]
+                        local[i, 0] = a0 * m00 + a1 * m10 + a2 * m20
+                        local[i, 1] = a0 * m01 + a1 * m11 + a2 * m21
+                        local[i, 2] = a0 * m02 + a1 * m12 + a2 * m22
+                        local[i, 3] = o[i, 3]
+            # pose = pose @ local (affine)
+            for i in range(3):
+                r0, r1, r2 = rot[i, 0], rot[i, 1], rot[i, 2]
+                for j in range(4):
+                    tmp[i, j] = r0 * local[0, j] + r1 * local[1, j] + r2 * local[2, j]
+                tmp[i, 3] += pos[i]
+            for i in range(3):
+                for j in range(3):
+                    rot[i, j] = tmp[i, j]
+                pos[i] = tmp[i, 3]
+            if q >= 0:
+                kx, ky, kz = axis[q, 0], axis[q, 1], axis[q, 2]
+                for i in range(3):
+                    zs[q, i] = rot[i, 0] * kx + rot[i, 1] * ky + rot[i, 2] * kz
+                    ps[q, i] = pos[i]
+
+    @njit(cache=True, nogil=True)
+    def _jacobian(pos, zs, ps, prismatic, jac):
+        """Geometric Jacobian ``jac [6, dof]``: ``[z × (p_end − p_j); z]`` (revolute), ``[z; 0]`` (prismatic)."""
+        for q in range(zs.shape[0]):
+            zx, zy, zz = zs[q, 0], zs[q, 1], zs[q, 2]
+            if prismatic[q]:
+                jac[0, q], jac[1, q], jac[2, q] = zx, zy, zz
+                jac[3, q], jac[4, q], jac[5, q] = 0.0, 0.0, 0.0
+            else:
+                rx, ry, rz = pos[0] - ps[q, 0], pos[1] - ps[q, 1], pos[2] - ps[q, 2]
+                jac[0, q] = zy * rz - zz * ry
+                jac[1, q] = zz * rx - zx * rz
+                jac[2, q] = zx * ry - zy * rx
+                jac[3, q], jac[4, q], jac[5, q] = zx, zy, zz
+
+    @njit(cache=True, nogil=True)
+    def _fk_jacobian_batch(theta, origins, joint, axis, prismatic, pose, jac):
+        dof = theta.shape[1]
+        rot = np.empty((3, 3))
+        pos = np.empty(3)
+        zs = np.zeros((dof, 3))
+        ps = np.zeros((dof, 3))
+        for b in range(theta.shape[0]):
+            _forward(theta[b], origins, joint, axis, prismatic, rot, pos, zs, ps)
+            _jacobian(pos, zs, ps, prismatic, jac[b])
+            for i in range(3):
+                for j in range(3):
+                    pose[b, i, j] = rot[i, j]
+                pose[b, i, 3] = pos[i]
+            pose[b, 3, 0], pose[b, 3, 1], pose[b, 3, 2], pose[b, 3, 3] = 0.0, 0.0, 0.0, 1.0
+
+    @njit(cache=True, nogil=True)
+    def _project(theta, lower, upper, wrap):
+        for q in range(theta.shape[0]):
+            t = theta[q]
+            if wrap[q]:
+                t = lower[q] + (t - lower[q]) % _TWO_PI
+            theta[q] = min(max(t, lower[q]), upper[q])
+
+    @njit(cache=True, nogil=True)
+    def _lm(theta, goal, chain, bounds, settings, work):
+        """Bounded LM from ``theta`` (in place) towards ``goal [4, 4]``.
+
+        Returns the number of steps taken when it converged, else ``-1 - steps``.
+        """
+        origins, joint, axis, prismatic = chain
+        lower, upper, wrap = bounds
+        max_iter, tol2, rot_tol2, damping, w = settings
+        rot, pos, zs, ps, jac, err, gram, x = work
+        dof = theta.shape[0]
+        m = np.empty((3, 3))
+        for it in range(max_iter + 1):
+            _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps)
+            for i in range(3):
+                err[i] = goal[i, 3] - pos[i]
+            # rotation vector of M = R* Rᵀ from its skew part and trace
+            for i in range(3):
+                for j in range(3):
+                    m[i, j] = goal[i, 0] * rot[j, 0] + goal[i, 1] * rot[j, 1] + goal[i, 2] * rot[j, 2]
+            vx, vy, vz = m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]
+            sin2 = math.sqrt(vx * vx + vy * vy + vz * vz)
+            cos2 = m[0, 0] + m[1, 1] + m[2, 2] - 1.0
+            f = math.atan2(sin2, cos2) / max(sin2, _TINY)
+            err[3], err[4], err[5] = vx * f, vy * f, vz * f
+            ep2 = err[0] * err[0] + err[1] * err[1] + err[2] * err[2]
+            er2 = err[3] * err[3] + err[4] * err[4] + err[5] * err[5]
+            if ep2 <= tol2 and er2 <= rot_tol2:
+                return it
+            if it == max_iter:
+                return -1 - it
+            lam = w * (ep2 + er2) + damping
+            _jacobian(pos, zs, ps, prismatic, jac)
+            for i in range(6):
+                for j in range(i + 1):
+                    acc = 0.0
+                    for q in range(dof):
+                        acc += jac[i, q] * jac[j, q]
+                    gram[i, j] = acc
+                gram[i, i] += lam
+            # Cholesky G = L Lᵀ in the lower triangle, then L y = e, Lᵀ x = y
+            for j in range(6):
+                d = gram[j, j]
+                for k in range(j):
+                    d -= gram[j, k] * gram[j, k]
+                if not d > 0.0:
+                    return -1 - it
+                d = math.sqrt(d)
+                gram[j, j] = d
+                for i in range(j + 1, 6):
+                    acc = gram[i, j]
+                    for k in range(j):
+                        acc -= gram[i, k] * gram[j, k]
+                    gram[i, j] = acc / d
+            for i in range(6):
+                acc = err[i]
+                for k in range(i):
+                    acc -= gram[i, k] * x[k]
+                x[i] = acc / gram[i, i]
+            for i in range(5, -1, -1):
+                acc = x[i]
+                for k in range(i + 1, 6):
+                    acc -= gram[k, i] * x[k]
+                x[i] = acc / gram[i, i]
+            finite = True
+            for q in range(dof):
+                step = 0.0
+                for i in range(6):
+                    step += jac[i, q] * x[i]
+                if not math.isfinite(step):
+                    finite = False
+            if not finite:
+                return -1 - it
+            for q in range(dof):
+                step = 0.0
+                for i in range(6):
+                    step += jac[i, q] * x[i]
+                theta[q] += step
+            _project(theta, lower, upper, wrap)
+        return -1 - max_iter
+
+    @njit(cache=True, nogil=True)
+    def _workspace(dof):
+        return (
+            np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
+            np.empty(6), np.empty((6, 6)), np.empty(6),
+        )
+
+    @njit(cache=True, nogil=True)
+    def _refine_group(g, seeds, goals, chain, bounds, settings, reach, out, converged):
+        """Seeds ``seeds[g]`` in order until one converges; else the first seed's last iterate."""
+        width, dof = seeds.shape[1], seeds.shape[2]
+        goal = goals[g]
+        work = _workspace(dof)
+        theta = np.empty(dof)
+        converged[g] = False
+        for q in range(dof):
+            out[g, q] = seeds[g, 0, q]
+        _project(out[g], bounds[0], bounds[1], bounds[2])
+        if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= reach * reach:
+            return  # beyond the reach: no seed can get there
+        for k in range(width):
+            for q in range(dof):
+                theta[q] = seeds[g, k, q]
+            _project(theta, bounds[0], bounds[1], bounds[2])
+            ok = _lm(theta, goal, chain, bounds, settings, work) >= 0
+            if ok or k == 0:
+                for q in range(dof):
+                    out[g, q] = theta[q]
+            if ok:
+                converged[g] = True
+                return
+
+    @njit(cache=True, nogil=True)
+    def _refine_serial(seeds, goals, chain, bounds, settings, reach, out, converged):
+        for g in range(seeds.shape[0]):
+            _refine_group(g, seeds, goals, chain, bounds, settings, reach, out, converged)
+
+    @njit(cache=True, nogil=True, parallel=True)
+    def _refine_parallel(seeds, goals, chain, bounds, settings, reach, out, converged):
+        for g in prange(seeds.shape[0]):
+            _refine_group(g, seeds, goals, chain, bounds, settings, reach, out, converged)
+
+    @njit(cache=True, nogil=True)
+    def _next_seed(score, prev_score, prev_index):
+        """Index of the smallest ``(score, index)`` after ``(prev_score, prev_index)``, lexicographically."""
+        best, best_score = -1, np.inf
+        for i in range(score.shape[0]):
+            s = score[i]
+            if (s > prev_score or (s == prev_score and i > prev_index)) and (s < best_score or best == -1):
+                best, best_score = i, s
+        return best
+
+    @njit(cache=True, nogil=True)
+    def _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
+                     out, converged, nearest_d2, counts):
+        """Rank the prototypes by feature distance to target b and refine them in order (see :func:`solve_ranked`)."""
+        goal = goals[b]
+        nf, nq = proto_t.shape
+        dof = proto_theta.shape[1]
+        feat = np.empty(nf)
+        for i in range(3):
+            feat[i] = goal[i, 3]
+            feat[3 + i] = length * goal[i, 0]
+            feat[6 + i] = length * goal[i, 1]
+        # score = |c|² − 2 x·c: the squared distance less |x|², the same ranking
+        score = proto_sq.copy()
+        for f in range(nf):
+            a = -2.0 * feat[f]
+            row = proto_t[f]
+            for i in range(nq):
+                score[i] += a * row[i]
+        first = np.argmin(score)
+        fsq = 0.0
+        for f in range(nf):
+            fsq += feat[f] * feat[f]
+        nearest_d2[b] = score[first] + fsq
+        work = _workspace(dof)
+        theta = np.empty(dof)
+        converged[b] = False
+        for q in range(dof):
+            out[b, q] = proto_theta[first, q]
+        _project(out[b], bounds[0], bounds[1], bounds[2])
+        if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= reach * reach:
+            return
+        order = np.empty(0, dtype=np.int64)
+        index = first
+        for k in range(min(n_seeds, nq)):
+            if k > 0:
+                if k < SORTED_SEEDS:
+                    index = _next_seed(score, score[index], index)
+                else:
+                    if k == SORTED_SEEDS:
+                        order = np.argsort(score, kind="mergesort")
+                    index = order[k]
+            for q in range(dof):
+                theta[q] = proto_theta[index, q]
+            _project(theta, bounds[0], bounds[1], bounds[2])
+            steps = _lm(theta, goal, chain, bounds, settings, work)
+            ok = steps >= 0
+            counts[b, 0] += 1
+            counts[b, 1] += steps if ok else -1 - steps
+            if ok or k == 0:
+                for q in range(dof):
+                    out[b, q] = theta[q]
+            if ok:
+                converged[b] = True
+                return
+
+    @njit(cache=True, nogil=True)
+    def _solve_serial(goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
+                      out, converged, nearest_d2, counts):
+        for b in range(goals.shape[0]):
+            _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
+                         out, converged, nearest_d2, counts)
+
+    @njit(cache=True, nogil=True, parallel=True)
+    def _solve_parallel(goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
+                        out, converged, nearest_d2, counts):
+        for b in prange(goals.shape[0]):
+            _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
+                         out, converged, nearest_d2, counts)
+
+    @njit(cache=True, nogil=True)
+    def _rigid_ok(goals, tol):
+        """Whether every ``goals[b]`` is finite with an orthonormal, right-handed rotation and last row 0 0 0 1."""
+        for b in range(goals.shape[0]):
+            g = goals[b]
+            for i in range(4):
+                for j in range(4):
+                    if not math.isfinite(g[i, j]):
+                        return False
+            for i in range(3):
+                for j in range(3):
+                    d = g[0, i] * g[0, j] + g[1, i] * g[1, j] + g[2, i] * g[2, j] - (1.0 if i == j else 0.0)
+                    if not abs(d) <= tol:
+                        return False
+            cx = g[1, 0] * g[2, 1] - g[2, 0] * g[1, 1]
+            cy = g[2, 0] * g[0, 1] - g[0, 0] * g[2, 1]
+            cz = g[0, 0] * g[1, 1] - g[1, 0] * g[0, 1]
+            if not cx * g[0, 2] + cy * g[1, 2] + cz * g[2, 2] > 0.0:
+                return False
+            if not (abs(g[3, 0]) <= tol and abs(g[3, 1]) <= tol and abs(g[3, 2]) <= tol and abs(g[3, 3] - 1.0) <= tol):
+                return False
+        return True
+
+
+def _chain(robot) -> tuple:
+    return robot.serial_chain_arrays()
+
+
+def numpy_bounds(bounds) -> tuple:
+    """(lower, upper, wrap) float64/bool arrays of a :class:`torchik.ik.kernels.JointBounds`."""
+    return (
+        np.ascontiguousarray(bounds.lower.detach().cpu().numpy(), dtype=np.float64),
+        np.ascontiguousarray(bounds.upper.detach().cpu().numpy(), dtype=np.float64),
+        np.ascontiguousarray(bounds.wrap.cpu().numpy(), dtype=np.bool_),
+    )
+
+
+def _settings(max_iter: int, tol: float, rot_tol: float, damping: float) -> tuple:
+    from torchik.ik.kernels import ERROR_DAMPING
+
+    return (int(max_iter), float(tol) ** 2, float(rot_tol) ** 2, float(damping), float(ERROR_DAMPING))
+
+
+def _parallel(n: int) -> bool:
+    if n < PARALLEL_MIN:
+        return False
+    count = threads()
+    if count > 1:
+        numba.set_num_threads(count)
+    return count > 1
+
+
+def fk_jacobian(robot, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled forward kinematics: pose ``[B, 4, 4]`` and geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``.
+
+    Unchecked; float64. Equal to :meth:`torchik.robots.Robot.pose_and_jacobian` to rounding.
+    """
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    pose = np.empty((theta.shape[0], 4, 4))
+    jac = np.empty((theta.shape[0], 6, robot.dof))
+    _fk_jacobian_batch(theta, *_chain(robot), pose, jac)
+    return pose, jac
+
+
+def refine_groups(
+    robot, seeds: np.ndarray, goals: np.ndarray, bounds, *, max_iter: int, tol: float, rot_tol: float,
+    damping: float, reach: float | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounded LM of groups of seeds: ``seeds [G, W, dof]`` towards ``goals [G, 4, 4]``, seeds tried in order.
+
+    A group's answer is its first seed that converges, else its first seed's last iterate (within the limits).
+    Targets beyond ``reach`` are not refined (their answer is the first seed, projected onto the limits).
+
+    Returns:
+        ``(theta [G, dof], converged [G])``.
+    """
+    seeds = np.ascontiguousarray(seeds, dtype=np.float64)
+    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    g, _, dof = seeds.shape
+    out = np.empty((g, dof))
+    converged = np.zeros(g, dtype=np.bool_)
+    args = (
+        seeds, goals, _chain(robot), numpy_bounds(bounds), _settings(max_iter, tol, rot_tol, damping),
+        np.inf if reach is None else float(reach), out, converged,
+    )
+    (_refine_parallel if _parallel(g) else _refine_serial)(*args)
+    return out, converged
+
+
+def solve_ranked(
+    robot, goals: np.ndarray, length: float, prototypes: tuple, n_seeds: int, bounds, *, max_iter: int, tol: float,
+    rot_tol: float, damping: float, reach: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pose IK from ranked prototypes: each target tries its ``n_seeds`` nearest prototypes in order.
+
+    The feature of a target is :func:`torchik.data.pose_feature` with ``length``; prototypes are ranked by the
+    squared feature distance (``|c|² − 2 x·c``, the distance less ``|x|²``).
+
+    Args:
+        robot: The robot.
+        goals: Target poses. Shape ``[B, 4, 4]``.
+        length: The feature's rotation scale.
+        prototypes: ``(features transposed [9, Q], their squared norms [Q], joint parts [Q, dof])``.
+        n_seeds: Seeds tried at most per target.
+        bounds: The joint limits as :func:`numpy_bounds` gives them.
+        max_iter, tol, rot_tol, damping: The LM's settings, per seed.
+        reach: Targets farther from the base are not refined.
+
+    Returns:
+        ``(theta [B, dof], converged [B], nearest squared feature distance [B], counts [B, 2])`` with counts
+        the seeds tried and the LM steps taken per target.
+    """
+    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    proto_t, proto_sq, proto_theta = prototypes
+    b = goals.shape[0]
+    out = np.empty((b, proto_theta.shape[1]))
+    converged = np.zeros(b, dtype=np.bool_)
+    nearest = np.empty(b)
+    counts = np.zeros((b, 2), dtype=np.int64)
+    args = (
+        goals, float(length), proto_t, proto_sq, proto_theta, int(n_seeds), _chain(robot), bounds,
+        _settings(max_iter, tol, rot_tol, damping), float(reach), out, converged, nearest, counts,
+    )
+    (_solve_parallel if _parallel(b) else _solve_serial)(*args)
+    return out, converged, nearest, counts
+
+
+def rigid_ok(goals: np.ndarray, tol: float) -> bool:
+    """Whether every pose ``[B, 4, 4]`` is a finite rigid transform within ``tol`` (compiled check)."""
+    return bool(_rigid_ok(np.ascontiguousarray(goals, dtype=np.float64), float(tol)))
