@@ -32,7 +32,9 @@ try:  # the optional extra
 except ImportError:  # pragma: no cover - exercised by the fallback tests through ENABLED
     numba = None
 
-__all__ = ["AVAILABLE", "ENABLED", "fk_jacobian", "numpy_bounds", "refine_groups", "rigid_ok", "solve_ranked", "threads"]
+__all__ = [
+    "AVAILABLE", "ENABLED", "fk_jacobian", "numpy_bounds", "refine_groups", "rigid_ok", "seed_tables", "solve_ranked", "threads",
+]
 
 AVAILABLE = numba is not None
 """Whether numba could be imported."""
@@ -40,8 +42,14 @@ ENABLED = AVAILABLE and os.environ.get("TORCHIK_NUMBA", "1") != "0"
 """Whether the pose solver takes the compiled path (tests switch it off to check the fallback)."""
 PARALLEL_MIN = 8
 """Queries from which a call runs the parallel kernel (when more than one thread is allowed)."""
-SORTED_SEEDS = 8
-"""Seeds found by rescanning the prototype scores; a query that needs more sorts its scores once."""
+TOP_SEEDS = 8
+"""Nearest prototypes whose first-order corrections are ranked (a query that needs more sorts its scores)."""
+GROUP_SIZE = 16
+"""Prototypes per group of the nearest-prototype search (UR5, 2048 prototypes: about 320 of them and the 128
+group centres are scanned per query instead of all 2048)."""
+RANK_DAMPING, SEED_DAMPING = 1e-3, 1e-2
+"""λ of the damped pseudo-inverses ``Jᵀ (J Jᵀ + λ I)⁻¹`` that rank the candidates and correct the seeds (m²):
+measured on the UR5 / iiwa 14 from the 8 nearest, 87 / 89 % of the first seeds converge instead of 81 / 83 %."""
 
 _TWO_PI = 2 * math.pi
 _TINY = np.finfo(np.float64).tiny
@@ -150,6 +158,29 @@ if AVAILABLE:
             theta[q] = min(max(t, lower[q]), upper[q])
 
     @njit(cache=True, nogil=True)
+    def _pose_error(goal, rot, pos, err):
+        """``err [6]``: the position difference and the rotation vector ``log(R* Rᵀ)`` from (rot, pos) to ``goal``.
+
+        The rotation vector comes from the skew part ``2 sin φ · axis`` and the trace ``1 + 2 cos φ`` of
+        ``M = R* Rᵀ`` (:func:`torchik.ik.kernels.rotation_log`).
+        """
+        for i in range(3):
+            err[i] = goal[i, 3] - pos[i]
+        m01 = goal[0, 0] * rot[1, 0] + goal[0, 1] * rot[1, 1] + goal[0, 2] * rot[1, 2]
+        m02 = goal[0, 0] * rot[2, 0] + goal[0, 1] * rot[2, 1] + goal[0, 2] * rot[2, 2]
+        m10 = goal[1, 0] * rot[0, 0] + goal[1, 1] * rot[0, 1] + goal[1, 2] * rot[0, 2]
+        m12 = goal[1, 0] * rot[2, 0] + goal[1, 1] * rot[2, 1] + goal[1, 2] * rot[2, 2]
+        m20 = goal[2, 0] * rot[0, 0] + goal[2, 1] * rot[0, 1] + goal[2, 2] * rot[0, 2]
+        m21 = goal[2, 0] * rot[1, 0] + goal[2, 1] * rot[1, 1] + goal[2, 2] * rot[1, 2]
+        trace = 0.0
+        for i in range(3):
+            trace += goal[i, 0] * rot[i, 0] + goal[i, 1] * rot[i, 1] + goal[i, 2] * rot[i, 2]
+        vx, vy, vz = m21 - m12, m02 - m20, m10 - m01
+        sin2 = math.sqrt(vx * vx + vy * vy + vz * vz)
+        f = math.atan2(sin2, trace - 1.0) / max(sin2, _TINY)
+        err[3], err[4], err[5] = vx * f, vy * f, vz * f
+
+    @njit(cache=True, nogil=True)
     def _lm(theta, goal, chain, bounds, settings, work):
         """Bounded LM from ``theta`` (in place) towards ``goal [4, 4]``.
 
@@ -160,20 +191,9 @@ if AVAILABLE:
         max_iter, tol2, rot_tol2, damping, w = settings
         rot, pos, zs, ps, jac, err, gram, x = work
         dof = theta.shape[0]
-        m = np.empty((3, 3))
         for it in range(max_iter + 1):
             _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps)
-            for i in range(3):
-                err[i] = goal[i, 3] - pos[i]
-            # rotation vector of M = R* Rᵀ from its skew part and trace
-            for i in range(3):
-                for j in range(3):
-                    m[i, j] = goal[i, 0] * rot[j, 0] + goal[i, 1] * rot[j, 1] + goal[i, 2] * rot[j, 2]
-            vx, vy, vz = m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]
-            sin2 = math.sqrt(vx * vx + vy * vy + vz * vz)
-            cos2 = m[0, 0] + m[1, 1] + m[2, 2] - 1.0
-            f = math.atan2(sin2, cos2) / max(sin2, _TINY)
-            err[3], err[4], err[5] = vx * f, vy * f, vz * f
+            _pose_error(goal, rot, pos, err)
             ep2 = err[0] * err[0] + err[1] * err[1] + err[2] * err[2]
             er2 = err[3] * err[3] + err[4] * err[4] + err[5] * err[5]
             if ep2 <= tol2 and er2 <= rot_tol2:
@@ -273,65 +293,115 @@ if AVAILABLE:
             _refine_group(g, seeds, goals, chain, bounds, settings, reach, out, converged)
 
     @njit(cache=True, nogil=True)
-    def _next_seed(score, prev_score, prev_index):
-        """Index of the smallest ``(score, index)`` after ``(prev_score, prev_index)``, lexicographically."""
-        best, best_score = -1, np.inf
-        for i in range(score.shape[0]):
-            s = score[i]
-            if (s > prev_score or (s == prev_score and i > prev_index)) and (s < best_score or best == -1):
-                best, best_score = i, s
-        return best
+    def _distance2(feat, rows, i):
+        d = 0.0
+        for f in range(feat.shape[0]):
+            t = feat[f] - rows[i, f]
+            d += t * t
+        return d
 
     @njit(cache=True, nogil=True)
-    def _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
-                     out, converged, nearest_d2, counts):
-        """Rank the prototypes by feature distance to target b and refine them in order (see :func:`solve_ranked`)."""
+    def _nearest(feat, rows, centres, radius, start, near, near_d):
+        """The ``near.shape[0]`` prototypes nearest to ``feat`` (indices and squared distances, nearest first).
+
+        Exact: the prototypes are stored group by group, and a group is skipped when the triangle-inequality
+        bound ``(|x − centre| − radius)²`` exceeds the current k-th distance. The group with the smallest
+        bound is scanned first, so the k-th distance is near its final value for the others.
+        """
+        top = near.shape[0]
+        ng = centres.shape[0]
+        bound = np.empty(ng)
+        first, first_bound = 0, np.inf
+        for g in range(ng):
+            lb = math.sqrt(_distance2(feat, centres, g)) - radius[g]
+            bound[g] = lb * lb if lb > 0.0 else 0.0
+            if bound[g] < first_bound:
+                first, first_bound = g, bound[g]
+        filled = 0
+        for gi in range(-1, ng):
+            g = first if gi < 0 else gi
+            if gi == first or (filled == top and bound[g] > near_d[top - 1] * (1.0 + 1e-9)):
+                continue
+            for i in range(start[g], start[g + 1]):
+                d = _distance2(feat, rows, i)
+                if filled == top and not d < near_d[top - 1]:
+                    continue
+                j = filled if filled < top else top - 1
+                while j > 0 and (near_d[j - 1] > d or (near_d[j - 1] == d and near[j - 1] > i)):
+                    near[j], near_d[j] = near[j - 1], near_d[j - 1]
+                    j -= 1
+                near[j], near_d[j] = i, d
+                if filled < top:
+                    filled += 1
+
+    @njit(cache=True, nogil=True)
+    def _solve_query(b, goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged, nearest_d2,
+                     counts):
+        """Seeds for target b from the prototypes, refined in order until one converges (see :func:`solve_ranked`)."""
+        rows, proto_theta, proto_pose, rank_map, seed_map, centres, radius, start = protos
         goal = goals[b]
-        nf, nq = proto_t.shape
+        nq, nf = rows.shape
         dof = proto_theta.shape[1]
         feat = np.empty(nf)
         for i in range(3):
             feat[i] = goal[i, 3]
             feat[3 + i] = length * goal[i, 0]
             feat[6 + i] = length * goal[i, 1]
-        # score = |c|² − 2 x·c: the squared distance less |x|², the same ranking
-        score = proto_sq.copy()
-        for f in range(nf):
-            a = -2.0 * feat[f]
-            row = proto_t[f]
-            for i in range(nq):
-                score[i] += a * row[i]
-        first = np.argmin(score)
-        fsq = 0.0
-        for f in range(nf):
-            fsq += feat[f] * feat[f]
-        nearest_d2[b] = score[first] + fsq
+        top = min(TOP_SEEDS, nq)
+        near = np.empty(top, dtype=np.int64)
+        near_s = np.empty(top)
+        _nearest(feat, rows, centres, radius, start, near, near_s)
+        nearest_d2[b] = near_s[0]
+        converged[b] = False
+        # Each candidate's first-order correction d = J⁺ e from its stored pose and pseudo-inverse; the
+        # candidates are tried by increasing |d| (the local linear model's predicted joint distance).
+        errs = np.empty((top, 6))
+        length2 = np.empty(top)
+        for c in range(top):
+            k = near[c]
+            _pose_error(goal, proto_pose[k, :, :3], proto_pose[k, :, 3], errs[c])
+            acc = 0.0
+            for q in range(dof):
+                d = 0.0
+                for i in range(6):
+                    d += rank_map[k, q, i] * errs[c, i]
+                acc += d * d
+            length2[c] = acc
+        order = np.argsort(length2)
         work = _workspace(dof)
         theta = np.empty(dof)
-        converged[b] = False
-        for q in range(dof):
-            out[b, q] = proto_theta[first, q]
-        _project(out[b], bounds[0], bounds[1], bounds[2])
-        if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= reach * reach:
-            return
-        order = np.empty(0, dtype=np.int64)
-        index = first
-        for k in range(min(n_seeds, nq)):
-            if k > 0:
-                if k < SORTED_SEEDS:
-                    index = _next_seed(score, score[index], index)
-                else:
-                    if k == SORTED_SEEDS:
-                        order = np.argsort(score, kind="mergesort")
-                    index = order[k]
+        e = np.empty(6)
+        rank = np.empty(0, dtype=np.int64)
+        for attempt in range(min(n_seeds, nq)):
+            if attempt < top:
+                c = order[attempt]
+                k = near[c]
+                for i in range(6):
+                    e[i] = errs[c, i]
+            else:
+                if attempt == top:  # rare: a target that needs more seeds ranks all prototypes once
+                    dist = np.empty(nq)
+                    for i in range(nq):
+                        dist[i] = _distance2(feat, rows, i)
+                    rank = np.argsort(dist, kind="mergesort")
+                k = rank[attempt]
+                _pose_error(goal, proto_pose[k, :, :3], proto_pose[k, :, 3], e)
             for q in range(dof):
-                theta[q] = proto_theta[index, q]
+                d = proto_theta[k, q]
+                for i in range(6):
+                    d += seed_map[k, q, i] * e[i]
+                theta[q] = d
             _project(theta, bounds[0], bounds[1], bounds[2])
+            if attempt == 0:
+                for q in range(dof):
+                    out[b, q] = theta[q]
+                if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= reach * reach:
+                    return  # beyond the reach: no seed can get there
             steps = _lm(theta, goal, chain, bounds, settings, work)
             ok = steps >= 0
             counts[b, 0] += 1
             counts[b, 1] += steps if ok else -1 - steps
-            if ok or k == 0:
+            if ok or attempt == 0:
                 for q in range(dof):
                     out[b, q] = theta[q]
             if ok:
@@ -339,18 +409,18 @@ if AVAILABLE:
                 return
 
     @njit(cache=True, nogil=True)
-    def _solve_serial(goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
-                      out, converged, nearest_d2, counts):
+    def _solve_serial(goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged, nearest_d2,
+                      counts):
         for b in range(goals.shape[0]):
-            _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
-                         out, converged, nearest_d2, counts)
+            _solve_query(b, goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged,
+                         nearest_d2, counts)
 
     @njit(cache=True, nogil=True, parallel=True)
-    def _solve_parallel(goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
-                        out, converged, nearest_d2, counts):
+    def _solve_parallel(goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged, nearest_d2,
+                        counts):
         for b in prange(goals.shape[0]):
-            _solve_query(b, goals, length, proto_t, proto_sq, proto_theta, n_seeds, chain, bounds, settings, reach,
-                         out, converged, nearest_d2, counts)
+            _solve_query(b, goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged,
+                         nearest_d2, counts)
 
     @njit(cache=True, nogil=True)
     def _rigid_ok(goals, tol):
@@ -441,20 +511,72 @@ def refine_groups(
     return out, converged
 
 
-def solve_ranked(
-    robot, goals: np.ndarray, length: float, prototypes: tuple, n_seeds: int, bounds, *, max_iter: int, tol: float,
-    rot_tol: float, damping: float, reach: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pose IK from ranked prototypes: each target tries its ``n_seeds`` nearest prototypes in order.
+def seed_tables(robot, features: np.ndarray, theta: np.ndarray, *, seed: int = 0) -> tuple:
+    """The prototype tables :func:`solve_ranked` reads, from prototype features ``[Q, 9]`` and joints ``[Q, dof]``.
 
-    The feature of a target is :func:`torchik.data.pose_feature` with ``length``; prototypes are ranked by the
-    squared feature distance (``|c|² − 2 x·c``, the distance less ``|x|²``).
+    Each prototype keeps its feature, its θ, its pose (forward kinematics of θ) and two damped
+    pseudo-inverses of its Jacobian, ``Jᵀ (J Jᵀ + λ I)⁻¹`` with λ = :data:`RANK_DAMPING` and
+    :data:`SEED_DAMPING`: the local linear model ``θ ≈ θ_k + J_k⁺ e`` of the inverse map around the
+    prototype, whose correction ranks the candidates and moves the seed. For the nearest-prototype search
+    the prototypes are grouped by K-means (Q / :data:`GROUP_SIZE` groups, :class:`torchik.quantizers.KMeans`
+    with ``seed``) and
+    stored group by group, with each group's centre and radius.
+
+    Returns:
+        ``(features [Q, 9], theta [Q, dof], pose [Q, 3, 4], rank map [Q, dof, 6], seed map [Q, dof, 6],
+        centres [G, 9], radii [G], group starts [G + 1])``, prototypes in group order.
+    """
+    import torch
+
+    from torchik.quantizers import KMeans
+
+    theta = np.asarray(theta, dtype=np.float64)
+    features = np.asarray(features, dtype=np.float64)
+    q = features.shape[0]
+    groups = max(1, q // GROUP_SIZE)
+    if groups > 1:
+        km = KMeans(groups, max_iter=20, seed=seed).fit(torch.from_numpy(features))
+        labels = km.labels_.cpu().numpy()
+    else:
+        labels = np.zeros(q, dtype=np.int64)
+    order = np.argsort(labels, kind="stable")
+    labels, features, theta = labels[order], np.ascontiguousarray(features[order]), np.ascontiguousarray(theta[order])
+    start = np.searchsorted(labels, np.arange(groups + 1)).astype(np.int64)
+    centres = np.zeros((groups, features.shape[1]))
+    radius = np.zeros(groups)
+    for g in range(groups):
+        member = features[start[g] : start[g + 1]]
+        if len(member):
+            centres[g] = member.mean(axis=0)
+            radius[g] = np.sqrt(((member - centres[g]) ** 2).sum(-1)).max()
+    # rounding of the radius: make it a strict upper bound
+    radius = radius * (1 + 1e-12) + 1e-300
+    pose, jac = fk_jacobian(robot, theta)
+    jt = jac.transpose(0, 2, 1)
+    gram = jac @ jt
+    eye = np.eye(6)
+    maps = [np.ascontiguousarray(jt @ np.linalg.inv(gram + lam * eye)) for lam in (RANK_DAMPING, SEED_DAMPING)]
+    return (features, theta, np.ascontiguousarray(pose[:, :3]), *maps, centres, radius, start)
+
+
+def solve_ranked(
+    robot, goals: np.ndarray, length: float, tables: tuple, n_seeds: int, bounds, *, max_iter: int, tol: float,
+    rot_tol: float, damping: float, reach: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pose IK from prototype seeds: each target tries up to ``n_seeds`` of them, in order, until one converges.
+
+    The feature of a target is :func:`torchik.data.pose_feature` with ``length``; the :data:`TOP_SEEDS`
+    prototypes nearest in it (squared distance ``|c|² − 2 x·c + |x|²``) are the first candidates. Each
+    candidate k becomes the seed ``θ_k + J_k⁺ e_k`` (``e_k`` the error from its pose to the target, see
+    :func:`seed_tables`), and they are tried by increasing length of that correction; further seeds follow
+    in feature-distance order. The answer is the first seed that converges, else the first seed's last
+    iterate (within the limits); targets beyond ``reach`` keep the first seed, unrefined.
 
     Args:
         robot: The robot.
         goals: Target poses. Shape ``[B, 4, 4]``.
         length: The feature's rotation scale.
-        prototypes: ``(features transposed [9, Q], their squared norms [Q], joint parts [Q, dof])``.
+        tables: :func:`seed_tables` of the prototypes.
         n_seeds: Seeds tried at most per target.
         bounds: The joint limits as :func:`numpy_bounds` gives them.
         max_iter, tol, rot_tol, damping: The LM's settings, per seed.
@@ -465,15 +587,14 @@ def solve_ranked(
         the seeds tried and the LM steps taken per target.
     """
     goals = np.ascontiguousarray(goals, dtype=np.float64)
-    proto_t, proto_sq, proto_theta = prototypes
     b = goals.shape[0]
-    out = np.empty((b, proto_theta.shape[1]))
+    out = np.empty((b, tables[1].shape[1]))
     converged = np.zeros(b, dtype=np.bool_)
     nearest = np.empty(b)
     counts = np.zeros((b, 2), dtype=np.int64)
     args = (
-        goals, float(length), proto_t, proto_sq, proto_theta, int(n_seeds), _chain(robot), bounds,
-        _settings(max_iter, tol, rot_tol, damping), float(reach), out, converged, nearest, counts,
+        goals, float(length), tables, int(n_seeds), _chain(robot), bounds, _settings(max_iter, tol, rot_tol, damping),
+        float(reach), out, converged, nearest, counts,
     )
     (_solve_parallel if _parallel(b) else _solve_serial)(*args)
     return out, converged, nearest, counts

@@ -312,8 +312,7 @@ class LearnedIK(nn.Module):
         key = (proto.data_ptr(), proto._version, proto.dtype, proto.device, self.domain_radius.item())
         if self._fast_cache is None or self._fast_cache[0] != key:
             p = proto.detach().to(device="cpu", dtype=torch.float64).numpy()
-            feature, theta = p[:, : self.feature_dim], p[:, self.feature_dim :]
-            arrays = (np.ascontiguousarray(feature.T), (feature * feature).sum(-1), np.ascontiguousarray(theta))
+            arrays = fast.seed_tables(self.robot, p[:, : self.feature_dim], p[:, self.feature_dim :])
             bounds = fast.numpy_bounds(kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, proto.cpu().double()))
             self._fast_cache = (key, arrays, bounds, float(self.domain_radius) ** 2)
         return self._fast_cache[1:]
