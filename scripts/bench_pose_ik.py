@@ -13,9 +13,15 @@ within the limits and measures, side by side in one run:
   within the limits (an EAIK solution counts as found when a torchik solution equals it within 1e-3 rad in
   every joint, modulo 2π).
 
+torchik runs on its compiled path (:mod:`torchik.ik.fast`, numba) when numba is installed; the same run also
+measures it with that path switched off (the NumPy/torch fallback a user without numba gets), and torchik's
+batch with ``--parallel`` threads as a separate column.
+
 Run ``PYTHONPATH=. python scripts/bench_pose_ik.py`` (``--n 200`` for a quick look). It prints a table and
-writes ``results/bench_pose_ik.json``. All solvers run on one thread (``--threads``), like TRAC-IK; absolute
-times depend on the machine's load, the ratios measured in the same run are what to compare.
+writes ``results/bench_pose_ik.json``. The main columns run every solver on one thread (``--threads``): TRAC-IK
+is single-threaded, pytorch-kinematics and torchik get ``torch.set_num_threads(1)``, which torchik's compiled
+kernel follows. Absolute times depend on the machine's load, the ratios measured in the same run are what to
+compare.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import numpy as np
 import torch
 
 from torchik.data import make_dataset
-from torchik.ik import LearnedIK
+from torchik.ik import LearnedIK, fast
 from torchik.robots import builtin_urdf_path, load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,25 +76,42 @@ def _median_us(fn, queries) -> float:
     return statistics.median(times) * 1e6
 
 
-def bench_torchik(robot, target: torch.Tensor, single: int, seed: int) -> tuple[dict, LearnedIK]:
+def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel: int) -> tuple[dict, LearnedIK]:
     start = time.perf_counter()
     solver = LearnedIK.fit(robot, seed=seed)
     fit_s = time.perf_counter() - start
-    solver.solve(target[:10])  # warm-up (first-call allocations)
-    start = time.perf_counter()
-    sol = solver.solve(target)
-    batch_us = (time.perf_counter() - start) / target.shape[0] * 1e6
-    ok = success(robot, sol.theta, target) & sol.converged
-    single_us = _median_us(lambda t: solver.solve(t), [target[i : i + 1] for i in range(min(single, len(target)))])
-    return {
-        "fit_s": fit_s,
-        "prototypes": int(solver.prototypes.shape[0]),
-        "success": ok.double().mean().item(),
-        "us_batch1_median": single_us,
-        "us_batch_n": batch_us,
-        "tol_m": solver.tol,
-        "rot_tol_rad": solver.rot_tol,
-    }, solver
+    row = {"fit_s": fit_s, "prototypes": int(solver.prototypes.shape[0]), "tol_m": solver.tol, "rot_tol_rad": solver.rot_tol}
+    paths = [("", True)] if fast.ENABLED else []
+    paths.append(("fallback_", False))  # what a user without numba gets
+    enabled = fast.ENABLED
+    try:
+        for prefix, on in paths:
+            fast.ENABLED = on
+            solver.solve(target[:10])  # warm-up (compilation or first-call allocations, seed tables)
+            start = time.perf_counter()
+            sol = solver.solve(target)
+            row[prefix + "us_batch_n"] = (time.perf_counter() - start) / target.shape[0] * 1e6
+            row[prefix + "success"] = (success(robot, sol.theta, target) & sol.converged).double().mean().item()
+            queries = [target[i : i + 1] for i in range(min(single, len(target)))]
+            row[prefix + "us_batch1_median"] = _median_us(lambda t: solver.solve(t), queries)
+        fast.ENABLED = enabled
+        if fast.ENABLED and parallel > 1:
+            threads = torch.get_num_threads()
+            torch.set_num_threads(parallel)
+            try:
+                solver.solve(target[:64])
+                start = time.perf_counter()
+                sol = solver.solve(target)
+                row["us_batch_n_parallel"] = (time.perf_counter() - start) / target.shape[0] * 1e6
+                row["parallel_threads"] = fast.threads()
+            finally:
+                torch.set_num_threads(threads)
+    finally:
+        fast.ENABLED = enabled
+    if not fast.ENABLED:  # no compiled path: the fallback is the main result
+        for key in ("us_batch_n", "success", "us_batch1_median"):
+            row[key] = row["fallback_" + key]
+    return row, solver
 
 
 def _root_link(urdf_text: str) -> str:
@@ -211,38 +234,57 @@ def main() -> None:
     parser.add_argument("--single", type=int, default=200, help="queries timed at batch 1 (default 200)")
     parser.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated subset of {','.join(ARMS)}")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, like TRAC-IK)")
+    parser.add_argument(
+        "--parallel", type=int, default=2, help="threads of torchik's extra batch column (default 2; 0 or 1: skip)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the fit; the poses use seed + 1")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench_pose_ik.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    results = {"n": args.n, "threads": args.threads, "arms": {}}
+    results = {
+        "n": args.n,
+        "threads": args.threads,
+        "threads_by_solver": {"torchik": args.threads, "tracik": 1, "pk": args.threads},
+        "torchik_parallel_threads": args.parallel if fast.ENABLED and args.parallel > 1 else None,
+        "torchik_compiled_path": fast.ENABLED,
+        "numba": None if fast.numba is None else fast.numba.__version__,
+        "arms": {},
+    }
     for name in args.arms.split(","):
         path = ARMS[name]
         robot = load_robot(path)
         text = Path(path).read_text()
         theta = make_dataset(robot, sampling="joint", n=args.n, seed=args.seed + 1).theta
         target = robot.fk_pose(theta)
-        row, solver = bench_torchik(robot, target, args.single, args.seed)
+        row, solver = bench_torchik(robot, target, args.single, args.seed, args.parallel)
         entry = {"torchik": row, "tracik": bench_tracik(robot, text, target), "pk": bench_pk(robot, text, target, args.single)}
         if name in EAIK_ARMS:
             entry["solve_all"] = eaik_recall(robot, text, solver, target)
         results["arms"][name] = entry
         print(f"{name}: done", flush=True)
+    par = results["torchik_parallel_threads"]
     header = (
         f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
-        f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} {'fit s':>6} {'solve_all recall':>16}"
+        f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} "
+        f"{'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'no numba: succ / b1 / b' + str(args.n):>28} "
+        f"{'fit s':>6} {'solve_all recall':>16}"
     )
+    print(f"threads: torchik {args.threads}, TRAC-IK 1, pytorch-kinematics {args.threads}; compiled path: {fast.ENABLED}")
     print(header)
     print("-" * len(header))
     for name, e in results["arms"].items():
         t, tr, p = e["torchik"], e["tracik"], e["pk"]
         ratio = tr["us_per_solve"] / t["us_batch_n"]
         e["tracik_over_torchik_batch_n"] = ratio
+        e["tracik_over_torchik_batch1"] = tr["us_per_solve"] / t["us_batch1_median"]
         recall = f"{e['solve_all']['recall']:.1%}" if "solve_all" in e else "-"
+        par_col = f"{t['us_batch_n_parallel']:.1f}" if "us_batch_n_parallel" in t else "-"
         print(
             f"{name:<8} {t['success']:>9.1%} / {tr['success']:6.1%} / {p['success']:6.1%} "
             f"{t['us_batch1_median']:>10.0f} / {tr['us_per_solve']:7.0f} / {p['us_batch1_median']:7.0f} "
-            f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x {t['fit_s']:>6.1f} {recall:>16}"
+            f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x {par_col:>10} "
+            f"{t['fallback_success']:>12.1%} / {t['fallback_us_batch1_median']:5.0f} / {t['fallback_us_batch_n']:5.1f} "
+            f"{t['fit_s']:>6.1f} {recall:>16}"
         )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
