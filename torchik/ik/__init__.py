@@ -9,10 +9,11 @@ Two uses share one idea, a learned model's estimate refined by an exact iterativ
   not know (``in_domain`` false) instead of answering them.
 * Pose IK for real arms (full 6-D targets, joint limits, every branch): :meth:`LearnedIK.fit` fits a K-means
   quantizer on joint-space samples ``[pose feature; θ]``; its nearest prototypes seed the bounded
-  Levenberg-Marquardt of :func:`refine_pose` (:mod:`torchik.ik.solver`).
+  Levenberg-Marquardt of :func:`refine_pose` (:mod:`torchik.ik.solver`). With numba installed (the ``fast``
+  extra) float64 CPU targets run through one compiled kernel per target (:mod:`torchik.ik.fast`).
 
-Modules: :mod:`torchik.ik.refine` (the refinements), :mod:`torchik.ik.solver` (``LearnedIK``) and
-:mod:`torchik.ik.kernels` (unchecked batched kernels).
+Modules: :mod:`torchik.ik.refine` (the refinements), :mod:`torchik.ik.solver` (``LearnedIK``),
+:mod:`torchik.ik.kernels` (unchecked batched kernels) and :mod:`torchik.ik.fast` (the optional compiled path).
 """
 
 from torchik.ik.refine import POSE_ROT_TOL, POSE_TOL, IKSolution, pose_error, refine, refine_pose

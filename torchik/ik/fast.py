@@ -293,15 +293,19 @@ if AVAILABLE:
             _refine_group(g, seeds, goals, chain, bounds, settings, reach, out, converged)
 
     @njit(cache=True, nogil=True)
-    def _distance2(feat, rows, i):
-        d = 0.0
+    def _distances2(feat, cols, lo, hi, out):
+        """``out[i - lo] = |feat − cols[:, i]|²`` for ``lo <= i < hi`` (features stored as columns: one vector loop each)."""
+        for i in range(hi - lo):
+            out[i] = 0.0
         for f in range(feat.shape[0]):
-            t = feat[f] - rows[i, f]
-            d += t * t
-        return d
+            x = feat[f]
+            row = cols[f]
+            for i in range(hi - lo):
+                t = x - row[lo + i]
+                out[i] += t * t
 
     @njit(cache=True, nogil=True)
-    def _nearest(feat, rows, centres, radius, start, near, near_d):
+    def _nearest(feat, cols, centres, radius, start, near, near_d, scratch):
         """The ``near.shape[0]`` prototypes nearest to ``feat`` (indices and squared distances, nearest first).
 
         Exact: the prototypes are stored group by group, and a group is skipped when the triangle-inequality
@@ -309,11 +313,12 @@ if AVAILABLE:
         bound is scanned first, so the k-th distance is near its final value for the others.
         """
         top = near.shape[0]
-        ng = centres.shape[0]
+        ng = centres.shape[1]
         bound = np.empty(ng)
+        _distances2(feat, centres, 0, ng, bound)
         first, first_bound = 0, np.inf
         for g in range(ng):
-            lb = math.sqrt(_distance2(feat, centres, g)) - radius[g]
+            lb = math.sqrt(bound[g]) - radius[g]
             bound[g] = lb * lb if lb > 0.0 else 0.0
             if bound[g] < first_bound:
                 first, first_bound = g, bound[g]
@@ -322,8 +327,10 @@ if AVAILABLE:
             g = first if gi < 0 else gi
             if gi == first or (filled == top and bound[g] > near_d[top - 1] * (1.0 + 1e-9)):
                 continue
-            for i in range(start[g], start[g + 1]):
-                d = _distance2(feat, rows, i)
+            lo, hi = start[g], start[g + 1]
+            _distances2(feat, cols, lo, hi, scratch)
+            for i in range(lo, hi):
+                d = scratch[i - lo]
                 if filled == top and not d < near_d[top - 1]:
                     continue
                 j = filled if filled < top else top - 1
@@ -338,9 +345,9 @@ if AVAILABLE:
     def _solve_query(b, goals, length, protos, n_seeds, chain, bounds, settings, reach, out, converged, nearest_d2,
                      counts):
         """Seeds for target b from the prototypes, refined in order until one converges (see :func:`solve_ranked`)."""
-        rows, proto_theta, proto_pose, rank_map, seed_map, centres, radius, start = protos
+        cols, proto_theta, proto_pose, rank_map, seed_map, centres, radius, start, largest, restarts = protos
         goal = goals[b]
-        nq, nf = rows.shape
+        nf, nq = cols.shape
         dof = proto_theta.shape[1]
         feat = np.empty(nf)
         for i in range(3):
@@ -350,7 +357,7 @@ if AVAILABLE:
         top = min(TOP_SEEDS, nq)
         near = np.empty(top, dtype=np.int64)
         near_s = np.empty(top)
-        _nearest(feat, rows, centres, radius, start, near, near_s)
+        _nearest(feat, cols, centres, radius, start, near, near_s, np.empty(largest))
         nearest_d2[b] = near_s[0]
         converged[b] = False
         # Each candidate's first-order correction d = J⁺ e from its stored pose and pseudo-inverse; the
@@ -372,8 +379,12 @@ if AVAILABLE:
         theta = np.empty(dof)
         e = np.empty(6)
         rank = np.empty(0, dtype=np.int64)
-        for attempt in range(min(n_seeds, nq)):
-            if attempt < top:
+        ranked = min(n_seeds, nq)
+        for attempt in range(ranked + restarts.shape[0]):
+            if attempt >= ranked:  # last resort: the fixed uniform draw
+                for q in range(dof):
+                    theta[q] = restarts[attempt - ranked, q]
+            elif attempt < top:
                 c = order[attempt]
                 k = near[c]
                 for i in range(6):
@@ -381,16 +392,16 @@ if AVAILABLE:
             else:
                 if attempt == top:  # rare: a target that needs more seeds ranks all prototypes once
                     dist = np.empty(nq)
-                    for i in range(nq):
-                        dist[i] = _distance2(feat, rows, i)
+                    _distances2(feat, cols, 0, nq, dist)
                     rank = np.argsort(dist, kind="mergesort")
                 k = rank[attempt]
                 _pose_error(goal, proto_pose[k, :, :3], proto_pose[k, :, 3], e)
-            for q in range(dof):
-                d = proto_theta[k, q]
-                for i in range(6):
-                    d += seed_map[k, q, i] * e[i]
-                theta[q] = d
+            if attempt < ranked:
+                for q in range(dof):
+                    d = proto_theta[k, q]
+                    for i in range(6):
+                        d += seed_map[k, q, i] * e[i]
+                    theta[q] = d
             _project(theta, bounds[0], bounds[1], bounds[2])
             if attempt == 0:
                 for q in range(dof):
@@ -511,7 +522,7 @@ def refine_groups(
     return out, converged
 
 
-def seed_tables(robot, features: np.ndarray, theta: np.ndarray, *, seed: int = 0) -> tuple:
+def seed_tables(robot, features: np.ndarray, theta: np.ndarray, restarts: np.ndarray, *, seed: int = 0) -> tuple:
     """The prototype tables :func:`solve_ranked` reads, from prototype features ``[Q, 9]`` and joints ``[Q, dof]``.
 
     Each prototype keeps its feature, its θ, its pose (forward kinematics of θ) and two damped
@@ -522,9 +533,12 @@ def seed_tables(robot, features: np.ndarray, theta: np.ndarray, *, seed: int = 0
     with ``seed``) and
     stored group by group, with each group's centre and radius.
 
+    ``restarts [R, dof]`` are the seeds tried after the prototypes, as they are.
+
     Returns:
-        ``(features [Q, 9], theta [Q, dof], pose [Q, 3, 4], rank map [Q, dof, 6], seed map [Q, dof, 6],
-        centres [G, 9], radii [G], group starts [G + 1])``, prototypes in group order.
+        ``(features [9, Q], theta [Q, dof], pose [Q, 3, 4], rank map [Q, dof, 6], seed map [Q, dof, 6],
+        centres [9, G], radii [G], group starts [G + 1], largest group size, restarts [R, dof])``, prototypes
+        in group order (features and centres stored as columns, for vector loops over prototypes).
     """
     import torch
 
@@ -556,7 +570,12 @@ def seed_tables(robot, features: np.ndarray, theta: np.ndarray, *, seed: int = 0
     gram = jac @ jt
     eye = np.eye(6)
     maps = [np.ascontiguousarray(jt @ np.linalg.inv(gram + lam * eye)) for lam in (RANK_DAMPING, SEED_DAMPING)]
-    return (features, theta, np.ascontiguousarray(pose[:, :3]), *maps, centres, radius, start)
+    largest = int((start[1:] - start[:-1]).max())
+    return (
+        np.ascontiguousarray(features.T), theta, np.ascontiguousarray(pose[:, :3]), *maps,
+        np.ascontiguousarray(centres.T), radius, start, largest,
+        np.ascontiguousarray(restarts, dtype=np.float64).reshape(-1, theta.shape[1]),
+    )
 
 
 def solve_ranked(

@@ -22,8 +22,10 @@ POSE_TOL = 1e-6
 """Default position tolerance of the pose solver (m)."""
 POSE_ROT_TOL = 1e-6
 """Default orientation tolerance of the pose solver (rad)."""
-POSE_MAX_ITER = 15
-"""Default iterations per round of seeds (the nearest seeds converge in 6.4 on average; UR5, p95 about 12)."""
+POSE_MAX_ITER = 12
+"""Default iterations per seed (per round of seeds on the torch path). Measured from the compiled path's
+corrected seeds, 3000 poses per arm: 100 % success on the UR5, PUMA, HP6 and iiwa 14 at 10, 12 and 15, with 6 to
+10 % fewer LM steps at 12 than at 15; the torch/NumPy fallback missed 2 UR5 poses in 3000 at 10, none at 12."""
 POSE_DAMPING = 1e-9
 """λ̄ of the pose solver's Levenberg-Marquardt damping (m², a floor that keeps singular poses solvable)."""
 

@@ -43,6 +43,10 @@ SOLUTION_SEPARATION = 1e-3
 """Joint-wise distance (rad or m) above which two solutions of :meth:`LearnedIK.solve_all` are distinct."""
 SEED_ROUNDS = (1, 4, 16, 64)
 """Cumulative seed counts of :meth:`LearnedIK.solve`'s rounds: nearest prototype first, then 3, 12, 48 more."""
+RESTARTS = 64
+"""Joint vectors drawn uniformly within the limits (a fixed draw) that :meth:`LearnedIK.solve` tries last, for
+the rare targets no prototype seed reaches (measured on the PUMA 560: 1 in 1000, a pose with θ1 9 mrad from its
+limit, where the K-means cells, means of their samples, lie farther inside; 2.5 % of random seeds reach it)."""
 PARALLEL_SEEDS, PARALLEL_ROWS = 8, 256
 """A batch of B targets starts with ``clamp(PARALLEL_ROWS // B, 1, PARALLEL_SEEDS)`` seeds each."""
 ALL_SEEDS = 64
@@ -106,7 +110,15 @@ class LearnedIK(nn.Module):
       feature is :func:`torchik.data.pose_feature` (``task="pose"``) or the position (``task="position"``).
       A query takes the prototypes nearest in the feature part; their θ parts lie on different branches of
       the inverse map and are the seeds. The nearest is refined first by :func:`refine_pose` (bounded,
-      limits respected); targets it does not reach try further seeds in growing rounds.
+      limits respected); targets it does not reach try further seeds in growing rounds, and then a fixed
+      draw of :data:`RESTARTS` uniform joint vectors.
+
+    Float64 CPU pose targets take the compiled path of :mod:`torchik.ik.fast` when numba is installed (the
+    ``fast`` extra): one kernel per target ranks the 8 nearest prototypes by their local linear model's
+    correction ``J_k⁺ e`` (stored per prototype), starts from the corrected seeds and tries them, then the
+    further ones, one after the other until one converges. Without numba, and for float32, CUDA or
+    position targets, the torch/NumPy path runs; both return converged, in-limit answers to the same
+    tolerance (not the same bits: they may pick another seed, hence another branch).
 
     The module's forward maps targets to joint angles; its gradient with respect to the target follows from
     the implicit-function theorem at the solution (``dθ = J⁺ dx``, minimum norm for a redundant arm).
@@ -117,7 +129,8 @@ class LearnedIK(nn.Module):
         task: ``"pose"`` or ``"position"`` for a quantizer seed model; must be None or ``"position"`` for a
             local model.
         theta_scale: The factor the quantizer's θ part was scaled by (quantizer seed models).
-        max_iter: Refinement iterations at most (per round of seeds). Default 20 (local model), :data:`POSE_MAX_ITER`.
+        max_iter: Refinement iterations at most (per seed, or per round of seeds on the torch path). Default 20
+            (local model), :data:`POSE_MAX_ITER`.
         tol: Position tolerance in metres. Default 1e-9 (local model), :data:`POSE_TOL` (quantizer).
         rot_tol: Orientation tolerance in radians. Default 1e-7 (local model), :data:`POSE_ROT_TOL`.
         damping: Damping. Default 1e-12 (local model, DLS), :data:`POSE_DAMPING` (quantizer, LM).
@@ -177,6 +190,7 @@ class LearnedIK(nn.Module):
         if self.prototypes is not None:
             self.length = robot.reach
             self.register_buffer("domain_radius", _domain_radius(self.prototypes[:, : self.feature_dim]))
+            self.register_buffer("restarts", _restarts(robot).to(self.prototypes), persistent=False)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -312,7 +326,10 @@ class LearnedIK(nn.Module):
         key = (proto.data_ptr(), proto._version, proto.dtype, proto.device, self.domain_radius.item())
         if self._fast_cache is None or self._fast_cache[0] != key:
             p = proto.detach().to(device="cpu", dtype=torch.float64).numpy()
-            arrays = fast.seed_tables(self.robot, p[:, : self.feature_dim], p[:, self.feature_dim :])
+            arrays = fast.seed_tables(
+                self.robot, p[:, : self.feature_dim], p[:, self.feature_dim :],
+                self.restarts.detach().to(device="cpu", dtype=torch.float64).numpy(),
+            )
             bounds = fast.numpy_bounds(kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, proto.cpu().double()))
             self._fast_cache = (key, arrays, bounds, float(self.domain_radius) ** 2)
         return self._fast_cache[1:]
@@ -354,6 +371,13 @@ class LearnedIK(nn.Module):
             converged[pending] = res.converged
             pending = pending[~res.converged]
             low = high
+        if pending.numel() and self.restarts.shape[0]:
+            # last resort: the same fixed uniform draw within the limits for every remaining target
+            width = self.restarts.shape[0]
+            seeds = self.restarts.to(goal.dtype).repeat(pending.numel(), 1)
+            res = self._refine(seeds, goal[pending].repeat_interleave(width, dim=0), width)
+            theta[pending] = torch.where(res.converged[:, None], res.theta, theta[pending])
+            converged[pending] = res.converged
         return IKSolution(theta, converged, inside)
 
     @torch.no_grad()
@@ -581,6 +605,13 @@ def _prototypes(model: KMeans | SOM, robot: Robot, task: str, theta_scale: float
     else:
         feature = robot.fk(theta)
     return torch.cat([feature, theta], dim=-1)
+
+
+def _restarts(robot: Robot) -> Tensor:
+    """:data:`RESTARTS` joint vectors uniform within the limits, float64 on the CPU (the same draw every time)."""
+    lo, hi = robot.joint_limits.detach().to(device="cpu", dtype=torch.float64).unbind(-1)
+    g = torch.Generator().manual_seed(0)
+    return lo + (hi - lo) * torch.rand(RESTARTS, robot.dof, generator=g, dtype=torch.float64)
 
 
 def _domain_radius(features: Tensor) -> Tensor:
