@@ -65,14 +65,15 @@ def threads() -> int:
 if AVAILABLE:
 
     @njit(cache=True, nogil=True)
-    def _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps):
-        """Pose (``rot [3, 3]``, ``pos [3]``) and each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``."""
+    def _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps, local, tmp):
+        """Pose (``rot [3, 3]``, ``pos [3]``) and each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``.
+
+        ``local`` and ``tmp`` are ``[3, 4]`` scratch arrays.
+        """
         for i in range(3):
             for j in range(3):
                 rot[i, j] = 1.0 if i == j else 0.0
             pos[i] = 0.0
-        local = np.empty((3, 4))
-        tmp = np.empty((3, 4))
         for s in range(origins.shape[0]):
             o = origins[s]
             q = joint[s]
@@ -140,8 +141,9 @@ if AVAILABLE:
         pos = np.empty(3)
         zs = np.zeros((dof, 3))
         ps = np.zeros((dof, 3))
+        local, tmp = np.empty((3, 4)), np.empty((3, 4))
         for b in range(theta.shape[0]):
-            _forward(theta[b], origins, joint, axis, prismatic, rot, pos, zs, ps)
+            _forward(theta[b], origins, joint, axis, prismatic, rot, pos, zs, ps, local, tmp)
             _jacobian(pos, zs, ps, prismatic, jac[b])
             for i in range(3):
                 for j in range(3):
@@ -189,10 +191,10 @@ if AVAILABLE:
         origins, joint, axis, prismatic = chain
         lower, upper, wrap = bounds
         max_iter, tol2, rot_tol2, damping, w = settings
-        rot, pos, zs, ps, jac, err, gram, x = work
+        rot, pos, zs, ps, jac, err, gram, x, dq, local, tmp = work
         dof = theta.shape[0]
         for it in range(max_iter + 1):
-            _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps)
+            _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps, local, tmp)
             _pose_error(goal, rot, pos, err)
             ep2 = err[0] * err[0] + err[1] * err[1] + err[2] * err[2]
             er2 = err[3] * err[3] + err[4] * err[4] + err[5] * err[5]
@@ -238,15 +240,12 @@ if AVAILABLE:
                 step = 0.0
                 for i in range(6):
                     step += jac[i, q] * x[i]
-                if not math.isfinite(step):
-                    finite = False
+                dq[q] = step
+                finite = finite and math.isfinite(step)
             if not finite:
                 return -1 - it
             for q in range(dof):
-                step = 0.0
-                for i in range(6):
-                    step += jac[i, q] * x[i]
-                theta[q] += step
+                theta[q] += dq[q]
             _project(theta, lower, upper, wrap)
         return -1 - max_iter
 
@@ -254,7 +253,7 @@ if AVAILABLE:
     def _workspace(dof):
         return (
             np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
-            np.empty(6), np.empty((6, 6)), np.empty(6),
+            np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty((3, 4)), np.empty((3, 4)),
         )
 
     @njit(cache=True, nogil=True)
