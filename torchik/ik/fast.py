@@ -44,6 +44,11 @@ PARALLEL_MIN = 8
 """Queries from which a call runs the parallel kernel (when more than one thread is allowed)."""
 TOP_SEEDS = 8
 """Nearest prototypes whose first-order corrections are ranked (a query that needs more sorts its scores)."""
+STALL_WINDOW, STALL_FACTOR = 4, 0.9
+"""A seed of :func:`solve_ranked` is given up when its last 4 squared errors all exceed 0.9 times its best one
+before them. Measured from the first seeds of 1500 poses (15 steps): on the HP6 27 % of the seeds fail and this
+saves 2.2 steps per target while 1 % of the seeds that would converge are given up (and the next seed tried);
+UR5 1.0 step, 1 %."""
 GROUP_SIZE = 16
 """Prototypes per group of the nearest-prototype search (UR5, 2048 prototypes: about 320 of them and the 128
 group centres are scanned per query instead of all 2048)."""
@@ -183,8 +188,12 @@ if AVAILABLE:
         err[3], err[4], err[5] = vx * f, vy * f, vz * f
 
     @njit(cache=True, nogil=True)
-    def _lm(theta, goal, chain, bounds, settings, work):
+    def _lm(theta, goal, chain, bounds, settings, work, stall):
         """Bounded LM from ``theta`` (in place) towards ``goal [4, 4]``.
+
+        With ``stall``, a seed whose squared error has not fallen below :data:`STALL_FACTOR` times its best
+        before the last :data:`STALL_WINDOW` steps is given up (a seed stuck at a limit or between branches;
+        the caller has further seeds).
 
         Returns the number of steps taken when it converged, else ``-1 - steps``.
         """
@@ -193,6 +202,7 @@ if AVAILABLE:
         max_iter, tol2, rot_tol2, damping, w = settings
         rot, pos, zs, ps, jac, err, gram, x, dq, local, tmp = work
         dof = theta.shape[0]
+        history = np.empty(max_iter + 1)
         for it in range(max_iter + 1):
             _forward(theta, origins, joint, axis, prismatic, rot, pos, zs, ps, local, tmp)
             _pose_error(goal, rot, pos, err)
@@ -202,6 +212,16 @@ if AVAILABLE:
                 return it
             if it == max_iter:
                 return -1 - it
+            history[it] = ep2 + er2
+            if stall and it > STALL_WINDOW:
+                old, recent = np.inf, np.inf
+                for k in range(it + 1):
+                    if k <= it - STALL_WINDOW:
+                        old = min(old, history[k])
+                    else:
+                        recent = min(recent, history[k])
+                if recent > STALL_FACTOR * old:
+                    return -1 - it
             lam = w * (ep2 + er2) + damping
             _jacobian(pos, zs, ps, prismatic, jac)
             for i in range(6):
@@ -273,7 +293,7 @@ if AVAILABLE:
             for q in range(dof):
                 theta[q] = seeds[g, k, q]
             _project(theta, bounds[0], bounds[1], bounds[2])
-            ok = _lm(theta, goal, chain, bounds, settings, work) >= 0
+            ok = _lm(theta, goal, chain, bounds, settings, work, False) >= 0
             if ok or k == 0:
                 for q in range(dof):
                     out[g, q] = theta[q]
@@ -407,7 +427,7 @@ if AVAILABLE:
                     out[b, q] = theta[q]
                 if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= reach * reach:
                     return  # beyond the reach: no seed can get there
-            steps = _lm(theta, goal, chain, bounds, settings, work)
+            steps = _lm(theta, goal, chain, bounds, settings, work, True)
             ok = steps >= 0
             counts[b, 0] += 1
             counts[b, 1] += steps if ok else -1 - steps
