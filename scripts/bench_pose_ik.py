@@ -88,9 +88,10 @@ def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel:
         for prefix, on in paths:
             fast.ENABLED = on
             solver.solve(target[:10])  # warm-up (compilation or first-call allocations, seed tables)
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             sol = solver.solve(target)
             row[prefix + "us_batch_n"] = (time.perf_counter() - start) / target.shape[0] * 1e6
+            row[prefix + "cpu_us_batch_n"] = (time.process_time() - cpu) / target.shape[0] * 1e6
             row[prefix + "success"] = (success(robot, sol.theta, target) & sol.converged).double().mean().item()
             queries = [target[i : i + 1] for i in range(min(single, len(target)))]
             row[prefix + "us_batch1_median"] = _median_us(lambda t: solver.solve(t), queries)
@@ -109,7 +110,7 @@ def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel:
     finally:
         fast.ENABLED = enabled
     if not fast.ENABLED:  # no compiled path: the fallback is the main result
-        for key in ("us_batch_n", "success", "us_batch1_median"):
+        for key in ("us_batch_n", "cpu_us_batch_n", "success", "us_batch1_median"):
             row[key] = row["fallback_" + key]
     return row, solver
 
@@ -131,15 +132,16 @@ def bench_tracik(robot, urdf_text: str, target: torch.Tensor) -> dict:
     poses = target.numpy()
     quats = Rotation.from_matrix(poses[:, :3, :3]).as_quat()  # x, y, z, w
     theta = np.full((len(poses), robot.dof), np.nan)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for i, (pose, q) in enumerate(zip(poses, quats)):
         # pytracik.ik(solver, seed, x, y, z, qx, qy, qz, qw) -> [status, q1..qn]; status < 0: no solution.
         out = pytracik.ik(solver, seed, *pose[:3, 3], *q)
         if out[0] >= 0:
             theta[i] = out[1:]
     per_solve = (time.perf_counter() - start) / len(poses) * 1e6
+    cpu_per_solve = (time.process_time() - cpu) / len(poses) * 1e6
     ok = success(robot, torch.from_numpy(theta), target)
-    return {"success": ok.double().mean().item(), "us_per_solve": per_solve}
+    return {"success": ok.double().mean().item(), "us_per_solve": per_solve, "cpu_us_per_solve": cpu_per_solve}
 
 
 def _pk_chain(urdf_text: str, end_link: str):
@@ -266,7 +268,7 @@ def main() -> None:
     header = (
         f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
         f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} "
-        f"{'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'no numba: succ / b1 / b' + str(args.n):>28} "
+        f"{'(CPU time)':>10} {'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'no numba: succ / b1 / b' + str(args.n):>28} "
         f"{'fit s':>6} {'solve_all recall':>16}"
     )
     print(f"threads: torchik {args.threads}, TRAC-IK 1, pytorch-kinematics {args.threads}; compiled path: {fast.ENABLED}")
@@ -277,12 +279,15 @@ def main() -> None:
         ratio = tr["us_per_solve"] / t["us_batch_n"]
         e["tracik_over_torchik_batch_n"] = ratio
         e["tracik_over_torchik_batch1"] = tr["us_per_solve"] / t["us_batch1_median"]
+        # CPU time (process_time) of the same calls: less sensitive to other processes than wall time
+        e["tracik_over_torchik_batch_n_cpu"] = tr["cpu_us_per_solve"] / t["cpu_us_batch_n"]
         recall = f"{e['solve_all']['recall']:.1%}" if "solve_all" in e else "-"
         par_col = f"{t['us_batch_n_parallel']:.1f}" if "us_batch_n_parallel" in t else "-"
         print(
             f"{name:<8} {t['success']:>9.1%} / {tr['success']:6.1%} / {p['success']:6.1%} "
             f"{t['us_batch1_median']:>10.0f} / {tr['us_per_solve']:7.0f} / {p['us_batch1_median']:7.0f} "
-            f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x {par_col:>10} "
+            f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x "
+            f"{e['tracik_over_torchik_batch_n_cpu']:>9.1f}x {par_col:>10} "
             f"{t['fallback_success']:>12.1%} / {t['fallback_us_batch1_median']:5.0f} / {t['fallback_us_batch_n']:5.1f} "
             f"{t['fit_s']:>6.1f} {recall:>16}"
         )
