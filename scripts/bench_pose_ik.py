@@ -80,7 +80,8 @@ def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel:
     start = time.perf_counter()
     solver = LearnedIK.fit(robot, seed=seed)
     fit_s = time.perf_counter() - start
-    row = {"fit_s": fit_s, "prototypes": int(solver.prototypes.shape[0]), "tol_m": solver.tol, "rot_tol_rad": solver.rot_tol}
+    row = {"fit_s": fit_s, "prototypes": int(solver.prototypes.shape[0]), "tol_m": solver.tol}
+    row["rot_tol_rad"] = solver.rot_tol
     paths = [("", True)] if fast.ENABLED else []
     paths.append(("fallback_", False))  # what a user without numba gets
     enabled = fast.ENABLED

@@ -1,19 +1,23 @@
 """Compiled CPU fast path of the pose solver (optional: numba, ``pip install torchik[fast]``).
 
-One compiled kernel does a whole query: the serial-chain forward kinematics and geometric Jacobian (from
-:meth:`torchik.robots.Robot.serial_chain_arrays`, the joint data the torch kernel reads from pytorch-kinematics'
-parsed chain), the bounded Levenberg-Marquardt of :mod:`torchik.ik.kernels` (same damping ``w |e|² + λ̄``, same
-6×6 system ``(J Jᵀ + λ I) x = e`` solved by Cholesky, same wrap and clip after each step), and the seeds tried
-one after the other until one converges. A query costs microseconds and no Python at all, where the NumPy and
-torch paths spend about 0.1 ms of interpreter and dispatch time per step at batch 1. Batches run in parallel
-over queries (``prange``) on :func:`torch.get_num_threads` threads, so ``torch.set_num_threads(1)`` makes the
-whole solver single-threaded.
+One compiled kernel does a whole query (:func:`solve_ranked`): the nearest prototypes in the pose feature
+(an exact search over K-means groups of prototypes), their first-order corrections ``θ_k + J_k⁺ e_k`` from
+the local linear model stored with each prototype (:func:`seed_tables`), the serial-chain forward kinematics
+and geometric Jacobian (from :meth:`torchik.robots.Robot.serial_chain_arrays`, the joint data the torch
+kernel reads from pytorch-kinematics' parsed chain), the bounded Levenberg-Marquardt of
+:mod:`torchik.ik.kernels` (same damping ``w |e|² + λ̄``, same 6×6 system ``(J Jᵀ + λ I) x = e``, here solved
+by Cholesky, same wrap and clip after each step), and the seeds tried one after the other until one
+converges. A query costs microseconds and no Python at all, where the NumPy and torch paths spend about
+0.1 ms of interpreter and dispatch time per step at batch 1. Batches run in parallel over queries
+(``prange``) on :func:`torch.get_num_threads` threads, so ``torch.set_num_threads(1)`` makes the whole solver
+single-threaded. :func:`refine_groups` is the same LM for given seeds (:func:`torchik.ik.refine_pose`,
+:meth:`torchik.ik.LearnedIK.solve_all`); from the same seed it takes the same steps as the NumPy loop.
 
 :data:`ENABLED` is the switch: True when numba imports and the environment variable ``TORCHIK_NUMBA`` is not
-``0``. Without numba (or with the switch off) the solver takes the NumPy and torch paths, which give the same
-answers within the tolerances (the iterations are the same; only the seeds of a query are tried one by one
-here, in ranking order, instead of several in lockstep). The path is used for float64 CPU pose targets
-without autograd; float32, CUDA and differentiable calls stay on torch.
+``0``. Without numba (or with the switch off) the solver takes the NumPy and torch paths: the same LM, the
+nearest prototypes uncorrected and in lockstep rounds, no early give-up of stalled seeds. Both return
+converged, in-limit answers to the same tolerances, not necessarily the same seed's (or branch's). The path
+is used for float64 CPU pose targets without autograd; float32, CUDA and differentiable calls stay on torch.
 
 The kernels here are unchecked: the callers (:class:`torchik.ik.LearnedIK`, :func:`torchik.ik.refine_pose`)
 validate shapes, dtypes and values first.
@@ -33,7 +37,15 @@ except ImportError:  # pragma: no cover - exercised by the fallback tests throug
     numba = None
 
 __all__ = [
-    "AVAILABLE", "ENABLED", "fk_jacobian", "numpy_bounds", "refine_groups", "rigid_ok", "seed_tables", "solve_ranked", "threads",
+    "AVAILABLE",
+    "ENABLED",
+    "fk_jacobian",
+    "numpy_bounds",
+    "refine_groups",
+    "rigid_ok",
+    "seed_tables",
+    "solve_ranked",
+    "threads",
 ]
 
 AVAILABLE = numba is not None
@@ -43,7 +55,7 @@ ENABLED = AVAILABLE and os.environ.get("TORCHIK_NUMBA", "1") != "0"
 PARALLEL_MIN = 8
 """Queries from which a call runs the parallel kernel (when more than one thread is allowed)."""
 TOP_SEEDS = 8
-"""Nearest prototypes whose first-order corrections are ranked (a query that needs more sorts its scores)."""
+"""Nearest prototypes whose corrections are ranked (a target that needs more seeds ranks all prototypes once)."""
 STALL_WINDOW, STALL_FACTOR = 4, 0.9
 """A seed of :func:`solve_ranked` is given up when its last 4 squared errors all exceed 0.9 times its best one
 before them. Measured from the first seeds of 1500 poses (15 steps): on the HP6 27 % of the seeds fail and this
@@ -313,7 +325,7 @@ if AVAILABLE:
 
     @njit(cache=True, nogil=True)
     def _distances2(feat, cols, lo, hi, out):
-        """``out[i - lo] = |feat − cols[:, i]|²`` for ``lo <= i < hi`` (features stored as columns: one vector loop each)."""
+        """``out[i - lo] = |feat − cols[:, i]|²`` for ``lo <= i < hi`` (columns: one vector loop per feature)."""
         for i in range(hi - lo):
             out[i] = 0.0
         for f in range(feat.shape[0]):

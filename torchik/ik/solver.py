@@ -330,7 +330,8 @@ class LearnedIK(nn.Module):
                 self.robot, p[:, : self.feature_dim], p[:, self.feature_dim :],
                 self.restarts.detach().to(device="cpu", dtype=torch.float64).numpy(),
             )
-            bounds = fast.numpy_bounds(kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, proto.cpu().double()))
+            limits = kernels.joint_bounds(self.robot.joint_limits, self.robot.joint_types, proto.cpu().double())
+            bounds = fast.numpy_bounds(limits)
             self._fast_cache = (key, arrays, bounds, float(self.domain_radius) ** 2)
         return self._fast_cache[1:]
 
