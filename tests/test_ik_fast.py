@@ -274,3 +274,22 @@ def test_library_works_without_numba():
     assert out.returncode == 0, out.stderr
     rate, err = map(float, out.stdout.split())
     assert rate >= 0.9 and err <= 1e-5
+
+
+def test_restarts_rescue_targets_the_prototypes_miss(solvers, path):
+    """One prototype at a corner of the joint box: its seed rarely converges, the fixed uniform restarts do."""
+    robot, _ = solvers["ur5"]
+    lo, _ = robot.joint_limits.unbind(-1)
+    corner = (lo + 0.01)[None]
+    quantizer = KMeans(1)
+    quantizer.prototypes = torch.cat([torch.zeros(1, 9, dtype=torch.float64), corner * robot.reach / (2 * math.pi)], -1)
+    solver = LearnedIK(quantizer, robot, task="pose", theta_scale=robot.reach / (2 * math.pi))
+    target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=30, seed=39).theta)
+    with_restarts = solver.solve(target)
+    assert with_restarts.converged.float().mean() >= 0.9
+    assert _reached(robot, with_restarts.theta[with_restarts.converged], target[with_restarts.converged]).all()
+    assert _within_limits(robot, with_restarts.theta).all()
+    solver.restarts = solver.restarts[:0]
+    solver._fast_cache = None
+    alone = solver.solve(target)
+    assert alone.converged.float().mean() <= 0.5
