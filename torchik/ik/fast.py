@@ -501,10 +501,8 @@ def numpy_bounds(bounds) -> tuple:
     )
 
 
-def _settings(max_iter: int, tol: float, rot_tol: float, damping: float) -> tuple:
-    from torchik.ik.kernels import ERROR_DAMPING
-
-    return (int(max_iter), float(tol) ** 2, float(rot_tol) ** 2, float(damping), float(ERROR_DAMPING))
+def _settings(max_iter: int, tol: float, rot_tol: float, damping: float, error_damping: float) -> tuple:
+    return (int(max_iter), float(tol) ** 2, float(rot_tol) ** 2, float(damping), float(error_damping))
 
 
 def _parallel(n: int) -> bool:
@@ -530,12 +528,13 @@ def fk_jacobian(robot, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def refine_groups(
     robot, seeds: np.ndarray, goals: np.ndarray, bounds, *, max_iter: int, tol: float, rot_tol: float,
-    damping: float, reach: float | None,
+    damping: float, error_damping: float, reach: float | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounded LM of groups of seeds: ``seeds [G, W, dof]`` towards ``goals [G, 4, 4]``, seeds tried in order.
 
     A group's answer is its first seed that converges, else its first seed's last iterate (within the limits).
     Targets beyond ``reach`` are not refined (their answer is the first seed, projected onto the limits).
+    ``error_damping`` is w of the damping ``w |e|² + damping``; the other settings are the LM's, per seed.
 
     Returns:
         ``(theta [G, dof], converged [G])``.
@@ -546,7 +545,7 @@ def refine_groups(
     out = np.empty((g, dof))
     converged = np.zeros(g, dtype=np.bool_)
     args = (
-        seeds, goals, _chain(robot), numpy_bounds(bounds), _settings(max_iter, tol, rot_tol, damping),
+        seeds, goals, _chain(robot), numpy_bounds(bounds), _settings(max_iter, tol, rot_tol, damping, error_damping),
         np.inf if reach is None else float(reach), out, converged,
     )
     (_refine_parallel if _parallel(g) else _refine_serial)(*args)
@@ -611,7 +610,7 @@ def seed_tables(robot, features: np.ndarray, theta: np.ndarray, restarts: np.nda
 
 def solve_ranked(
     robot, goals: np.ndarray, length: float, tables: tuple, n_seeds: int, bounds, *, max_iter: int, tol: float,
-    rot_tol: float, damping: float, reach: float,
+    rot_tol: float, damping: float, error_damping: float, reach: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Pose IK from prototype seeds: each target tries up to ``n_seeds`` of them, in order, until one converges.
 
@@ -630,6 +629,7 @@ def solve_ranked(
         n_seeds: Seeds tried at most per target.
         bounds: The joint limits as :func:`numpy_bounds` gives them.
         max_iter, tol, rot_tol, damping: The LM's settings, per seed.
+        error_damping: w of the damping ``w |e|² + damping`` (:data:`torchik.ik.kernels.ERROR_DAMPING`).
         reach: Targets farther from the base are not refined.
 
     Returns:
@@ -643,8 +643,8 @@ def solve_ranked(
     nearest = np.empty(b)
     counts = np.zeros((b, 2), dtype=np.int64)
     args = (
-        goals, float(length), tables, int(n_seeds), _chain(robot), bounds, _settings(max_iter, tol, rot_tol, damping),
-        float(reach), out, converged, nearest, counts,
+        goals, float(length), tables, int(n_seeds), _chain(robot), bounds,
+        _settings(max_iter, tol, rot_tol, damping, error_damping), float(reach), out, converged, nearest, counts,
     )
     (_solve_parallel if _parallel(b) else _solve_serial)(*args)
     return out, converged, nearest, counts

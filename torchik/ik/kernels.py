@@ -169,7 +169,7 @@ def refine_batch(
         dof = theta.shape[1]
         out, ok = fast.refine_groups(
             robot, theta.detach().numpy().reshape(-1, width, dof), target.detach().numpy()[::width], bounds,
-            max_iter=max_iter, tol=tol, rot_tol=rot_tol, damping=damping, reach=reach,
+            max_iter=max_iter, tol=tol, rot_tol=rot_tol, damping=damping, error_damping=ERROR_DAMPING, reach=reach,
         )
         return Refined(torch.from_numpy(out), torch.from_numpy(ok))
     if rows == 6 and plain and theta.shape[0] <= NUMPY_ROWS:

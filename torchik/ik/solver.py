@@ -340,7 +340,8 @@ class LearnedIK(nn.Module):
         arrays, bounds, radius2 = self._fast_arrays()
         theta, converged, nearest, _ = fast.solve_ranked(
             self.robot, goal.numpy(), self.length, arrays, SEED_ROUNDS[-1], bounds, max_iter=self.max_iter,
-            tol=self.tol, rot_tol=self.rot_tol, damping=self.damping, reach=self.length,
+            tol=self.tol, rot_tol=self.rot_tol, damping=self.damping, error_damping=kernels.ERROR_DAMPING,
+            reach=self.length,
         )
         inside = torch.from_numpy(nearest <= radius2)
         return IKSolution(torch.from_numpy(theta), torch.from_numpy(converged), inside)
