@@ -21,8 +21,9 @@ MODEL_KEYS = {"grid", "val_mse_mean", "val_mse_std", "selected", "best_run", "te
 
 def _strip_timings(results: dict) -> dict:
     out = json.loads(json.dumps(results))
-    for m in out["models"].values():
+    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
         m.pop("fit_seconds")
+        m.pop("selected_fit_seconds")
     return out
 
 

@@ -25,8 +25,9 @@ PLANAR = (ROOT / "urdf" / "planar2r.urdf").read_text()
 
 def _strip(results: dict) -> dict:
     out = json.loads(json.dumps(results))
-    for m in out["models"].values():
+    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
         m.pop("fit_seconds")
+        m.pop("selected_fit_seconds")
     return out
 
 

@@ -41,8 +41,9 @@ def _cfg(out: Path, **kw) -> config.StudyConfig:
 
 def _strip_timings(results: dict) -> dict:
     out = json.loads(json.dumps(results))
-    for m in out["models"].values():
+    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
         m.pop("fit_seconds")
+        m.pop("selected_fit_seconds")
     return out
 
 

@@ -15,6 +15,7 @@ Modules:
 
 * :mod:`torchik.study.registry`: the models the study runs, one record each (class, grid, variants, seed
   family, diagnostic, report notes); add a model to the study here.
+* :mod:`torchik.study.tuned`: the extended grids of the models' tuned variants (``RBFN-tuned``, ...).
 * :mod:`torchik.study.runner`: the protocol (fitting, selection, testing, ``run_study``).
 * :mod:`torchik.study.cells`: one (model, fit point) cell, fitted by a pure function.
 * :mod:`torchik.study.backends`: where the cells are fitted (this process, worker processes, Ray tasks).
@@ -88,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
                    "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-baselines", action="store_true", help="do not fit the GP and MLP baselines")
+    p.add_argument("--no-tuned", action="store_true", help="do not run the tuned variants of the models (extended "
+                   "grids, 3 runs per column; tiny grids with --quick)")
     p.add_argument("--overwrite", action="store_true", help="replace the results of other settings in the robot's "
                    "folder under --out (default: refuse; the same settings resume)")
     return p
@@ -240,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
                               input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
-                              baselines=not args.no_baselines,
+                              baselines=not args.no_baselines, tuned=not args.no_tuned,
                               joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
                               address=args.address, overwrite=args.overwrite)
             try:

@@ -59,10 +59,13 @@ class CellTask:
     Attributes:
         name: The model's registry name.
         point: The fit point.
+        runs: The cell's number of runs (``None``: the ``runs`` the backend's :meth:`~Backend.map` is given);
+            a tuned grid's cells run fewer than the study's.
     """
 
     name: str
     point: FitPoint
+    runs: int | None = None
 
 
 @contextmanager
@@ -77,9 +80,9 @@ def _fit_threads():
 
 def fit_task(task: CellTask, splits: Splits, seed: int, runs: int) -> CellResult:
     """:func:`~torchik.study.cells.fit_cell` of one task with torch at :data:`FIT_THREADS` threads (restored
-    afterwards); what every backend runs for a cell."""
+    afterwards); what every backend runs for a cell. ``task.runs``, where set, replaces ``runs``."""
     with _fit_threads():
-        return fit_cell(task.name, task.point, splits, seed=seed, runs=runs)
+        return fit_cell(task.name, task.point, splits, seed=seed, runs=runs if task.runs is None else task.runs)
 
 
 class Backend(Protocol):

@@ -87,12 +87,13 @@ def load_cell(path: Path, meta: dict, *, seeds: list[int], n_variants: int) -> C
     return CellResult(**{k: v for k, v in entry.items() if k != "meta"})
 
 
-def cell_meta(point: FitPoint, splits: Splits, cfg: StudyConfig) -> dict:
-    """The cache key of one fit point under the settings ``cfg``."""
+def cell_meta(point: FitPoint, splits: Splits, cfg: StudyConfig, runs: int | None = None) -> dict:
+    """The cache key of one fit point under the settings ``cfg``, with ``runs`` runs (``None``: ``cfg.runs``; a
+    tuned grid's cells run fewer)."""
     meta = {
         "version": CACHE_VERSION,
         "seed": cfg.seed,
-        "runs": cfg.runs,
+        "runs": cfg.runs if runs is None else runs,
         "kwargs": repr(sorted(point.kwargs.items())),
         "variants": repr(point.variants),
         "sizes": repr(splits.sizes),

@@ -46,6 +46,9 @@ class StudyConfig:
         figures: Write the PNG figures.
         baselines: Also fit the baselines of :data:`torchik.study.registry.BASELINES` (GP, MLP) once, on run 0's
             split, and report them beside the study's models (``torchik study`` does unless ``--no-baselines``).
+        tuned: Also run the tuned variants of ``models`` (:data:`torchik.study.registry.TUNED`) through the same
+            protocol on their extended grids and report them beside the study's models (``torchik study`` does
+            unless ``--no-tuned``). The study's own columns and numbers do not change.
         grid_override: Replaces the grid of the named models (tests use tiny grids).
         overwrite: Replace the results of other settings in the robot's folder instead of refusing to.
         on_cell: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
@@ -69,6 +72,7 @@ class StudyConfig:
     tensorboard: bool = True
     figures: bool = True
     baselines: bool = False
+    tuned: bool = False
     grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
     overwrite: bool = False
     on_cell: Callable[[str, str, bool], None] | None = None

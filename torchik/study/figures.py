@@ -2,7 +2,8 @@
 22–41: mean and standard deviation of the validation MSE over each model's grid, desired vs estimated joint
 trajectories, desired vs estimated scatter plots, the Cartesian trajectories (desired vs forward kinematics
 of the prediction), the residual ECDFs of the two best models, the ACF of the best model's θ1 residuals with
-95 % bounds and, with input noise, the test MS against the noise level. The TensorBoard writer logs every
+95 % bounds, with input noise, the test MS against the noise level, and the test MS of every model (study
+protocol, tuned variants, baselines) against its fit time. The TensorBoard writer logs every
 run's validation MSE over the grid, the selected cells' per-step curves, the test MS and the figures.
 matplotlib is imported lazily, with the Agg backend, so importing this module does not import it.
 """
@@ -25,6 +26,12 @@ def write_figures(root: Path, result: StudyResult) -> dict:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # The figures stay open for TensorBoard: more than pyplot's 20 on purpose (they are closed after it).
+    with matplotlib.rc_context({"figure.max_open_warning": 0}):
+        return _write_figures(root, result)
+
+
+def _write_figures(root: Path, result: StudyResult) -> dict:
     import matplotlib.pyplot as plt
 
     results, selections, tests, trajs = result.summary, result.selections, result.tests, result.trajs
@@ -42,7 +49,7 @@ def write_figures(root: Path, result: StudyResult) -> dict:
         os.replace(tmp, path)
         figs[name] = fig
 
-    for name, sel in selections.items():
+    for name, sel in {**selections, **result.tuned_selections}.items():
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
         x, xlabel, ticks = hyper_parameter_axis(sel.columns)
         a1.plot(x, sel.mu.numpy(), marker=".")
@@ -136,6 +143,10 @@ def write_figures(root: Path, result: StudyResult) -> dict:
         ax.legend(fontsize=7)
         save(fig, "noise")
 
+    fig = ms_vs_fit_time(results, plt)
+    if fig is not None:
+        save(fig, "ms_vs_fit_time")
+
     acf_ = results["acf"]
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.stem(acf_["lags"], acf_["values"], basefmt=" ")
@@ -148,6 +159,53 @@ def write_figures(root: Path, result: StudyResult) -> dict:
 
 DPI = 150
 """Resolution of the saved figures (dots per inch)."""
+
+_KIND_MARKER = {"protocol": "o", "tuned": "^", "baseline": "s"}
+
+
+def ms_vs_fit_time(results: dict, plt):
+    """Test MS against fit time, log-log, for every model of ``results``: the study's models, their tuned
+    variants and the baselines (the figure ``ms_vs_fit_time``; ``None`` when nothing is finite and positive).
+
+    Left: one fit of the selected setting (a study model's selected cell's time per run; a baseline's whole
+    fit, its own selection included). Right: the whole selection (every grid column and run; a baseline's one
+    fit). One colour per model, one marker per kind (circle: study protocol, triangle: tuned, square:
+    baseline); a line joins a model's protocol and tuned points.
+
+    Args:
+        results: The content of ``results.json``.
+        plt: ``matplotlib.pyplot`` (Agg backend).
+    """
+    from torchik.study.compare import measured_rows
+
+    rows = [r for r in measured_rows(results) if r["test_ms"] is not None and r["test_ms"] > 0 and math.isfinite(r["test_ms"])]
+    if not rows:
+        return None
+    names = list(dict.fromkeys(r["model"] for r in rows))
+    colour = {n: f"C{i % 10}" for i, n in enumerate(names)}
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    for ax, key, xlabel in ((axes[0], "one_fit_s", "fit time of the selected setting, one fit (s)"),
+                            (axes[1], "search_s", "fit time of the whole selection, every column and run (s)")):
+        for name in names:
+            pts = [r for r in rows if r["model"] == name and r[key] is not None and r[key] > 0]
+            if len(pts) > 1:
+                ax.plot([r[key] for r in pts], [r["test_ms"] for r in pts], "-", color=colour[name], lw=0.7, alpha=0.6)
+            for r in pts:
+                ax.plot(r[key], r["test_ms"], _KIND_MARKER[r["kind"]], color=colour[name], ms=7,
+                        mfc="none" if r["kind"] == "protocol" else colour[name])
+                ax.annotate(name if r["kind"] != "tuned" else f"{name}-t", (r[key], r["test_ms"]), fontsize=6,
+                            xytext=(4, 3), textcoords="offset points")
+        ax.set(xscale="log", yscale="log", xlabel=xlabel)
+        ax.grid(True, which="major", lw=0.3, alpha=0.5)
+    axes[0].set_ylabel("test MS (rad²)")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], marker=m, ls="", color="k", mfc="none" if k == "protocol" else "k",
+                      label={"protocol": "study protocol", "tuned": "tuned", "baseline": "baseline"}[k])
+               for k, m in _KIND_MARKER.items() if any(r["kind"] == k for r in rows)]
+    axes[1].legend(handles=handles, fontsize=7, loc="best")
+    fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
+    return fig
 
 
 def hyper_parameter_axis(columns: list[tuple[int, int, dict]]) -> tuple[list, str, list[str] | None]:
@@ -225,6 +283,9 @@ def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
             m = results["models"][name]
             if m["test_ms"] is not None:
                 writer.add_scalar(f"{name}/test/ms", m["test_ms"], 0)
+        for t in results.get("tuned", {}).values():
+            if t["test_ms"] is not None:
+                writer.add_scalar(f"{t['name']}/test/ms", t["test_ms"], 0)
         for fname, fig in figs.items():
             writer.add_figure(f"figures/{fname}", fig, close=False)
     finally:

@@ -90,6 +90,7 @@ class Selection:
         variant: The selected variant's hyper-parameters.
         fit_seconds: Sum of the fit times of the model's grid points.
         failed: ``fit point key -> error`` of the grid points that failed to fit.
+        selected_fit_seconds: The selected fit point's fit time per run (its cell's time over its runs).
     """
 
     points: list[FitPoint]
@@ -106,6 +107,7 @@ class Selection:
     variant: dict
     fit_seconds: float
     failed: dict[str, str]
+    selected_fit_seconds: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -166,6 +168,8 @@ class StudyResult:
         root: The folder the outputs were written to.
         figures: Whether to write the PNG figures.
         tensorboard: Whether to write TensorBoard event files.
+        tuned_selections: Tuned record name (``"RBFN-tuned"``) -> its selection; empty without tuned variants.
+        tuned_tests: Tuned record name -> the selected tuned model's test.
     """
 
     summary: dict
@@ -179,3 +183,5 @@ class StudyResult:
     root: Path
     figures: bool = True
     tensorboard: bool = True
+    tuned_selections: dict[str, Selection] = field(default_factory=dict)
+    tuned_tests: dict[str, ModelTest] = field(default_factory=dict)

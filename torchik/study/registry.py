@@ -19,6 +19,11 @@ Grid choices where the study is silent or inconsistent:
   of the validation queries; a cutoff at or below zero cuts nothing.
 
 The quick grids keep a few points of each and train the SOMs for ``QUICK_EPOCHS`` epochs, for smoke runs.
+
+:data:`TUNED` holds a second record of each model, ``<name>-tuned``: the same class and variant rule on the
+extended grids of :mod:`torchik.study.tuned`, with fewer runs per column and seeds of its own family. The
+runner runs them through the same protocol after the study's models and reports them apart (``results.json``
+``tuned``); :func:`get` finds both kinds of record.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from torch import Tensor
 from torchik.models import CP, GP, KSOM, LLM, LMN, LWR, MLP, RBFN
 from torchik.quantizers import SOMSchedule
 from torchik.study.diagnostics import BANDWIDTH, BLEND, Diagnostic
+from torchik.study import tuned as _tuned
 from torchik.study.grids import (
     QUICK_EPOCHS,
     SAFE_NAME,
@@ -42,8 +48,8 @@ from torchik.study.grids import (
     winner_points,
 )
 
-__all__ = ["BaselineSpec", "BASELINES", "ModelSpec", "REGISTRY", "MODEL_NAMES", "get", "set_winners",
-           "set_weight_cutoff"]
+__all__ = ["BaselineSpec", "BASELINES", "RATIO_BASELINE", "ModelSpec", "REGISTRY", "MODEL_NAMES", "TUNED", "TUNED_OF", "get",
+           "runs_of", "set_winners", "set_weight_cutoff"]
 
 
 def set_winners(model, variant: dict, x_val: Tensor) -> dict:
@@ -78,6 +84,8 @@ class ModelSpec:
         diagnostic: The measurement the report's discussion of gaps takes on the selected model, or ``None``.
         note_when_lower: A sentence the report adds where the model's test error is below the study's.
         robot_notes: Robot name -> a sentence the report adds to the model's gap on that robot.
+        runs: The most runs per grid column (``None``: the study's ``--runs``); a tuned grid runs fewer.
+        base: The study model a tuned record varies (``None`` for the study's own records).
     """
 
     name: str
@@ -88,6 +96,8 @@ class ModelSpec:
     diagnostic: Diagnostic | None = None
     note_when_lower: str | None = None
     robot_notes: tuple[tuple[str, str], ...] = ()
+    runs: int | None = None
+    base: str | None = None
 
     def __post_init__(self) -> None:
         # The name becomes cache folder and figure file names: it must not be able to name a path.
@@ -143,17 +153,43 @@ REGISTRY: dict[str, ModelSpec] = {spec.name: spec for spec in (
 #: The study's model names, in its order.
 MODEL_NAMES: tuple[str, ...] = tuple(REGISTRY)
 
+_TUNED_GRIDS = {"RBFN": _tuned.rbfn_points, "LMN": _tuned.lmn_points, "LWR": _tuned.lwr_points,
+                "LLM": _tuned.llm_points, "CP": _tuned.cp_points, "KSOM": _tuned.ksom_points}
+
+
+def _tuned_spec(base: ModelSpec) -> ModelSpec:
+    # The tuned record keeps the class and the variant rule of the study's record, and draws its seeds from a
+    # family of its own (RBFN and LMN share one, as in the protocol), so no tuned cell reuses a protocol seed.
+    return ModelSpec(name=base.name + _tuned.SUFFIX, cls=base.cls, grid=_TUNED_GRIDS[base.name], variant=base.variant,
+                     seed_family=base.seed_family + _tuned.SUFFIX, runs=_tuned.TUNED_RUNS, base=base.name)
+
+
+#: The tuned variants of the study's models (``"RBFN-tuned"``, ...), in the study's order: the same protocol on
+#: extended grids (:mod:`torchik.study.tuned`), reported beside the study's models, never among them.
+TUNED: dict[str, ModelSpec] = {spec.name: spec for spec in (_tuned_spec(REGISTRY[n]) for n in MODEL_NAMES)}
+
+#: Study model name -> the name of its tuned record.
+TUNED_OF: dict[str, str] = {spec.base: name for name, spec in TUNED.items()}
+
 
 def get(name: str) -> ModelSpec:
-    """The registry record of the model ``name``.
+    """The registry record of the model ``name``: a study model or a tuned variant.
 
     Raises:
-        ValueError: For a name not in :data:`REGISTRY`.
+        ValueError: For a name in neither :data:`REGISTRY` nor :data:`TUNED`.
     """
-    try:
-        return REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"study registry: unknown model {name!r}; expected one of {list(MODEL_NAMES)}") from None
+    spec = REGISTRY.get(name) or TUNED.get(name)
+    if spec is None:
+        raise ValueError(f"study registry: unknown model {name!r}; expected one of {list(MODEL_NAMES)} or "
+                         f"{list(TUNED)}")
+    return spec
+
+
+def runs_of(name: str, runs: int) -> int:
+    """The runs per grid column of the model ``name`` in a study of ``runs`` runs: ``runs``, or the record's
+    own smaller number (a tuned grid's)."""
+    spec = get(name)
+    return runs if spec.runs is None else min(runs, spec.runs)
 
 
 @dataclass(frozen=True)
@@ -186,3 +222,6 @@ BASELINES: dict[str, BaselineSpec] = {spec.name: spec for spec in (
     BaselineSpec(name="GP", cls=GP, quick_kwargs=(("hyper_samples", 100), ("hyper_iter", 10))),
     BaselineSpec(name="MLP", cls=MLP, quick_kwargs=(("hidden", (32, 32)), ("epochs", 200))),
 )}
+
+#: The baseline the report's ratios divide by (the most accurate of the two in the accuracy issue's measurements).
+RATIO_BASELINE = "MLP"

@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from torchik.study import reference, registry
+from torchik.study.compare import KINDS, measured_rows
 from torchik.study.diagnostics import format_e as _e
 from torchik.study.figures import write_figures, write_tensorboard
 from torchik.study.records import StudyResult
@@ -358,6 +359,8 @@ def render_markdown(results: dict) -> str:
     if ref == "planar2r":
         lines.append("- Planar trajectory distances are compared in cm, the study's unit (ours are computed in m).")
     lines += _baseline_lines(results)
+    lines += _tuned_lines(results)
+    lines += measured_gap_lines(results, ref_ms)
     lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/` (one `run_NNN` folder per invocation).", ""]
     return "\n".join(lines)
 
@@ -388,6 +391,128 @@ def _baseline_lines(results: dict) -> list[str]:
         joints = ", ".join(f"{v:.2e}" for v in b["test_joint_mse"])
         lines.append(f"| {name} | {settings} | {_e(b['test_ms'])} | {joints} | {_ratio(best_ms, b['test_ms'])} | "
                      f"{b['fit_seconds']:.1f} |")
+    return lines
+
+
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)
+
+
+def _tuned_lines(results: dict) -> list[str]:
+    """The tuned variants beside the study's models and the baselines, with ratios to the MLP."""
+    tuned = results.get("tuned")
+    if not tuned:
+        return []
+    rows = measured_rows(results)
+    mlp = next((r["test_ms"] for r in rows if r["kind"] == "baseline" and r["model"] == registry.RATIO_BASELINE),
+               None)
+    runs = sorted({t["runs"] for t in tuned.values()})
+    lines = [
+        "",
+        "## Tuned variants (outside the study's protocol)",
+        "",
+        f"Each model's tuned variant runs the study's protocol (grid columns j, runs i, j* = argmin of the mean "
+        f"validation MSE, i* its best run, test on the fixed test set) on an extended grid "
+        f"(`torchik.study.tuned`), {' or '.join(map(str, runs))} runs per column (the study's models: "
+        f"{results.get('protocol', {}).get('runs')}). Test MS in rad²; ratio to MLP = test MS / the MLP's; "
+        "one fit = the selected setting's fit time per run; grid = every column and run (s, on this machine, "
+        "under whatever load it carried). Figure: `figures/ms_vs_fit_time.png`.",
+        "",
+        f"| model | variant | selected | columns × runs | ξ_i*j* (rad²) | test MS (rad²) | ratio to "
+        f"{registry.RATIO_BASELINE} | one fit (s) | grid (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        settings = _hp(r["selected"]) if r["selected"] else "defaults"
+        lines.append(f"| {r['model']} | {r['kind']} | {settings} | {r['columns']} × {r['runs']} | {_e(r['val'])} | "
+                     f"{_e(r['test_ms'])} | {_ratio(r['test_ms'], mlp)} | {_secs(r['one_fit_s'])} | "
+                     f"{_secs(r['search_s'])} |")
+    local = [r for r in rows if r["kind"] != "baseline" and _finite(r["test_ms"])]
+    if local:
+        best = min(local, key=lambda r: r["test_ms"])
+        text = f"Best local model: {best['model']} ({best['kind']}), test MS {best['test_ms']:.2e}"
+        if _finite(mlp) and mlp > 0:
+            text += f", {best['test_ms'] / mlp:.3g}× the {registry.RATIO_BASELINE}'s {mlp:.2e}"
+        lines += ["", text + "."]
+        better = [n for n, t in tuned.items() if _finite(t["test_ms"]) and _finite(results["models"][n]["test_ms"])
+                  and t["test_ms"] < results["models"][n]["test_ms"]]
+        lines.append(f"The tuned variant's test MS is below the protocol's for {len(better)} of {len(tuned)} models"
+                     f"{': ' + ', '.join(better) if better else ''}.")
+    edge = [n for n, t in tuned.items() if t["grid_size"] > 1 and t["selected_index"] in (0, t["grid_size"] - 1)]
+    if edge:
+        lines.append(f"Tuned selections at an edge of their grid: {', '.join(edge)}.")
+    return lines
+
+
+def _secs(v) -> str:
+    return "—" if not _finite(v) else (f"{v:.2g}" if v < 0.1 else f"{v:.1f}")
+
+
+def measured_gap_lines(results: dict, ref_ms: dict) -> list[str]:
+    """What the measured models (protocol, tuned, baselines) say about the study's best published test MS.
+
+    Generated from ``results`` and ``ref_ms`` (the study's test MS per model): the lowest error measured here
+    against the study's lowest, in factors and orders of magnitude, and what follows.
+    """
+    if not ref_ms:
+        return []
+    rows = [r for r in measured_rows(results) if _finite(r["test_ms"]) and r["test_ms"] > 0]
+    if not rows:
+        return []
+    robot = results["robot"]
+    study_name = min(ref_ms, key=ref_ms.get)
+    study_ms = ref_ms[study_name]
+    best = min(rows, key=lambda r: r["test_ms"])
+    ratio = best["test_ms"] / study_ms
+    kinds = sorted({r["kind"] for r in rows}, key=KINDS.index)
+    what = {"protocol": "the six models under the study's rules", "tuned": "their tuned variants",
+            "baseline": "the " + " and ".join(r["model"] for r in rows if r["kind"] == "baseline") + " baselines"}
+    n_train = results.get("split", {}).get("train")
+    lines = ["", "## The study's best figure against everything measured here", ""]
+    text = (f"The study's best published test MS on {robot} is {study_name}'s {study_ms:.2e} rad². The lowest "
+            f"measured here, over {', '.join(what[k] for k in kinds)}, on the same data set ({n_train} training "
+            f"samples), is {best['model']} ({best['kind']}) at {best['test_ms']:.2e}: ")
+    if ratio > 10:
+        text += f"{ratio:.3g}× the study's, {math.log10(ratio):.1f} orders of magnitude above it."
+    elif ratio < 0.1:
+        text += f"{1 / ratio:.3g}× below the study's, {-math.log10(ratio):.1f} orders of magnitude."
+    else:
+        text += f"{ratio:.3g}× the study's, within a factor of 10."
+    per_kind = []
+    for k in kinds:
+        r = min((r for r in rows if r["kind"] == k), key=lambda r: r["test_ms"])
+        per_kind.append(f"best {k} {r['model']} {r['test_ms'] / study_ms:.3g}×")
+    text += f" Against the study's figure: {'; '.join(per_kind)}."
+    lines.append(text)
+    baselines = [r for r in rows if r["kind"] == "baseline"]
+    if ratio > 10:
+        if baselines:
+            baseline_gap = min(r["test_ms"] for r in baselines) / study_ms
+            more = (f"Even the general-purpose regressors ({', '.join(r['model'] for r in baselines)}), fitted to the "
+                    f"same samples and selected on validation, stay {baseline_gap:.3g}× above it, so at this data size "
+                    "the published figure is not reached by any model measured here, local or not. A local model "
+                    "reaching it would have to beat them by that factor on the same samples. The measurements do "
+                    "not support the figure as a test MS of this protocol on this data set: it reflects something "
+                    "other than what is measured here (another data set, metric or evaluation), or an error in "
+                    "the publication.")
+        else:
+            more = ("No baseline was fitted (--no-baselines), so this run cannot say whether any model reaches the "
+                    "figure at this data size.")
+        if robot in reference.TEST_MS and robot != "planar2r":
+            repeated = [n for n, v in reference.TEST_MS[robot].items()
+                        if reference.TEST_MS.get("planar2r", {}).get(n) == v]
+            if repeated:
+                more += (f" Its column repeats the planar arm's values for {', '.join(repeated)} "
+                         "(the known issue above).")
+        lines += ["", more]
+    elif ratio < 0.1:
+        lines += ["", "Every model measured here is far below the study's figures, the local models under the "
+                  "study's own rules included; with the known issue above, this points to the published figures, "
+                  "not to the models."]
+    else:
+        lines += ["", "The study's figure is within reach of the models measured here."]
+    if results.get("protocol", {}).get("quick"):
+        lines += ["", "This is a --quick run: small grids, short training; these figures show the method only."]
     return lines
 
 

@@ -44,7 +44,7 @@ from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
 from torchik.study.grids import FitPoint, columns
 from torchik.study.outputs import claim, robot_folder, settings_of, study_root
 from torchik.study.records import CellResult, ModelTest, Selection, Splits, StudyResult, StudyStats
-from torchik.study.registry import REGISTRY, get
+from torchik.study.registry import REGISTRY, TUNED_OF, get, runs_of
 from torchik.study.selection import column_stats, select
 from torchik.study.splits import (
     config_joint_ranges,
@@ -94,13 +94,27 @@ def _points(name: str, cfg: StudyConfig, task_dim: int) -> list[FitPoint]:
     return cfg.grid_override.get(name) or get(name).grid(task_dim, cfg.quick)
 
 
+def _tuned_names(cfg: StudyConfig) -> list[str]:
+    """The tuned records this study runs: those of ``cfg.models``, with ``cfg.tuned``."""
+    return [TUNED_OF[n] for n in cfg.models if n in TUNED_OF] if cfg.tuned else []
+
+
+def _runs(name: str, cfg: StudyConfig) -> int:
+    return runs_of(name, cfg.runs)
+
+
+def _meta(name: str, point: FitPoint, splits: Splits, cfg: StudyConfig) -> dict:
+    # A study model's key is cell_meta(point, splits, cfg) exactly as before tuned records existed.
+    return cell_meta(point, splits, cfg, _runs(name, cfg))
+
+
 def _cell_path(root: Path, name: str, point: FitPoint) -> Path:
     return root / "cache" / name / f"{point.key}.pt"
 
 
 def _load_valid(name: str, point: FitPoint, path: Path, meta: dict, cfg: StudyConfig) -> CellResult | None:
     """The cached cell if it is valid and every run's state loads into the model, else ``None``."""
-    seeds = cell_seeds(name, point.key, cfg.seed, cfg.runs)
+    seeds = cell_seeds(name, point.key, cfg.seed, _runs(name, cfg))
     cell = load_cell(path, meta, seeds=seeds, n_variants=len(point.variants))
     if cell is None:
         return None
@@ -121,12 +135,12 @@ def _prefit(backend: Backend, cfg: StudyConfig, splits: Splits, root: Path,
     Returns ``(model, key) -> cell`` for the points fitted now.
     """
     todo, metas = [], {}
-    for name in cfg.models:
+    for name in (*cfg.models, *_tuned_names(cfg)):
         for point in _points(name, cfg, splits.test_x.shape[-1]):
             path = _cell_path(root, name, point)
-            meta = cell_meta(point, splits, cfg)
+            meta = _meta(name, point, splits, cfg)
             if _load_valid(name, point, path, meta, cfg) is None:
-                todo.append(CellTask(name, point))
+                todo.append(CellTask(name, point, _runs(name, cfg)))
                 metas[name, point.key] = (path, meta)
     if not todo:
         return {}
@@ -138,7 +152,7 @@ def _prefit(backend: Backend, cfg: StudyConfig, splits: Splits, root: Path,
         if cell.error is None:
             save_cell(cell, metas[key][1], metas[key][0])
         done[key] = cell
-        bar.update(cfg.runs, " ".join(key))
+        bar.update(_runs(task.name, cfg), " ".join(key))
     return done
 
 
@@ -147,7 +161,7 @@ def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyCo
     cells = []
     for point in points:
         path = _cell_path(root, name, point)
-        meta = cell_meta(point, splits, cfg)
+        meta = _meta(name, point, splits, cfg)
         was_prefitted = (name, point.key) in prefitted
         cell = prefitted.get((name, point.key)) or _load_valid(name, point, path, meta, cfg)
         cached = cell is not None and not was_prefitted
@@ -156,13 +170,13 @@ def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyCo
         elif cached:
             stats.cached.append((name, point.key))
         else:
-            cell = fit_task(CellTask(name, point), splits, cfg.seed, cfg.runs)
+            cell = fit_task(CellTask(name, point, _runs(name, cfg)), splits, cfg.seed, cfg.runs)
             if cell.error is None:  # a failure is retried on the next run, never cached
                 save_cell(cell, meta, path)
             stats.fitted.append((name, point.key))
         cells.append(cell)
         if not was_prefitted:
-            bar.update(cfg.runs, f"{name} {point.key}")
+            bar.update(_runs(name, cfg), f"{name} {point.key}")
         if cfg.on_cell is not None:
             cfg.on_cell(name, point.key, cached)
     return cells
@@ -203,6 +217,7 @@ def select_model(name: str, points: list[FitPoint], cells: list[CellResult], spl
     return Selection(points=points, columns=cols, xi=xi, mu=mu, sigma=sigma, j_star=j_star, i_star=i_star,
                      seed=cell.seeds[i_star], selected={**hp, **shown}, model=model, point=point,
                      variant=point.variants[vi], fit_seconds=float(sum(c.seconds for c in cells)),
+                     selected_fit_seconds=cell.seconds / len(cell.seeds),
                      failed={p.key: c.error for p, c in zip(points, cells) if c.error is not None})
 
 
@@ -235,9 +250,9 @@ def _select_checked(name: str, points: list[FitPoint], cells: list[CellResult], 
     fi = cols[j_star][0]
     point = points[fi]
     cells = list(cells)
-    cells[fi] = fit_cell(name, point, splits, seed=cfg.seed, runs=cfg.runs)
+    cells[fi] = fit_cell(name, point, splits, seed=cfg.seed, runs=_runs(name, cfg))
     if cells[fi].error is None:
-        save_cell(cells[fi], cell_meta(point, splits, cfg), _cell_path(root, name, point))
+        save_cell(cells[fi], _meta(name, point, splits, cfg), _cell_path(root, name, point))
     if (name, point.key) in stats.cached:
         stats.cached.remove((name, point.key))
         stats.fitted.append((name, point.key))
@@ -351,6 +366,7 @@ def _summary(robot, cfg: StudyConfig, splits: Splits, trajs: dict, selections: d
             "trajectories": tst.d,
             "ms_traj": tst.ms_traj,
             "fit_seconds": sel.fit_seconds,
+            "selected_fit_seconds": sel.selected_fit_seconds,
             "selected_val_mse": finite_or_none(sel.xi[sel.j_star, sel.i_star]),
             "selected_index": sel.j_star,
             "trajectory_in_domain": tst.in_domain,
@@ -394,6 +410,34 @@ def _summary(robot, cfg: StudyConfig, splits: Splits, trajs: dict, selections: d
     return results
 
 
+def _tuned_summary(cfg: StudyConfig, selections: dict[str, Selection], tests: dict[str, ModelTest]) -> dict:
+    """``results["tuned"]``: per study model, its tuned variant's grid, selection and test."""
+    out = {}
+    for name, sel in selections.items():
+        tst = tests[name]
+        out[get(name).base] = {
+            "name": name,
+            "runs": _runs(name, cfg),
+            "grid_size": len(sel.columns),
+            "grid": [hp for _, _, hp in sel.columns],
+            "val_mse_mean": [finite_or_none(v) for v in sel.mu],
+            "val_mse_std": [finite_or_none(v) for v in sel.sigma],
+            "selected": sel.selected,
+            "best_run": sel.i_star,
+            "selected_index": sel.j_star,
+            "selected_val_mse": finite_or_none(sel.xi[sel.j_star, sel.i_star]),
+            "test_joint_mse": [float(v) for v in tst.joint_mse],
+            "test_ms": finite_or_none(tst.ms),
+            "fit_seconds": sel.fit_seconds,
+            "selected_fit_seconds": sel.selected_fit_seconds,
+            "trajectories": tst.d,
+            "ms_traj": tst.ms_traj,
+            "failed_points": sel.failed,
+            "test_warnings": tst.warnings,
+        }
+    return out
+
+
 def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     """Run the protocol for one robot, write its outputs under ``cfg.out/<folder>/`` and return them.
 
@@ -426,9 +470,10 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     splits = make_splits(dataset, cfg.runs, cfg.seed, fingerprint)
     stats = StudyStats()
     task_dim = splits.test_x.shape[-1]
-    total = sum(len(_points(n, cfg, task_dim)) * cfg.runs for n in cfg.models)
+    tuned_names = _tuned_names(cfg)
+    total = sum(len(_points(n, cfg, task_dim)) * _runs(n, cfg) for n in (*cfg.models, *tuned_names))
     bar = _Progress(total, cfg.progress, robot.name)
-    selections, tests = {}, {}
+    selections, tests, tuned_sel, tuned_tests = {}, {}, {}, {}
     owned = backend is None
     if owned:
         backend = make_backend(cfg.backend, jobs=cfg.jobs, address=cfg.address)
@@ -439,6 +484,11 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
             cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
             selections[name] = _select_checked(name, points, cells, splits, cfg, root, stats)
             tests[name] = test_model(selections[name].model, robot, splits, trajs)
+        for name in tuned_names:  # the same protocol, after and apart from the study's models
+            points = _points(name, cfg, task_dim)
+            cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
+            tuned_sel[name] = _select_checked(name, points, cells, splits, cfg, root, stats)
+            tuned_tests[name] = test_model(tuned_sel[name].model, robot, splits, trajs)
     finally:
         bar.close()
         if owned:
@@ -448,9 +498,11 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
                                                             splits.test_theta]))
     if cfg.baselines:
         summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed)
+    if tuned_names:
+        summary["tuned"] = _tuned_summary(cfg, tuned_sel, tuned_tests)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,
                          robot=robot, curves=curves, stats=stats, root=root, figures=cfg.figures,
-                         tensorboard=cfg.tensorboard)
+                         tensorboard=cfg.tensorboard, tuned_selections=tuned_sel, tuned_tests=tuned_tests)
     report.write_outputs(root, result)
     return result
