@@ -32,7 +32,7 @@ __all__ = ["TUNED_RUNS", "SUFFIX", "rbfn_points", "lmn_points", "lwr_points", "l
 
 #: Runs per column of a tuned grid (at most the study's ``--runs``).
 TUNED_RUNS = 3
-#: The suffix of a tuned record's name: ``"RBFN"`` -> ``"RBFN-tuned"``.
+#: The suffix of a tuned record's name (a study model name + SUFFIX).
 SUFFIX = "-tuned"
 
 
