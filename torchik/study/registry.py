@@ -153,14 +153,18 @@ REGISTRY: dict[str, ModelSpec] = {spec.name: spec for spec in (
 #: The study's model names, in its order.
 MODEL_NAMES: tuple[str, ...] = tuple(REGISTRY)
 
-_TUNED_GRIDS = {"RBFN": _tuned.rbfn_points, "LMN": _tuned.lmn_points, "LWR": _tuned.lwr_points,
-                "LLM": _tuned.llm_points, "CP": _tuned.cp_points, "KSOM": _tuned.ksom_points}
+# Study model -> (tuned grid, tuned variant rule; None keeps the study record's rule).
+_TUNED_GRIDS = {"RBFN": (_tuned.rbfn_points, None), "LMN": (_tuned.lmn_points, None),
+                "LWR": (_tuned.lwr_points, _tuned.set_local_fit), "LLM": (_tuned.llm_points, None),
+                "CP": (_tuned.cp_points, None), "KSOM": (_tuned.ksom_points, _tuned.set_degree_winners)}
 
 
 def _tuned_spec(base: ModelSpec) -> ModelSpec:
-    # The tuned record keeps the class and the variant rule of the study's record, and draws its seeds from a
-    # family of its own (RBFN and LMN share one, as in the protocol), so no tuned cell reuses a protocol seed.
-    return ModelSpec(name=base.name + _tuned.SUFFIX, cls=base.cls, grid=_TUNED_GRIDS[base.name], variant=base.variant,
+    # The tuned record keeps the class of the study's record (and its variant rule unless the tuned grid's
+    # variants are others), and draws its seeds from a family of its own (RBFN and LMN share one, as in the
+    # protocol), so no tuned cell reuses a protocol seed.
+    grid, variant = _TUNED_GRIDS[base.name]
+    return ModelSpec(name=base.name + _tuned.SUFFIX, cls=base.cls, grid=grid, variant=variant or base.variant,
                      seed_family=base.seed_family + _tuned.SUFFIX, runs=_tuned.TUNED_RUNS, base=base.name)
 
 
