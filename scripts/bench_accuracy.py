@@ -1,19 +1,22 @@
-"""Benchmark: test accuracy of the GP and MLP baselines against the six local models, three robots.
+"""Benchmark: how close the local models come to the MLP, three robots (accuracy issue #11).
 
-On ``split(make_dataset(robot), seed=0)`` (training split for fitting, validation split for the baselines'
-selection, test split for the figures) for planar2r, puma560 and hp6:
+Runs ``torchik study`` for planar2r, puma560 and hp6 with the baselines and the tuned variants (the study's
+protocol, its data sets and splits; nothing outside it) and tabulates, per robot:
 
-* the six local models with the study's selected hyper-parameters (``configs/<robot>/<model>.yaml``);
-* a quick widening of the two kernel models: RBFN with Q = 100 and 8x the study's width rule
-  ``γ = d_max / √(2Q)``, and LMN with global fitting, Q = 100 and 2x that width;
-* ``GP()`` and ``MLP()`` with their defaults, given the validation split.
+* the best of the six models under the study's rules (protocol, 10 runs per column);
+* the best tuned variant of each model (extended grids, same selection rule, 3 runs per column);
+* the GP and MLP baselines (fitted once on run 0's training split, selected on its validation split);
+* the best local model, protocol or tuned, and its ratio to the MLP, against the issue's target (10×) and
+  goal (3×).
 
-Test MS is the mean over joints of the per-joint test MSE (rad²). The reference figures are those of the
-accuracy issue (#11), measured there on the same split; the targets are GP within 1.5x and MLP within 2x
-of them. Fit times are wall-clock seconds on this machine, under whatever load it carries (other work
-shares its two cores): compare ratios, not absolute times. Prints a table, writes JSON.
+Test MS is the mean over joints of the per-joint test MSE (rad²) on the study's fixed test set. The issue's
+GP and MLP reference figures were measured on ``split(make_dataset(robot), seed=0)``, another random split of
+the same data set, so the "issue" columns compare approximately. Fit times are wall-clock on this machine,
+under whatever load it carries. ``--out DIR`` keeps the study folders (and their cache, so a second run, or a
+``bench_study.py --keep DIR`` folder, only refits the baselines). Prints a markdown table, writes JSON.
 
-    python scripts/bench_accuracy.py [--robots planar2r,puma560,hp6] [--out results/bench_accuracy.json]
+    python scripts/bench_accuracy.py [--robots planar2r,puma560,hp6] [--out DIR] [--jobs 2]
+        [--json results/bench_accuracy.json]
 """
 
 from __future__ import annotations
@@ -21,108 +24,122 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import torch
-import yaml
 
-from torchik.data import make_dataset, split
-from torchik.metrics import joint_mse, selection_metric
-from torchik.models import CP, GP, KSOM, LLM, LMN, LWR, MLP, RBFN
-from torchik.models.rbfn import default_width
-from torchik.robots import load_robot
+from torchik.robots import BUILTIN_ROBOTS
+from torchik.study.backends import make_backend
+from torchik.study.config import StudyConfig
+from torchik.study.registry import MODEL_NAMES
+from torchik.study.runner import run_study
 
 ROBOTS = ("planar2r", "puma560", "hp6")
-LOCAL = {"rbfn": RBFN, "lmn": LMN, "llm": LLM, "ksom": KSOM, "lwr": LWR, "cp": CP}
-# Issue #11's table (test MS, rad²) and its targets (ratio ours / reference at most this).
-REFERENCE = {
-    "GP": ({"planar2r": 5.7e-5, "puma560": 3.2e-5, "hp6": 1.5e-5}, 1.5),
-    "MLP": ({"planar2r": 3.6e-5, "puma560": 1.2e-6, "hp6": 1.8e-6}, 2.0),
-    "RBFN Q=100, 8x width": ({"planar2r": 1.8e-4, "puma560": 4.0e-5, "hp6": 2.4e-5}, None),
-    "LMN global Q=100, 2x width": ({"planar2r": 2.9e-4, "puma560": 6.9e-5, "hp6": 4.5e-5}, None),
-}
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+#: Issue #11's baseline figures (test MS, rad², on split(make_dataset(robot), seed=0)).
+ISSUE = {"GP": {"planar2r": 5.7e-5, "puma560": 3.2e-5, "hp6": 1.5e-5},
+         "MLP": {"planar2r": 3.6e-5, "puma560": 1.2e-6, "hp6": 1.8e-6}}
+TARGET, GOAL = 10.0, 3.0
 
 
-def protocol_model(robot: str, key: str) -> torch.nn.Module:
-    """The local model with the study's selected hyper-parameters, from its shipped config."""
-    config = yaml.safe_load((CONFIGS / robot / f"{key}.yaml").read_text())
-    return LOCAL[key](**config["model"]["model"]["init_args"])
+def robot_row(results: dict) -> dict:
+    """One robot's row from its ``results.json``."""
+    models, tuned, base = results["models"], results.get("tuned", {}), results.get("baselines", {})
+    best_p = min(models, key=lambda n: models[n]["test_ms"] if models[n]["test_ms"] is not None else float("inf"))
+    row = {"robot": results["robot"], "train": results["split"]["train"],
+           "protocol_best": {"model": best_p, "test_ms": models[best_p]["test_ms"],
+                             "selected": models[best_p]["selected"]},
+           "protocol": {n: m["test_ms"] for n, m in models.items()},
+           "tuned": {n: {"test_ms": t["test_ms"], "selected": t["selected"], "fit_seconds": t["fit_seconds"],
+                         "selected_fit_seconds": t["selected_fit_seconds"], "grid_size": t["grid_size"]}
+                     for n, t in tuned.items()},
+           "baselines": {n: {k: b.get(k) for k in ("test_ms", "fit_seconds", "error")} for n, b in base.items()}}
+    local = [(f"{n} protocol", m["test_ms"]) for n, m in models.items() if m["test_ms"] is not None]
+    local += [(f"{n} tuned", t["test_ms"]) for n, t in tuned.items() if t["test_ms"] is not None]
+    name, ms = min(local, key=lambda p: p[1])
+    row["best_local"] = {"model": name, "test_ms": ms}
+    mlp = base.get("MLP", {}).get("test_ms")
+    row["ratio_best_local_to_mlp"] = ms / mlp if mlp else None
+    if row["ratio_best_local_to_mlp"] is not None:
+        row["target_met"] = row["ratio_best_local_to_mlp"] <= TARGET
+        row["goal_met"] = row["ratio_best_local_to_mlp"] <= GOAL
+    return row
 
 
-def study_width(train_x: torch.Tensor, q: int) -> float:
-    """The study's width rule for Q K-means centres on the training inputs (``RBFN``'s default)."""
-    probe = RBFN(q, seed=0).fit(train_x, train_x[:, :1])
-    return float(default_width(probe.centers_, probe.kmeans.distortion_))
+def _e(v) -> str:
+    return "—" if v is None else f"{v:.2e}"
 
 
-def measure(model, train, val, test, *, with_val: bool) -> dict:
-    start = time.perf_counter()
-    if with_val:
-        model.fit(train.x, train.theta, val=(val.x, val.theta))
-    else:
-        model.fit(train.x, train.theta)
-    seconds = time.perf_counter() - start
-    with torch.no_grad():
-        per_joint = joint_mse(model(test.x), test.theta)
-    return {"test_ms": float(selection_metric(per_joint)), "test_joint_mse": per_joint.tolist(),
-            "fit_seconds": seconds}
+def markdown(rows: list[dict]) -> str:
+    head = ("| robot | protocol best | " + " | ".join(f"{m} tuned" for m in MODEL_NAMES)
+            + " | GP | MLP | best local | best local / MLP | ≤10× | ≤3× |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        pb = r["protocol_best"]
+        tuned = " | ".join(_e(r["tuned"].get(m, {}).get("test_ms")) for m in MODEL_NAMES)
+        gp, mlp = (r["baselines"].get(n, {}).get("test_ms") for n in ("GP", "MLP"))
+        ratio = r["ratio_best_local_to_mlp"]
+        lines.append(f"| {r['robot']} | {pb['model']} {_e(pb['test_ms'])} | {tuned} | {_e(gp)} | {_e(mlp)} | "
+                     f"{r['best_local']['model']} {_e(r['best_local']['test_ms'])} | "
+                     f"{'—' if ratio is None else f'{ratio:.3g}×'} | "
+                     f"{'—' if ratio is None else ('met' if r['target_met'] else 'missed')} | "
+                     f"{'—' if ratio is None else ('met' if r['goal_met'] else 'missed')} |")
+    return "\n".join(lines)
 
 
-def run_robot(robot: str) -> list[dict]:
-    train, val, test = split(make_dataset(load_robot(robot)), seed=0)
-    rows = []
-    for key, cls in LOCAL.items():
-        model = protocol_model(robot, key)
-        rows.append({"model": cls.__name__, "variant": "protocol", **measure(model, train, val, test, with_val=False)})
-    width = study_width(train.x, 100)
-    widened = (
-        ("RBFN Q=100, 8x width", RBFN(100, width=8 * width, seed=0)),
-        ("LMN global Q=100, 2x width", LMN(100, width=2 * width, fitting="global", seed=0)),
-    )
-    for name, model in widened:
-        rows.append({"model": name, "variant": "widened", **measure(model, train, val, test, with_val=False)})
-    for cls in (GP, MLP):
-        rows.append({"model": cls.__name__, "variant": "baseline", **measure(cls(), train, val, test, with_val=True)})
-    for row in rows:
-        row["robot"] = robot
-        ref, target = REFERENCE.get(row["model"], ({}, None))
-        row["reference_ms"] = ref.get(robot)
-        row["ratio"] = row["test_ms"] / row["reference_ms"] if row["reference_ms"] else None
-        row["target_ratio"] = target
-        _print_row(row)
-    return rows
-
-
-def _print_row(r: dict) -> None:
-    ref = f"{r['reference_ms']:.2e}" if r["reference_ms"] else "-"
-    ratio = f"{r['ratio']:.2f}" if r["ratio"] is not None else "-"
-    target = f"<={r['target_ratio']}" if r["target_ratio"] else "-"
-    print(f"{r['robot']:9} {r['model']:28} {r['variant']:9} {r['test_ms']:9.2e} {ref:>9} {ratio:>6} {target:>6} "
-          f"{r['fit_seconds']:7.2f}", flush=True)
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--robots", default=",".join(ROBOTS))
-    parser.add_argument("--out", default="results/bench_accuracy.json")
-    args = parser.parse_args()
-    rows = []
-    print(f"{'robot':9} {'model':28} {'variant':9} {'test MS':>9} {'issue':>9} {'ratio':>6} {'target':>6} {'fit s':>7}")
-    for robot in args.robots.split(","):
-        rows.extend(run_robot(robot))
-    for robot in dict.fromkeys(r["robot"] for r in rows):
-        local = [r for r in rows if r["robot"] == robot and r["variant"] != "baseline"]
-        best = min(local, key=lambda r: r["test_ms"])
-        mlp = next(r for r in rows if r["robot"] == robot and r["model"] == "MLP")
-        print(f"{robot}: best local model {best['model']} ({best['variant']}) is {best['test_ms'] / mlp['test_ms']:.1f}x the MLP")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    payload = {"torch": torch.__version__, "threads": torch.get_num_threads(),
-               "load_average": os.getloadavg(), "rows": rows}
-    Path(args.out).write_text(json.dumps(payload, indent=2))
-    print(f"wrote {args.out}")
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robots", default=",".join(ROBOTS))
+    p.add_argument("--out", type=Path, default=None, help="keep the study folders here (default: a deleted tmp dir)")
+    p.add_argument("--jobs", type=int, default=max(1, min(os.cpu_count() or 1, 8)))
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--json", type=Path, default=Path("results/bench_accuracy.json"))
+    args = p.parse_args(argv)
+    robots = args.robots.split(",")
+    unknown = [r for r in robots if r not in BUILTIN_ROBOTS]
+    if unknown:
+        p.error(f"--robots: unknown robot(s) {', '.join(unknown)}; expected {', '.join(BUILTIN_ROBOTS)}")
+    out = args.out or Path(tempfile.mkdtemp(prefix="torchik-accuracy-"))
+    rows, t_all = [], time.perf_counter()
+    backend = make_backend("local", jobs=args.jobs)
+    try:
+        for robot in robots:
+            t0 = time.perf_counter()
+            cfg = StudyConfig(robot=robot, runs=args.runs, out=out, progress=False, jobs=args.jobs, baselines=True,
+                              tuned=True, figures=False, tensorboard=False)
+            row = robot_row(run_study(cfg, backend).summary)
+            row["wall_s"] = time.perf_counter() - t0
+            for name, ref in ISSUE.items():
+                ms = row["baselines"].get(name, {}).get("test_ms")
+                row["baselines"].setdefault(name, {})["issue_ms"] = ref[robot]
+                row["baselines"][name]["ratio_to_issue"] = ms / ref[robot] if ms else None
+            rows.append(row)
+            r = row["ratio_best_local_to_mlp"]
+            print(f"{robot}: best local {row['best_local']['model']} {row['best_local']['test_ms']:.2e}, MLP "
+                  f"{_e(row['baselines'].get('MLP', {}).get('test_ms'))}, ratio {'—' if r is None else f'{r:.3g}'} "
+                  f"({row['wall_s']:.0f} s)", file=sys.stderr, flush=True)
+    finally:
+        backend.close()
+        if args.out is None:
+            shutil.rmtree(out, ignore_errors=True)
+    wall = time.perf_counter() - t_all
+    print(markdown(rows))
+    print()
+    for r in rows:
+        base = ", ".join(f"{n} {_e(b.get('test_ms'))} (issue {_e(b.get('issue_ms'))})" for n, b in r["baselines"].items())
+        print(f"{r['robot']}: {base}")
+    load = os.getloadavg()
+    print(f"wall {wall:.0f} s for {len(rows)} robot(s), {args.jobs} worker(s); load average {load[0]:.1f}")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({"torch": torch.__version__, "runs": args.runs, "jobs": args.jobs, "wall_s": wall,
+                                     "load_average": load, "target": TARGET, "goal": GOAL, "rows": rows},
+                                    indent=2) + "\n")
+    print(f"wrote {args.json}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

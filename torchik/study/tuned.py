@@ -18,7 +18,7 @@ The grids (full; the quick grids keep two of each, for smoke runs):
   7 fits).
 * LLM: maps 3×3..12×12 × (affine or local quadratic maps) (14 columns).
 * KSOM: maps 4×4..12×12 × (degree 1 or 2) × numbers of winners K (one trained map per size).
-* CP: maps 16×16..28×28 at 50 epochs and 24×24, 28×28 at 100 epochs (6 columns).
+* CP: maps 16×16..28×28 at 50 epochs and 28×28 at 100 epochs (5 columns).
 
 Which settings the grids hold, and why, is in each builder's docstring; the report and ``results.json``
 show the selected settings decoded (``Q``, ``width_factor``, ``grid``, ``epochs``, ...).
@@ -116,11 +116,12 @@ def llm_points(task_dim: int, quick: bool) -> list[FitPoint]:
 
 
 def cp_points(task_dim: int, quick: bool) -> list[FitPoint]:
-    """CP: square maps 16×16..28×28 (the protocol: up to 16×16), 50 epochs, and 24×24, 28×28 at 100 epochs.
-    A map with more units than training samples cannot be fitted and is scored inf."""
+    """CP: square maps 16×16..28×28 (the protocol: up to 16×16), 50 epochs, and 28×28 at 100 epochs (three
+    times the epochs lowered the validation error by about 5 % at three times the cost). A map with more units
+    than training samples cannot be fitted and is scored inf."""
     if quick:
         return _som_points([6, 10], [QUICK_EPOCHS])
-    return _som_points([16, 20, 24, 28], [50]) + _som_points([24, 28], [100])
+    return _som_points([16, 20, 24, 28], [50]) + _som_points([28], [100])
 
 
 def ksom_points(task_dim: int, quick: bool) -> list[FitPoint]:
