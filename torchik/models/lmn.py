@@ -39,7 +39,9 @@ from torch import Tensor
 from torchik._checks import check_bool, check_choice
 from torchik._checks import warn as warn_user
 from torchik.linalg import add_bias, lstsq, normal_equations, solve_normal_equations
-from torchik.models.rbfn import GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, sample_blocks
+from torchik.models.rbfn import (
+    GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, ridge_rcond, sample_blocks,
+)
 
 __all__ = ["LMN"]
 
@@ -112,7 +114,11 @@ class LMN(GaussianUnits):
     def _refit(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         if self.fitting == "global":
             return self._fit_global(x, theta, warn=warn)
-        return self._fit_cells(x, theta, self.kmeans.labels_, warn=warn)
+        # The K-means cells of the training samples; a refit after loading a state finds them anew.
+        labels = self.kmeans._labels
+        if labels is None or labels.shape[0] != x.shape[0]:
+            labels = self.kmeans.winner(x)
+        return self._fit_cells(x, theta, labels, warn=warn)
 
     def _fit_global(self, x: Tensor, theta: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_
@@ -128,7 +134,7 @@ class LMN(GaussianUnits):
         blocks = ((features(x[s : s + rows]), theta[s : s + rows], None) for s, rows in sample_blocks(x.shape[0], q * p))
         gram, rhs, dtype = normal_equations(blocks)
         add_consensus_ridge(gram, q, p, self.ridge)
-        solution, deficient = solve_normal_equations(gram, rhs, warn=False)
+        solution, deficient = solve_normal_equations(gram, rhs, warn=False, rcond=ridge_rcond(self.ridge, q * p))
         solution = solution.to(dtype)
         if warn and bool(deficient):
             warn_user(
