@@ -78,9 +78,10 @@ def test_tuned_grids(quick):
                 assert len(points) <= 4, name
     # The grids hold the settings they say they do, against the study's own rules.
     rbfn = registry.get("RBFN-tuned").grid(3, False)
-    assert {p.kwargs["n_centers"] for p in rbfn} == {100, 200, 400, 600}
+    assert {p.kwargs["n_centers"] for p in rbfn} == {100, 200, 400, 640}
     assert {p.kwargs["width_factor"] for p in rbfn} == {1, 2, 3, 4, 6, 8}
-    assert len(rbfn) == 4 * 6 * 2
+    assert {p.kwargs["ridge"] for p in rbfn} == {0.0, 1e-12, 1e-10, 1e-8}
+    assert len(rbfn) == 4 * 6 * 4
     assert all(p.kwargs["fitting"] == "global" for p in registry.get("LMN-tuned").grid(3, False))
     lwr = registry.get("LWR-tuned").grid(3, False)
     assert all(len(p.variants) == 4 for p in lwr) and {v["degree"] for v in lwr[0].variants} == {1, 2}

@@ -11,9 +11,10 @@ j* needs; i* then picks the best of three fits rather than of ten.
 
 The grids (full; the quick grids keep two of each, for smoke runs):
 
-* RBFN: Q = 100..600 centres × widths 1–8× the study's γ = dmax/√(2Q) rule × ridge 0 or 1e-9 (48 columns).
+* RBFN: Q = 100..640 centres × widths 1–8× the study's γ = dmax/√(2Q) rule × ridge 0, 1e-12, 1e-10, 1e-8
+  (96 columns).
 * LMN: fitted globally (one least-squares problem over the blended local maps, where the study fits each
-  map on its own cell), Q = 50..200 × widths 1–6× × ridge 0 or 1e-8 (30 columns).
+  map on its own cell), Q = 50..200 × widths 1–6× × ridge 0, 1e-12, 1e-9 (45 columns).
 * LWR: bandwidth factors 1/32..1/2 of the study's σ_j × (degree 1 or 2) × (cutoff 0 or 1e-4) (28 columns,
   7 fits).
 * LLM: maps 3×3..12×12 × (affine or local quadratic maps) (14 columns).
@@ -72,19 +73,22 @@ def _kernel_points(qs, wfs, ridges, extra: dict) -> list[FitPoint]:
 
 
 def rbfn_points(task_dim: int, quick: bool) -> list[FitPoint]:
-    """RBFN: Q = 100..600 K-means centres, widths 1–8× the study's γ rule, ridge 0 or 1e-9 (relative to the
-    Gram matrix's mean diagonal). Many centres want the rule's width, few want wider units."""
+    """RBFN: Q = 100..640 K-means centres (640: the PUMA's training set, one centre per sample), widths 1–8×
+    the study's γ rule, ridge 0 or 1e-12..1e-8 (relative to the Gram matrix's mean diagonal). The 6R arms'
+    smooth maps select wide units (4–8×) held in check by a tiny ridge; the planar arm 2× at the most centres
+    (/work/notes/tuned-models.md measured the same on one split)."""
     if quick:
         return _kernel_points([25, 100], [1.0, 4.0], [0.0], {})
-    return _kernel_points([100, 200, 400, 600], [1, 2, 3, 4, 6, 8], [0.0, 1e-9], {})
+    return _kernel_points([100, 200, 400, 640], [1, 2, 3, 4, 6, 8], [0.0, 1e-12, 1e-10, 1e-8], {})
 
 
 def lmn_points(task_dim: int, quick: bool) -> list[FitPoint]:
     """LMN fitted globally (one least-squares problem over the blended local maps, where the study fits each
-    map on its own cell): Q = 50..200, widths 1–6× the γ rule, ridge 0 or 1e-8."""
+    map on its own cell): Q = 50..200, widths 1–6× the γ rule, ridge 0, 1e-12 or 1e-9. Q = 400 selected
+    slightly better on the HP6 in one split, at ten times a Q = 100 fit's cost; it is left out."""
     if quick:
         return _kernel_points([25, 50], [1.0, 2.0], [0.0], {"fitting": "global"})
-    return _kernel_points([50, 100, 200], [1, 2, 3, 4, 6], [0.0, 1e-8], {"fitting": "global"})
+    return _kernel_points([50, 100, 200], [1, 2, 3, 4, 6], [0.0, 1e-12, 1e-9], {"fitting": "global"})
 
 
 def lwr_points(task_dim: int, quick: bool) -> list[FitPoint]:
