@@ -261,6 +261,9 @@ def test_ms_vs_fit_time_figure_axes():
         # Every model is drawn: 2 protocol + 2 tuned + 2 baselines markers per panel, at their (time, MS).
         pts = {(float(ln.get_xdata()[0]), float(ln.get_ydata()[0])) for ln in left.lines if len(ln.get_xdata()) == 1}
         assert pts == {(0.1, 3e-4), (0.1, 2e-4), (0.3, 2e-5), (0.3, 4e-5), (5.0, 1e-5), (5.0, 2e-6)}
+        # The study's best published HP6 figure (RBFN 1.389e-8) as a horizontal line.
+        flat = [ln for ln in left.lines if len(ln.get_xdata()) == 2 and ln.get_ydata()[0] == ln.get_ydata()[1]]
+        assert [float(ln.get_ydata()[0]) for ln in flat] == [1.3890e-08]
         rows = compare.measured_rows(results)
         assert sorted(r["kind"] for r in rows) == ["baseline"] * 2 + ["protocol"] * 2 + ["tuned"] * 2
     finally:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from torchik.study import reference
 from torchik.study.records import StudyResult
 
 __all__ = ["new_run_dir", "write_figures", "write_tensorboard"]
@@ -170,7 +171,8 @@ def ms_vs_fit_time(results: dict, plt):
     Left: one fit of the selected setting (a study model's selected cell's time per run; a baseline's whole
     fit, its own selection included). Right: the whole selection (every grid column and run; a baseline's one
     fit). One colour per model, one marker per kind (circle: study protocol, triangle: tuned, square:
-    baseline); a line joins a model's protocol and tuned points.
+    baseline); a line joins a model's protocol and tuned points; a dotted line marks the study's best
+    published test MS for the robot's own data set.
 
     Args:
         results: The content of ``results.json``.
@@ -182,6 +184,9 @@ def ms_vs_fit_time(results: dict, plt):
     if not rows:
         return None
     names = list(dict.fromkeys(r["model"] for r in rows))
+    # The study's best published test MS, for the study's own data sets (a sampled one is not comparable).
+    ref = reference.TEST_MS.get(results["robot"]) if results.get("data_set", {}).get("sampling", "grid") == "grid" else None
+    study_best = min(ref.items(), key=lambda kv: kv[1]) if ref else None
     colour = {n: f"C{i % 10}" for i, n in enumerate(names)}
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
     for ax, key, xlabel in ((axes[0], "one_fit_s", "fit time of the selected setting, one fit (s)"),
@@ -195,6 +200,8 @@ def ms_vs_fit_time(results: dict, plt):
                         mfc="none" if r["kind"] == "protocol" else colour[name])
                 ax.annotate(name if r["kind"] != "tuned" else f"{name}-t", (r[key], r["test_ms"]), fontsize=6,
                             xytext=(4, 3), textcoords="offset points")
+        if study_best is not None:
+            ax.axhline(study_best[1], color="k", ls=":", lw=0.8)
         ax.set(xscale="log", yscale="log", xlabel=xlabel)
         ax.grid(True, which="major", lw=0.3, alpha=0.5)
     axes[0].set_ylabel("test MS (rad²)")
@@ -203,6 +210,9 @@ def ms_vs_fit_time(results: dict, plt):
     handles = [Line2D([], [], marker=m, ls="", color="k", mfc="none" if k == "protocol" else "k",
                       label={"protocol": "study protocol", "tuned": "tuned", "baseline": "baseline"}[k])
                for k, m in _KIND_MARKER.items() if any(r["kind"] == k for r in rows)]
+    if study_best is not None:
+        handles.append(Line2D([], [], color="k", ls=":", lw=0.8,
+                              label=f"study's best published ({study_best[0]} {study_best[1]:.1e})"))
     axes[1].legend(handles=handles, fontsize=7, loc="best")
     fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
     return fig
