@@ -213,7 +213,8 @@ def ms_vs_fit_time(results: dict, plt):
     if study_best is not None:
         handles.append(Line2D([], [], color="k", ls=":", lw=0.8,
                               label=f"study's best published ({study_best[0]} {study_best[1]:.1e})"))
-    axes[1].legend(handles=handles, fontsize=7, loc="best")
+    # Below the panels, so it hides no point (the tight bounding box at save keeps it in the file).
+    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.02))
     fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
     return fig
 
