@@ -42,6 +42,7 @@ def quad(d: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- width_factor
+@pytest.mark.filterwarnings("ignore:.*rank deficient:RuntimeWarning")  # wide units: expected here
 @pytest.mark.parametrize("cls", [RBFN, LMN])
 def test_width_factor_multiplies_the_rule_and_the_given_width(cls):
     x, t = planar()
@@ -200,6 +201,7 @@ def test_quadratic_maps_reproduce_quadratic_functions(m):
     torch.testing.assert_close(llm(q), expected, rtol=0, atol=1e-9)
 
 
+@pytest.mark.filterwarnings("ignore:LLM.*Voronoi cell:RuntimeWarning")  # the affine reference's small cells
 def test_llm_small_cells_keep_their_affine_map_and_warn():
     x, t = planar(120)
     with warnings.catch_warnings(record=True) as caught:
@@ -322,6 +324,7 @@ def test_normal_equations_are_the_accumulated_gram_and_rhs():
     torch.testing.assert_close(rhs, ad.T @ (wd[:, None] * bd))
 
 
+@pytest.mark.filterwarnings("ignore:.*rank deficient:RuntimeWarning")  # the truncated comparison fit
 def test_tiny_ridges_are_solved_under_the_default_rank_floor():
     # Wide units: the Gram matrix's small eigenvalues sit below the default floor, and a ridge of 1e-12
     # must decide the solution rather than the floor's truncation.
@@ -366,3 +369,31 @@ def test_refit_after_loading_a_state_and_its_errors():
     model.ridge = -1.0
     with pytest.raises(ValueError, match="ridge must be"):
         model.refit(x, t)
+
+
+@pytest.mark.parametrize("make", [lambda: LLM((3, 3), degree=2, schedule=SHORT, seed=2),
+                                  lambda: KSOM((4, 4), k=7, schedule=SHORT, seed=2)])
+def test_som_model_fit_equals_start_and_step(make):
+    x, t = planar(300)
+    fitted = make().fit(x, t)
+    stepped = make().start(x, t)
+    for _ in range(stepped.max_steps):
+        if stepped.step(x, t):
+            break
+    torch.testing.assert_close(fitted.som.prototypes, stepped.som.prototypes, rtol=0, atol=0)
+    torch.testing.assert_close(fitted(x), stepped(x), rtol=0, atol=0)
+    torch.testing.assert_close(fitted.domain_radius, stepped.domain_radius, rtol=0, atol=0)
+
+
+def test_degree_changed_after_fit():
+    x, t = planar(300)
+    ksom = KSOM((4, 4), k=10, schedule=SHORT, seed=0).fit(x, t)
+    quadratic = KSOM((4, 4), k=10, degree=2, schedule=SHORT, seed=0).fit(x, t)
+    ksom.degree = 2  # nothing is fitted per degree: the same as fitting with degree 2
+    torch.testing.assert_close(ksom(x), quadratic(x), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="degree must be 1"):
+        ksom.degree = 3
+    llm = LLM((2, 2), schedule=SHORT, seed=0).fit(x, t)
+    llm.degree = 2
+    with pytest.raises(ValueError, match="refit after changing degree"):
+        llm(x)

@@ -4,7 +4,8 @@ A local model learns the inverse kinematic map ``theta = f⁻¹(x)`` from sample
 a sequence of *steps*: one K-means iteration or one SOM epoch followed by the closed-form least-squares
 refit of the local maps (lazy models such as LWR finish in one step). ``fit`` runs ``start`` and then
 ``step`` until the model reports convergence or ``max_steps`` is reached; a training loop that wants to log
-after every epoch calls ``start`` and ``step`` itself.
+after every epoch calls ``start`` and ``step`` itself. Models whose intermediate refits only serve such loops
+(RBFN, LMN, the SOM models) override ``fit`` to refit once, after the last step, with the same result.
 
 Everything a model learns is a registered buffer, so ``state_dict`` / ``load_state_dict`` round-trips a
 fitted model into a fresh, unfitted instance (buffers whose shape depends on the data are resized on
@@ -278,7 +279,8 @@ class LocalModel(nn.Module):
         return x.reshape(-1, self.in_features).to(self._buffer_dtype())
 
     def get_extra_state(self) -> dict:
-        """The class name and the hyper-parameters a saved model carries (``_predict_options``), so a state is a whole model."""
+        """The class name and the hyper-parameters a saved model carries (``_predict_options``): a state is a
+        whole model."""
         return {"class": type(self).__name__, **self._predict_options()}
 
     def set_extra_state(self, state: dict) -> None:
