@@ -78,10 +78,12 @@ def test_tuned_grids(quick):
                 assert len(points) <= 4, name
     # The grids hold the settings they say they do, against the study's own rules.
     rbfn = registry.get("RBFN-tuned").grid(3, False)
-    assert {p.kwargs["n_centers"] for p in rbfn} == {100, 200, 400, 640}
-    assert {p.kwargs["width_factor"] for p in rbfn} == {1, 2, 3, 4, 6, 8}
-    assert {p.kwargs["ridge"] for p in rbfn} == {0.0, 1e-12, 1e-10, 1e-8}
-    assert len(rbfn) == 4 * 6 * 4
+    assert {p.kwargs["n_centers"] for p in rbfn} == {200, 640}
+    assert {p.kwargs["width_factor"] for p in rbfn} == {2, 4, 8}
+    assert {p.kwargs["ridge"] for p in rbfn} == {1e-12, 1e-10}
+    # Normalized units (the study's form) and plain Gaussians with a polynomial tail of degree 2 or 4.
+    assert {(p.kwargs.get("normalized", True), p.kwargs.get("trend")) for p in rbfn} == {(True, None), (False, 2), (False, 4)}
+    assert len(rbfn) == 2 * 3 * 2 + 2 * 3 * 2
     assert all(p.kwargs["fitting"] == "global" for p in registry.get("LMN-tuned").grid(3, False))
     lwr = registry.get("LWR-tuned").grid(3, False)
     assert all(len(p.variants) == 4 for p in lwr) and {v["degree"] for v in lwr[0].variants} == {1, 2}
@@ -92,7 +94,8 @@ def test_tuned_grids(quick):
             ks2 = [v["K"] for v in p.variants if v["degree"] == 2]
             assert ks2[0] == need and ks2[-1] == p.hp["units"] and all(k <= p.hp["units"] for k in ks2)
             ks1 = [v["K"] for v in p.variants if v["degree"] == 1]
-            assert ks1[0] == m + 1
+            if ks1:  # the batch-trained large maps are quadratic only
+                assert ks1[0] == m + 1
 
 
 def test_a_cell_task_carries_its_own_runs():

@@ -11,14 +11,15 @@ j* needs; i* then picks the best of three fits rather than of ten.
 
 The grids (full; the quick grids keep two of each, for smoke runs):
 
-* RBFN: Q = 100..640 centres × widths 1–8× the study's γ = dmax/√(2Q) rule × ridge 0, 1e-12, 1e-10, 1e-8
-  (96 columns).
+* RBFN: Q = 200, 640 normalized units × widths 2–8× the study's γ = dmax/√(2Q) rule × ridge 1e-12, 1e-10,
+  and 640 plain Gaussian units with a polynomial tail of degree 2 or 4 × the same widths and ridges (24 columns).
 * LMN: fitted globally (one least-squares problem over the blended local maps, where the study fits each
   map on its own cell), Q = 50..200 × widths 1–6× × ridge 0, 1e-12, 1e-9 (45 columns).
 * LWR: bandwidth factors 1/32..1/2 of the study's σ_j × (degree 1 or 2) × (cutoff 0 or 1e-4) (28 columns,
   7 fits).
 * LLM: maps 3×3..12×12 × (affine or local quadratic maps) (14 columns).
-* KSOM: maps 4×4..12×12 × (degree 1 or 2) × numbers of winners K (one trained map per size).
+* KSOM: maps 4×4..12×12 × (degree 1 or 2) × numbers of winners K (one trained map per size), plus 20×20 and
+  25×25 maps trained in batch mode to a final neighbourhood of 0.2 with local quadratic fits over K winners doubling from 1 + m + m(m + 1)/2.
 * CP: maps 16×16..28×28 at 50 epochs and 28×28 at 100 epochs (5 columns).
 
 Which settings the grids hold, and why, is in each builder's docstring; the report and ``results.json``
@@ -73,13 +74,21 @@ def _kernel_points(qs, wfs, ridges, extra: dict) -> list[FitPoint]:
 
 
 def rbfn_points(task_dim: int, quick: bool) -> list[FitPoint]:
-    """RBFN: Q = 100..640 K-means centres (640: the PUMA's training set, one centre per sample), widths 1–8×
-    the study's γ rule, ridge 0 or 1e-12..1e-8 (relative to the Gram matrix's mean diagonal). The 6R arms'
-    smooth maps select wide units (4–8×) held in check by a tiny ridge; the planar arm 2× at the most centres
-    (/work/notes/tuned-models.md measured the same on one split)."""
+    """RBFN, two families. The study's normalized units: Q = 200 or 640 K-means centres (640: the PUMA's
+    training set, one centre per sample), widths 2–8× the study's γ rule, ridge 1e-12 or 1e-10 (relative to
+    the Gram matrix's mean diagonal). And the classical RBF network with a polynomial tail: plain Gaussian
+    units (``normalized=False``) on 640 centres plus a global polynomial of degree 2 or 4 in the standardized
+    inputs (``trend``), same widths and ridges. The 6R arms' smooth maps select wide units held in check by a
+    tiny ridge, and their test sets' points at the workspace's edge want the tail, which extrapolates where
+    the units cannot (measured on one split: PUMA 4.2e-5 normalized, 2.1e-5 with the tail)."""
     if quick:
         return _kernel_points([25, 100], [1.0, 4.0], [0.0], {})
-    return _kernel_points([100, 200, 400, 640], [1, 2, 3, 4, 6, 8], [0.0, 1e-12, 1e-10, 1e-8], {})
+    return (_kernel_points([200, 640], [2, 4, 8], [1e-12, 1e-10], {})
+            + [FitPoint(key=f"Q{q:03d}_w{_num(w)}_r{_num(r)}_t{t}",
+                        kwargs={"n_centers": q, "width_factor": float(w), "ridge": float(r), "normalized": False,
+                                "trend": t},
+                        hp={"Q": q, "width_factor": float(w), "ridge": float(r), "normalized": False, "trend": t})
+               for t in (2, 4) for q in (640,) for w in (2, 4, 8) for r in (1e-12, 1e-10)])
 
 
 def lmn_points(task_dim: int, quick: bool) -> list[FitPoint]:
@@ -146,6 +155,17 @@ def ksom_points(task_dim: int, quick: bool) -> list[FitPoint]:
                                kwargs={"grid": (p, p), "k": variants[0]["K"], "schedule": SOMSchedule(epochs=epochs)},
                                hp={"grid": [p, p], "units": units, "epochs": epochs},
                                variants=tuple(variants)))
+    if not quick:
+        # Large maps trained in batch mode down to a small final neighbourhood (sigma_f 0.2): less smoothed
+        # prototypes, which the local quadratic fits over K winners need (HP6: 6.6e-5 against 5e-4 on 12x12).
+        for p in (20, 25):
+            units = p * p
+            variants = [{"degree": 2, "K": k} for k in _doubling(quadratic_terms(task_dim), units)]
+            points.append(FitPoint(key=f"P{p:02d}x{p:02d}_e50_batch_sf0.2",
+                                   kwargs={"grid": (p, p), "k": variants[0]["K"],
+                                           "schedule": SOMSchedule(epochs=50, mode="batch", sigma_f=0.2)},
+                                   hp={"grid": [p, p], "units": units, "epochs": 50, "mode": "batch", "sigma_f": 0.2},
+                                   variants=tuple(variants)))
     return points
 
 
