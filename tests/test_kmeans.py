@@ -137,3 +137,23 @@ def test_large_run_split_over_threads_matches_brute_force():
         assert torch.equal(km.labels_, d2.argmin(-1))
     finally:
         torch.set_num_threads(threads)
+
+
+def test_blocked_threaded_lloyd_step_matches_the_definition():
+    # N·Q above one block, two threads: the CPU path scores slices of samples per thread through NumPy's BLAS.
+    # One Lloyd step must assign every sample to its nearest centre and move each centre to its cluster's mean.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        g = torch.Generator().manual_seed(3)
+        x = torch.rand(20000, 3, generator=g, dtype=torch.float64)
+        km = KMeans(500, max_iter=1, tol=0.0, seed=0)
+        km.start(x)
+        before = km.prototypes.clone()
+        km.step(x)
+    finally:
+        torch.set_num_threads(threads)
+    labels = torch.cdist(x, before).argmin(1)
+    for i in labels.unique()[:50]:
+        torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(km.winner(x), torch.cdist(x, km.prototypes).argmin(1))
