@@ -131,13 +131,20 @@ def kmeans_vs_sklearn(n: int, q: int, iters: int) -> dict:
     t0 = time.perf_counter()
     ours.fit(x)
     t_ours = time.perf_counter() - t0
+    # The same iterations from the same initial centres, without the k-means++ initialisation, which
+    # scikit-learn below is given rather than computing it: the like-for-like Lloyd comparison.
     init = ours.start(x).prototypes.numpy()
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        ours.step(x)
+    t_lloyd = time.perf_counter() - t0
     sk = SkKMeans(q, init=init, n_init=1, max_iter=iters, tol=0.0, algorithm="lloyd")
     xn = np.ascontiguousarray(x.numpy())
     t0 = time.perf_counter()
     sk.fit(xn)
     t_sk = time.perf_counter() - t0
     return {"n": n, "q": q, "iterations": iters, "torchik_s": t_ours, "sklearn_s": t_sk, "speedup": t_sk / t_ours,
+            "torchik_lloyd_s": t_lloyd, "speedup_lloyd": t_sk / t_lloyd,
             "torchik_iters": int(ours.n_iter_), "sklearn_iters": int(sk.n_iter_)}
 
 
@@ -223,7 +230,8 @@ def main() -> int:
     if not args.no_sklearn:
         sk = kmeans_vs_sklearn(200_000, 1000, 10)
         print(f"\nK-means Q=1000, N=200,000, {sk['iterations']} iterations: torchik {sk['torchik_s']:.2f} s, "
-              f"scikit-learn {sk['sklearn_s']:.2f} s, speed-up x{sk['speedup']:.2f}")
+              f"scikit-learn {sk['sklearn_s']:.2f} s, speed-up x{sk['speedup']:.2f}; Lloyd iterations alone "
+              f"(same initial centres): torchik {sk['torchik_lloyd_s']:.2f} s, speed-up x{sk['speedup_lloyd']:.2f}")
 
     record = {"sizes": args.sizes, "queries": args.queries, "kmeans_iter": args.kmeans_iter,
               "som_epochs": args.som_epochs, "threads": torch.get_num_threads(), "cells": rows, "summary": summary,
