@@ -13,18 +13,11 @@ import torchik.study as study
 from dataclasses import replace
 
 from torchik.study import config, registry, runner, splits
+from study_helpers import strip_timings
 
 RESULT_KEYS = {"robot", "n_samples", "split", "models", "ranking", "ks", "acf"}
 MODEL_KEYS = {"grid", "val_mse_mean", "val_mse_std", "selected", "best_run", "test_joint_mse", "test_ms",
               "trajectories", "ms_traj", "fit_seconds"}
-
-
-def _strip_timings(results: dict) -> dict:
-    out = json.loads(json.dumps(results))
-    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
-        m.pop("fit_seconds")
-        m.pop("selected_fit_seconds")
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -113,11 +106,11 @@ def test_resume_after_interruption_and_determinism(tmp_path):
     resumed, stats = resumed.summary, resumed.stats
     assert stats.cached == seen  # the two finished cells were read, not refitted
     assert set(stats.fitted).isdisjoint(seen) and len(stats.fitted) == 5 - 2
-    assert _strip_timings(resumed) == _strip_timings(fresh)
+    assert strip_timings(resumed) == strip_timings(fresh)
 
     again = runner.run_study(_tiny_cfg(tmp_path / "b"))
     again, stats = again.summary, again.stats
-    assert stats.fitted == [] and _strip_timings(again) == _strip_timings(fresh)
+    assert stats.fitted == [] and strip_timings(again) == strip_timings(fresh)
 
 
 def test_corrupt_cache_entry_is_refitted(tmp_path):
@@ -128,7 +121,7 @@ def test_corrupt_cache_entry_is_refitted(tmp_path):
     second = runner.run_study(cfg)
     second, stats = second.summary, second.stats
     assert ("RBFN", entry.stem) in stats.fitted
-    assert _strip_timings(second) == _strip_timings(first)
+    assert strip_timings(second) == strip_timings(first)
 
 
 def test_other_seed_other_numbers(tmp_path):

@@ -18,17 +18,10 @@ import torch
 import torchik.study as study
 from torchik.study import config, registry, runner
 from torchik.study.outputs import slug
+from study_helpers import strip_timings
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANAR = (ROOT / "urdf" / "planar2r.urdf").read_text()
-
-
-def _strip(results: dict) -> dict:
-    out = json.loads(json.dumps(results))
-    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
-        m.pop("fit_seconds")
-        m.pop("selected_fit_seconds")
-    return out
 
 
 def _files(root: Path) -> set[str]:
@@ -64,7 +57,7 @@ def test_sigkill_and_resume_gives_the_same_results(tmp_path):
     resumed = runner.run_study(cfg)
     assert len(resumed.stats.cached) >= done and len(resumed.stats.cached) + len(resumed.stats.fitted) == 10
     fresh = runner.run_study(replace(cfg, out=tmp_path / "fresh"))
-    assert _strip(resumed.summary) == _strip(fresh.summary)
+    assert strip_timings(resumed.summary) == strip_timings(fresh.summary)
 
 
 # ------------------------------------------------------------------------------------------- corrupt records
@@ -102,7 +95,7 @@ def test_every_corrupt_cache_record_is_refitted(tmp_path):
             torch.save(bad, path)
         result = runner.run_study(cfg)
         assert ("RBFN", path.stem) in result.stats.fitted, label
-        assert _strip(result.summary) == _strip(first), label
+        assert strip_timings(result.summary) == strip_timings(first), label
     assert ("RBFN", path.stem) in runner.run_study(cfg).stats.cached  # the refit was cached again
 
 
@@ -125,7 +118,7 @@ def test_other_settings_are_refused_unless_overwrite(tmp_path, capsys):
     # The same settings again: a resume, every cell read from the cache.
     again = runner.run_study(_cfg(tmp_path, runs=2))
     assert again.stats.fitted == [] and again.stats.cached
-    assert _strip(again.summary) == _strip(second.summary)
+    assert strip_timings(again.summary) == strip_timings(second.summary)
 
 
 def test_a_foreign_folder_is_not_written_into(tmp_path):

@@ -25,6 +25,7 @@ import torch
 
 import torchik.study as study
 from torchik.study import backends, config, runner
+from study_helpers import strip_timings
 
 MODELS = ("RBFN", "LWR", "LLM")
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,14 +38,6 @@ class _Interrupt(Exception):
 def _cfg(out: Path, **kw) -> config.StudyConfig:
     return config.StudyConfig(robot="planar2r", models=MODELS, runs=2, quick=True, seed=1, out=out, progress=False,
                               figures=False, tensorboard=False, **kw)
-
-
-def _strip_timings(results: dict) -> dict:
-    out = json.loads(json.dumps(results))
-    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
-        m.pop("fit_seconds")
-        m.pop("selected_fit_seconds")
-    return out
 
 
 def _descendants(pid: int) -> set[int]:
@@ -168,7 +161,7 @@ def study_runs(tmp_path_factory):
 def test_ray_results_equal_local(study_runs):
     local, on_ray = study_runs["local"], study_runs["ray"]
     assert on_ray.stats.cached == [] and len(on_ray.stats.fitted) == 4 + 1 + 2
-    assert _strip_timings(on_ray.summary) == _strip_timings(local.summary)
+    assert strip_timings(on_ray.summary) == strip_timings(local.summary)
     assert on_ray.summary["models"]["RBFN"]["fit_seconds"] > 0
 
 
@@ -201,10 +194,10 @@ def test_resume_across_backends(study_runs):
     # Local -> Ray: the three cells the interrupted local run cached are read, the other four fitted on Ray.
     assert mixed.stats.cached == interrupted
     assert len(mixed.stats.fitted) == 4 and set(mixed.stats.fitted).isdisjoint(interrupted)
-    assert _strip_timings(mixed.summary) == _strip_timings(local.summary)
+    assert strip_timings(mixed.summary) == strip_timings(local.summary)
     # Ray -> local: every cell the Ray run cached is read back, nothing is refitted.
     assert back.stats.fitted == [] and len(back.stats.cached) == 7
-    assert _strip_timings(back.summary) == _strip_timings(local.summary)
+    assert strip_timings(back.summary) == strip_timings(local.summary)
 
 
 def test_cli_second_driver_with_address(study_runs):
@@ -214,8 +207,8 @@ def test_cli_second_driver_with_address(study_runs):
     results = json.loads((study_runs["tmp"] / "cli" / "planar2r" / "results.json").read_text())
     assert results["ranking"] == ["RBFN"]
     # The command line's quick grid and seed are the fixture's, so RBFN's figures are the local run's.
-    ours = _strip_timings(results)["models"]["RBFN"]
-    theirs = _strip_timings(study_runs["local"].summary)["models"]["RBFN"]
+    ours = strip_timings(results)["models"]["RBFN"]
+    theirs = strip_timings(study_runs["local"].summary)["models"]["RBFN"]
     assert ours == theirs
     assert len(list((study_runs["tmp"] / "cli" / "planar2r" / "cache" / "RBFN").glob("*.pt"))) == 4
 
@@ -281,8 +274,8 @@ def test_local_workers_give_the_in_process_bits(study_runs, tmp_path):
     # Two worker processes against the in-process fit: one torch thread count everywhere, the same bits.
     pooled = runner.run_study(replace(_cfg(tmp_path), models=("RBFN",), jobs=2))
     assert len(pooled.stats.fitted) == 4
-    ours = _strip_timings(pooled.summary)["models"]["RBFN"]
-    assert ours == _strip_timings(study_runs["local"].summary)["models"]["RBFN"]
+    ours = strip_timings(pooled.summary)["models"]["RBFN"]
+    assert ours == strip_timings(study_runs["local"].summary)["models"]["RBFN"]
 
 
 @pytest.mark.parametrize(

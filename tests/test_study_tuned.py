@@ -15,6 +15,7 @@ from torchik.study import compare, config, figures, registry, report, runner, tu
 from torchik.study.backends import CellTask, fit_task
 from torchik.study.grids import FitPoint
 from torchik.study.splits import make_dataset, make_splits
+from study_helpers import strip_timings
 
 MODELS = ("RBFN", "LWR", "KSOM")
 
@@ -36,14 +37,6 @@ def _tiny(models=MODELS) -> dict:
 def _cfg(out, **kw):
     return config.StudyConfig(robot="planar2r", models=MODELS, runs=4, quick=True, seed=2, out=out, progress=False,
                               figures=False, tensorboard=False, grid_override=_tiny(), **kw)
-
-
-def _strip(results: dict) -> dict:
-    out = json.loads(json.dumps(results))
-    for m in (*out["models"].values(), *out.get("tuned", {}).values()):
-        m.pop("fit_seconds")
-        m.pop("selected_fit_seconds")
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +145,9 @@ def test_the_selected_tuned_model_reproduces_its_test_ms(tuned_run):
 def test_protocol_numbers_do_not_change_with_tuned_variants(tuned_run, tmp_path):
     plain = runner.run_study(_cfg(tmp_path, tuned=False)).summary
     assert "tuned" not in plain
-    with_tuned = _strip(tuned_run.summary)
+    with_tuned = strip_timings(tuned_run.summary)
     with_tuned.pop("tuned")
-    assert with_tuned == _strip(plain)
+    assert with_tuned == strip_timings(plain)
     # And the protocol cells' cache files are the same bits under both runs' keys.
     for name in MODELS:
         for f in (tmp_path / "planar2r" / "cache" / name).glob("*.pt"):
@@ -180,9 +173,9 @@ def test_tuned_cells_are_cached_and_resumed(tuned_run, tmp_path):
     resumed = runner.run_study(_cfg(tmp_path, tuned=True))
     assert resumed.stats.cached == seen
     assert ("RBFN-tuned", "Q020_w2") in resumed.stats.cached and ("RBFN-tuned", "Q030_w1") in resumed.stats.fitted
-    assert _strip(resumed.summary) == _strip(tuned_run.summary)
+    assert strip_timings(resumed.summary) == strip_timings(tuned_run.summary)
     again = runner.run_study(_cfg(tmp_path, tuned=True))
-    assert again.stats.fitted == [] and _strip(again.summary) == _strip(tuned_run.summary)
+    assert again.stats.fitted == [] and strip_timings(again.summary) == strip_timings(tuned_run.summary)
 
 
 def test_a_tuned_cell_of_other_runs_is_refitted(tmp_path):
