@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchik.exceptions import NotFittedError
+from torchik.quantizers import _kmeans_kernels
 from torchik.quantizers.kmeans import KMeans
+
+# The large-run tests run on both CPU paths: the compiled bounded assignment (numba) and NumPy's BLAS.
+PATHS = [
+    pytest.param(True, id="compiled", marks=pytest.mark.skipif(not _kmeans_kernels.AVAILABLE, reason="needs numba")),
+    pytest.param(False, id="blas"),
+]
 
 
 @settings(max_examples=25, deadline=None)
@@ -116,8 +124,10 @@ def test_bad_types_and_data():
         KMeans(2).step(torch.rand(3, 2))
 
 
-def test_large_run_split_over_threads_matches_brute_force():
-    # N > 2**22 / Q, so the samples are scored in small blocks on one slice per thread.
+@pytest.mark.parametrize("compiled", PATHS)
+def test_large_run_split_over_threads_matches_brute_force(compiled, monkeypatch):
+    # N > 2**22 / Q, so the samples are scored in small blocks on one slice per thread (or by the compiled path).
+    monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
@@ -139,8 +149,11 @@ def test_large_run_split_over_threads_matches_brute_force():
         torch.set_num_threads(threads)
 
 
-def test_blocked_threaded_lloyd_step_matches_the_definition():
-    # N·Q above one block, two threads: the CPU path scores slices of samples per thread through NumPy's BLAS.
+@pytest.mark.parametrize("compiled", PATHS)
+def test_blocked_threaded_lloyd_step_matches_the_definition(compiled, monkeypatch):
+    # N·Q above one block, two threads: the CPU path scores slices of samples per thread through NumPy's BLAS,
+    # or the compiled path assigns through its bounds.
+    monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
     # One Lloyd step must assign every sample to its nearest centre and move each centre to its cluster's mean.
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
@@ -157,3 +170,85 @@ def test_blocked_threaded_lloyd_step_matches_the_definition():
     for i in labels.unique()[:50]:
         torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0), rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(km.winner(x), torch.cdist(x, km.prototypes).argmin(1))
+
+
+# ---------------------------------------------------------------- the compiled bounded assignment
+needs_numba = pytest.mark.skipif(not _kmeans_kernels.AVAILABLE, reason="needs numba")
+
+
+def _lloyd_reference(x, c):
+    """Nearest centre by direct squared differences (first index on ties), then the cell means."""
+    d2 = ((x[:, None, :] - c[None, :, :]) ** 2).sum(-1)
+    labels = d2.argmin(1)
+    new = c.copy()
+    for i in np.unique(labels):
+        new[i] = x[labels == i].mean(0)
+    return d2, labels, new
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "d, q, clustered", [(1, 200, False), (3, 200, True), (3, 200, False), (9, 200, True), (2, 20, True)]
+)
+def test_grouped_assignment_matches_a_full_scan_over_lloyd_iterations(d, q, clustered):
+    # q = 200: 6 groups of centres; q = 20: one group (a single lower bound per sample).
+    rng = np.random.default_rng(d)
+    n = 3000
+    if clustered:  # samples around 40 centres: most samples keep their cell and most groups are pruned
+        x = rng.normal(size=(40, d))[rng.integers(0, 40, n)] + 0.05 * rng.normal(size=(n, d))
+    else:
+        x = rng.random((n, d))
+    c = x[rng.choice(n, q, replace=False)]
+    assign = _kmeans_kernels.GroupedAssignment(np.ascontiguousarray(x), q)
+    xsq = (x * x).sum(1)
+    for it in range(8):
+        if it == 5:
+            assign._full = 1  # one full re-scan in the middle: the bounds are rebuilt and must stay valid
+        score, index = assign(c)
+        d2, labels, new = _lloyd_reference(x, c)
+        np.testing.assert_array_equal(index, labels)
+        np.testing.assert_allclose(score + xsq, d2.min(1), rtol=1e-10, atol=1e-12)
+        c = new
+
+
+@needs_numba
+def test_grouped_assignment_breaks_ties_to_the_lowest_index():
+    # Only 30 distinct samples, and every centre repeated: every winner is a tie between equal centres.
+    rng = np.random.default_rng(0)
+    points = rng.random((30, 2))
+    x = np.ascontiguousarray(points[rng.integers(0, 30, 4000)])
+    c = np.concatenate([points[:20], points[:20], points[20:]])  # centre i + 20 equals centre i < 20
+    assign = _kmeans_kernels.GroupedAssignment(x, c.shape[0])
+    for shift in (0.0, 1e-3):  # the full scan, then a bounded step after every centre moved
+        moved = c + shift
+        _, index = assign(moved)
+        d2 = ((x[:, None, :] - moved[None, :, :]) ** 2).sum(-1)
+        np.testing.assert_array_equal(index, d2.argmin(1))  # argmin takes the first of equal minima
+        assert not ((index >= 20) & (index < 40)).any()  # never the later copy
+
+
+@needs_numba
+def test_compiled_path_equals_the_blas_path_and_ignores_the_thread_count(monkeypatch):
+    g = torch.Generator().manual_seed(7)
+    # Clustered samples in 3-D with Q = 1000 (N·Q above one block): some cells empty out and are re-seeded.
+    centres = torch.randn(60, 3, generator=g, dtype=torch.float64)
+    noise = 0.02 * torch.randn(6000, 3, generator=g, dtype=torch.float64)
+    x = centres[torch.randint(0, 60, (6000,), generator=g)] + noise
+    threads = torch.get_num_threads()
+    fits = {}
+    try:
+        for compiled, n_threads in ((True, 1), (True, 2), (False, 2)):
+            monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
+            torch.set_num_threads(n_threads)
+            km = KMeans(1000, max_iter=6, tol=0.0, seed=3).fit(x)
+            assert (km._samples._grouped is not None) == compiled
+            fits[compiled, n_threads] = km
+    finally:
+        torch.set_num_threads(threads)
+    one, two, blas = fits[True, 1], fits[True, 2], fits[False, 2]
+    assert torch.equal(one.labels_, two.labels_) and torch.equal(one.prototypes, two.prototypes)
+    assert torch.equal(two.labels_, blas.labels_)
+    torch.testing.assert_close(two.prototypes, blas.prototypes, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(two.distortion_, blas.distortion_, rtol=1e-12, atol=1e-15)
+    d2 = ((x[:, None, :] - two.prototypes[None, :, :]) ** 2).sum(-1)
+    assert torch.equal(two.labels_, d2.argmin(1))

@@ -26,15 +26,10 @@ validate shapes, dtypes and values first.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-try:  # the optional extra
-    import numba
-    from numba import njit, prange
-except ImportError:  # pragma: no cover - exercised by the fallback tests through ENABLED
-    numba = None
+from torchik._numba import AVAILABLE, ENV_ENABLED, njit, numba, prange, threads
 
 __all__ = [
     "AVAILABLE",
@@ -48,9 +43,7 @@ __all__ = [
     "threads",
 ]
 
-AVAILABLE = numba is not None
-"""Whether numba could be imported."""
-ENABLED = AVAILABLE and os.environ.get("TORCHIK_NUMBA", "1") != "0"
+ENABLED = ENV_ENABLED
 """Whether the pose solver takes the compiled path (tests switch it off to check the fallback)."""
 PARALLEL_MIN = 8
 """Queries from which a call runs the parallel kernel (when more than one thread is allowed)."""
@@ -70,13 +63,6 @@ measured on the UR5 / iiwa 14 from the 8 nearest, 87 / 89 % of the first seeds c
 
 _TWO_PI = 2 * math.pi
 _TINY = np.finfo(np.float64).tiny
-
-
-def threads() -> int:
-    """Threads a parallel kernel may use: torch's setting, at most numba's pool."""
-    import torch
-
-    return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)) if AVAILABLE else 1
 
 
 if AVAILABLE:

@@ -9,6 +9,12 @@ iteration ``prototypes``, the cell labels and ``distortion_`` describe the same 
 
 An empty cell is re-seeded on the sample that is farthest from its own prototype (several empty cells take
 the farthest samples in turn); the distortion still never increases, since re-seeding only adds candidates.
+
+Large float64 runs on the CPU (N Q above 2²² scores) assign through
+:mod:`torchik.quantizers._kmeans_kernels` when numba is installed (``pip install torchik[fast]``): per-sample
+distance bounds over groups of centres skip most scores after the first iterations and give the same winners
+as a full scan (N = 200,000, Q = 1000: 2-3x faster than scikit-learn's Lloyd, see ``scripts/bench_scale.py``).
+``TORCHIK_NUMBA=0`` switches it off; then, as on other devices and dtypes, every score is computed.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from torch import Tensor, nn
 from torchik._checks import check_data, check_device, check_int, check_number, check_seed
 from torchik._state import adopt_saved_buffers, allow_legacy_state
 from torchik.exceptions import NotFittedError
+from torchik.quantizers import _kmeans_kernels
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
 
@@ -76,7 +83,8 @@ class _Samples:
     scores are formed for blocks of samples (one block at the study's sizes), so memory stays O(N + Q d)
     above the data, and the work buffers are allocated once per run: at the study's sizes allocation is a
     visible share of an iteration.
-    Larger runs on several CPU threads score one slice of samples per thread in blocks small enough to stay
+    Larger float64 runs on the CPU take the compiled bounded assignment when numba is there; otherwise
+    larger runs on several CPU threads score one slice of samples per thread in blocks small enough to stay
     in that core's cache.
     """
 
@@ -90,10 +98,17 @@ class _Samples:
         self.rows = min(n, max(1, _BLOCK_ELEMENTS // n_clusters))
         self._c_aug = x.new_empty(n_clusters, self.d + 1)
         self.sums = x.new_empty(n_clusters, self.d + 1)
-        # Large runs on the CPU split the samples into one slice per intra-op thread, each scored in
+        # Large float64 runs on the CPU take the compiled bounded assignment when numba is there; it gives
+        # the same winners as a full scan and skips most of the scores after the first iterations.
+        self._grouped = None
+        if n > self.rows and x.device.type == "cpu" and x.dtype == torch.float64 and _kmeans_kernels.ENABLED:
+            self._grouped = _kmeans_kernels.GroupedAssignment(np.ascontiguousarray(x.numpy()), n_clusters)
+        # Otherwise large runs on the CPU split the samples into one slice per intra-op thread, each scored in
         # cache-sized blocks (as scikit-learn's Lloyd does with its OpenMP chunks); the ops release the GIL.
         threads = torch.get_num_threads() if x.device.type == "cpu" else 1
-        if n > self.rows and threads > 1:
+        if self._grouped is not None:
+            self.threads, self._slices = 1, []
+        elif n > self.rows and threads > 1:
             self.threads = threads
             self.rows = max(1, _THREAD_BLOCK_ELEMENTS // n_clusters)
             bounds = [n * t // threads for t in range(threads + 1)]
@@ -104,6 +119,9 @@ class _Samples:
 
     def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
         """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]``."""
+        if self._grouped is not None:
+            score, index = self._grouped(c.numpy())
+            return torch.from_numpy(score), torch.from_numpy(index)
         torch.mul(c, -2.0, out=self._c_aug[:, : self.d])
         torch.sum(c * c, dim=-1, keepdim=True, out=self._c_aug[:, self.d :])
         n = self.aug.shape[0]
