@@ -13,8 +13,9 @@ Fixed work per fit, so that the curves show the cost per step: K-means runs ``--
 (``tol=0``), the SOMs ``--som-epochs`` epochs. A cell whose fit would take more than about two minutes at
 1e6 is skipped there (``--skip``) and reported as such.
 
-Also, in the same run: K-means with Q=1000 on 200,000 samples against scikit-learn's ``KMeans`` (Lloyd, one
-initialization, the same initial centres, the same number of iterations), as a ratio.
+Also, in the same run: K-means with Q=1000 on 200,000 samples against scikit-learn's ``KMeans`` (Lloyd and
+Elkan, one initialization, the same initial centres, the same number of iterations), as a ratio: the target
+case of ``scripts/bench_kmeans.py``, which runs it.
 
 Usage:
     PYTHONPATH=. python scripts/bench_scale.py [--sizes 1000 10000 100000 1000000] [--out results/bench_scale.json]
@@ -103,6 +104,11 @@ def run_cell(name: str, data_path: str, queries_path: str, iters: int, epochs: i
     warm = eval(source)  # noqa: S307
     warm.fit(x[:2000]) if name in QUANTIZERS else warm.fit(x[:2000], theta[:2000])
     del warm
+    # Large K-means runs (N·Q above 2**22 scores) take the compiled assignment when numba is installed: load it
+    # (from numba's on-disk cache) before the timed fit too.
+    big = (1 << 22) // 50 + 1000
+    if x.shape[0] >= big and name in ("KMeans", "RBFN", "LMN"):
+        KMeans(50, max_iter=1, tol=0.0, seed=0).fit(x[:big])
     _reset_peak()
     base = _status_bytes("VmRSS")
     model = eval(source)  # noqa: S307
@@ -118,34 +124,6 @@ def run_cell(name: str, data_path: str, queries_path: str, iters: int, epochs: i
         times.append(time.perf_counter() - t0)
     peak = _status_bytes("VmHWM")
     return {"fit_s": fit_s, "query_s": min(times) / q.shape[0], "peak_above_data_mb": max(0, peak - base) / 2**20}
-
-
-def kmeans_vs_sklearn(n: int, q: int, iters: int) -> dict:
-    import numpy as np
-    from sklearn.cluster import KMeans as SkKMeans
-
-    from torchik.quantizers import KMeans
-
-    x, _ = ur5_data(n, seed=1)
-    ours = KMeans(q, max_iter=iters, tol=0.0, seed=0)
-    t0 = time.perf_counter()
-    ours.fit(x)
-    t_ours = time.perf_counter() - t0
-    # The same iterations from the same initial centres, without the k-means++ initialisation, which
-    # scikit-learn below is given rather than computing it: the like-for-like Lloyd comparison.
-    init = ours.start(x).prototypes.numpy()
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        ours.step(x)
-    t_lloyd = time.perf_counter() - t0
-    sk = SkKMeans(q, init=init, n_init=1, max_iter=iters, tol=0.0, algorithm="lloyd")
-    xn = np.ascontiguousarray(x.numpy())
-    t0 = time.perf_counter()
-    sk.fit(xn)
-    t_sk = time.perf_counter() - t0
-    return {"n": n, "q": q, "iterations": iters, "torchik_s": t_ours, "sklearn_s": t_sk, "speedup": t_sk / t_ours,
-            "torchik_lloyd_s": t_lloyd, "speedup_lloyd": t_sk / t_lloyd,
-            "torchik_iters": int(ours.n_iter_), "sklearn_iters": int(sk.n_iter_)}
 
 
 def slope(ns: list[int], values: list[float]) -> float | None:
@@ -228,10 +206,11 @@ def main() -> int:
 
     sk = None
     if not args.no_sklearn:
-        sk = kmeans_vs_sklearn(200_000, 1000, 10)
-        print(f"\nK-means Q=1000, N=200,000, {sk['iterations']} iterations: torchik {sk['torchik_s']:.2f} s, "
-              f"scikit-learn {sk['sklearn_s']:.2f} s, speed-up x{sk['speedup']:.2f}; Lloyd iterations alone "
-              f"(same initial centres): torchik {sk['torchik_lloyd_s']:.2f} s, speed-up x{sk['speedup_lloyd']:.2f}")
+        # The side-by-side comparison of scripts/bench_kmeans.py, on its target case only.
+        from bench_kmeans import compare
+
+        print()
+        sk = compare(["ur5-200k-q1000"])["ur5-200k-q1000"]
 
     record = {"sizes": args.sizes, "queries": args.queries, "kmeans_iter": args.kmeans_iter,
               "som_epochs": args.som_epochs, "threads": torch.get_num_threads(), "cells": rows, "summary": summary,

@@ -455,7 +455,7 @@ class LWR(LocalModel):
         if self._cutoff > 0:
             r = np.full(qn.shape[0], math.sqrt(-2.0 * math.log(self._cutoff)))
         else:
-            dmin, _ = tree.query(qn, k=1)
+            dmin, _ = tree.query(qn, k=1, workers=_workers())
             r = np.sqrt(np.square(dmin) + 2.0 * math.log(tree.n / _TAIL))
         return r * (1.0 + _RADIUS_SLACK)
 
@@ -478,7 +478,7 @@ class LWR(LocalModel):
         qn = probe.detach().to(torch.float64).numpy()
         if not np.isfinite(qn).all():
             return False
-        counts = tree.query_ball_point(qn, self._radius(tree, qn), return_length=True)
+        counts = tree.query_ball_point(qn, self._radius(tree, qn), return_length=True, workers=_workers())
         return float(np.mean(counts)) <= _TREE_FRACTION[self._degree] * u.shape[0]
 
     def _predict_tree(self, q: Tensor, u: Tensor) -> Tensor:
@@ -497,13 +497,15 @@ class LWR(LocalModel):
         start = 0
         while start < rows_left.size:
             rows = rows_left[start : start + chunk]
-            lists = tree.query_ball_point(qn[rows], radius[start : start + chunk], return_sorted=False)
+            lists = tree.query_ball_point(
+                qn[rows], radius[start : start + chunk], return_sorted=False, workers=_workers()
+            )
             counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
             empty = np.flatnonzero(counts == 0)
             if empty.size:
                 # Nothing above the cutoff: the nearest sample(s) (exact ties kept) stand in, as in the dense path.
                 k = min(_TIES, tree.n)
-                dist, idx = tree.query(qn[rows[empty]], k=k)
+                dist, idx = tree.query(qn[rows[empty]], k=k, workers=_workers())
                 dist, idx = dist.reshape(empty.size, k), idx.reshape(empty.size, k)
                 for e, dd, ii in zip(empty, dist, idx):
                     lists[e] = ii[dd == dd[0]].tolist()
@@ -586,7 +588,7 @@ class LWR(LocalModel):
         if x.device.type != "cpu" or x.shape[0] * self.x_.shape[0] <= _KDTREE_PAIRS:
             return super()._nearest_anchor_distance(x, training=training)
         k = 2 if training and self.x_.shape[0] > 1 else 1
-        dist, _ = cKDTree(self.x_.detach().numpy()).query(x.detach().numpy(), k=k)
+        dist, _ = cKDTree(self.x_.detach().numpy()).query(x.detach().numpy(), k=k, workers=_workers())
         return torch.from_numpy(dist[:, -1] if k == 2 else dist).to(x.dtype)
 
     # ------------------------------------------------------------------ helpers
@@ -660,3 +662,8 @@ def _log_weight_factor(v: Tensor, *, query: bool = False) -> Tensor:
     half = -0.5 * v.pow(2).sum(-1, keepdim=True)
     ones = torch.ones_like(half)
     return torch.cat([v, half, ones] if query else [v, ones, half], dim=-1)
+
+
+def _workers() -> int:
+    """Threads of the k-d tree queries: torch's intra-op setting (the queries are exact in any split)."""
+    return torch.get_num_threads()

@@ -18,7 +18,7 @@ and scores equal those of a full scan of all centres (they are tested against on
 by a margin above the rounding error of these scores. Every sample is handled on its own, so the result does
 not depend on the number of threads.
 
-Memory above the data: ``N (G + 3)`` float64 values. G is about Q / 32, capped so that the bounds take at most
+Memory above the data: ``N (G + 3)`` float64 values. G is about Q / 16, capped so that the bounds take at most
 128 MB (``N G ≤ 2²⁴``). The kernels are unchecked: :class:`torchik.quantizers.KMeans` validates its data.
 """
 
@@ -34,9 +34,10 @@ __all__ = ["ENABLED", "GroupedAssignment", "n_groups"]
 
 ENABLED = ENV_ENABLED
 """Whether large float64 CPU K-means runs take this path (tests switch it off to check the fallback)."""
-GROUP_SIZE = 32
-"""Centres per group. Measured at N = 200,000, Q = 1000, d = 3: groups of 20-40 centres gave the fastest runs
-(10 iterations in 0.61-0.63 s), 10 or 100 centres per group 0.77 and 1.07 s."""
+GROUP_SIZE = 16
+"""Centres per group. Measured (best of 3, 10 iterations, 2 threads, N = 200,000 UR5 positions): Q = 50 ran in
+0.21 / 0.20 / 0.33 s with 8 / 16 / 32 centres per group, Q = 1000 in 0.51 / 0.50 / 0.48 s; on uniform 7-D data
+(Q = 1000) 16 gave 1.1-1.8 s against 1.7-1.9 s with 32 (timings on this shared machine vary by ±40 %)."""
 MAX_BOUNDS = 1 << 24
 """Most per-group lower bounds kept (N G), 128 MB in float64."""
 _BLOCK = 256
