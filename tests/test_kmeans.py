@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -252,3 +254,28 @@ def test_compiled_path_equals_the_blas_path_and_ignores_the_thread_count(monkeyp
     torch.testing.assert_close(two.distortion_, blas.distortion_, rtol=1e-12, atol=1e-15)
     d2 = ((x[:, None, :] - two.prototypes[None, :, :]) ** 2).sum(-1)
     assert torch.equal(two.labels_, d2.argmin(1))
+
+
+@pytest.mark.parametrize("compiled", PATHS)
+@pytest.mark.parametrize("dtype, exponent", [(torch.float64, 600), (torch.float64, 1000), (torch.float32, 70)])
+@pytest.mark.parametrize("n, q", [(400, 20), (6000, 1000)])
+def test_data_whose_squares_overflow_is_clustered_like_the_same_data_at_unit_scale(
+    compiled, dtype, exponent, n, q, monkeypatch
+):
+    # Lloyd's algorithm is scale-equivariant: at x·2^e (squares far beyond the dtype's range) the labels must be
+    # those at unit scale and the prototypes those times 2^e exactly (a power of two scales exactly).
+    monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
+    x = torch.rand(n, 3, generator=torch.Generator().manual_seed(5), dtype=dtype)
+    scale = 2.0**exponent
+    unit = KMeans(q, max_iter=4, tol=0.0, seed=0).fit(x)
+    big = KMeans(q, max_iter=4, tol=0.0, seed=0).fit(x * scale)
+    assert torch.equal(big.labels_, unit.labels_)
+    assert torch.isfinite(big.prototypes).all()
+    assert torch.equal(big.prototypes, unit.prototypes * scale)
+    assert torch.equal(big.winner(x * scale), unit.winner(x))
+    # The distortion is scale² times larger: finite where the dtype can hold it, inf beyond its range.
+    expected = float(torch.tensor(float(unit.distortion_) * scale * scale, dtype=torch.float64).to(dtype))
+    if math.isfinite(expected):
+        assert float(big.distortion_) == pytest.approx(expected, rel=1e-5 if dtype == torch.float32 else 1e-12)
+    else:
+        assert float(big.distortion_) == math.inf

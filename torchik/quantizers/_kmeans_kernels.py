@@ -44,6 +44,16 @@ _BLOCK = 256
 """Samples per parallel work item."""
 
 
+MAX_SQUARED_NORM = 1e300
+"""Largest ``‖x‖²`` the path takes: the scores ``‖c‖² − 2 x·c`` then stay finite (a centre is a mean of samples)."""
+
+
+def applies(x: np.ndarray) -> bool:
+    """Whether samples ``x [N, d]`` are small enough in magnitude for this path's scores to stay finite."""
+    sq = np.einsum("ij,ij->i", x, x)
+    return bool(np.isfinite(sq).all() and sq.max(initial=0.0) < MAX_SQUARED_NORM)
+
+
 def n_groups(n: int, q: int) -> int:
     """Number of centre groups for N samples and Q centres."""
     return max(1, min(q // GROUP_SIZE, MAX_BOUNDS // max(1, n)))
@@ -89,7 +99,7 @@ if AVAILABLE:
                 buf[p] += xj * cneg[j, p]
         m1 = _vmin(buf, lo, hi)
         p1 = lo
-        while buf[p1] != m1:
+        while p1 < hi - 1 and buf[p1] != m1:
             p1 += 1
         buf[p1] = np.inf
         m2 = _vmin(buf, lo, hi)
@@ -121,7 +131,7 @@ if AVAILABLE:
                     gmin[g] = m
                     if m <= best:
                         p = starts[g]
-                        while buf[p] != m:
+                        while p < starts[g + 1] - 1 and buf[p] != m:
                             p += 1
                         if m < best or order[p] < order[bp]:
                             best = m

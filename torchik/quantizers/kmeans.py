@@ -19,6 +19,7 @@ as a full scan (N = 200,000, Q = 1000: 2-3x faster than scikit-learn's Lloyd, se
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -73,6 +74,19 @@ def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
 
 
+def _unit_scale(largest: float, dtype: torch.dtype) -> tuple[float, float, float] | None:
+    """Exact powers of two ``(down, up1, up2)``, ``down = 1 / (up1 up2)``, that map ``largest`` into [0.5, 1).
+
+    None when values up to ``largest`` in magnitude keep every squared distance and score finite in ``dtype``
+    (below 2^(maxexp/2 − 8): about 5e151 in float64, 7e16 in float32), which leaves ordinary data untouched. A
+    power-of-two scale is exact, so the winners, and the means scaled back, equal an overflow-free computation's.
+    """
+    if not largest > math.ldexp(1.0, math.frexp(torch.finfo(dtype).max)[1] // 2 - 8):
+        return None
+    exp = math.frexp(largest)[1]
+    return math.ldexp(1.0, -exp), math.ldexp(1.0, exp // 2), math.ldexp(1.0, exp - exp // 2)
+
+
 class _Samples:
     """The fixed training samples of a K-means run, in the forms one Lloyd iteration needs.
 
@@ -89,6 +103,10 @@ class _Samples:
     """
 
     def __init__(self, x: Tensor, n_clusters: int) -> None:
+        # Data so large that squares overflow are scored in exactly scaled units (prototypes stay in x's units).
+        self.scale = _unit_scale(float(x.abs().max()), x.dtype) if x.numel() else None
+        if self.scale is not None:
+            x = x * self.scale[0]
         self.x = x
         self.d = x.shape[1]
         self.aug = torch.cat([x, torch.ones_like(x[:, :1])], dim=1)
@@ -102,7 +120,9 @@ class _Samples:
         # the same winners as a full scan and skips most of the scores after the first iterations.
         self._grouped = None
         if n > self.rows and x.device.type == "cpu" and x.dtype == torch.float64 and _kmeans_kernels.ENABLED:
-            self._grouped = _kmeans_kernels.GroupedAssignment(np.ascontiguousarray(x.numpy()), n_clusters)
+            xn = np.ascontiguousarray(x.numpy())
+            if _kmeans_kernels.applies(xn):
+                self._grouped = _kmeans_kernels.GroupedAssignment(xn, n_clusters)
         # Otherwise large runs on the CPU split the samples into one slice per intra-op thread, each scored in
         # cache-sized blocks (as scikit-learn's Lloyd does with its OpenMP chunks); the ops release the GIL.
         threads = torch.get_num_threads() if x.device.type == "cpu" else 1
@@ -118,7 +138,9 @@ class _Samples:
             self._slices = [(0, n, x.new_empty(self.rows, n_clusters))]
 
     def nearest(self, c: Tensor) -> tuple[Tensor, Tensor]:
-        """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]``."""
+        """Per-sample minimum score ``min_i ‖c_i‖² − 2 x·c_i`` ``[N]`` and the winners ``[N]`` (c in x's units)."""
+        if self.scale is not None:
+            c = c * self.scale[0]
         if self._grouped is not None:
             score, index = self._grouped(c.numpy())
             return torch.from_numpy(score), torch.from_numpy(index)
@@ -167,7 +189,14 @@ class _Samples:
         return score, index
 
     def distortion(self, score: Tensor) -> float:
-        return float(score.mean()) + self.sq_mean
+        value = float(score.mean()) + self.sq_mean
+        if self.scale is not None:  # back to x's units (inf where the true value is beyond the dtype's range)
+            value = value * self.scale[1] * self.scale[1] * self.scale[2] * self.scale[2]
+        return value
+
+    def unscaled(self, c: Tensor) -> Tensor:
+        """Prototypes computed from the stored (possibly scaled) samples, in x's units."""
+        return c if self.scale is None else c * self.scale[1] * self.scale[2]
 
     def squared_distances(self, score: Tensor) -> Tensor:
         return (score + self.sq).clamp_min_(0.0)
@@ -186,6 +215,7 @@ def _lloyd_step(
         # N >= Q, so there are always enough samples to re-seed every empty cell.
         cells = empty.nonzero().squeeze(1)
         new[cells] = samples.x[samples.squared_distances(score).topk(cells.numel()).indices]
+    new = samples.unscaled(new)
     new_score, new_labels = samples.nearest(new)
     current = samples.distortion(new_score)
     if bool(torch.equal(labels, new_labels)):
@@ -381,7 +411,15 @@ class KMeans(nn.Module):
 def _blocked_nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     """``nearest`` over blocks of queries, so no more than ``_BLOCK_ELEMENTS`` scores exist at once."""
     rows = max(1, _BLOCK_ELEMENTS // max(1, c.shape[0]))
+    # Prototypes so large that their squares overflow: queries and prototypes are scored in exactly scaled
+    # units (see _unit_scale) and the squared distances scaled back.
+    scale = _unit_scale(float(c.abs().max()), c.dtype) if c.numel() else None
+    if scale is not None:
+        x, c = x * scale[0], c * scale[0]
     parts = [nearest(x[s : s + rows], c) for s in range(0, x.shape[0], rows)]
     if not parts:
         return x.new_zeros(0), torch.zeros(0, dtype=torch.long, device=x.device)
-    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+    d2 = torch.cat([p[0] for p in parts])
+    if scale is not None:
+        d2 = d2 * scale[1] * scale[1] * scale[2] * scale[2]
+    return d2, torch.cat([p[1] for p in parts])
