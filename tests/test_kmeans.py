@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -279,3 +281,15 @@ def test_data_whose_squares_overflow_is_clustered_like_the_same_data_at_unit_sca
         assert float(big.distortion_) == pytest.approx(expected, rel=1e-5 if dtype == torch.float32 else 1e-12)
     else:
         assert float(big.distortion_) == math.inf
+
+
+def test_numba_is_imported_only_by_a_large_run():
+    # The compiled path's import (about 0.4 s) is paid by the first large float64 CPU run, not by the imports.
+    code = (
+        "import sys, torch, torchik.models, torchik.quantizers\n"
+        "print('numba' in sys.modules)\n"
+        "torchik.quantizers.KMeans(4, max_iter=1, seed=0).fit(torch.rand(50, 2, dtype=torch.float64))\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]

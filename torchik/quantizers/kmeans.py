@@ -29,7 +29,6 @@ from torch import Tensor, nn
 from torchik._checks import check_data, check_device, check_int, check_number, check_seed
 from torchik._state import adopt_saved_buffers, allow_legacy_state
 from torchik.exceptions import NotFittedError
-from torchik.quantizers import _kmeans_kernels
 
 __all__ = ["KMeans", "nearest", "squared_distances"]
 
@@ -119,9 +118,11 @@ class _Samples:
         # Large float64 runs on the CPU take the compiled bounded assignment when numba is there; it gives
         # the same winners as a full scan and skips most of the scores after the first iterations.
         self._grouped = None
-        if n > self.rows and x.device.type == "cpu" and x.dtype == torch.float64 and _kmeans_kernels.ENABLED:
+        if n > self.rows and x.device.type == "cpu" and x.dtype == torch.float64:
+            from torchik.quantizers import _kmeans_kernels  # imports numba: only when a large run needs it
+
             xn = np.ascontiguousarray(x.numpy())
-            if _kmeans_kernels.applies(xn):
+            if _kmeans_kernels.ENABLED and _kmeans_kernels.applies(xn):
                 self._grouped = _kmeans_kernels.GroupedAssignment(xn, n_clusters)
         # Otherwise large runs on the CPU split the samples into one slice per intra-op thread, each scored in
         # cache-sized blocks (as scikit-learn's Lloyd does with its OpenMP chunks); the ops release the GIL.
