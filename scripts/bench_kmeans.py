@@ -58,7 +58,7 @@ def data(kind: str, n: int):
     return torch.rand(n, 7, generator=g, dtype=torch.float64)
 
 
-def run_cell(data_path: str, init_path: str, impl: str, iters: int, repeats: int) -> dict:
+def run_cell(data_path: str, init_path: str, impl: str, iters: int) -> dict:
     # scikit-learn's cells import neither torch nor torchik: no other thread pool shares the process.
     import numpy as np
 
@@ -85,14 +85,12 @@ def run_cell(data_path: str, init_path: str, impl: str, iters: int, repeats: int
             return sk.cluster_centers_, int(sk.n_iter_)
 
     fit(x[: max(q * 8, min(n, (1 << 22) // q + 1000))])  # warm-up: above the size where the compiled path starts
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        centres, n_iter = fit(x)
-        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    centres, n_iter = fit(x)
+    seconds = time.perf_counter() - t0
     if impl.startswith("torchik"):
         assert np.array_equal(KMeans(q, seed=0).start(x).prototypes.numpy(), init)
-    out = {"best_s": min(times), "times_s": times, "n_iter": n_iter}
+    out = {"seconds": seconds, "n_iter": n_iter}
     if impl == "torchik":
         from torchik.quantizers import _kmeans_kernels
 
@@ -126,15 +124,16 @@ def compare(cases: list[str], iters: int = 10, repeats: int = 3) -> dict[str, di
                 if impl == "torchik-blas":
                     env["TORCHIK_NUMBA"] = "0"
                 cmd = [sys.executable, __file__, "--cell", str(tmp / "x.npy"), str(tmp / "init.npy"), impl,
-                       "--iters", str(iters), "--repeats", "1"]
+                       "--iters", str(iters)]
                 res = subprocess.run(cmd, capture_output=True, text=True, env=env)
                 if res.returncode != 0:
                     rows[case].setdefault(impl, {"error": res.stderr.strip().splitlines()[-1:]})
                     continue
                 cell = json.loads(res.stdout.strip().splitlines()[-1])
+                seconds = cell.pop("seconds")
                 done = rows[case].setdefault(impl, {**cell, "times_s": []})
                 if "error" not in done:
-                    done["times_s"].append(cell["best_s"])
+                    done["times_s"].append(seconds)
                     done["best_s"] = min(done["times_s"])
                 centres[impl] = np.load(path)
         r = rows[case]
@@ -160,7 +159,7 @@ def main() -> int:
     parser.add_argument("--cell", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.cell:
-        print(json.dumps(run_cell(*args.cell, args.iters, args.repeats)))
+        print(json.dumps(run_cell(*args.cell, args.iters)))
         return 0
 
     import sklearn

@@ -16,6 +16,14 @@ from torchik.exceptions import NotFittedError
 from torchik.quantizers import _kmeans_kernels
 from torchik.quantizers.kmeans import KMeans
 
+@pytest.fixture
+def restore_threads():
+    """Tests that change torch's intra-op thread count get it back afterwards."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
 # The large-run tests run on both CPU paths: the compiled bounded assignment (numba) and NumPy's BLAS.
 PATHS = [
     pytest.param(True, id="compiled", marks=pytest.mark.skipif(not _kmeans_kernels.AVAILABLE, reason="needs numba")),
@@ -129,47 +137,39 @@ def test_bad_types_and_data():
 
 
 @pytest.mark.parametrize("compiled", PATHS)
-def test_large_run_split_over_threads_matches_brute_force(compiled, monkeypatch):
+def test_large_run_split_over_threads_matches_brute_force(compiled, monkeypatch, restore_threads):
     # N > 2**22 / Q, so the samples are scored in small blocks on one slice per thread (or by the compiled path).
     monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
-    threads = torch.get_num_threads()
     torch.set_num_threads(2)
-    try:
-        g = torch.Generator().manual_seed(4)
-        x = torch.rand(4500, 3, generator=g, dtype=torch.float64)
-        km = KMeans(1000, max_iter=2, tol=0.0, seed=0).start(x)
-        start = km.prototypes.clone()
-        d2 = ((x[:, None, :] - start[None, :, :]) ** 2).sum(-1)
-        assert torch.equal(km.labels_, d2.argmin(-1))
-        torch.testing.assert_close(km.distortion_, d2.amin(-1).mean())
-        km.step(x)
-        labels = d2.argmin(-1)
-        for i in range(0, 1000, 97):  # moved cells sit at the mean of their samples
-            if (labels == i).any():
-                torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0))
-        d2 = ((x[:, None, :] - km.prototypes[None, :, :]) ** 2).sum(-1)
-        assert torch.equal(km.labels_, d2.argmin(-1))
-    finally:
-        torch.set_num_threads(threads)
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(4500, 3, generator=g, dtype=torch.float64)
+    km = KMeans(1000, max_iter=2, tol=0.0, seed=0).start(x)
+    start = km.prototypes.clone()
+    d2 = ((x[:, None, :] - start[None, :, :]) ** 2).sum(-1)
+    assert torch.equal(km.labels_, d2.argmin(-1))
+    torch.testing.assert_close(km.distortion_, d2.amin(-1).mean())
+    km.step(x)
+    labels = d2.argmin(-1)
+    for i in range(0, 1000, 97):  # moved cells sit at the mean of their samples
+        if (labels == i).any():
+            torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0))
+    d2 = ((x[:, None, :] - km.prototypes[None, :, :]) ** 2).sum(-1)
+    assert torch.equal(km.labels_, d2.argmin(-1))
 
 
 @pytest.mark.parametrize("compiled", PATHS)
-def test_blocked_threaded_lloyd_step_matches_the_definition(compiled, monkeypatch):
+def test_blocked_threaded_lloyd_step_matches_the_definition(compiled, monkeypatch, restore_threads):
     # N·Q above one block, two threads: the CPU path scores slices of samples per thread through NumPy's BLAS,
     # or the compiled path assigns through its bounds.
     monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
     # One Lloyd step must assign every sample to its nearest centre and move each centre to its cluster's mean.
-    threads = torch.get_num_threads()
     torch.set_num_threads(2)
-    try:
-        g = torch.Generator().manual_seed(3)
-        x = torch.rand(20000, 3, generator=g, dtype=torch.float64)
-        km = KMeans(500, max_iter=1, tol=0.0, seed=0)
-        km.start(x)
-        before = km.prototypes.clone()
-        km.step(x)
-    finally:
-        torch.set_num_threads(threads)
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(20000, 3, generator=g, dtype=torch.float64)
+    km = KMeans(500, max_iter=1, tol=0.0, seed=0)
+    km.start(x)
+    before = km.prototypes.clone()
+    km.step(x)
     labels = torch.cdist(x, before).argmin(1)
     for i in labels.unique()[:50]:
         torch.testing.assert_close(km.prototypes[i], x[labels == i].mean(0), rtol=1e-10, atol=1e-12)
@@ -203,8 +203,8 @@ def test_grouped_assignment_matches_a_full_scan_over_lloyd_iterations(d, q, clus
     else:
         x = rng.random((n, d))
     c = x[rng.choice(n, q, replace=False)]
-    assign = _kmeans_kernels.GroupedAssignment(np.ascontiguousarray(x), q)
     xsq = (x * x).sum(1)
+    assign = _kmeans_kernels.GroupedAssignment(np.ascontiguousarray(x), q, xsq)
     for it in range(8):
         if it == 5:
             assign._full = 1  # one full re-scan in the middle: the bounds are rebuilt and must stay valid
@@ -222,7 +222,7 @@ def test_grouped_assignment_breaks_ties_to_the_lowest_index():
     points = rng.random((30, 2))
     x = np.ascontiguousarray(points[rng.integers(0, 30, 4000)])
     c = np.concatenate([points[:20], points[:20], points[20:]])  # centre i + 20 equals centre i < 20
-    assign = _kmeans_kernels.GroupedAssignment(x, c.shape[0])
+    assign = _kmeans_kernels.GroupedAssignment(x, c.shape[0], (x * x).sum(1))
     for shift in (0.0, 1e-3):  # the full scan, then a bounded step after every centre moved
         moved = c + shift
         _, index = assign(moved)
@@ -232,23 +232,19 @@ def test_grouped_assignment_breaks_ties_to_the_lowest_index():
 
 
 @needs_numba
-def test_compiled_path_equals_the_blas_path_and_ignores_the_thread_count(monkeypatch):
+def test_compiled_path_equals_the_blas_path_and_ignores_the_thread_count(monkeypatch, restore_threads):
     g = torch.Generator().manual_seed(7)
     # Clustered samples in 3-D with Q = 1000 (N·Q above one block): some cells empty out and are re-seeded.
     centres = torch.randn(60, 3, generator=g, dtype=torch.float64)
     noise = 0.02 * torch.randn(6000, 3, generator=g, dtype=torch.float64)
     x = centres[torch.randint(0, 60, (6000,), generator=g)] + noise
-    threads = torch.get_num_threads()
     fits = {}
-    try:
-        for compiled, n_threads in ((True, 1), (True, 2), (False, 2)):
-            monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
-            torch.set_num_threads(n_threads)
-            km = KMeans(1000, max_iter=6, tol=0.0, seed=3).fit(x)
-            assert (km._samples._grouped is not None) == compiled
-            fits[compiled, n_threads] = km
-    finally:
-        torch.set_num_threads(threads)
+    for compiled, n_threads in ((True, 1), (True, 2), (False, 2)):
+        monkeypatch.setattr(_kmeans_kernels, "ENABLED", compiled)
+        torch.set_num_threads(n_threads)
+        km = KMeans(1000, max_iter=6, tol=0.0, seed=3).fit(x)
+        assert (km._samples._grouped is not None) == compiled
+        fits[compiled, n_threads] = km
     one, two, blas = fits[True, 1], fits[True, 2], fits[False, 2]
     assert torch.equal(one.labels_, two.labels_) and torch.equal(one.prototypes, two.prototypes)
     assert torch.equal(two.labels_, blas.labels_)

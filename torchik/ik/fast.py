@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from torchik._numba import AVAILABLE, ENV_ENABLED, njit, numba, prange, threads
+from torchik._numba import AVAILABLE, ENV_ENABLED, njit, numba, prange, set_threads, threads
 
 __all__ = [
     "AVAILABLE",
@@ -492,12 +492,7 @@ def _settings(max_iter: int, tol: float, rot_tol: float, damping: float, error_d
 
 
 def _parallel(n: int) -> bool:
-    if n < PARALLEL_MIN:
-        return False
-    count = threads()
-    if count > 1:
-        numba.set_num_threads(count)
-    return count > 1
+    return n >= PARALLEL_MIN and set_threads() > 1
 
 
 def fk_jacobian(robot, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

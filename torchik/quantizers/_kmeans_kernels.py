@@ -44,16 +44,6 @@ _BLOCK = 256
 """Samples per parallel work item."""
 
 
-MAX_SQUARED_NORM = 1e300
-"""Largest ``‖x‖²`` the path takes: the scores ``‖c‖² − 2 x·c`` then stay finite (a centre is a mean of samples)."""
-
-
-def applies(x: np.ndarray) -> bool:
-    """Whether samples ``x [N, d]`` are small enough in magnitude for this path's scores to stay finite."""
-    sq = np.einsum("ij,ij->i", x, x)
-    return bool(np.isfinite(sq).all() and sq.max(initial=0.0) < MAX_SQUARED_NORM)
-
-
 def n_groups(n: int, q: int) -> int:
     """Number of centre groups for N samples and Q centres."""
     return max(1, min(q // GROUP_SIZE, MAX_BOUNDS // max(1, n)))
@@ -219,13 +209,15 @@ class GroupedAssignment:
     re-assigns through the bounds. The samples are fixed for the object's lifetime.
 
     Args:
-        x: Training samples, float64 and C-contiguous. Shape ``[N, d]``.
+        x: Training samples, float64 and C-contiguous, small enough that no score overflows (KMeans scales
+            larger data first). Shape ``[N, d]``.
         n_clusters: Number of centres Q of every call.
+        xsq: The samples' squared norms ``‖x_k‖²``. Shape ``[N]``.
     """
 
-    def __init__(self, x: np.ndarray, n_clusters: int) -> None:
+    def __init__(self, x: np.ndarray, n_clusters: int, xsq: np.ndarray) -> None:
         self.x = x
-        self.xsq = np.einsum("ij,ij->i", x, x)
+        self.xsq = xsq
         self.n_clusters = n_clusters
         self._prev: np.ndarray | None = None
         self._index = np.empty(x.shape[0], np.int64)

@@ -73,14 +73,15 @@ def nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     return score.add_(x.pow(2).sum(-1)).clamp_min_(0.0), index
 
 
-def _unit_scale(largest: float, dtype: torch.dtype) -> tuple[float, float, float] | None:
+def _unit_scale(largest: float, dtype: torch.dtype, d: int) -> tuple[float, float, float] | None:
     """Exact powers of two ``(down, up1, up2)``, ``down = 1 / (up1 up2)``, that map ``largest`` into [0.5, 1).
 
-    None when values up to ``largest`` in magnitude keep every squared distance and score finite in ``dtype``
-    (below 2^(maxexp/2 − 8): about 5e151 in float64, 7e16 in float32), which leaves ordinary data untouched. A
-    power-of-two scale is exact, so the winners, and the means scaled back, equal an overflow-free computation's.
+    None when values up to ``largest`` in magnitude keep every squared distance and score of ``d``-dimensional
+    points finite in ``dtype`` (each is at most 4 d largest², so below √(max / 8d): about 2.7e153 in float64 and
+    3.8e18 in float32 for d = 3), which leaves ordinary data untouched. A power-of-two scale is exact, so the
+    winners, and the means scaled back, equal an overflow-free computation's.
     """
-    if not largest > math.ldexp(1.0, math.frexp(torch.finfo(dtype).max)[1] // 2 - 8):
+    if not largest > math.sqrt(torch.finfo(dtype).max / (8 * max(1, d))):
         return None
     exp = math.frexp(largest)[1]
     return math.ldexp(1.0, -exp), math.ldexp(1.0, exp // 2), math.ldexp(1.0, exp - exp // 2)
@@ -103,7 +104,7 @@ class _Samples:
 
     def __init__(self, x: Tensor, n_clusters: int) -> None:
         # Data so large that squares overflow are scored in exactly scaled units (prototypes stay in x's units).
-        self.scale = _unit_scale(float(x.abs().max()), x.dtype) if x.numel() else None
+        self.scale = _unit_scale(float(x.abs().max()), x.dtype, x.shape[1]) if x.numel() else None
         if self.scale is not None:
             x = x * self.scale[0]
         self.x = x
@@ -121,9 +122,10 @@ class _Samples:
         if n > self.rows and x.device.type == "cpu" and x.dtype == torch.float64:
             from torchik.quantizers import _kmeans_kernels  # imports numba: only when a large run needs it
 
-            xn = np.ascontiguousarray(x.numpy())
-            if _kmeans_kernels.ENABLED and _kmeans_kernels.applies(xn):
-                self._grouped = _kmeans_kernels.GroupedAssignment(xn, n_clusters)
+            if _kmeans_kernels.ENABLED:
+                self._grouped = _kmeans_kernels.GroupedAssignment(
+                    np.ascontiguousarray(x.numpy()), n_clusters, self.sq.numpy()
+                )
         # Otherwise large runs on the CPU split the samples into one slice per intra-op thread, each scored in
         # cache-sized blocks (as scikit-learn's Lloyd does with its OpenMP chunks); the ops release the GIL.
         threads = torch.get_num_threads() if x.device.type == "cpu" else 1
@@ -414,7 +416,7 @@ def _blocked_nearest(x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     rows = max(1, _BLOCK_ELEMENTS // max(1, c.shape[0]))
     # Prototypes so large that their squares overflow: queries and prototypes are scored in exactly scaled
     # units (see _unit_scale) and the squared distances scaled back.
-    scale = _unit_scale(float(c.abs().max()), c.dtype) if c.numel() else None
+    scale = _unit_scale(float(c.abs().max()), c.dtype, c.shape[1]) if c.numel() else None
     if scale is not None:
         x, c = x * scale[0], c * scale[0]
     parts = [nearest(x[s : s + rows], c) for s in range(0, x.shape[0], rows)]
