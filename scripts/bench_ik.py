@@ -29,7 +29,7 @@ import torch
 
 from torchik import models
 from torchik.data import make_dataset, split
-from torchik.ik import LearnedIK
+from torchik.ik import HybridIK
 from torchik.robots import load_robot
 
 GRID_BOX = {"puma560": ((0.25, 0.75), (-0.25, 0.25), (0.25, 0.75)), "hp6": ((0.5, 1.25), (-0.25, 0.25), (0.5, 1.25))}
@@ -79,7 +79,7 @@ SEED_MODELS = {
 def torchik_solver(robot, model_name: str, centers: int, seed: int, **tolerances):
     train, _, _ = split(make_dataset(robot), seed=seed)
     model = SEED_MODELS[model_name](centers, seed).fit(train.x, train.theta)
-    return LearnedIK(model, robot, **tolerances)
+    return HybridIK(model, robot, **tolerances)
 
 
 # The peer's tolerances; torchik is timed at the same ones (the like-for-like row) and at its defaults.
@@ -132,8 +132,8 @@ def main() -> None:
         default_tol = torchik_solver(robot, args.model, args.centers, args.seed)
         peer = pk_solver(robot, args.retries, args.max_iterations)
         solvers = {
-            f"torchik LearnedIK ({args.model} Q={args.centers}), tol 1e-5 m": lambda x: same_tol.solve(x).theta,
-            f"torchik LearnedIK ({args.model} Q={args.centers}), tol 1e-9 m": lambda x: default_tol.solve(x).theta,
+            f"torchik HybridIK ({args.model} Q={args.centers}), tol 1e-5 m": lambda x: same_tol.solve(x).theta,
+            f"torchik HybridIK ({args.model} Q={args.centers}), tol 1e-9 m": lambda x: default_tol.solve(x).theta,
             f"pytorch-kinematics PseudoInverseIK ({args.retries} restarts), tol 1e-5 m": lambda x: pk_solve(peer, robot, x),
         }
         for label, solve in solvers.items():

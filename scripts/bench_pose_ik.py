@@ -9,13 +9,13 @@ within the limits and measures, side by side in one run:
   (pytracik, one pose per call, 5 ms timeout, eps 1e-5, seeded at the middle of the limits: mean over all
   poses); pytorch-kinematics ``PseudoInverseIK`` (the same mid-limit seed, 1e-5 m / 1e-4 rad, at batch 1
   and batch ``--n``);
-* for the UR5 and the PUMA: the recall of ``LearnedIK.solve_all`` against EAIK's analytic solutions that lie
+* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` against EAIK's analytic solutions that lie
   within the limits (an EAIK solution counts as found when a torchik solution equals it within 1e-3 rad in
   every joint, modulo 2π).
 
-torchik runs on its compiled path (:mod:`torchik.ik.fast`, numba) when numba is installed; the same run also
-measures it with that path switched off (the NumPy/torch fallback a user without numba gets), and torchik's
-batch with ``--parallel`` threads as a separate column.
+torchik runs on both backends of one fitted solver, the compiled one (numba) and the torch one, with the share of
+targets on which the torch backend returns the compiled one's branch (within 1e-5 rad), and torchik's batch with
+``--parallel`` threads as a separate column.
 
 Run ``PYTHONPATH=. python scripts/bench_pose_ik.py`` (``--n 200`` for a quick look). It prints a table and
 writes ``results/bench_pose_ik.json``. The main columns run every solver on one thread (``--threads``): TRAC-IK
@@ -38,7 +38,8 @@ import numpy as np
 import torch
 
 from torchik.data import make_dataset
-from torchik.ik import LearnedIK, fast
+from torchik import _numba
+from torchik.ik import PoseIK
 from torchik.robots import builtin_urdf_path, load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,43 +77,58 @@ def _median_us(fn, queries) -> float:
     return statistics.median(times) * 1e6
 
 
-def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel: int) -> tuple[dict, LearnedIK]:
+def _mean_us(fn, queries) -> float:
     start = time.perf_counter()
-    solver = LearnedIK.fit(robot, seed=seed)
+    for q in queries:
+        fn(q)
+    return (time.perf_counter() - start) / len(queries) * 1e6
+
+
+def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel: int) -> tuple[dict, PoseIK]:
+    """Each backend of one fitted solver: success, time at batch 1 and batch n, and agreement with the compiled one."""
+    start = time.perf_counter()
+    solver = PoseIK(robot, seed=seed).fit()
     fit_s = time.perf_counter() - start
-    row = {"fit_s": fit_s, "prototypes": int(solver.prototypes.shape[0]), "tol_m": solver.tol}
-    row["rot_tol_rad"] = solver.rot_tol
-    paths = [("", True)] if fast.ENABLED else []
-    paths.append(("fallback_", False))  # what a user without numba gets
-    enabled = fast.ENABLED
-    try:
-        for prefix, on in paths:
-            fast.ENABLED = on
-            solver.solve(target[:10])  # warm-up (compilation or first-call allocations, seed tables)
-            start, cpu = time.perf_counter(), time.process_time()
-            sol = solver.solve(target)
-            row[prefix + "us_batch_n"] = (time.perf_counter() - start) / target.shape[0] * 1e6
-            row[prefix + "cpu_us_batch_n"] = (time.process_time() - cpu) / target.shape[0] * 1e6
-            row[prefix + "success"] = (success(robot, sol.theta, target) & sol.converged).double().mean().item()
-            queries = [target[i : i + 1] for i in range(min(single, len(target)))]
-            row[prefix + "us_batch1_median"] = _median_us(lambda t: solver.solve(t), queries)
-        fast.ENABLED = enabled
-        if fast.ENABLED and parallel > 1:
-            threads = torch.get_num_threads()
-            torch.set_num_threads(parallel)
-            try:
-                solver.solve(target[:64])
-                start = time.perf_counter()
-                sol = solver.solve(target)
-                row["us_batch_n_parallel"] = (time.perf_counter() - start) / target.shape[0] * 1e6
-                row["parallel_threads"] = fast.threads()
-            finally:
-                torch.set_num_threads(threads)
-    finally:
-        fast.ENABLED = enabled
-    if not fast.ENABLED:  # no compiled path: the fallback is the main result
-        for key in ("us_batch_n", "cpu_us_batch_n", "success", "us_batch1_median"):
-            row[key] = row["fallback_" + key]
+    s = solver.settings
+    row = {"fit_s": fit_s, "prototypes": int(solver.feature_.shape[0]), "tol_m": s.tol, "rot_tol_rad": s.rot_tol}
+    backends = ["compiled", "torch"] if _numba.ENV_ENABLED else ["torch"]
+    answers = {}
+    for backend in backends:
+        solver.backend = backend
+        solver.solve(target[:10])  # warm-up (compilation or first-call allocations, seed tables)
+        solver.solve(target[:1])
+        start, cpu = time.perf_counter(), time.process_time()
+        sol = solver.solve(target)
+        answers[backend] = sol
+        queries = [target[i : i + 1] for i in range(min(single, len(target)))]
+        row[backend] = {
+            "us_batch_n": (time.perf_counter() - start) / target.shape[0] * 1e6,
+            "cpu_us_batch_n": (time.process_time() - cpu) / target.shape[0] * 1e6,
+            "success": (success(robot, sol.theta, target) & sol.converged).double().mean().item(),
+            "us_batch1_median": _median_us(lambda t: solver.solve(t), queries),
+            "us_batch1_mean": _mean_us(lambda t: solver.solve(t), queries),
+            "seeds_mean": sol.seeds.double().mean().item(),
+            "iterations_mean": sol.iterations.double().mean().item(),
+        }
+    if len(answers) == 2:
+        a, b = answers["compiled"], answers["torch"]
+        row["torch"]["same_branch_as_compiled"] = ((a.theta - b.theta).abs().amax(-1) <= 1e-5).double().mean().item()
+        row["torch"]["same_seed_as_compiled"] = (a.seeds == b.seeds).double().mean().item()
+    solver.backend = backends[0]
+    if _numba.ENV_ENABLED and parallel > 1:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(parallel)
+        try:
+            solver.solve(target[:64])
+            start = time.perf_counter()
+            solver.solve(target)
+            row["compiled"]["us_batch_n_parallel"] = (time.perf_counter() - start) / target.shape[0] * 1e6
+            row["compiled"]["parallel_threads"] = _numba.threads()
+        finally:
+            torch.set_num_threads(threads)
+    main = row[backends[0]]
+    for key in ("us_batch_n", "cpu_us_batch_n", "success", "us_batch1_median", "us_batch1_mean"):
+        row[key] = main[key]
     return row, solver
 
 
@@ -198,11 +214,12 @@ def _in_limits_mod_2pi(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndar
     return out
 
 
-def eaik_recall(robot, urdf_text: str, solver: LearnedIK, target: torch.Tensor) -> dict:
+def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
     eaik = _eaik_robot(urdf_text, robot)
     lo, hi = (t.numpy() for t in robot.joint_limits.unbind(-1))
     start = time.perf_counter()
-    theta, valid = solver.solve_all(target, max_solutions=8)
+    sol = solver.solve_all(target, max_solutions=8)
+    theta, valid = sol.theta, sol.converged
     all_us = (time.perf_counter() - start) / target.shape[0] * 1e6
     found = total = 0
     analytic_counts = []
@@ -248,9 +265,11 @@ def main() -> None:
         "n": args.n,
         "threads": args.threads,
         "threads_by_solver": {"torchik": args.threads, "tracik": 1, "pk": args.threads},
-        "torchik_parallel_threads": args.parallel if fast.ENABLED and args.parallel > 1 else None,
-        "torchik_compiled_path": fast.ENABLED,
-        "numba": None if fast.numba is None else fast.numba.__version__,
+        "torchik_parallel_threads": args.parallel if _numba.ENV_ENABLED and args.parallel > 1 else None,
+        "torchik_compiled_backend": _numba.ENV_ENABLED,
+        "numba": None if _numba.numba is None else _numba.numba.__version__,
+        "torch": torch.__version__,
+        "date": time.strftime("%Y-%m-%d"),
         "arms": {},
     }
     for name in args.arms.split(","):
@@ -269,10 +288,10 @@ def main() -> None:
     header = (
         f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
         f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} "
-        f"{'(CPU time)':>10} {'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'no numba: succ / b1 / b' + str(args.n):>28} "
+        f"{'(CPU time)':>10} {'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'torch backend: succ / b1 / b' + str(args.n) + ' / same':>36} "
         f"{'fit s':>6} {'solve_all recall':>16}"
     )
-    print(f"threads: torchik {args.threads}, TRAC-IK 1, pytorch-kinematics {args.threads}; compiled path: {fast.ENABLED}")
+    print(f"threads: torchik {args.threads}, TRAC-IK 1, pytorch-kinematics {args.threads}; compiled: {_numba.ENV_ENABLED}")
     print(header)
     print("-" * len(header))
     for name, e in results["arms"].items():
@@ -283,13 +302,16 @@ def main() -> None:
         # CPU time (process_time) of the same calls: less sensitive to other processes than wall time
         e["tracik_over_torchik_batch_n_cpu"] = tr["cpu_us_per_solve"] / t["cpu_us_batch_n"]
         recall = f"{e['solve_all']['recall']:.1%}" if "solve_all" in e else "-"
-        par_col = f"{t['us_batch_n_parallel']:.1f}" if "us_batch_n_parallel" in t else "-"
+        c = t.get("compiled", {})
+        par_col = f"{c['us_batch_n_parallel']:.1f}" if "us_batch_n_parallel" in c else "-"
+        tt = t["torch"]
+        same = f"{tt['same_branch_as_compiled']:.1%}" if "same_branch_as_compiled" in tt else "-"
         print(
             f"{name:<8} {t['success']:>9.1%} / {tr['success']:6.1%} / {p['success']:6.1%} "
             f"{t['us_batch1_median']:>10.0f} / {tr['us_per_solve']:7.0f} / {p['us_batch1_median']:7.0f} "
             f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x "
             f"{e['tracik_over_torchik_batch_n_cpu']:>9.1f}x {par_col:>10} "
-            f"{t['fallback_success']:>12.1%} / {t['fallback_us_batch1_median']:5.0f} / {t['fallback_us_batch_n']:5.1f} "
+            f"{tt['success']:>12.1%} / {tt['us_batch1_median']:5.0f} / {tt['us_batch_n']:5.1f} / {same:>6} "
             f"{t['fit_s']:>6.1f} {recall:>16}"
         )
     out = Path(args.out)

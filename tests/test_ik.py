@@ -1,4 +1,4 @@
-"""Hybrid IK: damped-least-squares refinement and the learned seed + refinement solver."""
+"""Hybrid IK: damped-least-squares refinement (refine) and the learned seed + refinement solver (HybridIK)."""
 
 import math
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchik.data import make_dataset, split, trajectory
-from torchik.ik import LearnedIK, refine
+from torchik.ik import HybridIK, IKSolution, LearnedIK, refine
 from torchik.robots import load_robot
 
 ROBOTS = ("planar2r", "puma560", "hp6")
@@ -28,7 +28,8 @@ def test_refine_converges_from_perturbed_seeds(robot_data):
     robot, data = robot_data
     gen = torch.Generator().manual_seed(0)
     seed = data.theta + 0.05 * torch.randn(data.theta.shape, generator=gen, dtype=data.theta.dtype)
-    theta, converged = refine(robot, seed, data.x, tol=1e-9)
+    sol = refine(robot, seed, data.x, tol=1e-9)
+    theta, converged = sol.theta, sol.converged
     assert converged.all()
     error = (robot.fk(theta) - data.x).norm(dim=-1)
     assert error.max() < 1e-9
@@ -40,7 +41,8 @@ def test_refine_keeps_batch_shape_and_dtype():
     robot = load_robot("puma560")
     data = make_dataset(robot)
     theta0 = (data.theta[:12] + 0.02).reshape(3, 4, 6).float()
-    theta, converged = refine(robot, theta0, data.x[:12].reshape(3, 4, 3).float(), tol=1e-4, rot_tol=1e-4)
+    sol = refine(robot, theta0, data.x[:12].reshape(3, 4, 3).float(), tol=1e-4, rot_tol=1e-4)
+    theta, converged = sol.theta, sol.converged
     assert theta.shape == (3, 4, 6) and theta.dtype == torch.float32
     assert converged.shape == (3, 4) and converged.all()
 
@@ -64,7 +66,7 @@ def learned(request):
     robot = load_robot(request.param)
     train, _, test = split(make_dataset(robot), seed=0)
     model = rbfn.RBFN(40, seed=0).fit(train.x, train.theta)
-    return robot, LearnedIK(model, robot), test
+    return robot, HybridIK(model, robot), test
 
 
 def test_learned_ik_reaches_1e6_on_in_grid_targets(learned):
@@ -100,9 +102,9 @@ def test_learned_ik_rejects_mismatched_model():
     data = make_dataset(planar)
     model = rbfn.RBFN(5, seed=0).fit(data.x, data.theta)
     with pytest.raises(ValueError, match="needs 3 -> 6"):
-        LearnedIK(model, load_robot("puma560"))
+        HybridIK(model, load_robot("puma560"))
     with pytest.raises(TypeError):
-        LearnedIK(object(), planar)
+        HybridIK(object(), planar)
 
 
 def test_refine_max_iter_zero_returns_the_seed():
@@ -110,9 +112,11 @@ def test_refine_max_iter_zero_returns_the_seed():
     robot = load_robot("puma560")
     data = make_dataset(robot)
     seed = data.theta[:4] + 0.01
-    theta, converged = refine(robot, seed, data.x[:4], max_iter=0)
+    sol = refine(robot, seed, data.x[:4], max_iter=0)
+    theta, converged = sol.theta, sol.converged
     assert torch.equal(theta, seed) and not converged.any()
-    exact, ok = refine(robot, data.theta[:4], data.x[:4], max_iter=0, tol=1e-6, rot_tol=1e-6)
+    sol = refine(robot, data.theta[:4], data.x[:4], max_iter=0, tol=1e-6, rot_tol=1e-6)
+    exact, ok = sol.theta, sol.converged
     assert ok.all() and torch.equal(exact, data.theta[:4])
 
 
@@ -121,14 +125,15 @@ def test_learned_ik_max_iter_zero_answers_the_model_estimate():
     robot = load_robot("puma560")
     train, _, test = split(make_dataset(robot), seed=0)
     model = rbfn.RBFN(20, seed=0).fit(train.x, train.theta)
-    sol = LearnedIK(model, robot, max_iter=0).solve(test.x[:5])
+    sol = HybridIK(model, robot, max_iter=0).solve(test.x[:5])
     assert torch.allclose(sol.theta, model(test.x[:5]))
 
 
 def test_refine_unbounded_step_and_bad_orientation():
     robot = load_robot("puma560")
     data = make_dataset(robot)
-    theta, ok = refine(robot, data.theta[:5] + 0.05, data.x[:5], max_step=math.inf)
+    sol = refine(robot, data.theta[:5] + 0.05, data.x[:5], max_step=math.inf)
+    theta, ok = sol.theta, sol.converged
     assert torch.isfinite(theta).all() and ok.all()
     bad = torch.full((3, 3), math.nan, dtype=torch.float64)
     with pytest.raises(ValueError, match="orientation"):
@@ -139,3 +144,52 @@ def test_refine_unbounded_step_and_bad_orientation():
         refine(robot, data.theta[:5], data.x[:5], damping=math.inf)
     with pytest.raises(TypeError, match="floating-point"):
         refine(robot, data.theta[:5].long(), data.x[:5])
+
+
+def test_refine_reports_errors_and_iterations():
+    robot = load_robot("puma560")
+    data = make_dataset(robot)
+    sol = refine(robot, data.theta[:6] + 0.03, data.x[:6])
+    assert isinstance(sol, IKSolution)
+    # errors of the returned theta, recomputed here from forward kinematics
+    pos = (robot.fk(sol.theta) - data.x[:6]).norm(dim=-1)
+    assert torch.allclose(sol.pos_err, pos, atol=1e-15)
+    assert torch.allclose(sol.rot_err, _rotation_angle(robot.fk_pose(sol.theta)[..., :3, :3], robot.orientation), atol=1e-7)
+    assert (sol.iterations >= 1).all() and (sol.iterations <= 20).all()
+    assert sol.seeds.eq(1).all() and sol.in_domain.all()
+
+
+def test_hybrid_solution_fields_and_deprecated_alias():
+    rbfn = pytest.importorskip("torchik.models.rbfn")
+    robot = load_robot("puma560")
+    train, _, test = split(make_dataset(robot), seed=0)
+    model = rbfn.RBFN(20, seed=0).fit(train.x, train.theta)
+    sol = HybridIK(model, robot).solve(test.x[:4].reshape(2, 2, 3))
+    assert sol.theta.shape == (2, 2, 6)
+    for field in ("converged", "in_domain", "pos_err", "rot_err", "iterations", "seeds"):
+        assert getattr(sol, field).shape == (2, 2), field
+    assert (sol.pos_err <= 1e-9).all()
+    with pytest.warns(DeprecationWarning, match="HybridIK"):
+        old = LearnedIK(model, robot)
+    assert isinstance(old, HybridIK)
+
+
+def test_hybrid_forward_gradient_matches_finite_differences():
+    rbfn = pytest.importorskip("torchik.models.rbfn")
+    robot = load_robot("puma560")
+    train, _, test = split(make_dataset(robot), seed=0)
+    solver = HybridIK(RBFN_fit(rbfn, train), robot)
+    x = test.x[:1].clone().requires_grad_(True)
+    theta = solver(x)
+    theta[0, 0].backward()
+    eps = 1e-6
+    fd = []
+    for i in range(3):
+        d = torch.zeros_like(test.x[:1])
+        d[0, i] = eps
+        fd.append((solver.solve(test.x[:1] + d).theta[0, 0] - solver.solve(test.x[:1] - d).theta[0, 0]) / (2 * eps))
+    assert torch.allclose(x.grad[0], torch.stack(fd), atol=1e-5)
+
+
+def RBFN_fit(rbfn, train):
+    return rbfn.RBFN(40, seed=0).fit(train.x, train.theta)

@@ -1,4 +1,4 @@
-"""Pose IK for real arms: LearnedIK.fit / solve / solve_all / forward / save-load on the UR5 and a 7-DOF arm.
+"""Pose IK for real arms: PoseIK fit / solve / solve_all / forward / save-load on the UR5 and a 7-DOF arm.
 
 References are written here from the definitions: forward kinematics decides whether a target is reached
 (position distance, and the rotation angle from ‖R − R*‖_F = 2√2 sin(φ/2)); limits and distinctness are
@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from torchik.data import make_dataset
-from torchik.ik import POSE_ROT_TOL, POSE_TOL, LearnedIK, refine_pose
-from torchik.quantizers import KMeans
+from torchik.ik import IKSolution, PoseIK, refine_pose
 from torchik.robots import load_robot
 
+POSE_TOL = POSE_ROT_TOL = 1e-6
 URDF = Path(__file__).resolve().parents[1] / "urdf"
 ARMS = ("ur5", "iiwa14")
 
@@ -45,7 +45,7 @@ def _random_poses(robot, n, seed):
 def arm(request):
     robot = load_robot(URDF / f"{request.param}.urdf")
     # A small seed model keeps the test fast; the benchmark measures the default one.
-    solver = LearnedIK.fit(robot, n_samples=6000, seed=0, model=KMeans(768, max_iter=15, seed=0))
+    solver = PoseIK(robot, prototypes=768, samples=6000, seed=0).fit()
     return robot, solver
 
 
@@ -65,7 +65,7 @@ def test_solve_keeps_batch_shape_and_float32(arm):
     _, target = _random_poses(robot, 6, seed=12)
     sol = solver.solve(target.reshape(2, 3, 4, 4))
     assert sol.theta.shape == (2, 3, robot.dof) and sol.converged.shape == (2, 3)
-    sol32 = LearnedIK.fit(robot, n_samples=600, seed=0, model=KMeans(64, max_iter=5, seed=0))
+    sol32 = PoseIK(robot, prototypes=64, samples=600, seed=0).fit()
     out = sol32.solve(target[:2].float())
     assert out.theta.dtype == torch.float32 and _within_limits(robot, out.theta.double()).all()
 
@@ -84,7 +84,11 @@ def test_far_poses_are_not_converged(arm):
 def test_solve_all_distinct_valid_and_finds_the_sampled_branch(arm):
     robot, solver = arm
     theta_true, target = _random_poses(robot, 20, seed=14)
-    theta, valid = solver.solve_all(target, max_solutions=8)
+    sol = solver.solve_all(target, max_solutions=8)
+    assert isinstance(sol, IKSolution)
+    theta, valid = sol.theta, sol.converged
+    assert sol.pos_err.shape == sol.rot_err.shape == sol.iterations.shape == (20, 8)
+    assert (sol.pos_err[valid] <= POSE_TOL).all() and (sol.rot_err[valid] <= POSE_ROT_TOL).all()
     assert theta.shape == (20, 8, robot.dof) and valid.shape == (20, 8)
     assert valid[:, 0].all()
     assert _reached(robot, theta[valid], target[:, None].expand(-1, 8, -1, -1)[valid]).all()
@@ -110,20 +114,23 @@ def test_save_load_round_trip(arm, tmp_path):
     _, target = _random_poses(robot, 10, seed=15)
     path = tmp_path / "solver.pt"
     solver.save(path)
-    loaded = LearnedIK.load(path, robot)
+    loaded = PoseIK.load(path, robot)
     a, b = solver.solve(target), loaded.solve(target)
     assert torch.equal(a.theta, b.theta) and torch.equal(a.converged, b.converged)
-    assert torch.equal(loaded.prototypes, solver.prototypes)
+    assert torch.equal(loaded.feature_, solver.feature_) and loaded.settings == solver.settings
     other = load_robot(URDF / ("iiwa14.urdf" if robot.dof == 6 else "ur5.urdf"))
-    with pytest.raises(ValueError, match="joints"):
-        LearnedIK.load(path, other)
+    with pytest.raises(ValueError, match="another arm"):
+        PoseIK.load(path, other)
+    with pytest.raises(ValueError, match="exists"):
+        solver.save(path)
+    solver.save(path, overwrite=True)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a torch file")
     with pytest.raises(ValueError, match="cannot read"):
-        LearnedIK.load(garbage, robot)
+        PoseIK.load(garbage, robot)
     torch.save({"format": "something else"}, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="not a solver"):
-        LearnedIK.load(tmp_path / "foreign.pt", robot)
+        PoseIK.load(tmp_path / "foreign.pt", robot)
 
 
 def _skew(w):
@@ -157,8 +164,8 @@ def test_gradient_matches_finite_differences(arm):
     predicted = (leaf.grad * d_target).sum(dim=(-2, -1))
     eps = 1e-6
     theta0 = theta.detach()
-    plus, ok_p = refine_pose(robot, theta0, _moved(target, dp, dw, eps), tol=1e-13, rot_tol=1e-13, max_iter=20)
-    minus, ok_m = refine_pose(robot, theta0, _moved(target, dp, dw, -eps), tol=1e-13, rot_tol=1e-13, max_iter=20)
+    plus = refine_pose(robot, theta0, _moved(target, dp, dw, eps), tol=1e-13, rot_tol=1e-13, max_iter=20).theta
+    minus = refine_pose(robot, theta0, _moved(target, dp, dw, -eps), tol=1e-13, rot_tol=1e-13, max_iter=20).theta
     fd = ((plus - minus) * weights).sum(dim=-1) / (2 * eps)
     assert torch.allclose(predicted, fd, rtol=1e-4, atol=1e-6)
     # A wrong adjoint (for example R transposed, or the rotation part dropped) misses by far more.
@@ -167,15 +174,15 @@ def test_gradient_matches_finite_differences(arm):
 
 def test_solver_follows_input_device(device):
     robot = load_robot(URDF / "ur5.urdf")
-    solver = LearnedIK.fit(robot, n_samples=2000, seed=0, model=KMeans(256, max_iter=10, seed=0)).to(device)
+    solver = PoseIK(robot, prototypes=256, samples=2000, seed=0, backend="torch").fit().to(device)
     _, target = _random_poses(robot, 5, seed=17)
-    sol = solver.solve(target.to(device))
-    assert sol.theta.device.type == device.type and sol.converged.device.type == device.type
-    theta, valid = solver.solve_all(target.to(device), max_solutions=4)
-    assert theta.device.type == device.type and valid.device.type == device.type
-    if device.type != "cpu":
-        with pytest.raises(ValueError, match="prototypes are on"):
-            solver.solve(target)
+    for dtype in (torch.float32, torch.float64):
+        sol = solver.solve(target.to(device, dtype))
+        assert all(f.device.type == device.type for f in sol)
+        assert sol.theta.dtype == dtype and sol.pos_err.dtype == dtype
+        assert sol.converged.float().mean() >= 0.8
+        all_ = solver.solve_all(target.to(device, dtype), max_solutions=4)
+        assert all(f.device.type == device.type for f in all_)
 
 
 def _ur5_with_continuous_joints(tmp_path):
@@ -194,9 +201,9 @@ def _ur5_with_continuous_joints(tmp_path):
 def test_continuous_joints_wrap(tmp_path):
     robot = _ur5_with_continuous_joints(tmp_path)
     assert robot.joint_types[0] == robot.joint_types[5] == "continuous"
-    solver = LearnedIK.fit(robot, n_samples=4000, seed=0, model=KMeans(512, max_iter=10, seed=0))
+    solver = PoseIK(robot, prototypes=512, samples=4000, seed=0).fit()
     theta = make_dataset(robot, sampling="joint", n=20, seed=21).theta
-    # Targets whose first joint sits just inside +-pi: a solver that does not wrap steps out of [-pi, pi).
+    # Targets whose first joint sits just inside +-pi: a solver that does not wrap steps out of (-pi, pi].
     theta[:, 0] = torch.where(torch.arange(20) % 2 == 0, math.pi - 0.01, -math.pi + 0.01).to(theta.dtype)
     target = robot.fk_pose(theta)
     sol = solver.solve(target)
@@ -225,7 +232,7 @@ def test_prismatic_joint_position_task(tmp_path):
     path.write_text(SCARA)
     robot = load_robot(path)
     assert robot.joint_types == ("revolute", "revolute", "prismatic")
-    solver = LearnedIK.fit(robot, task="position", n_samples=2000, seed=0, model=KMeans(200, max_iter=10, seed=0))
+    solver = PoseIK(robot, prototypes=200, samples=2000, seed=0).fit()
     theta = make_dataset(robot, sampling="joint", n=30, seed=22).theta
     # Reference FK from the SCARA's geometry: planar 2R in x, y; the quill moves the tip down from z = 0.35.
     x = torch.stack(
@@ -243,5 +250,7 @@ def test_prismatic_joint_position_task(tmp_path):
     assert _within_limits(robot, sol.theta).all()
     # The quill's height is unique: the solver must recover it in metres, not wrap it like an angle.
     assert torch.allclose(sol.theta[sol.converged, 2], theta[sol.converged, 2], atol=1e-6)
-    _, valid = solver.solve_all(x[:5], max_solutions=4)
+    assert (sol.rot_err == 0).all()  # no orientation is constrained
+    assert sol.converged.equal(sol.pos_err <= POSE_TOL)
+    valid = solver.solve_all(x[:5], max_solutions=4).converged
     assert valid[:, 0].all()

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchik.cli import main
-from torchik.ik import LearnedIK
+from torchik.ik import PoseIK
 from torchik.robots import load_robot
 
 UR5 = str(Path(__file__).resolve().parents[1] / "urdf" / "ur5.urdf")
@@ -18,9 +18,13 @@ def test_ik_fit_prints_success_tolerances_timings_and_saves(tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == 0
     assert "held-out success" in text and "tolerance 1e-06 m, 1e-06 rad" in text
-    assert "us/query at batch 20" in text and "fit" in text
-    solver = LearnedIK.load(out, load_robot(UR5))
-    assert solver.task == "pose" and solver.prototypes.shape[1] == 9 + 6
+    assert "us/query at batch 20" in text and "warm" in text and "fit" in text
+    solver = PoseIK.load(out, load_robot(UR5))
+    assert solver.feature_.shape[1] == 9 and solver.theta_.shape[1] == 6
+    # an existing file is replaced only with --overwrite
+    again = ["ik", "fit", "--robot", UR5, "--samples", "3000", "--test", "5", "--out", str(out)]
+    assert main(again) == 2 and "--overwrite" in capsys.readouterr().err
+    assert main([*again, "--overwrite", "--backend", "torch"]) == 0
 
 
 @pytest.mark.parametrize(
@@ -37,6 +41,8 @@ def test_ik_fit_prints_success_tolerances_timings_and_saves(tmp_path, capsys):
         (["solve"], "invalid choice"),
         ([], "required"),
         (["fit", "--robot", UR5, "--samples", "5", "--out", "{tmp}/a.pt"], "n_samples"),
+        (["fit", "--robot", UR5, "--samples", str(10**12), "--out", "{tmp}/a.pt"], "exceeds the limit"),
+        (["fit", "--robot", UR5, "--backend", "gpu", "--out", "{tmp}/a.pt"], "invalid choice"),
     ],
 )
 def test_ik_argument_errors_are_one_line(tmp_path, capsys, args, match):

@@ -13,8 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchik.data import make_dataset
-from torchik.ik import LearnedIK, refine, refine_pose
-from torchik.quantizers import KMeans
+from torchik.ik import PoseIK, refine, refine_pose
 from torchik.robots import load_robot
 
 URDF = Path(__file__).resolve().parents[1] / "urdf"
@@ -23,7 +22,7 @@ URDF = Path(__file__).resolve().parents[1] / "urdf"
 @pytest.fixture(scope="module")
 def ur5():
     robot = load_robot(URDF / "ur5.urdf")
-    solver = LearnedIK.fit(robot, n_samples=1500, seed=0, model=KMeans(128, max_iter=5, seed=0))
+    solver = PoseIK(robot, prototypes=128, samples=1500, seed=0).fit()
     theta = make_dataset(robot, sampling="joint", n=4, seed=3).theta
     return robot, solver, theta, robot.fk_pose(theta)
 
@@ -31,7 +30,7 @@ def ur5():
 @pytest.fixture(scope="module")
 def position_solver():
     robot = load_robot(URDF / "ur5.urdf")
-    return LearnedIK.fit(robot, task="position", n_samples=1000, seed=0, model=KMeans(100, max_iter=5, seed=0))
+    return PoseIK(robot, prototypes=100, samples=1000, seed=0).fit()
 
 
 ENTRY_POINTS = ("solve", "solve_all", "forward")
@@ -52,10 +51,10 @@ def test_non_finite_targets_are_refused(ur5, name, value):
 
 
 @pytest.mark.parametrize("name", ENTRY_POINTS)
-@pytest.mark.parametrize("shape", [(4, 4, 3), (4, 3, 4), (4,), (), (4, 16)])
+@pytest.mark.parametrize("shape", [(4, 4, 2), (4, 3, 4), (4,), (), (4, 16)])
 def test_wrong_target_shapes_are_refused(ur5, name, shape):
     _, solver, _, _ = ur5
-    with pytest.raises(ValueError, match=r"\[\.\.\., 4, 4\]"):
+    with pytest.raises(ValueError, match=r"\[\.\.\., 4, 4\] \(or positions \[\.\.\., 3\]\)"):
         _call(solver, name, torch.zeros(shape, dtype=torch.float64))
 
 
@@ -72,12 +71,12 @@ def test_empty_batches(ur5, position_solver):
     robot, solver, _, _ = ur5
     sol = solver.solve(torch.zeros(0, 4, 4, dtype=torch.float64))
     assert sol.theta.shape == (0, 6) and sol.converged.shape == (0,) and sol.in_domain.shape == (0,)
-    theta, valid = solver.solve_all(torch.zeros(0, 4, 4, dtype=torch.float64), max_solutions=3)
-    assert theta.shape == (0, 3, 6) and valid.shape == (0, 3)
+    all_ = solver.solve_all(torch.zeros(0, 4, 4, dtype=torch.float64), max_solutions=3)
+    assert all_.theta.shape == (0, 3, 6) and all_.converged.shape == (0, 3) and all_.pos_err.shape == (0, 3)
     assert solver(torch.zeros(2, 0, 4, 4, dtype=torch.float64)).shape == (2, 0, 6)
     assert position_solver.solve(torch.zeros(0, 3, dtype=torch.float64)).theta.shape == (0, 6)
-    theta, ok = refine_pose(robot, torch.zeros(0, 6, dtype=torch.float64), torch.zeros(0, 4, 4, dtype=torch.float64))
-    assert theta.shape == (0, 6) and ok.shape == (0,)
+    sol = refine_pose(robot, torch.zeros(0, 6, dtype=torch.float64), torch.zeros(0, 4, 4, dtype=torch.float64))
+    assert sol.theta.shape == (0, 6) and sol.converged.shape == (0,)
 
 
 @settings(max_examples=25, deadline=None)
@@ -108,7 +107,7 @@ def test_non_rigid_targets_are_refused(ur5, value, row, col):
 
 def test_refine_pose_bad_input(ur5):
     robot, _, theta, target = ur5
-    with pytest.raises(ValueError, match="leading dimensions"):
+    with pytest.raises(ValueError, match="does not broadcast"):
         refine_pose(robot, theta[:3], target)
     with pytest.raises(ValueError, match="NaN or inf"):
         refine_pose(robot, theta.clone().fill_(math.nan), target)
@@ -125,39 +124,60 @@ def test_refine_pose_bad_input(ur5):
     with pytest.raises(ValueError, match="damping"):
         refine_pose(robot, theta, target, damping=math.nan)
     # A seed outside the limits is projected onto them first; max_iter=0 returns that projection.
-    out, _ = refine_pose(robot, theta + 100.0, target, max_iter=0)
+    out = refine_pose(robot, theta + 100.0, target, max_iter=0).theta
     assert torch.equal(out, torch.minimum(theta + 100.0, robot.joint_limits[:, 1]))
+    # one seed broadcast against every target
+    assert refine_pose(robot, theta[0], target).theta.shape == theta.shape
+    with pytest.raises(ValueError, match="unknown setting"):
+        refine_pose(robot, theta, target, iterations=3)
+    for dtype in (torch.float16, torch.bfloat16):
+        with pytest.raises(TypeError, match="float32 or float64"):
+            refine_pose(robot, theta.to(dtype), target.to(dtype))
 
 
 def test_refine_empty_batch():
     robot = load_robot("puma560")
-    theta, ok = refine(robot, torch.zeros(0, 6, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64))
-    assert theta.shape == (0, 6) and ok.shape == (0,)
+    sol = refine(robot, torch.zeros(0, 6, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64))
+    assert sol.theta.shape == (0, 6) and sol.converged.shape == (0,)
 
 
 def test_bad_fit_and_solver_arguments(ur5):
     robot, solver, _, target = ur5
-    with pytest.raises(ValueError, match="task"):
-        LearnedIK.fit(robot, task="orientation")
-    with pytest.raises(TypeError, match="seed"):
-        LearnedIK.fit(robot, seed=1.5)
-    with pytest.raises(TypeError, match="n_samples"):
-        LearnedIK.fit(robot, n_samples=True)
-    with pytest.raises(ValueError, match="n_samples"):
-        LearnedIK.fit(robot, n_samples=10, model=KMeans(20))
+    with pytest.raises(ValueError, match="seed"):
+        PoseIK(robot, seed=1.5)
+    with pytest.raises(TypeError, match="samples"):
+        PoseIK(robot, samples=True)
+    with pytest.raises(ValueError, match="n_samples=10 should be >= prototypes=20"):
+        PoseIK(robot, prototypes=20, samples=10).fit()
+    with pytest.raises(ValueError, match="exceeds the limit"):
+        PoseIK(robot, samples=10**12)
     with pytest.raises(TypeError, match="robot"):
-        LearnedIK.fit("ur5")
-    with pytest.raises(TypeError, match="model"):
-        LearnedIK.fit(robot, model=object())
+        PoseIK("ur5")
+    with pytest.raises(ValueError, match=r"theta must have shape \[N, 6\]"):
+        PoseIK(robot, prototypes=4).fit(torch.zeros(20, 5, dtype=torch.float64))
+    with pytest.raises(ValueError, match="NaN"):
+        PoseIK(robot, prototypes=4).fit(torch.full((20, 6), math.nan, dtype=torch.float64))
+    with pytest.raises(ValueError, match="not fitted"):
+        PoseIK(robot).solve(target)
     for bad in (0, -1, 2.0, True):
         with pytest.raises(ValueError, match="max_solutions"):
             solver.solve_all(target, max_solutions=bad)
-    with pytest.raises(ValueError, match="prototypes must have shape"):
-        LearnedIK(KMeans(4, seed=0).fit(torch.randn(20, 5, dtype=torch.float64)), robot, task="pose")
-    with pytest.raises(ValueError, match="not fitted"):
-        LearnedIK(KMeans(4), robot, task="pose")
-    with pytest.raises(ValueError, match="task"):
-        LearnedIK(KMeans(4, seed=0).fit(torch.randn(20, 15, dtype=torch.float64)), robot)
+    for dtype in (torch.float16, torch.bfloat16):
+        with pytest.raises(TypeError, match="float32 or float64"):
+            solver.solve(target.to(dtype))
+
+
+@pytest.mark.parametrize("mask, match", [
+    ([1, 1, 1], r"shape \[6\]"),
+    ([1, 1, 1, 0, 0, 0.5], "0 \\(free\\) or 1"),
+    ([0, 0, 0, 0, 0, 0], "at least one"),
+    ("abc", "mask"),
+    (torch.ones(3, 6), "broadcast"),
+])
+def test_bad_masks_are_refused(ur5, mask, match):
+    _, solver, _, target = ur5
+    with pytest.raises((ValueError, TypeError), match=match):
+        solver.solve(target, mask=mask)
 
 
 def test_position_task_on_a_urdf(position_solver):
@@ -167,5 +187,8 @@ def test_position_task_on_a_urdf(position_solver):
     sol = position_solver.solve(x)
     assert sol.converged.float().mean() >= 0.95
     assert (robot.fk(sol.theta[sol.converged]) - x[sol.converged]).norm(dim=-1).max() <= 1e-6
-    with pytest.raises(ValueError, match=r"\[\.\.\., 3\]"):
-        position_solver.solve(robot.fk_pose(theta))
+    # the same as a pose target with the position mask
+    pose = robot.fk_pose(theta)
+    masked = position_solver.solve(pose, mask=[1, 1, 1, 0, 0, 0])
+    assert masked.converged.float().mean() >= 0.95
+    assert (robot.fk(masked.theta[masked.converged]) - x[masked.converged]).norm(dim=-1).max() <= 1e-6

@@ -133,10 +133,17 @@ def test_tree_kinematics_equal_the_urdf_equations(tree):
 
 
 @pytest.mark.parametrize("batch", [1, 7])
-def test_numpy_kernel_equals_the_urdf_equations(tree, batch):
+def test_compiled_kernel_equals_the_urdf_equations(tree, batch):
+    from torchik import _numba
+
+    if not _numba.ENV_ENABLED:
+        pytest.skip("numba is not installed (the 'fast' extra)")
+    from torchik.ik import IKSettings, _compiled
+    from torchik.ik.pose import compiled_arm
+
     theta = random_joints(tree, batch, seed=3)
     theta[:, 0] = torch.linspace(-7, 7, batch, dtype=torch.float64)
-    pose, jac = tree.pose_and_jacobian_numpy(theta.numpy())
+    pose, jac = _compiled.fk_jacobian(theta.numpy(), compiled_arm(tree, IKSettings())[0])
     assert pose.shape == (batch, 4, 4) and jac.shape == (batch, 6, tree.dof)
     for q, p, j in zip(theta, pose, jac):
         ref_pose, ref_jac = reference_fk(TREE_PATH, q.tolist())

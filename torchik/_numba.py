@@ -10,19 +10,56 @@
 from __future__ import annotations
 
 import os
+import warnings
 
-try:  # the optional extra
-    import numba
-    from numba import njit, prange
-except ImportError:  # pragma: no cover - exercised by the fallback tests through each path's ENABLED
-    numba = njit = prange = None
+_OFF = os.environ.get("TORCHIK_NUMBA", "1") == "0"
+if _OFF:  # switched off: numba is never imported
+    numba = prange = None
+else:
+    try:  # the optional extra
+        import numba
+        from numba import prange
+    except ImportError:  # pragma: no cover - exercised by the fallback tests through each path's ENABLED
+        numba = prange = None
 
 __all__ = ["AVAILABLE", "ENV_ENABLED", "njit", "numba", "prange", "set_threads", "threads"]
 
 AVAILABLE = numba is not None
-"""Whether numba could be imported."""
-ENV_ENABLED = AVAILABLE and os.environ.get("TORCHIK_NUMBA", "1") != "0"
+"""Whether numba could be imported (False, without importing it, when ``TORCHIK_NUMBA=0``)."""
+ENV_ENABLED = AVAILABLE and not _OFF
 """Whether numba imports and ``TORCHIK_NUMBA`` is not ``0``."""
+
+_warned = False
+
+
+def njit(*args, **options):
+    """``numba.njit`` that still compiles where no cache can be written (a read-only installation and home).
+
+    With ``cache=True`` numba needs a writable ``__pycache__`` beside the source, or a user cache directory
+    (``NUMBA_CACHE_DIR``); where neither exists it refuses at decoration time. The kernels are then compiled in
+    memory for each process instead, with one warning.
+    """
+    if args and callable(args[0]):
+        return njit(**options)(args[0])
+
+    def decorate(fn):
+        global _warned
+        try:
+            return numba.njit(**options)(fn)
+        except RuntimeError as err:
+            if not options.get("cache") or "cannot cache" not in str(err):
+                raise
+            if not _warned:
+                _warned = True
+                warnings.warn(
+                    f"torchik: numba cannot cache the compiled kernels here ({err}); they are compiled in memory "
+                    "for each process (set NUMBA_CACHE_DIR to a writable folder to keep them)",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            return numba.njit(**{**options, "cache": False})(fn)
+
+    return decorate
 
 
 def threads() -> int:

@@ -36,14 +36,19 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``torchik ik`` argument parser."""
     parser = _Parser(prog="torchik ik", description="Pose inverse kinematics for serial arms.")
     sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=_Parser)
-    fit = sub.add_parser("fit", help="fit a LearnedIK solver, report its held-out success and save it")
+    fit = sub.add_parser("fit", help="fit a PoseIK solver, report its held-out success and save it",
+        description="Fit a PoseIK solver for a URDF or built-in robot, report its held-out success and warm timings, "
+        "and save it (PoseIK.load reads the file).")
     fit.add_argument("--robot", required=True, help="URDF file or built-in robot name (planar2r, puma560, hp6)")
     fit.add_argument("--end-link", default=None, help="end-effector link (default: the chain's only leaf)")
     fit.add_argument("--task", choices=("pose", "position"), default="pose", help="target kind (default pose)")
     fit.add_argument("--samples", type=int, default=None, help="joint samples for the seed model (default: auto)")
     fit.add_argument("--seed", type=int, default=0, help="seed of the samples and the seed model (default 0)")
     fit.add_argument("--test", type=int, default=1000, help="held-out poses to test on (default 1000)")
-    fit.add_argument("--out", required=True, help="file to save the solver to (LearnedIK.load reads it)")
+    fit.add_argument("--out", required=True, help="file to save the solver to (PoseIK.load reads it)")
+    fit.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    fit.add_argument("--backend", choices=("auto", "compiled", "torch"), default="auto",
+                     help="solver backend (default auto: compiled when numba is installed)")
     return parser
 
 
@@ -54,46 +59,50 @@ def _check_args(args: argparse.Namespace) -> None:
         raise _UsageError(f"--seed: must be in [0, 2**63 - 1], got {args.seed}")
     if not 1 <= args.test <= 1_000_000:
         raise _UsageError(f"--test: must be in [1, 1000000], got {args.test}")
-    out = Path(args.out)
-    if out.is_dir():
-        raise _UsageError(f"--out: {str(out)!r} is a directory; expected a file path")
-    if not out.parent.is_dir():
-        raise _UsageError(f"--out: folder {str(out.parent)!r} does not exist")
 
 
 def _reached(robot, theta, target, tol: float, rot_tol: float):
     """Independent check of an answer: forward kinematics within the tolerances and joints within limits."""
-    import torch
+    from torchik.ik._torch import rotation_log
 
     pose = robot.fk_pose(theta)
     if target.shape[-1] == 4:
         pos = (pose[..., :3, 3] - target[..., :3, 3]).norm(dim=-1)
-        # ‖R − R*‖_F = 2√2 sin(φ/2)
-        chord = (pose[..., :3, :3] - target[..., :3, :3]).flatten(-2).norm(dim=-1) / (2 * math.sqrt(2))
-        ok = (pos <= tol) & (2 * torch.asin(chord.clamp(max=1.0)) <= rot_tol)
+        rel = target[..., :3, :3] @ pose[..., :3, :3].transpose(-1, -2)
+        angle = rotation_log(rel.reshape(-1, 3, 3)).norm(dim=-1).reshape(pos.shape)
+        ok = (pos <= tol) & (angle <= rot_tol)
     else:
         ok = (pose[..., : target.shape[-1], 3] - target).norm(dim=-1) <= tol
-    lo, hi = robot.joint_limits.unbind(-1)
-    return ok & ((theta >= lo) & (theta <= hi)).all(dim=-1)
+    return ok & robot.within_limits(theta)
 
 
 def _run_fit(args: argparse.Namespace) -> int:
     import torch
 
     from torchik.data import make_dataset
-    from torchik.ik import LearnedIK
+    from torchik.ik import PoseIK
+    from torchik.ik.pose import check_output_path
     from torchik.robots import load_robot
 
+    try:
+        out = check_output_path(args.out, args.overwrite, "--out")
+    except ValueError as err:
+        raise _UsageError(str(err)) from None
     robot = load_robot(args.robot, end_link=args.end_link)
     # IK steps are a few dozen operations on tiny tensors: a second intra-op thread only adds synchronisation
-    # (measured on the loaded 2-core development machine: a batch-1 iiwa solve took 150 ms with two threads, 7 ms
-    # with one).
+    # (measured on a loaded 2-core machine: a batch-1 iiwa solve took 150 ms with two threads, 7 ms with one).
     torch.set_num_threads(1)
     start = time.perf_counter()
-    solver = LearnedIK.fit(robot, task=args.task, n_samples=args.samples, seed=args.seed)
+    solver = PoseIK(robot, samples=args.samples, seed=args.seed, backend=args.backend).fit()
     fit_s = time.perf_counter() - start
     theta = make_dataset(robot, sampling="joint", n=args.test, seed=(args.seed + 1) % (_MAX_SEED + 1)).theta
     target = robot.fk_pose(theta) if args.task == "pose" else robot.fk(theta)
+    print("compiling or loading the IK kernels (the first run on a machine compiles them: about a minute) ...",
+          file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    solver.solve(target[:1])
+    solver.solve(target[: min(args.test, 16)])
+    warm_s = time.perf_counter() - start
     start = time.perf_counter()
     sol = solver.solve(target)
     batch_us = (time.perf_counter() - start) / args.test * 1e6
@@ -102,14 +111,19 @@ def _run_fit(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         solver.solve(target[i : i + 1])
         single.append(time.perf_counter() - start)
-    ok = _reached(robot, sol.theta, target, solver.tol, solver.rot_tol) & sol.converged
-    solver.save(args.out)
+    s = solver.settings
+    tol = s.position_tol(robot.reach)
+    ok = _reached(robot, sol.theta, target, tol, s.rot_tol) & sol.converged
+    solver.save(out, overwrite=args.overwrite)
     print(f"robot {robot.name} ({robot.dof} joints, end link {robot.end_link}), task {args.task}")
-    print(f"seed model: {solver.prototypes.shape[0]} K-means prototypes; fit {fit_s:.1f} s")
-    tolerances = f"{solver.tol:g} m" + (f", {solver.rot_tol:g} rad" if args.task == "pose" else "")
+    print(f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s; backend {args.backend}")
+    tolerances = f"{tol:g} m" + (f", {s.rot_tol:g} rad" if args.task == "pose" else "")
     print(f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, within limits)")
-    print(f"solve: {batch_us:.0f} us/query at batch {args.test}, {statistics.median(single) * 1e6:.0f} us median at batch 1")
-    print(f"saved to {args.out}")
+    print(
+        f"solve (warm, one thread): {batch_us:.0f} us/query at batch {args.test}, "
+        f"{statistics.median(single) * 1e6:.0f} us median at batch 1 (warm-up and compilation: {warm_s:.1f} s)"
+    )
+    print(f"saved to {out}")
     return 0
 
 

@@ -321,60 +321,6 @@ def _forward(kernel: _Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torc
     return _forward_narrow(kernel, theta, jacobian)
 
 
-def _numpy_kernel(kernel: _Kernel) -> tuple:
-    """The float64 arrays :func:`_forward_numpy` reads: offset-times-basis, offset-times-const, steps, axes, revolute.
-
-    The origin is folded into each joint's basis (``O (B c + C) = (O B) c + O C``), one product less per step.
-    """
-    dof = kernel.offsets.shape[0]
-    basis = kernel.basis.numpy().reshape(dof, 4, 4, 4).transpose(0, 3, 1, 2)  # [dof, m, 4, 4]: B_m as matrices
-    folded = (kernel.offsets.numpy()[:, None] @ basis).reshape(dof, 4, 16)  # [dof, m, 16]
-    const = (kernel.offsets.numpy() @ kernel.const.numpy().reshape(dof, 4, 4)).reshape(dof, 16)
-    steps = tuple(s if isinstance(s, int) else s[0].numpy() for s in kernel.steps)
-    revolute = None if kernel.revolute is None else kernel.revolute.numpy()[:, 0, 0]
-    return folded, const, steps, kernel.axes.numpy(), revolute
-
-
-def _forward_numpy(arrays: tuple, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_forward_narrow` in NumPy float64 for a handful of rows: pose ``[B, 4, 4]``, Jacobian ``[B, 6, dof]``.
-
-    A NumPy call on a few small arrays costs a fraction of a torch call's dispatch, which is the whole time
-    of an IK step at batch 1. The arithmetic is the same up to rounding (the sums may run in another order),
-    so it serves iterations whose answer is judged against a tolerance, not bit-exact kinematics.
-    """
-    folded, const, steps, axes, revolute = arrays
-    n, dof = theta.shape
-    coef = np.empty((dof, n, 4))
-    c = np.cos(theta.T)
-    coef[:, :, 0] = c
-    coef[:, :, 1] = np.sin(theta.T)
-    coef[:, :, 2] = 1.0 - c
-    coef[:, :, 3] = theta.T
-    # [dof, B, 4] @ [dof, 4, 16]: each joint's local transform (origin times joint motion), flattened.
-    local = (coef @ folded + const[:, None]).reshape(dof, n, 4, 4)
-    frames = np.empty((dof, n, 4, 4))
-    pose = None
-    for step in steps:
-        t = local[step] if isinstance(step, int) else step
-        pose = t if pose is None else pose @ t
-        if isinstance(step, int):
-            frames[step] = pose
-    if pose.ndim == 2:  # a chain of fixed joints only has no batch dimension yet
-        pose = np.broadcast_to(pose, (n, 4, 4))
-    zp = frames @ axes[:, None]  # [dof, B, 4, 2]: each joint's world axis z (column 0) and origin p (column 1)
-    z = zp[:, :, :3, 0]
-    r = pose[:, :3, 3] - zp[:, :, :3, 1]
-    jac = np.empty((6, dof, n))
-    jac[0] = z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1]
-    jac[1] = z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2]
-    jac[2] = z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]
-    jac[3:] = z.transpose(2, 0, 1)
-    if revolute is not None:
-        jac[:3, ~revolute] = z[~revolute].transpose(2, 0, 1)
-        jac[3:, ~revolute] = 0.0
-    return pose, jac.transpose(2, 0, 1)
-
-
 class Robot:
     """A serial-chain robot: forward kinematics, Jacobian and (for the built-ins) closed-form IK.
 
@@ -436,7 +382,6 @@ class Robot:
         # detour does not lose the float64 offsets.
         master = _kernel_from_chain(chain, self.joint_types)
         self._kernels: dict[tuple[torch.dtype, torch.device], _Kernel] = {(torch.float64, torch.device("cpu")): master}
-        self._numpy_arrays: tuple | None = None
         self._chain_arrays: tuple | None = None
         self._ik_solver = ik_solver
 
@@ -518,24 +463,8 @@ class Robot:
         lead = theta.shape[:-1]
         return pose.reshape(*lead, 4, 4), None if jac is None else jac.reshape(*lead, 6, self.dof)
 
-    def pose_and_jacobian_numpy(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`pose_and_jacobian` of a few float64 NumPy rows, without torch's per-call overhead.
-
-        For iterative solvers at batch 1, where a torch call's fixed cost dominates. Unchecked; equal to
-        :meth:`pose_and_jacobian` up to rounding (about 1e-15), not bit for bit.
-
-        Args:
-            theta: Joint values, float64. Shape ``[B, dof]``.
-
-        Returns:
-            ``(pose [B, 4, 4], jacobian [B, 6, dof])``, float64 arrays.
-        """
-        if self._numpy_arrays is None:
-            self._numpy_arrays = _numpy_kernel(self._kernels[(torch.float64, torch.device("cpu"))])
-        return _forward_numpy(self._numpy_arrays, theta)
-
     def serial_chain_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The chain as plain float64 arrays, base to tip, for compiled kernels (:mod:`torchik.ik.fast`).
+        """The chain as plain float64 arrays, base to tip, for compiled kernels (:mod:`torchik.ik._compiled`).
 
         Read from the same pytorch-kinematics chain as the torch kernel: step s multiplies the pose by
         ``origins[s]`` and then, if ``joint[s] >= 0``, by the motion of actuated joint ``joint[s]`` about (or,
@@ -1131,3 +1060,36 @@ def load_robot(
         dtype=dtype,
         device=device,
     )
+
+
+def orthonormalize(pose: torch.Tensor) -> torch.Tensor:
+    """The nearest rigid transform of each (rounded or slightly skewed) pose: rotation by SVD, last row 0 0 0 1.
+
+    The rotation becomes ``U Vᵀ`` of ``R = U Σ Vᵀ`` (the orthonormal matrix nearest in the Frobenius norm), with the
+    sign of the last singular direction flipped where that is needed for det +1; the translation is kept.
+
+    Args:
+        pose: Homogeneous transforms. Shape ``[..., 4, 4]``.
+
+    Returns:
+        Rigid transforms, same shape and dtype.
+
+    Raises:
+        TypeError: For a non-tensor or a non-floating-point tensor.
+        ValueError: For a wrong shape or non-finite values.
+    """
+    if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
+        kind = pose.dtype if isinstance(pose, torch.Tensor) else type(pose).__name__
+        raise TypeError(f"orthonormalize: pose must be a floating-point tensor, got {kind}")
+    if pose.ndim < 2 or pose.shape[-2:] != (4, 4):
+        raise ValueError(f"orthonormalize: pose must have shape [..., 4, 4], got {tuple(pose.shape)}")
+    if not bool(torch.isfinite(pose).all()):
+        raise ValueError("orthonormalize: pose contains NaN or inf")
+    u, _, vh = torch.linalg.svd(pose[..., :3, :3])
+    sign = torch.sign(torch.linalg.det(u @ vh))
+    u = torch.cat([u[..., :2], u[..., 2:] * sign[..., None, None]], dim=-1)
+    out = torch.zeros_like(pose)
+    out[..., :3, :3] = u @ vh
+    out[..., :3, 3] = pose[..., :3, 3]
+    out[..., 3, 3] = 1.0
+    return out

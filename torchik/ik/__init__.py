@@ -1,31 +1,46 @@
 """Inverse kinematics: learned seeds refined to machine-level accuracy.
 
-Two uses share one idea, a learned model's estimate refined by an exact iterative solver:
+* :class:`PoseIK`: pose IK for any serial arm. A K-means quantizer fitted on joint-space samples supplies seeds on
+  every branch; bounded Levenberg-Marquardt refines them within the joint limits. One algorithm
+  (:mod:`torchik.ik.spec`), two backends: compiled (numba, the ``fast`` extra) and torch (CPU, CUDA, autograd).
+* :class:`HybridIK`: the study's position solver, a fitted local model's estimate refined by :func:`refine`.
+* :func:`refine_pose` and :func:`refine`: the refinements alone, from given joint values.
 
-* The study's hybrid IK (position targets at a fixed orientation, one branch): a local model answers a query in
-  microseconds but only approximately (test errors 1e-7 to 1e-2 rad²); a few damped-least-squares steps of
-  :func:`refine` from that estimate reach the target to 1e-9 m, because the estimate already lies in the
-  basin of the right branch. ``LearnedIK(model, robot)`` chains the two and reports queries the model does
-  not know (``in_domain`` false) instead of answering them.
-* Pose IK for real arms (full 6-D targets, joint limits, every branch): :meth:`LearnedIK.fit` fits a K-means
-  quantizer on joint-space samples ``[pose feature; θ]``; its nearest prototypes seed the bounded
-  Levenberg-Marquardt of :func:`refine_pose` (:mod:`torchik.ik.solver`). With numba installed (the ``fast``
-  extra) float64 CPU targets run through one compiled kernel per target (:mod:`torchik.ik.fast`).
-
-Modules: :mod:`torchik.ik.refine` (the refinements), :mod:`torchik.ik.solver` (``LearnedIK``),
-:mod:`torchik.ik.kernels` (unchecked batched kernels) and :mod:`torchik.ik.fast` (the optional compiled path).
+Every solver returns an :class:`IKSolution`.
 """
 
-from torchik.ik.refine import POSE_ROT_TOL, POSE_TOL, IKSolution, pose_error, refine, refine_pose
-from torchik.ik.solver import SOLUTION_SEPARATION, LearnedIK
+from __future__ import annotations
 
-__all__ = [
-    "IKSolution",
-    "LearnedIK",
-    "refine",
-    "refine_pose",
-    "pose_error",
-    "POSE_TOL",
-    "POSE_ROT_TOL",
-    "SOLUTION_SEPARATION",
-]
+import warnings
+
+from torchik.ik.hybrid import HybridIK
+from torchik.ik.pose import BACKENDS, PoseIK
+from torchik.ik.refine import refine, refine_pose
+from torchik.ik.solution import IKSolution
+from torchik.ik.spec import IKSettings, default_prototypes
+
+__all__ = ["BACKENDS", "HybridIK", "IKSettings", "IKSolution", "LearnedIK", "PoseIK", "default_prototypes",
+           "refine", "refine_pose"]
+
+
+class LearnedIK:
+    """Deprecated: ``LearnedIK(model, robot)`` is :class:`HybridIK`, ``LearnedIK.fit(robot)`` is ``PoseIK(robot).fit()``
+    and ``LearnedIK.load`` is :meth:`PoseIK.load`. Kept for one release; each use warns."""
+
+    def __new__(cls, model, robot, **kwargs):
+        _deprecated("LearnedIK(model, robot)", "HybridIK(model, robot)")
+        return HybridIK(model, robot, **kwargs)
+
+    @staticmethod
+    def fit(robot, *, n_samples=None, seed=0, **kwargs):
+        _deprecated("LearnedIK.fit(robot)", "PoseIK(robot, samples=..., seed=...).fit()")
+        return PoseIK(robot, samples=n_samples, seed=seed, **kwargs).fit()
+
+    @staticmethod
+    def load(path, robot):
+        _deprecated("LearnedIK.load", "PoseIK.load")
+        return PoseIK.load(path, robot)
+
+
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn(f"{old} is deprecated and will be removed; use {new}", DeprecationWarning, stacklevel=3)

@@ -1,76 +1,110 @@
-"""Exact refinement of joint angles: damped least squares for the study's position targets (:func:`refine`)
-and bounded Levenberg-Marquardt for full 6-D poses within joint limits (:func:`refine_pose`).
-
-The solver of :mod:`torchik.ik.solver` seeds these from learned local models.
-"""
+"""Refinement from given joint values: :func:`refine_pose` (the pose solver's bounded Levenberg-Marquardt, one seed
+per target, on either backend) and :func:`refine` (the study's damped least squares towards positions at the
+robot's fixed orientation, seeded by a local model)."""
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from torchik.ik import fast, kernels
+from torchik.ik import _torch
+from torchik.ik.checks import check_mask, check_pose_targets, check_theta
+from torchik.ik.solution import IKSolution
+from torchik.ik.spec import IKSettings
 from torchik.linalg import damped_least_squares
 from torchik.robots import Robot
 
-__all__ = ["IKSolution", "POSE_TOL", "POSE_ROT_TOL", "POSE_MAX_ITER", "POSE_DAMPING", "pose_error", "refine", "refine_pose"]
-
-POSE_TOL = 1e-6
-"""Default position tolerance of the pose solver (m)."""
-POSE_ROT_TOL = 1e-6
-"""Default orientation tolerance of the pose solver (rad)."""
-POSE_MAX_ITER = 12
-"""Default iterations per seed (per round of seeds on the torch path). Measured from the compiled path's
-corrected seeds, 3000 poses per arm: 100 % success on the UR5, PUMA, HP6 and iiwa 14 at 10, 12 and 15, with 6 to
-10 % fewer LM steps at 12 than at 15; the torch/NumPy fallback missed 2 UR5 poses in 3000 at 10, none at 12."""
-POSE_DAMPING = 1e-9
-"""λ̄ of the pose solver's Levenberg-Marquardt damping (m², a floor that keeps singular poses solvable)."""
-
-class IKSolution(NamedTuple):
-    """Answer of :meth:`LearnedIK.solve`.
-
-    Attributes:
-        theta: Joint angles. With a local seed model NaN where the target is out of the model's domain; with
-            a quantizer seed model always finite and within the joint limits. Shape ``[..., dof]``.
-        converged: True where the target was reached within the tolerance. Shape ``[...]``.
-        in_domain: True where the model knows the target's region. Shape ``[...]``.
-    """
-
-    theta: Tensor
-    converged: Tensor
-    in_domain: Tensor
+__all__ = ["refine", "refine_pose", "check_targets"]
 
 
-def pose_error(robot: Robot, pose: Tensor, target: Tensor, orientation: Tensor | None) -> Tensor:
-    """Task-space error of a pose: position error, then (with an orientation) the rotation error.
+def refine_pose(
+    robot: Robot,
+    theta0: Tensor,
+    target: Tensor,
+    *,
+    mask: Tensor | None = None,
+    backend: str = "auto",
+    settings: IKSettings | None = None,
+    **options,
+) -> IKSolution:
+    """Bounded Levenberg-Marquardt from ``theta0`` towards full (or masked) poses: the step of :mod:`torchik.ik.spec`.
 
-    The rotation error is ``½ Σ_i r_i × r*_i`` over the columns of the current and target rotation matrices,
-    the usual first-order rotation vector that vanishes exactly at the target orientation.
+    Every seed runs to convergence or ``max_iter`` steps (no give-up rule: there is no other seed to try); the answer
+    lies within the joint limits. For a redundant arm the step is the minimum-norm one, so the answer stays near the
+    seed.
+
+    Autograd: where ``theta0`` or ``target`` requires grad (and grad mode is on) the iterations run on the torch
+    backend and ``theta`` carries the gradient of the unrolled iterations (clipped joints get none).
 
     Args:
-        robot: The robot (for ``task_dim``).
-        pose: End-effector poses. Shape ``[B, 4, 4]``.
-        target: Target positions. Shape ``[B, task_dim]``.
-        orientation: Target rotation, or None for position only. Shape ``[3, 3]``.
-
-    Shape:
-        - pose: ``[B, 4, 4]``
-        - target: ``[B, task_dim]``
-        - orientation: ``[3, 3]``
-        - output: ``[B, task_dim]`` or ``[B, task_dim + 3]``
+        robot: The robot.
+        theta0: Initial joint values, broadcast against the targets. Shape ``[..., dof]``.
+        target: Target poses in the base frame. Shape ``[..., 4, 4]``.
+        mask: Constrained components, as in :meth:`PoseIK.solve`.
+        backend: ``"auto"``, ``"compiled"`` or ``"torch"`` (see :data:`torchik.ik.pose.BACKENDS`).
+        settings: An :class:`IKSettings` (default its defaults: 12 steps, 1e-6 m, 1e-6 rad).
+        **options: Settings overriding ``settings`` (``max_iter``, ``tol``, ``rot_tol``, ``damping``, ...).
 
     Returns:
-        The stacked error. Shape ``[B, task_dim]`` or ``[B, task_dim + 3]``.
+        :class:`IKSolution` ``[...]`` (``in_domain`` True, ``seeds`` 1, or 0 for targets beyond the reach).
+
+    Raises:
+        TypeError, ValueError: For bad inputs or settings (naming ``refine_pose`` and the argument).
     """
-    err = target - pose[:, : robot.task_dim, 3]
-    if orientation is None:
-        return err
-    rot = pose[:, :3, :3]
-    rot_err = 0.5 * torch.cross(rot, orientation.expand_as(rot), dim=-2).sum(dim=-1)
-    return torch.cat([err, rot_err], dim=-1)
+    from torchik.ik.pose import BACKENDS, compiled_arm
+    from torchik import _numba
+
+    owner = "refine_pose"
+    if not isinstance(robot, Robot):
+        raise TypeError(f"{owner}: robot must be a torchik Robot, got {type(robot).__name__}")
+    check_pose_targets(target, owner)
+    lead = tuple(target.shape[:-2])
+    theta0 = check_theta(theta0, robot.dof, lead, owner)
+    if settings is not None and not isinstance(settings, IKSettings):
+        raise TypeError(f"{owner}: settings must be an IKSettings, got {type(settings).__name__}")
+    s = (settings or IKSettings()).replace(owner, **options) if options else (settings or IKSettings())
+    if backend not in BACKENDS:
+        raise ValueError(f"{owner}: backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "compiled" and not _numba.ENV_ENABLED:
+        raise ValueError(f"{owner}: backend 'compiled' is unavailable; pip install 'torchik[fast]'")
+    m = torch.ones(6, dtype=target.dtype, device=target.device).expand(*lead, 6) if mask is None else check_mask(
+        mask, lead, target, owner
+    )
+    dof = robot.dof
+    flat_t = theta0.reshape(-1, dof).to(target.dtype)
+    goal = target.reshape(-1, 4, 4)
+    mk = m.reshape(-1, 6)
+    partial = (mk == 0).any(-1)
+    grad = torch.is_grad_enabled() and (theta0.requires_grad or target.requires_grad)
+    if grad and backend == "compiled":
+        raise ValueError(f"{owner}: backend 'compiled' has no autograd; use backend='torch' for inputs that require grad")
+    compiled = backend == "compiled" or (
+        backend == "auto" and not grad and _numba.ENV_ENABLED and target.dtype == torch.float64
+        and target.device.type == "cpu"
+    )
+    if goal.shape[0] == 0:
+        return IKSolution.empty(lead, dof, target)
+    if compiled:
+        if target.device.type != "cpu":
+            raise ValueError(f"{owner}: backend 'compiled' runs on the CPU, got {target.device}; use backend='torch'")
+        from torchik.ik import _compiled as c
+
+        arm, params = compiled_arm(robot, s)
+        arrays = [np.ascontiguousarray(a.detach().cpu().numpy(), dtype=np.float64) for a in (flat_t[:, None], goal, mk)]
+        out = c.refine(*arrays, partial.cpu().numpy(), arm, params, False)
+        theta, ok, steps, pe, re = (torch.from_numpy(a)[:, 0] for a in out)
+        theta, pe, re = theta.to(target.dtype), pe.to(target.dtype), re.to(target.dtype)
+    else:
+        b = _torch.bounds(robot, target.dtype, target.device)
+        r = _torch.refine(robot, flat_t[:, None], goal, mk, partial, b, s, stall=False)
+        theta, ok, steps, pe, re = (f[:, 0] for f in r)
+    reachable = goal[:, :3, 3].norm(dim=-1) <= robot.reach
+    seeds = reachable.long().to(steps.device)
+    inside = torch.ones_like(ok)
+    return IKSolution(theta, ok, inside, pe, re, steps, seeds).reshape(lead)
 
 
 def check_targets(robot: Robot, x: Tensor, owner: str) -> None:
@@ -98,13 +132,13 @@ def refine(
     damping: float = 1e-12,
     max_step: float = 0.5,
     orientation: Tensor | None | str = "robot",
-) -> tuple[Tensor, Tensor]:
-    """Batched damped-least-squares IK refinement from initial joint angles.
+) -> IKSolution:
+    """The study's hybrid refinement: damped least squares from a model's estimate towards positions.
 
-    Each iteration solves ``Δθ = Jᵀ (J Jᵀ + λ I)⁻¹ e`` with ``J`` the geometric Jacobian rows that match the
-    error ``e`` (position, plus orientation when the robot has a fixed one); a step longer than ``max_step``
-    is scaled down to it, so a poor seed near a singularity cannot jump across the workspace. Converged
-    queries are frozen.
+    Each iteration solves ``Δθ = Jᵀ (J Jᵀ + λ I)⁻¹ e`` with ``J`` the geometric Jacobian rows matching the error ``e``
+    (position, plus the rotation vector ``log(R* Rᵀ)`` when the robot has a fixed orientation); a step longer than
+    ``max_step`` is scaled down to it, so a poor seed near a singularity cannot jump across the workspace. Converged
+    queries are frozen. No joint limits: the seed's branch is kept.
 
     Args:
         robot: The robot.
@@ -112,31 +146,25 @@ def refine(
         target: Target end-effector positions. Shape ``[..., task_dim]``.
         max_iter: Maximum number of iterations.
         tol: Position tolerance in metres.
-        rot_tol: Orientation tolerance (norm of the rotation error, radians).
-        damping: λ, the DLS damping added to ``J Jᵀ`` (m² / rad²). Small, because the seeds are close:
-            a larger λ slows convergence at the workspace boundary (the planar arm's θ2 = 0).
+        rot_tol: Orientation tolerance (radians).
+        damping: λ, the DLS damping added to ``J Jᵀ``. Small, because the seeds are close: a larger λ slows
+            convergence at the workspace boundary (the planar arm's θ2 = 0).
         max_step: Largest joint step per iteration (Euclidean norm, radians).
-        orientation: ``"robot"`` uses ``robot.orientation`` (None for the planar arm and plain URDFs); a
-            ``[3, 3]`` rotation or None overrides it.
-
-    Shape:
-        - theta0: ``[..., dof]``
-        - target: ``[..., task_dim]``
-        - output: ``([..., dof], [...])``
+        orientation: ``"robot"`` uses ``robot.orientation`` (None for the planar arm and plain URDFs); a ``[3, 3]``
+            rotation or None overrides it.
 
     Returns:
-        ``(theta, converged)`` with shapes ``[..., dof]`` and ``[...]``.
+        :class:`IKSolution` ``[...]`` (``in_domain`` True, ``seeds`` 1).
 
     Raises:
-        ValueError: On mismatched shapes, non-finite inputs or bad settings.
+        TypeError, ValueError: On mismatched shapes, non-finite inputs or bad settings.
 
     Example:
         >>> from torchik.data import make_dataset
         >>> from torchik.robots import load_robot
         >>> robot = load_robot("puma560")
         >>> data = make_dataset(robot)
-        >>> theta, ok = refine(robot, data.theta + 0.05, data.x)
-        >>> bool(ok.all())
+        >>> bool(refine(robot, data.theta + 0.05, data.x).converged.all())
         True
     """
     check_targets(robot, target, "refine")
@@ -175,26 +203,26 @@ def refine(
 
     lead = theta0.shape[:-1]
     start = theta0.reshape(-1, robot.dof)
-    # The output is its own copy: the working set starts as the caller's tensor, and writing the working set
-    # back into a tensor it aliases is an error (max_iter=0 does exactly that).
+    # The output is its own copy: writing the working set back into a tensor it aliases is an error.
     theta = start.clone()
     goal = target.reshape(-1, robot.task_dim).to(theta.dtype)
-    # Error rows: position, then orientation; they are the Jacobian's leading rows (a 3-D task space with
-    # orientation uses all six, a planar or position-only task its first task_dim).
     rows = robot.task_dim + (3 if orientation is not None else 0)
-    converged = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device)
-    # The unconverged queries are worked on as compact tensors; converged ones are written back and dropped.
-    index = torch.arange(theta.shape[0], device=theta.device)
+    n = theta.shape[0]
+    converged = torch.zeros(n, dtype=torch.bool, device=theta.device)
+    steps = torch.zeros(n, dtype=torch.long, device=theta.device)
+    index = torch.arange(n, device=theta.device)
     work, work_goal = start, goal
     for iteration in range(max_iter + 1):
-        pose, jac = robot.pose_and_jacobian(work)
-        err = pose_error(robot, pose, work_goal, orientation)
+        err = _position_error(robot, work, work_goal, orientation)
+        jac = err[1]
+        err = err[0]
         done = err[:, : robot.task_dim].norm(dim=-1) <= tol
         if orientation is not None:
             done &= err[:, robot.task_dim :].norm(dim=-1) <= rot_tol
         if bool(done.any()):
             theta[index[done]] = work[done]
             converged[index[done]] = True
+            steps[index[done]] = iteration
             keep = ~done
             work, work_goal, index, jac, err = work[keep], work_goal[keep], index[keep], jac[keep], err[keep]
         if index.numel() == 0 or iteration == max_iter:
@@ -204,121 +232,19 @@ def refine(
         # Written so that max_step = inf leaves the step alone (inf / inf would be NaN).
         work = work + torch.where(norm > max_step, step * (max_step / norm), step)
     theta[index] = work
-    return theta.reshape(*lead, robot.dof), converged.reshape(lead)
+    steps[index] = max_iter
+    err = _position_error(robot, theta, goal, orientation)[0]
+    pos_err = err[:, : robot.task_dim].norm(dim=-1)
+    rot_err = err[:, robot.task_dim :].norm(dim=-1) if orientation is not None else torch.zeros_like(pos_err)
+    ones = torch.ones_like(converged)
+    return IKSolution(theta, converged, ones, pos_err, rot_err, steps, ones.long()).reshape(tuple(lead))
 
 
-def check_pose_targets(target: Tensor, owner: str) -> None:
-    """Raise TypeError/ValueError (naming ``owner``) unless ``target`` is a finite float ``[..., 4, 4]`` rigid transform."""
-    if not isinstance(target, Tensor):
-        raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
-    if not target.is_floating_point():
-        raise TypeError(f"{owner}: target must be a floating-point tensor, got {target.dtype}")
-    if target.ndim < 2 or target.shape[-2:] != (4, 4):
-        raise ValueError(f"{owner}: target poses must have shape [..., 4, 4], got {tuple(target.shape)}")
-    tol = max(1e-6, 100 * torch.finfo(target.dtype).eps)
-    if fast.ENABLED and target.dtype == torch.float64 and target.device.type == "cpu":
-        # The same tests in one compiled call (the torch ones below cost ~40 µs at batch 1); they only run
-        # again, below, to say what is wrong.
-        if fast.rigid_ok(target.detach().numpy().reshape(-1, 4, 4), tol):
-            return
-    if not bool(torch.isfinite(target).all()):
-        raise ValueError(f"{owner}: target contains NaN or inf; expected finite poses")
-    if target.numel() == 0:
-        return
-    # A target must be a rigid transform: orthonormal, right-handed rotation and last row (0, 0, 0, 1).
-    rot = target[..., :3, :3]
-    eye = torch.eye(3, dtype=target.dtype, device=target.device)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=target.dtype, device=target.device)
-    orthonormal = (rot.transpose(-1, -2) @ rot - eye).abs().amax(dim=(-2, -1)) <= tol
-    right_handed = (torch.cross(rot[..., 0], rot[..., 1], dim=-1) * rot[..., 2]).sum(-1) > 0
-    last_row = (target[..., 3, :] - bottom).abs().amax(dim=-1) <= tol
-    if not bool((orthonormal & right_handed & last_row).all()):
-        raise ValueError(
-            f"{owner}: target poses must be rigid transforms (orthonormal rotation with det +1, last row "
-            "0 0 0 1)"
-        )
-
-
-def check_settings(owner: str, max_iter: object, tol: object, rot_tol: object, damping: object) -> None:
-    """Raise TypeError/ValueError (naming ``owner``) unless the refinement settings are valid."""
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int):
-        raise TypeError(f"{owner}: max_iter must be an int, got {type(max_iter).__name__}")
-    if max_iter < 0:
-        raise ValueError(f"{owner}: max_iter must be >= 0, got {max_iter}")
-    for name, value in (("tol", tol), ("rot_tol", rot_tol), ("damping", damping)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"{owner}: {name} must be a number, got {type(value).__name__}")
-    for name, value in (("tol", tol), ("rot_tol", rot_tol)):
-        if not (value > 0 and math.isfinite(value)):
-            raise ValueError(f"{owner}: {name} must be a finite number > 0, got {value!r}")
-    if not (damping >= 0 and math.isfinite(damping)):
-        raise ValueError(f"{owner}: damping must be a finite number >= 0, got {damping!r}")
-
-
-def refine_pose(
-    robot: Robot,
-    theta0: Tensor,
-    target: Tensor,
-    *,
-    max_iter: int = 30,
-    tol: float = POSE_TOL,
-    rot_tol: float = POSE_ROT_TOL,
-    damping: float = POSE_DAMPING,
-) -> tuple[Tensor, Tensor]:
-    """Bounded Levenberg-Marquardt refinement of joint angles towards full 6-D target poses.
-
-    Each step solves ``(Jᵀ J + (w|e|² + λ̄) I) Δθ = Jᵀ e`` (Sugihara's damping, with the weight w of
-    :data:`torchik.ik.kernels.ERROR_DAMPING`) for the error ``e`` made of the position difference and the
-    rotation vector ``log(R* Rᵀ)``, both in the base frame, and ``J`` the geometric Jacobian; then continuous
-    joints are wrapped and every other joint is clipped to its limits. For a redundant arm the step is the
-    minimum-norm one, so the answer stays near the seed.
-
-    Autograd: where ``theta0`` or ``target`` requires grad (and grad mode is on), the iterations run in torch
-    and ``theta`` carries the gradient of the unrolled iterations (at a converged 6-DOF answer, the
-    implicit-function theorem's ``dθ = J⁻¹ ξ``; clipped joints get none). Otherwise float64 CPU batches take
-    the compiled path of :mod:`torchik.ik.fast` (or NumPy without numba), whose answer has no history.
-
-    Args:
-        robot: The robot.
-        theta0: Initial joint angles, inside the limits. Shape ``[..., dof]``.
-        target: Target end-effector poses (homogeneous, base frame). Shape ``[..., 4, 4]``.
-        max_iter: Most iterations.
-        tol: Position tolerance in metres.
-        rot_tol: Orientation tolerance in radians (the angle between the orientations).
-        damping: λ̄, the constant part of the damping.
-
-    Shape:
-        - theta0: ``[..., dof]``
-        - target: ``[..., 4, 4]``
-        - output: ``([..., dof], [...])``
-
-    Returns:
-        ``(theta [..., dof], converged [...])``; ``theta`` always lies within the joint limits.
-
-    Raises:
-        TypeError: For non-tensor or integer inputs.
-        ValueError: On mismatched shapes, non-finite inputs or bad settings.
-    """
-    check_pose_targets(target, "refine_pose")
-    if not isinstance(theta0, Tensor) or not theta0.is_floating_point():
-        kind = theta0.dtype if isinstance(theta0, Tensor) else type(theta0).__name__
-        raise TypeError(f"refine_pose: theta0 must be a floating-point tensor, got {kind}")
-    if theta0.shape[-1:] != (robot.dof,) or theta0.shape[:-1] != target.shape[:-2]:
-        raise ValueError(
-            f"refine_pose: theta0 must have shape [..., {robot.dof}] with the leading dimensions of target "
-            f"{tuple(target.shape)}, got {tuple(theta0.shape)}"
-        )
-    if not bool(torch.isfinite(theta0).all()):
-        raise ValueError("refine_pose: theta0 contains NaN or inf; expected finite joint angles")
-    check_settings("refine_pose", max_iter, tol, rot_tol, damping)
-    lead = theta0.shape[:-1]
-    theta = theta0.reshape(-1, robot.dof)
-    goal = target.reshape(-1, 4, 4).to(theta.dtype)
-    bounds = kernels.joint_bounds(robot.joint_limits, robot.joint_types, theta)
-    out = kernels.refine_batch(
-        robot, kernels.project(theta, bounds), goal, bounds, width=1, rows=6, max_iter=max_iter, tol=tol,
-        rot_tol=rot_tol, damping=damping, reach=robot.reach,
-    )
-    return out.theta.reshape(*lead, robot.dof), out.converged.reshape(lead)
-
-
+def _position_error(robot: Robot, theta: Tensor, goal: Tensor, orientation: Tensor | None) -> tuple[Tensor, Tensor]:
+    """Error ``[p* − p; log(R* Rᵀ)]`` (the rotation part only with an orientation) and the Jacobian at ``theta``."""
+    pose, jac = robot.pose_and_jacobian(theta)
+    err = goal - pose[:, : robot.task_dim, 3]
+    if orientation is None:
+        return err, jac
+    rot = _torch.rotation_log(orientation.expand(pose.shape[0], 3, 3) @ pose[:, :3, :3].transpose(-1, -2))
+    return torch.cat([err, rot], dim=-1), jac

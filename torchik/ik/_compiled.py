@@ -1,0 +1,644 @@
+"""The compiled backend of the pose solver (numba, ``pip install torchik[fast]``): :mod:`torchik.ik.spec` in loops.
+
+One kernel call does a whole batch, in parallel over targets (``prange``) on :func:`torchik._numba.threads`
+threads, so ``torch.set_num_threads(1)`` makes it single-threaded. A query costs microseconds and no Python: the
+torch backend spends about 0.1 ms of dispatch per step at batch 1. Each target tries its seeds one after the other,
+in the order of the specification, and stops at the first that converges.
+
+Everything here is unchecked and float64; :class:`torchik.ik.PoseIK` validates at the edge and builds the records
+(:class:`Arm`, :class:`Params`, :class:`Tables`) once. Nothing is compiled until the first call, and nothing here
+is imported without numba (:mod:`torchik._numba`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from torchik._numba import njit, prange
+
+_TWO_PI = 2 * math.pi
+_TINY = np.finfo(np.float64).tiny
+
+
+class Arm(NamedTuple):
+    """The chain and its limits as the kernels read them (from :meth:`torchik.robots.Robot.serial_chain_arrays`)."""
+
+    origins: np.ndarray  # [S, 4, 4]
+    joint: np.ndarray  # [S] int64, -1 for a fixed step
+    axis: np.ndarray  # [dof, 3]
+    prismatic: np.ndarray  # [dof] bool
+    lower: np.ndarray  # [dof]
+    upper: np.ndarray  # [dof]
+    wrap: np.ndarray  # [dof] bool
+    colscale: np.ndarray  # [dof]: L for prismatic joints, else 1
+
+
+class Params(NamedTuple):
+    """The LM's scalars (see :class:`torchik.ik.spec.IKSettings`); tolerances squared."""
+
+    max_iter: int
+    tol2: float
+    rot_tol2: float
+    damping: float
+    error_damping: float
+    stall_window: int
+    stall_factor: float
+    length: float
+    top_seeds: int
+    max_seeds: int
+
+
+class Tables(NamedTuple):
+    """Seed tables (:func:`torchik.ik._torch.seed_tables`), prototypes in group order, features as columns."""
+
+    cols: np.ndarray  # [9, Q]
+    theta: np.ndarray  # [Q, dof]
+    pose: np.ndarray  # [Q, 3, 4]
+    rank_map: np.ndarray  # [Q, dof, 6]
+    seed_map: np.ndarray  # [Q, dof, 6]
+    centres: np.ndarray  # [9, G]
+    radius: np.ndarray  # [G]
+    start: np.ndarray  # [G + 1]
+    largest: int
+    restarts: np.ndarray  # [R, dof]
+
+
+@njit(cache=True, nogil=True)
+def _forward(theta, arm, rot, pos, zs, ps, local, tmp):
+    """Pose (``rot [3, 3]``, ``pos [3]``), each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``."""
+    for i in range(3):
+        for j in range(3):
+            rot[i, j] = 1.0 if i == j else 0.0
+        pos[i] = 0.0
+    for s in range(arm.origins.shape[0]):
+        o = arm.origins[s]
+        q = arm.joint[s]
+        if q < 0:
+            for i in range(3):
+                for j in range(4):
+                    local[i, j] = o[i, j]
+        else:
+            kx, ky, kz = arm.axis[q, 0], arm.axis[q, 1], arm.axis[q, 2]
+            if arm.prismatic[q]:
+                t = theta[q]
+                for i in range(3):
+                    for j in range(3):
+                        local[i, j] = o[i, j]
+                    local[i, 3] = o[i, 3] + t * (o[i, 0] * kx + o[i, 1] * ky + o[i, 2] * kz)
+            else:
+                c, sn = math.cos(theta[q]), math.sin(theta[q])
+                v = 1.0 - c
+                # Rodrigues: c I + s [k]x + (1 - c) k kᵀ
+                m00, m01, m02 = c + v * kx * kx, v * kx * ky - sn * kz, v * kx * kz + sn * ky
+                m10, m11, m12 = v * ky * kx + sn * kz, c + v * ky * ky, v * ky * kz - sn * kx
+                m20, m21, m22 = v * kz * kx - sn * ky, v * kz * ky + sn * kx, c + v * kz * kz
+                for i in range(3):
+                    a0, a1, a2 = o[i, 0], o[i, 1], o[i, 2]
+                    local[i, 0] = a0 * m00 + a1 * m10 + a2 * m20
+                    local[i, 1] = a0 * m01 + a1 * m11 + a2 * m21
+                    local[i, 2] = a0 * m02 + a1 * m12 + a2 * m22
+                    local[i, 3] = o[i, 3]
+        for i in range(3):
+            r0, r1, r2 = rot[i, 0], rot[i, 1], rot[i, 2]
+            for j in range(4):
+                tmp[i, j] = r0 * local[0, j] + r1 * local[1, j] + r2 * local[2, j]
+            tmp[i, 3] += pos[i]
+        for i in range(3):
+            for j in range(3):
+                rot[i, j] = tmp[i, j]
+            pos[i] = tmp[i, 3]
+        if q >= 0:
+            kx, ky, kz = arm.axis[q, 0], arm.axis[q, 1], arm.axis[q, 2]
+            for i in range(3):
+                zs[q, i] = rot[i, 0] * kx + rot[i, 1] * ky + rot[i, 2] * kz
+                ps[q, i] = pos[i]
+
+
+@njit(cache=True, nogil=True)
+def _jacobian(pos, zs, ps, prismatic, jac):
+    """Geometric Jacobian ``jac [6, dof]``: ``[z × (p_end − p_j); z]`` (revolute), ``[z; 0]`` (prismatic)."""
+    for q in range(zs.shape[0]):
+        zx, zy, zz = zs[q, 0], zs[q, 1], zs[q, 2]
+        if prismatic[q]:
+            jac[0, q], jac[1, q], jac[2, q] = zx, zy, zz
+            jac[3, q], jac[4, q], jac[5, q] = 0.0, 0.0, 0.0
+        else:
+            rx, ry, rz = pos[0] - ps[q, 0], pos[1] - ps[q, 1], pos[2] - ps[q, 2]
+            jac[0, q] = zy * rz - zz * ry
+            jac[1, q] = zz * rx - zx * rz
+            jac[2, q] = zx * ry - zy * rx
+            jac[3, q], jac[4, q], jac[5, q] = zx, zy, zz
+
+
+@njit(cache=True, nogil=True)
+def _project(theta, arm):
+    for q in range(theta.shape[0]):
+        t = theta[q]
+        if arm.wrap[q]:
+            t = arm.upper[q] - (arm.upper[q] - t) % _TWO_PI
+        theta[q] = min(max(t, arm.lower[q]), arm.upper[q])
+
+
+@njit(cache=True, nogil=True)
+def _pose_error(goal, rot, pos, err):
+    """``err [6]``: ``p* − p`` and the rotation vector of ``R* Rᵀ`` (unscaled, base frame)."""
+    for i in range(3):
+        err[i] = goal[i, 3] - pos[i]
+    m01 = goal[0, 0] * rot[1, 0] + goal[0, 1] * rot[1, 1] + goal[0, 2] * rot[1, 2]
+    m02 = goal[0, 0] * rot[2, 0] + goal[0, 1] * rot[2, 1] + goal[0, 2] * rot[2, 2]
+    m10 = goal[1, 0] * rot[0, 0] + goal[1, 1] * rot[0, 1] + goal[1, 2] * rot[0, 2]
+    m12 = goal[1, 0] * rot[2, 0] + goal[1, 1] * rot[2, 1] + goal[1, 2] * rot[2, 2]
+    m20 = goal[2, 0] * rot[0, 0] + goal[2, 1] * rot[0, 1] + goal[2, 2] * rot[0, 2]
+    m21 = goal[2, 0] * rot[1, 0] + goal[2, 1] * rot[1, 1] + goal[2, 2] * rot[1, 2]
+    trace = 0.0
+    for i in range(3):
+        trace += goal[i, 0] * rot[i, 0] + goal[i, 1] * rot[i, 1] + goal[i, 2] * rot[i, 2]
+    vx, vy, vz = m21 - m12, m02 - m20, m10 - m01
+    sin2 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    f = math.atan2(sin2, trace - 1.0) / max(sin2, _TINY)
+    err[3], err[4], err[5] = vx * f, vy * f, vz * f
+
+
+@njit(cache=True, nogil=True)
+def _to_target_frame(goal, mask, vec, tmp):
+    """``vec [6]`` (or the rows of a ``[6, n]`` block) rotated into the target frame by ``R*ᵀ``, then masked."""
+    n = vec.shape[1]
+    for h in range(2):
+        for c in range(n):
+            for i in range(3):
+                tmp[i] = goal[0, i] * vec[3 * h, c] + goal[1, i] * vec[3 * h + 1, c] + goal[2, i] * vec[3 * h + 2, c]
+            for i in range(3):
+                vec[3 * h + i, c] = tmp[i] * mask[3 * h + i]
+
+
+@njit(cache=True, nogil=True)
+def _scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, tmp):
+    """The specification's error ``err [6]`` (scaled, masked) and its column view ``err2 [6, 1]`` (same memory)."""
+    _pose_error(goal, rot, pos, err)
+    for i in range(3):
+        err[i] *= inv_length
+    if partial:
+        _to_target_frame(goal, mask, err2, tmp)
+
+
+@njit(cache=True, nogil=True)
+def _squares(err, length):
+    ep2 = (err[0] * err[0] + err[1] * err[1] + err[2] * err[2]) * length * length
+    er2 = err[3] * err[3] + err[4] * err[4] + err[5] * err[5]
+    return ep2, er2
+
+
+class _Work(NamedTuple):
+    rot: np.ndarray
+    pos: np.ndarray
+    zs: np.ndarray
+    ps: np.ndarray
+    jac: np.ndarray
+    err: np.ndarray
+    err2: np.ndarray
+    gram: np.ndarray
+    x: np.ndarray
+    dq: np.ndarray
+    local: np.ndarray
+    tmp: np.ndarray
+    tmp3: np.ndarray
+    history: np.ndarray
+
+
+@njit(cache=True, nogil=True)
+def _workspace(dof, max_iter):
+    err2 = np.empty((6, 1))
+    return _Work(
+        np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
+        err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty((3, 4)), np.empty((3, 4)),
+        np.empty(3), np.empty(max_iter + 1),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _lm(theta, goal, mask, partial, arm, params, work, stall):
+    """Bounded LM of the specification from ``theta`` (in place). Steps taken if converged, else ``-1 − steps``."""
+    rot, pos, zs, ps, jac, err, err2, gram, x, dq = (
+        work.rot, work.pos, work.zs, work.ps, work.jac, work.err, work.err2, work.gram, work.x, work.dq
+    )
+    history = work.history
+    dof = theta.shape[0]
+    inv_length = 1.0 / params.length
+    window = params.stall_window
+    for it in range(params.max_iter + 1):
+        _forward(theta, arm, rot, pos, zs, ps, work.local, work.tmp)
+        _scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, work.tmp3)
+        ep2, er2 = _squares(err, params.length)
+        if ep2 <= params.tol2 and er2 <= params.rot_tol2:
+            return it
+        if it == params.max_iter:
+            return -1 - it
+        s = 0.0
+        for i in range(6):
+            s += err[i] * err[i]
+        history[it] = s
+        if stall and it > window:
+            old, recent = np.inf, np.inf
+            for k in range(it + 1):
+                if k <= it - window:
+                    old = min(old, history[k])
+                else:
+                    recent = min(recent, history[k])
+            if recent > params.stall_factor * old:
+                return -1 - it
+        lam = params.error_damping * s + params.damping
+        _jacobian(pos, zs, ps, arm.prismatic, jac)
+        for q in range(dof):
+            c = arm.colscale[q]
+            for i in range(3):
+                jac[i, q] *= inv_length * c
+            for i in range(3, 6):
+                jac[i, q] *= c
+        if partial:
+            _to_target_frame(goal, mask, jac, work.tmp3)
+        for i in range(6):
+            for j in range(i + 1):
+                acc = 0.0
+                for q in range(dof):
+                    acc += jac[i, q] * jac[j, q]
+                gram[i, j] = acc
+            gram[i, i] += lam
+        for j in range(6):  # Cholesky G = L Lᵀ in the lower triangle, then L y = e, Lᵀ x = y
+            d = gram[j, j]
+            for k in range(j):
+                d -= gram[j, k] * gram[j, k]
+            if not d > 0.0:
+                return -1 - it
+            d = math.sqrt(d)
+            gram[j, j] = d
+            for i in range(j + 1, 6):
+                acc = gram[i, j]
+                for k in range(j):
+                    acc -= gram[i, k] * gram[j, k]
+                gram[i, j] = acc / d
+        for i in range(6):
+            acc = err[i]
+            for k in range(i):
+                acc -= gram[i, k] * x[k]
+            x[i] = acc / gram[i, i]
+        for i in range(5, -1, -1):
+            acc = x[i]
+            for k in range(i + 1, 6):
+                acc -= gram[k, i] * x[k]
+            x[i] = acc / gram[i, i]
+        finite = True
+        for q in range(dof):
+            step = 0.0
+            for i in range(6):
+                step += jac[i, q] * x[i]
+            dq[q] = step * arm.colscale[q]
+            finite = finite and math.isfinite(dq[q])
+        if not finite:
+            return -1 - it
+        for q in range(dof):
+            theta[q] += dq[q]
+        _project(theta, arm)
+    return -1 - params.max_iter
+
+
+@njit(cache=True, nogil=True)
+def _final_error(theta, goal, mask, partial, arm, params, work):
+    """Constrained position error (m) and rotation error (rad) of ``theta``."""
+    _forward(theta, arm, work.rot, work.pos, work.zs, work.ps, work.local, work.tmp)
+    _scaled_error(goal, work.rot, work.pos, mask, partial, 1.0 / params.length, work.err, work.err2, work.tmp3)
+    ep2, er2 = _squares(work.err, params.length)
+    return math.sqrt(ep2), math.sqrt(er2)
+
+
+@njit(cache=True, nogil=True)
+def _distances2(feat, cols, nf, lo, hi, out):
+    """``out[i − lo] = Σ_{f < nf} (feat_f − cols[f, i])²`` for ``lo <= i < hi``."""
+    for i in range(hi - lo):
+        out[i] = 0.0
+    for f in range(nf):
+        x = feat[f]
+        row = cols[f]
+        for i in range(hi - lo):
+            t = x - row[lo + i]
+            out[i] += t * t
+
+
+@njit(cache=True, nogil=True)
+def _insert(near, near_d, filled, i, d):
+    """Insert prototype ``i`` at distance ``d`` into the sorted top list (ties: lower index first)."""
+    top = near.shape[0]
+    if filled == top and not (d < near_d[top - 1] or (d == near_d[top - 1] and i < near[top - 1])):
+        return filled
+    j = filled if filled < top else top - 1
+    while j > 0 and (near_d[j - 1] > d or (near_d[j - 1] == d and near[j - 1] > i)):
+        near[j], near_d[j] = near[j - 1], near_d[j - 1]
+        j -= 1
+    near[j], near_d[j] = i, d
+    return filled + 1 if filled < top else filled
+
+
+@njit(cache=True, nogil=True)
+def _nearest(feat, tables, full, near, near_d, scratch):
+    """The ``near.shape[0]`` nearest prototypes (exact; ties to the lower index), nearest first.
+
+    Full 9-D features use the groups: a group is skipped when its triangle-inequality bound
+    ``(|x − centre| − radius)²`` exceeds the current k-th distance (the group of smallest bound is scanned first).
+    Position-only queries scan the position columns.
+    """
+    top = near.shape[0]
+    cols = tables.cols
+    filled = 0
+    if not full:
+        q = cols.shape[1]
+        for lo in range(0, q, scratch.shape[0]):
+            hi = min(q, lo + scratch.shape[0])
+            _distances2(feat, cols, 3, lo, hi, scratch)
+            for i in range(lo, hi):
+                filled = _insert(near, near_d, filled, i, scratch[i - lo])
+        return
+    ng = tables.centres.shape[1]
+    bound = np.empty(ng)
+    _distances2(feat, tables.centres, 9, 0, ng, bound)
+    first, first_bound = 0, np.inf
+    for g in range(ng):
+        lb = math.sqrt(bound[g]) - tables.radius[g]
+        bound[g] = lb * lb if lb > 0.0 else 0.0
+        if bound[g] < first_bound:
+            first, first_bound = g, bound[g]
+    for gi in range(-1, ng):
+        g = first if gi < 0 else gi
+        if gi == first or (filled == top and bound[g] > near_d[top - 1] * (1.0 + 1e-9)):
+            continue
+        lo, hi = tables.start[g], tables.start[g + 1]
+        _distances2(feat, cols, 9, lo, hi, scratch)
+        for i in range(lo, hi):
+            filled = _insert(near, near_d, filled, i, scratch[i - lo])
+
+
+@njit(cache=True, nogil=True)
+def _proto_error(goal, tables, k, mask, partial, inv_length, err, err2, tmp):
+    """The scaled, masked error from prototype ``k``'s pose to ``goal``, rotated back into the base frame."""
+    _pose_error(goal, tables.pose[k, :, :3], tables.pose[k, :, 3], err)
+    for i in range(3):
+        err[i] *= inv_length
+    if partial:
+        _to_target_frame(goal, mask, err2, tmp)
+        for h in range(2):  # back to the base frame: R* v
+            for i in range(3):
+                tmp[i] = goal[i, 0] * err[3 * h] + goal[i, 1] * err[3 * h + 1] + goal[i, 2] * err[3 * h + 2]
+            for i in range(3):
+                err[3 * h + i] = tmp[i]
+
+
+@njit(cache=True, nogil=True)
+def _feature(goal, length, feat):
+    for i in range(3):
+        feat[i] = goal[i, 3]
+        feat[3 + i] = length * goal[i, 0]
+        feat[6 + i] = length * goal[i, 1]
+
+
+@njit(cache=True, nogil=True)
+def _full_mask(mask):
+    return mask[3] != 0.0 and mask[4] != 0.0 and mask[5] != 0.0
+
+
+@njit(cache=True, nogil=True)
+def _prepare(goal, mask, partial, tables, params, feat, errs, order):
+    """Nearest candidates and their correction order. Returns ``(near, nearest squared distance)``."""
+    nq = tables.cols.shape[1]
+    dof = tables.theta.shape[1]
+    _feature(goal, params.length, feat)
+    top = min(params.top_seeds, nq)
+    near = np.empty(top, dtype=np.int64)
+    near_d = np.empty(top)
+    _nearest(feat, tables, _full_mask(mask), near, near_d, np.empty(max(tables.largest, 64)))
+    inv_length = 1.0 / params.length
+    length2 = np.empty(top)
+    e2 = np.empty((6, 1))
+    tmp = np.empty(3)
+    for c in range(top):
+        k = near[c]
+        _proto_error(goal, tables, k, mask, partial, inv_length, e2[:, 0], e2, tmp)
+        acc = 0.0
+        for q in range(dof):
+            d = 0.0
+            for i in range(6):
+                d += tables.rank_map[k, q, i] * e2[i, 0]
+            acc += d * d
+        length2[c] = acc
+        for i in range(6):
+            errs[c, i] = e2[i, 0]
+    o = np.argsort(length2, kind="mergesort")
+    for c in range(top):
+        order[c] = o[c]
+    return near, near_d[0]
+
+
+@njit(cache=True, nogil=True)
+def _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta):
+    """Seed number ``attempt`` of the specification's order into ``theta`` (projected by the caller)."""
+    nq = tables.cols.shape[1]
+    dof = tables.theta.shape[1]
+    top = near.shape[0]
+    ranked = min(params.max_seeds, nq)
+    if attempt >= ranked:
+        r = attempt - ranked
+        for q in range(dof):
+            theta[q] = tables.restarts[r, q]
+        return rank
+    e2 = np.empty((6, 1))
+    if attempt < top:
+        c = order[attempt]
+        k = near[c]
+        for i in range(6):
+            e2[i, 0] = errs[c, i]
+    else:
+        if rank.shape[0] == 0:  # rare: a target that needs more seeds ranks all prototypes once
+            dist = np.empty(nq)
+            _distances2(feat, tables.cols, 9 if _full_mask(mask) else 3, 0, nq, dist)
+            rank = np.argsort(dist, kind="mergesort")
+        k = rank[attempt]
+        _proto_error(goal, tables, k, mask, partial, 1.0 / params.length, e2[:, 0], e2, np.empty(3))
+    for q in range(dof):
+        d = tables.theta[k, q]
+        for i in range(6):
+            d += tables.seed_map[k, q, i] * e2[i, 0]
+        theta[q] = d
+    return rank
+
+
+@njit(cache=True, nogil=True)
+def _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err):
+    goal, mask, partial = goals[b], masks[b], partials[b]
+    dof = tables.theta.shape[1]
+    nq = tables.cols.shape[1]
+    top = min(params.top_seeds, nq)
+    feat = np.empty(9)
+    errs = np.empty((top, 6))
+    order = np.empty(top, dtype=np.int64)
+    near, nearest[b] = _prepare(goal, mask, partial, tables, params, feat, errs, order)
+    work = _workspace(dof, params.max_iter)
+    theta = np.empty(dof)
+    rank = np.empty(0, dtype=np.int64)
+    total = min(params.max_seeds, nq) + tables.restarts.shape[0]
+    ok[b] = False
+    iters[b] = 0
+    seeds[b] = 0
+    reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
+    for attempt in range(total):
+        rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
+        _project(theta, arm)
+        if attempt == 0:
+            out[b] = theta
+            if not reachable:
+                break
+        steps = _lm(theta, goal, mask, partial, arm, params, work, True)
+        seeds[b] += 1
+        iters[b] += steps if steps >= 0 else -1 - steps
+        if steps >= 0 or attempt == 0:
+            out[b] = theta
+        if steps >= 0:
+            ok[b] = True
+            break
+    pos_err[b], rot_err[b] = _final_error(out[b], goal, mask, partial, arm, params, work)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _solve_parallel(goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err):
+    for b in prange(goals.shape[0]):
+        _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err)
+
+
+@njit(cache=True, nogil=True)
+def _solve_serial(goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err):
+    for b in range(goals.shape[0]):
+        _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err)
+
+
+@njit(cache=True, nogil=True)
+def _seed_list_one(b, goals, masks, partials, tables, arm, params, out):
+    goal, mask, partial = goals[b], masks[b], partials[b]
+    dof = tables.theta.shape[1]
+    top = min(params.top_seeds, tables.cols.shape[1])
+    feat = np.empty(9)
+    errs = np.empty((top, 6))
+    order = np.empty(top, dtype=np.int64)
+    near, _ = _prepare(goal, mask, partial, tables, params, feat, errs, order)
+    rank = np.empty(0, dtype=np.int64)
+    theta = np.empty(dof)
+    for attempt in range(out.shape[1]):
+        rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
+        _project(theta, arm)
+        out[b, attempt] = theta
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _seed_list(goals, masks, partials, tables, arm, params, out):
+    for b in prange(goals.shape[0]):
+        _seed_list_one(b, goals, masks, partials, tables, arm, params, out)
+
+
+@njit(cache=True, nogil=True)
+def _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+    goal, mask, partial = goals[b], masks[b], partials[b]
+    dof = seeds.shape[2]
+    work = _workspace(dof, params.max_iter)
+    reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
+    for m in range(seeds.shape[1]):
+        theta = out[b, m]
+        theta[:] = seeds[b, m]
+        _project(theta, arm)
+        if reachable:
+            s = _lm(theta, goal, mask, partial, arm, params, work, stall)
+            ok[b, m] = s >= 0
+            steps[b, m] = s if s >= 0 else -1 - s
+        else:
+            ok[b, m] = False
+            steps[b, m] = 0
+        pos_err[b, m], rot_err[b, m] = _final_error(theta, goal, mask, partial, arm, params, work)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _refine_parallel(seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+    for b in prange(seeds.shape[0]):
+        _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+
+
+@njit(cache=True, nogil=True)
+def _refine_serial(seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+    for b in range(seeds.shape[0]):
+        _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+
+
+@njit(cache=True, nogil=True)
+def _fk_jacobian(theta, arm, pose, jac):
+    dof = theta.shape[1]
+    rot, pos = np.empty((3, 3)), np.empty(3)
+    zs, ps = np.zeros((dof, 3)), np.zeros((dof, 3))
+    local, tmp = np.empty((3, 4)), np.empty((3, 4))
+    for b in range(theta.shape[0]):
+        _forward(theta[b], arm, rot, pos, zs, ps, local, tmp)
+        _jacobian(pos, zs, ps, arm.prismatic, jac[b])
+        pose[b, :3, :3] = rot
+        pose[b, :3, 3] = pos
+        pose[b, 3, :3] = 0.0
+        pose[b, 3, 3] = 1.0
+
+
+PARALLEL_MIN = 8
+"""Targets from which a call runs the parallel kernel (when more than one thread is allowed)."""
+
+
+def _pick(n: int, parallel, serial):
+    from torchik._numba import set_threads
+
+    return parallel if n >= PARALLEL_MIN and set_threads() > 1 else serial
+
+
+def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> tuple:
+    """:meth:`PoseIK.solve` of float64 targets ``[B, 4, 4]``.
+
+    Returns ``(theta [B, dof], converged, nearest squared feature distance, iterations, seeds, pos_err, rot_err)``.
+    """
+    b, dof = goals.shape[0], tables.theta.shape[1]
+    out = np.empty((b, dof))
+    ok = np.zeros(b, dtype=np.bool_)
+    nearest, pos_err, rot_err = np.empty(b), np.empty(b), np.empty(b)
+    iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
+    _pick(b, _solve_parallel, _solve_serial)(
+        goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err
+    )
+    return out, ok, nearest, iters, seeds, pos_err, rot_err
+
+
+def seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Params, count: int):
+    """The first ``count`` seeds of every target, in the specification's order, projected. ``[B, count, dof]``."""
+    out = np.empty((goals.shape[0], count, tables.theta.shape[1]))
+    _seed_list(goals, masks, partials, tables, arm, params, out)
+    return out
+
+
+def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool) -> tuple:
+    """Every seed ``seeds [B, M, dof]`` refined on its own. Returns ``(theta, converged, steps, pos_err, rot_err)``."""
+    b, m, dof = seeds.shape
+    out = np.empty((b, m, dof))
+    ok = np.zeros((b, m), dtype=np.bool_)
+    steps = np.zeros((b, m), dtype=np.int64)
+    pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
+    _pick(b * m, _refine_parallel, _refine_serial)(
+        seeds, goals, masks, partials, arm, params, bool(stall), out, ok, steps, pos_err, rot_err
+    )
+    return out, ok, steps, pos_err, rot_err
+
+
+def fk_jacobian(theta, arm: Arm) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled forward kinematics: pose ``[B, 4, 4]`` and geometric Jacobian ``[B, 6, dof]`` (for tests)."""
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    pose = np.empty((theta.shape[0], 4, 4))
+    jac = np.empty((theta.shape[0], 6, theta.shape[1]))
+    _fk_jacobian(theta, arm, pose, jac)
+    return pose, jac

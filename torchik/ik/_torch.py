@@ -1,0 +1,503 @@
+"""The torch backend of the pose solver: :mod:`torchik.ik.spec` in batched tensor operations (CPU and CUDA,
+float32 and float64), and the pieces both backends share: the seed tables, the joint bounds and the selection of
+distinct solutions.
+
+A target's seeds are refined in windows (several at once at small batches, where a step costs the same for 8 rows
+as for 1); inside a window a seed stops as soon as a seed earlier in the order has converged, and the answer is the
+earliest converged seed, as the specification's one-after-the-other order gives it. Everything here is unchecked:
+:class:`torchik.ik.PoseIK` validates at the edge.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchik.ik.spec import IKSettings
+
+TWO_PI = 2 * math.pi
+CHUNK = 4096
+"""Targets per chunk of a torch-backend call: bounds its memory (the seed search keeps ``[CHUNK, Q]`` scores, the
+LM ``[CHUNK · window, 6, 6]`` systems), whatever the batch."""
+
+
+class Bounds(NamedTuple):
+    """Joint limits and scales in a batch's dtype and device.
+
+    Attributes:
+        lower, upper: Limits ``[dof]``.
+        wrap: Continuous joints ``[dof]`` (wrapped into ``(upper − 2π, upper]``).
+        angular: Revolute and continuous joints ``[dof]`` (compared modulo 2π by :func:`distinct`).
+        colscale: ``L`` for prismatic joints, 1 otherwise ``[dof]``.
+        any_wrap: Whether any joint is continuous.
+        length: ``L``, the arm's reach.
+    """
+
+    lower: Tensor
+    upper: Tensor
+    wrap: Tensor
+    angular: Tensor
+    colscale: Tensor
+    any_wrap: bool
+    length: float
+
+
+def bounds(robot, dtype: torch.dtype, device: torch.device) -> Bounds:
+    """The :class:`Bounds` of ``robot`` in ``dtype`` on ``device``."""
+    limits = robot.joint_limits.detach().to(dtype=dtype, device=device)
+    types = robot.joint_types
+    wrap = torch.tensor([t == "continuous" for t in types], device=device)
+    prismatic = torch.tensor([t == "prismatic" for t in types], device=device)
+    colscale = torch.where(prismatic, robot.reach, 1.0).to(dtype)
+    return Bounds(limits[:, 0], limits[:, 1], wrap, ~prismatic, colscale, bool(wrap.any()), float(robot.reach))
+
+
+def project(theta: Tensor, b: Bounds) -> Tensor:
+    """Wrap continuous joints into ``(upper − 2π, upper]`` and clip every joint to its limits. ``[..., dof]``."""
+    if b.any_wrap:
+        theta = torch.where(b.wrap, b.upper - torch.remainder(b.upper - theta, TWO_PI), theta)
+    return torch.clamp(theta, b.lower, b.upper)
+
+
+_AXIAL_ROW, _AXIAL_COL = (2, 0, 1), (1, 2, 0)
+
+
+def rotation_log(rot: Tensor) -> Tensor:
+    """Rotation vector (axis times angle in [0, π]) of rotation matrices ``[B, 3, 3] -> [B, 3]``.
+
+    From the skew part of ``R``, whose axial vector is ``2 sin φ · axis``, and the trace ``1 + 2 cos φ``. Exact except
+    at φ = π, where the skew part vanishes: a seed upside down from its target fails and the next one is tried.
+    """
+    v = (rot - rot.transpose(-1, -2))[:, _AXIAL_ROW, _AXIAL_COL]
+    sin2 = v.norm(dim=-1, keepdim=True)
+    cos2 = rot.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1.0
+    return v * (torch.atan2(sin2, cos2) / sin2.clamp_min(torch.finfo(rot.dtype).tiny))
+
+
+def pose_error(rot: Tensor, pos: Tensor, goal: Tensor) -> Tensor:
+    """Unscaled base-frame error ``[p* − p; log(R* Rᵀ)]`` of poses ``(rot [B, 3, 3], pos [B, 3])``. ``[B, 6]``."""
+    return torch.cat([goal[:, :3, 3] - pos, rotation_log(goal[:, :3, :3] @ rot.transpose(-1, -2))], dim=-1)
+
+
+def to_target_frame(goal: Tensor, mask: Tensor, vec: Tensor) -> Tensor:
+    """Rows of ``vec [B, 6, ...]`` rotated into the target frame by ``R*ᵀ`` and masked (``mask [B, 6]``)."""
+    rt = goal[:, :3, :3].transpose(-1, -2)
+    extra = vec.ndim - 2
+    r = rt.reshape(*rt.shape, *([1] * extra))
+    top = (r * vec[:, None, :3]).sum(2)
+    bottom = (r * vec[:, None, 3:]).sum(2)
+    return torch.cat([top, bottom], dim=1) * mask.reshape(*mask.shape, *([1] * extra))
+
+
+def scaled_error(rot, pos, goal, mask, partial, b: Bounds, any_partial: bool) -> Tensor:
+    """The specification's error: positions over ``L``, the target frame and the mask where ``partial``. ``[B, 6]``."""
+    err = pose_error(rot, pos, goal)
+    err = torch.cat([err[:, :3] / b.length, err[:, 3:]], dim=1)
+    if any_partial:
+        err = torch.where(partial[:, None], to_target_frame(goal, mask, err), err)
+    return err
+
+
+def _squares(err: Tensor, length: float) -> tuple[Tensor, Tensor]:
+    sq = err * err
+    return sq[:, :3].sum(-1) * (length * length), sq[:, 3:].sum(-1)
+
+
+class Rows(NamedTuple):
+    """Result of :func:`lm_rows` per row: final joints, convergence, steps taken, errors (m, rad)."""
+
+    theta: Tensor
+    converged: Tensor
+    steps: Tensor
+    pos_err: Tensor
+    rot_err: Tensor
+
+
+def final_error(robot, theta, goal, mask, partial, b: Bounds, any_partial: bool) -> tuple[Tensor, Tensor]:
+    """Constrained position (m) and rotation (rad) errors of ``theta [B, dof]``."""
+    if theta.shape[0] == 0:
+        return theta.new_zeros(0), theta.new_zeros(0)
+    pose = robot.fk_pose(theta, check_finite=False)
+    err = scaled_error(pose[:, :3, :3], pose[:, :3, 3], goal, mask, partial, b, any_partial)
+    ep2, er2 = _squares(err, b.length)
+    return ep2.sqrt(), er2.sqrt()
+
+
+def lm_rows(
+    robot, theta: Tensor, goal: Tensor, mask: Tensor, partial: Tensor, b: Bounds, s: IKSettings, *, stall: bool,
+    group: Tensor | None = None, order: Tensor | None = None, max_iter: int | None = None, tol2: float | None = None,
+    rot_tol2: float | None = None, damping: float | None = None,
+) -> Rows:
+    """Bounded LM of the specification from every row of ``theta [N, dof]`` (projected) towards ``goal [N, 4, 4]``.
+
+    With ``group [N]`` and ``order [N]`` (seed index within its target), a row stops once a row of its group with a
+    lower order has converged (it can no longer be the answer; its steps are then meaningless). ``max_iter``,
+    ``tol2``, ``rot_tol2`` and ``damping`` override the settings (the polish of :meth:`PoseIK.forward`).
+    """
+    n, dof = theta.shape
+    max_iter = s.max_iter if max_iter is None else max_iter
+    tol = s.position_tol(b.length)
+    tol2 = tol * tol if tol2 is None else tol2
+    rot_tol2 = s.rot_tol**2 if rot_tol2 is None else rot_tol2
+    damping = s.damping if damping is None else damping
+    any_partial = bool(partial.any()) if n else False
+    out = theta.clone()
+    converged = torch.zeros(n, dtype=torch.bool, device=theta.device)
+    steps = torch.zeros(n, dtype=torch.long, device=theta.device)
+    index = torch.arange(n, device=theta.device)
+    work, g, m, p = theta, goal, mask, partial
+    grp, rank = group, order
+    best = None
+    if group is not None:
+        best = torch.full((int(group.max()) + 1 if n else 1,), n + 1 << 20, dtype=torch.long, device=theta.device)
+    history = theta.new_full((n, max_iter + 1), math.inf)
+    window = s.stall_window
+    eye = torch.eye(6, dtype=theta.dtype, device=theta.device)
+    for it in range(max_iter + 1):
+        if index.numel() == 0:
+            break
+        pose, jac = robot.pose_and_jacobian(work, check_finite=False)
+        err = scaled_error(pose[:, :3, :3], pose[:, :3, 3], g, m, p, b, any_partial)
+        ep2, er2 = _squares(err, b.length)
+        done = (ep2 <= tol2) & (er2 <= rot_tol2)
+        ended = done.clone()
+        if it == max_iter:
+            ended[:] = True
+        else:
+            total = (err * err).sum(-1)
+            history[index, it] = total
+            if stall and it > window:
+                hist = history[index]
+                old = hist[:, : it - window + 1].amin(-1)
+                recent = hist[:, it - window + 1 : it + 1].amin(-1)
+                ended |= recent > s.stall_factor * old
+            lam = s.error_damping * total + damping
+            scale = b.colscale
+            jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * scale
+            if any_partial:
+                jac = torch.where(p[:, None, None], to_target_frame(g, m, jac), jac)
+            gram = jac @ jac.transpose(-1, -2) + lam[:, None, None] * eye
+            chol, info = torch.linalg.cholesky_ex(gram)
+            x = torch.cholesky_solve(err[..., None], chol)
+            dq = (jac.transpose(-1, -2) @ x)[..., 0] * scale
+            bad = (info != 0) | ~torch.isfinite(dq).all(-1)
+            ended |= bad & ~done
+        if best is not None:
+            hit = done
+            if bool(hit.any()):
+                best.scatter_reduce_(0, grp[hit], rank[hit], reduce="amin")
+            ended |= rank > best[grp]
+        if bool(ended.any()):
+            fin = index[ended]
+            out[fin] = work[ended]
+            converged[fin] = done[ended]
+            steps[fin] = it
+            keep = ~ended
+            index, work, g, m, p = index[keep], work[keep], g[keep], m[keep], p[keep]
+            if grp is not None:
+                grp, rank = grp[keep], rank[keep]
+            if it == max_iter or index.numel() == 0:
+                break
+            dq = dq[keep]
+        work = project(work + dq, b)
+    pos_err, rot_err = final_error(robot, out, goal, mask, partial, b, any_partial)
+    return Rows(out, converged, steps, pos_err, rot_err)
+
+
+class Tables(NamedTuple):
+    """The solver's seed tables (float64 CPU tensors), prototypes in group order; see :func:`seed_tables`."""
+
+    feature: Tensor  # [Q, 9]
+    theta: Tensor  # [Q, dof]
+    pose: Tensor  # [Q, 3, 4]
+    rank_map: Tensor  # [Q, dof, 6]
+    seed_map: Tensor  # [Q, dof, 6]
+    centres: Tensor  # [G, 9]
+    radius: Tensor  # [G]
+    start: Tensor  # [G + 1]
+    restarts: Tensor  # [R, dof]
+
+    def to(self, dtype: torch.dtype, device: torch.device) -> "Tables":
+        return Tables(*(t.to(device=device, dtype=dtype if t.is_floating_point() else t.dtype) for t in self))
+
+
+GROUP_SIZE = 16
+"""Prototypes per group of the compiled nearest-prototype search (UR5, 2048 prototypes: about 320 of them and the
+128 group centres are scanned per query instead of all 2048)."""
+
+
+def seed_tables(robot, feature: Tensor, theta: Tensor, restarts: Tensor, s: IKSettings, seed: int) -> Tables:
+    """The tables both backends read, from prototype features ``[Q, 9]`` and joints ``[Q, dof]`` (float64 CPU).
+
+    Each prototype keeps its θ, its pose and two damped pseudo-inverses of its scaled Jacobian (the local linear model
+    ``θ ≈ θ_k + J_k⁺ e`` of the inverse map around it), with λ = ``rank_damping`` and ``seed_damping``: the first
+    orders the candidates (in scaled joint units), the second corrects the seed. For the compiled search the
+    prototypes are grouped by K-means (Q / :data:`GROUP_SIZE` groups, seeded by ``seed``) and stored group by group.
+    """
+    from torchik.quantizers import KMeans
+
+    q = feature.shape[0]
+    groups = max(1, q // GROUP_SIZE)
+    if groups > 1:
+        labels = KMeans(groups, max_iter=20, seed=seed).fit(feature).labels_.cpu()
+    else:
+        labels = torch.zeros(q, dtype=torch.long)
+    perm = torch.sort(labels, stable=True).indices
+    labels, feature, theta = labels[perm], feature[perm].contiguous(), theta[perm].contiguous()
+    start = torch.searchsorted(labels, torch.arange(groups + 1))
+    centres = torch.zeros(groups, feature.shape[1], dtype=feature.dtype)
+    radius = torch.zeros(groups, dtype=feature.dtype)
+    for k in range(groups):
+        member = feature[start[k] : start[k + 1]]
+        if len(member):
+            centres[k] = member.mean(0)
+            radius[k] = (member - centres[k]).norm(dim=-1).max()
+    radius = radius * (1 + 1e-12) + 1e-300  # a strict upper bound despite rounding
+    b = bounds(robot, torch.float64, torch.device("cpu"))
+    pose, jac = robot.to(dtype=torch.float64, device="cpu").pose_and_jacobian(theta, check_finite=False)
+    jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * b.colscale
+    jt = jac.transpose(-1, -2)
+    gram = jac @ jt
+    eye = torch.eye(6, dtype=torch.float64)
+    rank_map = jt @ torch.linalg.inv(gram + s.rank_damping * eye)
+    seed_map = b.colscale[:, None] * (jt @ torch.linalg.inv(gram + s.seed_damping * eye))
+    return Tables(feature, theta, pose[:, :3].contiguous(), rank_map, seed_map, centres, radius, start, restarts)
+
+
+def features(goal: Tensor, length: float) -> Tensor:
+    """:func:`torchik.data.pose_feature` of flat poses ``[B, 4, 4] -> [B, 9]`` (unchecked)."""
+    return torch.cat([goal[:, :3, 3], length * goal[:, :3, 0], length * goal[:, :3, 1]], dim=-1)
+
+
+def nearest(feat: Tensor, proto: Tensor, k: int, full: Tensor) -> tuple[Tensor, Tensor]:
+    """The ``k`` nearest prototypes of each row (exact squared distance, ties to the lower index), nearest first.
+
+    Rows with ``full`` False compare the position part alone. A matrix product ranks all prototypes; the best
+    ``k + 8`` are then re-scored exactly, so rounding in ``|c|² − 2 x·c`` cannot reorder them.
+    """
+    q = proto.shape[0]
+    pick = min(q, k + 8)
+    out_i, out_d = [], []
+    for lo in range(0, feat.shape[0], CHUNK):
+        x, f = feat[lo : lo + CHUNK], full[lo : lo + CHUNK]
+        mask = torch.where(f[:, None], 1.0, torch.tensor([1.0] * 3 + [0.0] * 6, dtype=x.dtype, device=x.device))
+        xm = x * mask
+        score = (proto * proto) @ mask.t()  # [Q, b]: |c|² over each row's features
+        score = score.t() - 2.0 * xm @ proto.t()
+        cand = torch.topk(score, pick, dim=-1, largest=False, sorted=False).indices
+        exact = (((x[:, None] - proto[cand]) * mask[:, None]) ** 2).sum(-1)
+        cand, order = torch.sort(cand, dim=-1)
+        exact = exact.gather(1, order)
+        d, o = torch.sort(exact, dim=-1, stable=True)
+        out_i.append(cand.gather(1, o)[:, :k])
+        out_d.append(d[:, :k])
+    return torch.cat(out_i), torch.cat(out_d)
+
+
+def ranked(feat: Tensor, proto: Tensor, full: Tensor) -> Tensor:
+    """Every prototype in distance order (stable: ties to the lower index). ``[B, Q]``."""
+    out = []
+    for lo in range(0, feat.shape[0], 64):
+        x, f = feat[lo : lo + 64], full[lo : lo + 64]
+        d = (x[:, None] - proto) ** 2
+        d = torch.where(f[:, None, None], d, torch.cat([d[..., :3], torch.zeros_like(d[..., 3:])], -1)).sum(-1)
+        out.append(torch.sort(d, dim=-1, stable=True).indices)
+    return torch.cat(out)
+
+
+def proto_error(goal: Tensor, t: Tables, k: Tensor, mask: Tensor, partial: Tensor, b: Bounds) -> Tensor:
+    """Scaled, masked errors from prototypes ``k [B, M]`` to their targets, in the base frame. ``[B, M, 6]``."""
+    bsz, m = k.shape
+    pose = t.pose[k].reshape(-1, 3, 4)
+    g = goal.repeat_interleave(m, dim=0)
+    err = pose_error(pose[:, :, :3], pose[:, :, 3], g)
+    err = torch.cat([err[:, :3] / b.length, err[:, 3:]], dim=1)
+    part = partial.repeat_interleave(m)
+    if bool(partial.any()):
+        framed = to_target_frame(g, mask.repeat_interleave(m, dim=0), err)
+        rot = g[:, :3, :3]
+        back = torch.cat([(rot @ framed[:, :3, None])[..., 0], (rot @ framed[:, 3:, None])[..., 0]], dim=1)
+        err = torch.where(part[:, None], back, err)
+    return err.reshape(bsz, m, 6)
+
+
+def corrected(t: Tables, k: Tensor, err: Tensor) -> Tensor:
+    """Seeds ``θ_k + seed_map_k e_k``. ``k [B, M], err [B, M, 6] -> [B, M, dof]``."""
+    return t.theta[k] + (t.seed_map[k] @ err[..., None])[..., 0]
+
+
+class Candidates(NamedTuple):
+    """A target's first seeds: the nearest prototypes in tried order, their errors, the nearest distance."""
+
+    near: Tensor  # [B, top]
+    err: Tensor  # [B, top, 6]
+    nearest_d2: Tensor  # [B]
+    feat: Tensor  # [B, 9]
+    full: Tensor  # [B]
+
+
+def candidates(goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds, s: IKSettings) -> Candidates:
+    """Step 1 of the seed order: the ``top_seeds`` nearest prototypes, ordered by their correction's length."""
+    feat = features(goal, b.length)
+    full = (mask[:, 3:] != 0).all(-1)
+    top = min(s.top_seeds, t.feature.shape[0])
+    near, dist = nearest(feat, t.feature, top, full)
+    err = proto_error(goal, t, near, mask, partial, b)
+    length2 = ((t.rank_map[near] @ err[..., None])[..., 0] ** 2).sum(-1)
+    order = torch.sort(length2, dim=-1, stable=True).indices
+    near = near.gather(1, order)
+    err = err.gather(1, order[..., None].expand(-1, -1, 6))
+    return Candidates(near, err, dist[:, 0], feat, full)
+
+
+def seeds_at(c: Candidates, rows: Tensor, lo: int, hi: int, goal, mask, partial, t: Tables, b: Bounds,
+             s: IKSettings, cache: dict) -> Tensor:
+    """Seeds ``lo .. hi − 1`` of the order for targets ``rows``, projected. ``[len(rows), hi − lo, dof]``."""
+    top = c.near.shape[1]
+    count = min(s.max_seeds, t.feature.shape[0])
+    parts = []
+    if lo < top:
+        a = min(hi, top)
+        parts.append(corrected(t, c.near[rows, lo:a], c.err[rows, lo:a]))
+    if hi > top and lo < count:
+        a, z = max(lo, top), min(hi, count)
+        need = [int(r) for r in rows.tolist() if int(r) not in cache]
+        if need:
+            idx = torch.tensor(need, device=rows.device)
+            rank = ranked(c.feat[idx], t.feature, c.full[idx])[:, :count]
+            for r, line in zip(need, rank):
+                cache[r] = line
+        k = torch.stack([cache[int(r)][a:z] for r in rows.tolist()])
+        err = proto_error(goal[rows], t, k, mask[rows], partial[rows], b)
+        parts.append(corrected(t, k, err))
+    if hi > count:
+        a, z = max(lo, count) - count, hi - count
+        parts.append(t.restarts[a:z][None].expand(rows.numel(), -1, -1))
+    return project(torch.cat(parts, dim=1), b)
+
+
+def windows(batch: int, total: int) -> list[tuple[int, int]]:
+    """Seed windows ``[lo, hi)``: the first holds ``clamp(256 // batch, 1, 8)`` seeds, then 4, 16, 64 cumulative, then
+    the rest in windows of 64 (the answer does not depend on them, only the time does)."""
+    first = max(1, min(8, 256 // max(batch, 1)))
+    edges = [first] + [e for e in (4, 16, 64) if e > first]
+    while edges[-1] < total:
+        edges.append(edges[-1] + 64)
+    out, lo = [], 0
+    for hi in edges:
+        hi = min(hi, total)
+        if hi > lo:
+            out.append((lo, hi))
+            lo = hi
+    return out
+
+
+class Solved(NamedTuple):
+    theta: Tensor
+    converged: Tensor
+    nearest_d2: Tensor
+    iterations: Tensor
+    seeds: Tensor
+    pos_err: Tensor
+    rot_err: Tensor
+
+
+def solve(robot, goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds, s: IKSettings) -> Solved:
+    """:meth:`PoseIK.solve` of flat targets ``goal [B, 4, 4]`` (one chunk), per the specification."""
+    bsz, dof = goal.shape[0], t.theta.shape[1]
+    c = candidates(goal, mask, partial, t, b, s)
+    total = min(s.max_seeds, t.feature.shape[0]) + t.restarts.shape[0]
+    theta = project(corrected(t, c.near[:, :1], c.err[:, :1])[:, 0], b)
+    converged = torch.zeros(bsz, dtype=torch.bool, device=goal.device)
+    iterations = torch.zeros(bsz, dtype=torch.long, device=goal.device)
+    seeds = torch.zeros(bsz, dtype=torch.long, device=goal.device)
+    reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
+    pending = torch.nonzero(reachable)[:, 0]
+    cache: dict = {}
+    for lo, hi in windows(bsz, total):
+        if pending.numel() == 0:
+            break
+        w = hi - lo
+        start = seeds_at(c, pending, lo, hi, goal, mask, partial, t, b, s, cache)
+        group = torch.arange(pending.numel(), device=goal.device).repeat_interleave(w)
+        order = torch.arange(w, device=goal.device).repeat(pending.numel())
+        rows = lm_rows(
+            robot, start.reshape(-1, dof), goal[pending].repeat_interleave(w, 0), mask[pending].repeat_interleave(w, 0),
+            partial[pending].repeat_interleave(w), b, s, stall=True, group=group, order=order,
+        )
+        ok = rows.converged.reshape(-1, w)
+        hit = ok.any(-1)
+        first = torch.where(hit, ok.to(torch.uint8).argmax(-1), w - 1)
+        upto = torch.arange(w, device=goal.device)[None] <= first[:, None]
+        iterations[pending] += (rows.steps.reshape(-1, w) * upto).sum(-1)
+        seeds[pending] += upto.sum(-1)
+        final = rows.theta.reshape(-1, w, dof)
+        pick = final[torch.arange(pending.numel(), device=goal.device), first]
+        if lo == 0:
+            theta[pending] = torch.where(hit[:, None], pick, final[:, 0])
+        else:
+            theta[pending] = torch.where(hit[:, None], pick, theta[pending])
+        converged[pending] = hit
+        pending = pending[~hit]
+    pos_err, rot_err = final_error(robot, theta, goal, mask, partial, b, bool(partial.any()))
+    return Solved(theta, converged, c.nearest_d2, iterations, seeds, pos_err, rot_err)
+
+
+def seed_list(goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, count: int) -> Tensor:
+    """The first ``count`` seeds of every target, projected. ``[B, count, dof]``."""
+    c = candidates(goal, mask, partial, t, b, s)
+    rows = torch.arange(goal.shape[0], device=goal.device)
+    return seeds_at(c, rows, 0, count, goal, mask, partial, t, b, s, {})
+
+
+def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, *, stall: bool) -> Rows:
+    """Every seed ``seeds [B, M, dof]`` refined on its own (targets beyond the reach: the projected seed)."""
+    bsz, m, dof = seeds.shape
+    flat = project(seeds.reshape(-1, dof), b)
+    g = goal.repeat_interleave(m, 0)
+    mk = mask.repeat_interleave(m, 0)
+    pt = partial.repeat_interleave(m)
+    reachable = g[:, :3, 3].norm(dim=-1) <= b.length
+    theta = flat.clone()
+    ok = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
+    steps = torch.zeros(flat.shape[0], dtype=torch.long, device=flat.device)
+    if bool(reachable.any()):
+        r = lm_rows(robot, flat[reachable], g[reachable], mk[reachable], pt[reachable], b, s, stall=stall)
+        theta[reachable], ok[reachable], steps[reachable] = r.theta, r.converged, r.steps
+    pos_err, rot_err = final_error(robot, theta, g, mk, pt, b, bool(pt.any()))
+    shape = (bsz, m)
+    return Rows(theta.reshape(bsz, m, dof), ok.reshape(shape), steps.reshape(shape), pos_err.reshape(shape),
+                rot_err.reshape(shape))
+
+
+def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
+    """``a − b`` with revolute and continuous joints taken modulo 2π into ``[−π, π)``. Broadcasts."""
+    diff = a - b
+    return torch.where(angular, torch.remainder(diff + math.pi, TWO_PI) - math.pi, diff)
+
+
+def distinct(theta: Tensor, valid: Tensor, angular: Tensor, separation: float, max_solutions: int) -> tuple[Tensor, Tensor]:
+    """The valid candidates that differ from every earlier valid one by more than ``separation``, moved to the front.
+
+    Two candidates are one solution when every joint differs by at most ``separation`` (modulo 2π for angular
+    joints: the same arm configuration). Returns ``(index [B, S], kept [B, S])`` into the candidate axis (invalid
+    slots index 0).
+    """
+    b, m, _ = theta.shape
+    diff = angular_difference(theta[:, :, None, :], theta[:, None, :, :], angular).abs().amax(dim=-1)
+    same = diff <= separation
+    earlier = torch.ones(m, m, dtype=torch.bool, device=theta.device).tril(-1)
+    # j duplicates an earlier valid i: converged answers of one branch agree far below the separation, so comparing
+    # with every earlier valid candidate (not only the kept ones) gives the same answer.
+    duplicate = (same & earlier & valid[:, None, :]).any(dim=-1)
+    keep = valid & ~duplicate
+    order = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices[:, :max_solutions]
+    kept = keep.gather(1, order)
+    if order.shape[1] < max_solutions:
+        pad = max_solutions - order.shape[1]
+        order = torch.cat([order, order.new_zeros(b, pad)], dim=1)
+        kept = torch.cat([kept, kept.new_zeros(b, pad)], dim=1)
+    return torch.where(kept, order, 0), kept

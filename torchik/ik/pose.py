@@ -1,0 +1,678 @@
+"""``PoseIK``: pose inverse kinematics for any serial arm, learned seeds refined by bounded Levenberg-Marquardt.
+
+A K-means quantizer fitted on joint-space samples ``[pose feature; θ]`` stores prototypes whose θ parts lie on every
+branch of the inverse map. A query takes the prototypes nearest to its pose, corrects them by their local linear
+model and refines them in the order of :mod:`torchik.ik.spec`, on the compiled backend (numba) or the torch one
+(CPU and CUDA, float32 and float64): one algorithm, two implementations.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from torchik import _numba
+from torchik.exceptions import NotFittedError
+from torchik.ik import _torch
+from torchik.ik.checks import POSITION_MASK, check_mask, check_pose_targets, check_position_targets, check_theta
+from torchik.ik.checks import position_targets
+from torchik.ik.solution import IKSolution
+from torchik.ik.spec import IKSettings, default_prototypes
+from torchik.linalg import solve_normal_equations
+from torchik.robots import Robot
+
+__all__ = ["BACKENDS", "PoseIK"]
+
+BACKENDS = ("auto", "compiled", "torch")
+"""``"compiled"``: numba kernels (float64, CPU); ``"torch"``: tensors (CPU or CUDA, float32/float64, autograd);
+``"auto"``: compiled for float64 CPU targets when numba is installed and ``TORCHIK_NUMBA`` is not ``0``, else torch."""
+
+SAMPLES_PER_PROTOTYPE = 8
+"""Joint samples per prototype that :meth:`PoseIK.fit` draws by default."""
+FIT_ITERATIONS = 30
+"""Lloyd iterations of the seed model (cells barely move after that)."""
+POLISH_ITERATIONS = 3
+"""Steps :meth:`PoseIK.forward` takes from a converged answer towards rounding-level accuracy (at a singular pose
+a 1e-6 error in θ moves ``J⁺`` by far more)."""
+MAX_SAMPLES = 50_000_000
+"""Most joint samples :meth:`PoseIK.fit` accepts (each costs about 200 bytes while the seed model is fitted)."""
+
+_FORMAT = "torchik.PoseIK/2"
+_TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts")
+
+
+class _Records(NamedTuple):
+    tables: object
+    arm: object
+    params: object
+
+
+def _chain_description(robot: Robot) -> dict:
+    """What a saved solver must match: joint types, names, axes, origins, limits and the end links."""
+    origins, joint, axis, prismatic = robot.serial_chain_arrays()
+    return {
+        "joint_names": list(robot.joint_names),
+        "joint_types": list(robot.joint_types),
+        "origins": torch.from_numpy(np.array(origins)),
+        "steps": torch.from_numpy(np.array(joint)),
+        "axes": torch.from_numpy(np.array(axis)),
+        "limits": robot.joint_limits.detach().to(device="cpu", dtype=torch.float64).clone(),
+        "base_link": getattr(robot, "base_link", None),
+        "end_link": getattr(robot, "end_link", None),
+    }
+
+
+def _digest(items: dict) -> str:
+    h = hashlib.sha256()
+    for key in sorted(items):
+        value = items[key]
+        h.update(key.encode())
+        if isinstance(value, Tensor):
+            h.update(str(value.dtype).encode() + str(tuple(value.shape)).encode())
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+        else:
+            h.update(repr(value).encode())
+    return h.hexdigest()
+
+
+def _chain_difference(saved: dict, robot: Robot) -> str | None:
+    """What differs between a saved chain description and ``robot`` (None when they match)."""
+    now = _chain_description(robot)
+    if saved["joint_types"] != now["joint_types"]:
+        return f"joint types {saved['joint_types']} != {now['joint_types']}"
+    if saved["joint_names"] != now["joint_names"]:
+        return f"joint names {saved['joint_names']} != {now['joint_names']}"
+    for key, what in (("steps", "chain structure (fixed and moving joints)"), ("axes", "joint axes"),
+                      ("origins", "joint origins"), ("limits", "joint limits")):
+        a, b = saved[key], now[key]
+        if a.shape != b.shape:
+            return f"{what}: shape {tuple(a.shape)} != {tuple(b.shape)}"
+        gap = float((a.double() - b.double()).abs().max()) if a.numel() else 0.0
+        if gap > 1e-12:
+            return f"{what} differ by up to {gap:.3g}"
+    for key in ("base_link", "end_link"):
+        if saved.get(key) is not None and now.get(key) is not None and saved[key] != now[key]:
+            return f"{key} {saved[key]!r} != {now[key]!r}"
+    return None
+
+
+class PoseIK(nn.Module):
+    """Pose IK for a serial arm: prototypes of a joint-space K-means as seeds, bounded LM as the exact solver.
+
+    Every answer lies within the joint limits; ``converged`` says whether it reaches the target within ``tol`` /
+    ``rot_tol`` (absolute, m and rad; ``relative=True`` makes ``tol`` a fraction of the reach) and ``in_domain``
+    whether the target lies near the fitted samples. The algorithm is :mod:`torchik.ik.spec`'s on every backend.
+
+    Args:
+        robot: The arm (:func:`torchik.robots.load_robot`).
+        prototypes: Prototypes of the seed model. Default :func:`torchik.ik.spec.default_prototypes` (2048 for at
+            most 6 joints, 4096 above), fewer for few samples (one per 8 samples, at least 16).
+        samples: Joint samples :meth:`fit` draws uniformly within the limits (default 8 per prototype).
+        seed: Seed of the samples, the quantizer and the restart draw.
+        backend: One of :data:`BACKENDS`; may be changed after ``fit`` (``solver.backend = "torch"``).
+        settings: An :class:`~torchik.ik.spec.IKSettings` record (default: its defaults).
+        **options: Individual settings overriding ``settings`` (``tol``, ``rot_tol``, ``max_iter``, ...: the fields
+            of :class:`~torchik.ik.spec.IKSettings`).
+
+    Example:
+        >>> from torchik.robots import load_robot
+        >>> robot = load_robot("urdf/ur5.urdf")
+        >>> solver = PoseIK(robot, prototypes=256, seed=0).fit()
+        >>> target = robot.fk_pose(torch.zeros(6, dtype=torch.float64) + 0.3)
+        >>> bool(solver.solve(target).converged)
+        True
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        *,
+        prototypes: int | None = None,
+        samples: int | None = None,
+        seed: int = 0,
+        backend: str = "auto",
+        settings: IKSettings | None = None,
+        **options,
+    ) -> None:
+        super().__init__()
+        if not isinstance(robot, Robot):
+            raise TypeError(f"PoseIK: robot must be a torchik Robot, got {type(robot).__name__}")
+        for name, value in (("prototypes", prototypes), ("samples", samples)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+                raise TypeError(f"PoseIK: {name} must be an int or None, got {type(value).__name__}")
+            if value is not None and value < 1:
+                raise ValueError(f"PoseIK: {name} must be >= 1, got {value}")
+        if prototypes is not None and prototypes < 2:
+            raise ValueError(f"PoseIK: prototypes must be >= 2, got {prototypes}")
+        if samples is not None and samples > MAX_SAMPLES:
+            raise ValueError(f"PoseIK: samples={samples} exceeds the limit of {MAX_SAMPLES} (memory); use fewer")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise ValueError(f"PoseIK: seed must be an int in [0, 2**63), got {seed!r}")
+        if settings is not None and not isinstance(settings, IKSettings):
+            raise TypeError(f"PoseIK: settings must be an IKSettings, got {type(settings).__name__}")
+        settings = settings or IKSettings()
+        if options:
+            settings = settings.replace("PoseIK", **options)
+        self.robot = robot
+        self.prototypes = prototypes
+        self.samples = samples
+        self.seed = seed
+        self.settings = settings
+        self.backend = backend
+        self._records: dict = {}
+
+    # ------------------------------------------------------------------ state
+    @property
+    def backend(self) -> str:
+        """The backend in use (see :data:`BACKENDS`)."""
+        return self._backend
+
+    @backend.setter
+    def backend(self, value: str) -> None:
+        if value not in BACKENDS:
+            raise ValueError(f"PoseIK: backend must be one of {BACKENDS}, got {value!r}")
+        if value == "compiled" and not _numba.ENV_ENABLED:
+            why = "numba is not installed" if not _numba.AVAILABLE else "TORCHIK_NUMBA=0 switches it off"
+            raise ValueError(f"PoseIK: backend 'compiled' is unavailable ({why}); pip install 'torchik[fast]'")
+        self._backend = value
+
+    @property
+    def is_fitted(self) -> bool:
+        return hasattr(self, "feature_")
+
+    @property
+    def length(self) -> float:
+        """``L``, the arm's reach: the scale of positions in the algorithm."""
+        return float(self.robot.reach)
+
+    def _check_fitted(self, owner: str) -> None:
+        if not self.is_fitted:
+            raise NotFittedError(f"{owner}: the solver is not fitted; call fit() first")
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, theta: Tensor | None = None) -> "PoseIK":
+        """Fit the seed model on joint samples and build the seed tables.
+
+        The quantizer is fitted on ``[feature; θ · L / 2π]``, so that a joint distance of 2π weighs like a feature
+        distance of the reach and prototypes of different branches stay apart. Each prototype's θ is projected onto
+        the limits and keyed by the pose it actually reaches (a cell mean is not a kinematic pair).
+
+        Args:
+            theta: Joint samples to fit on, e.g. configurations the robot uses. Default: ``samples`` uniform within
+                the limits. Shape ``[N, dof]``.
+
+        Returns:
+            self.
+
+        Raises:
+            TypeError, ValueError: For bad samples (shape, values, fewer than the prototypes).
+        """
+        from torchik.quantizers import KMeans
+
+        robot = self.robot.to(dtype=torch.float64, device="cpu")
+        dof = robot.dof
+        lo, hi = robot.joint_limits.unbind(-1)
+        if theta is None:
+            units = self.prototypes or default_prototypes(dof)
+            n = self.samples
+            if n is None:
+                n = SAMPLES_PER_PROTOTYPE * units
+            elif self.prototypes is None:
+                units = max(16, min(units, n // SAMPLES_PER_PROTOTYPE))
+            g = torch.Generator().manual_seed(self.seed)
+            theta = lo + (hi - lo) * torch.rand(n, dof, generator=g, dtype=torch.float64)
+        else:
+            if not isinstance(theta, Tensor) or not theta.is_floating_point():
+                raise TypeError(f"PoseIK.fit: theta must be a floating-point tensor, got {type(theta).__name__}")
+            if theta.ndim != 2 or theta.shape[1] != dof:
+                raise ValueError(f"PoseIK.fit: theta must have shape [N, {dof}], got {tuple(theta.shape)}")
+            if not bool(torch.isfinite(theta).all()):
+                raise ValueError("PoseIK.fit: theta contains NaN or inf; expected finite joint samples")
+            theta = theta.detach().to(device="cpu", dtype=torch.float64)
+            units = self.prototypes or max(16, min(default_prototypes(dof), theta.shape[0] // SAMPLES_PER_PROTOTYPE))
+        if theta.shape[0] < units:
+            raise ValueError(f"PoseIK.fit: n_samples={theta.shape[0]} should be >= prototypes={units}")
+        b = _torch.bounds(robot, torch.float64, torch.device("cpu"))
+        theta = _torch.project(theta, b)
+        length = self.length
+        scale = length / (2 * math.pi)
+        x = torch.cat([_torch.features(robot.fk_pose(theta, check_finite=False), length), scale * theta], dim=-1)
+        km = KMeans(units, max_iter=FIT_ITERATIONS, seed=self.seed).fit(x)
+        proto = _torch.project(km.prototypes.detach()[:, 9:] / scale, b)
+        feature = _torch.features(robot.fk_pose(proto, check_finite=False), length)
+        g = torch.Generator().manual_seed(self.seed + 1 if self.seed < 2**63 - 1 else 0)
+        restarts = lo + (hi - lo) * torch.rand(self.settings.restarts, dof, generator=g, dtype=torch.float64)
+        tables = _torch.seed_tables(robot, feature, proto, restarts, self.settings, self.seed)
+        self._set_tables(tables)
+        return self
+
+    def _set_tables(self, tables: _torch.Tables) -> None:
+        for name, value in zip(_TABLES, tables):
+            self.register_buffer(name + "_", value.contiguous())
+        self.register_buffer("domain_radius_", _domain_radius(tables.feature))
+        self.register_buffer("position_radius_", _domain_radius(tables.feature[:, :3]))
+        self._records = {}
+
+    def _tables(self, dtype: torch.dtype, device: torch.device) -> _torch.Tables:
+        key = ("torch", dtype, device, self._version_key())
+        if key not in self._records:
+            master = _torch.Tables(*(getattr(self, n + "_") for n in _TABLES))
+            self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
+            self._records[key] = (master.to(dtype, device), _torch.bounds(self.robot, dtype, device))
+        return self._records[key]
+
+    def _version_key(self) -> tuple:
+        return tuple((t.data_ptr(), t._version) for t in (getattr(self, n + "_") for n in _TABLES)) + (self.settings,)
+
+    def _compiled(self) -> _Records:
+        key = ("compiled", self._version_key())
+        if key not in self._records:
+            from torchik.ik import _compiled as c
+
+            def arr(t, dtype=np.float64):
+                return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=dtype)
+
+            s = self.settings
+            t = _torch.Tables(*(getattr(self, n + "_") for n in _TABLES))
+            tables = c.Tables(
+                arr(t.feature.t()), arr(t.theta), arr(t.pose), arr(t.rank_map), arr(t.seed_map), arr(t.centres.t()),
+                arr(t.radius), arr(t.start, np.int64), int((t.start[1:] - t.start[:-1]).max()), arr(t.restarts),
+            )
+            arm, params = compiled_arm(self.robot, s)
+            self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
+            self._records[key] = _Records(tables, arm, params)
+        return self._records[key]
+
+    def _use_compiled(self, target: Tensor) -> bool:
+        if self._backend == "torch":
+            return False
+        grad = torch.is_grad_enabled() and target.requires_grad
+        if self._backend == "compiled":
+            if target.device.type != "cpu":
+                raise ValueError(
+                    f"PoseIK: backend 'compiled' runs on the CPU, got a target on {target.device}; "
+                    "use backend='torch' (or 'auto')"
+                )
+            return True
+        return _numba.ENV_ENABLED and target.dtype == torch.float64 and target.device.type == "cpu" and not grad
+
+    # ------------------------------------------------------------------ input
+    def _prepare(self, target: object, mask: object, owner: str) -> tuple[Tensor, Tensor, tuple[int, ...]]:
+        self._check_fitted(owner)
+        if isinstance(target, Tensor) and target.ndim >= 1 and target.shape[-1] == 3 and not (
+            target.ndim >= 2 and target.shape[-2:] == (4, 4)
+        ):
+            check_position_targets(target, owner)
+            lead = tuple(target.shape[:-1])
+            pose = position_targets(target.detach())
+            base = torch.tensor(POSITION_MASK, dtype=target.dtype, device=target.device)
+            m = base if mask is None else check_mask(mask, lead, target, owner) * base
+            m = m.expand(*lead, 6)
+            if m.numel() and not bool((m.sum(-1) > 0).all()):
+                raise ValueError(f"{owner}: the mask leaves none of a position target's components constrained")
+            return pose, m, lead
+        check_pose_targets(target, owner)
+        lead = tuple(target.shape[:-2])
+        ones = torch.ones(6, dtype=target.dtype, device=target.device)
+        m = ones.expand(*lead, 6) if mask is None else check_mask(mask, lead, target, owner)
+        return target.detach(), m, lead
+
+    # ------------------------------------------------------------------ queries
+    @torch.no_grad()
+    def solve(self, target: Tensor, *, mask: Tensor | None = None) -> IKSolution:
+        """Solve pose (or position) IK.
+
+        Args:
+            target: Poses ``[..., 4, 4]`` in the base frame, or positions ``[..., 3]`` (position-only).
+            mask: Constrained error components ``(x, y, z, rx, ry, rz)`` in the target frame, 1 constrained and 0 free,
+                ``[6]`` or ``[..., 6]``: ``(1, 1, 1, 0, 0, 0)`` position only, ``(1, 1, 1, 1, 1, 0)`` free spin about the
+                tool's z axis. Default: all constrained.
+
+        Returns:
+            :class:`IKSolution` with every field ``[...]`` (``theta [..., dof]``): ``theta`` always finite and within
+            the limits, ``pos_err``/``rot_err`` of the returned ``theta`` (constrained components, m and rad).
+
+        Raises:
+            TypeError, ValueError: For bad targets or masks; NotFittedError before :meth:`fit`.
+        """
+        goal, mask, lead = self._prepare(target, mask, "PoseIK.solve")
+        flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
+        dof = self.robot.dof
+        if flat.shape[0] == 0:
+            return IKSolution.empty(lead, dof, goal)
+        partial = (m == 0).any(-1)
+        full = (m[:, 3:] != 0).all(-1)
+        if self._use_compiled(flat):
+            from torchik.ik import _compiled as c
+
+            rec = self._compiled()
+            g = np.ascontiguousarray(flat.cpu().numpy(), dtype=np.float64)
+            theta, ok, d2, iters, seeds, pe, re = c.solve(
+                g, np.ascontiguousarray(m.cpu().numpy(), dtype=np.float64), partial.cpu().numpy(), *rec
+            )
+            out = [torch.from_numpy(a) for a in (theta, ok, d2, iters, seeds, pe, re)]
+            out = [o.to(flat.dtype) if o.is_floating_point() else o for o in out]
+            theta, ok, d2, iters, seeds, pe, re = out
+        else:
+            tables, b = self._tables(flat.dtype, flat.device)
+            parts = [
+                _torch.solve(self.robot, flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK],
+                             partial[i : i + _torch.CHUNK], tables, b, self.settings)
+                for i in range(0, flat.shape[0], _torch.CHUNK)
+            ]
+            theta, ok, d2, iters, seeds, pe, re = (torch.cat(x) for x in zip(*parts))
+        inside = d2.to(flat.device) <= self._radius2(full).to(d2)
+        sol = IKSolution(theta, ok, inside, pe, re, iters, seeds)
+        return sol.to(flat.device).reshape(lead)
+
+    def _radius2(self, full: Tensor) -> Tensor:
+        r = torch.where(full.cpu(), self.domain_radius_.cpu(), self.position_radius_.cpu()) ** 2
+        return r.to(full.device)
+
+    @torch.no_grad()
+    def solve_all(self, target: Tensor, *, max_solutions: int = 8, mask: Tensor | None = None) -> IKSolution:
+        """Distinct solutions of every target, from its first ``all_seeds`` seeds refined independently.
+
+        Two solutions are distinct when some joint differs by more than ``separation`` (modulo 2π for revolute and
+        continuous joints: the same arm configuration).
+
+        Args:
+            target: Poses ``[..., 4, 4]`` or positions ``[..., 3]``.
+            max_solutions: S, the number of solution slots.
+            mask: As in :meth:`solve`.
+
+        Returns:
+            :class:`IKSolution` with a solutions axis: ``theta [..., S, dof]`` (invalid slots NaN), ``converged [..., S]``
+            (the valid mask; valid solutions first, in seed order), ``pos_err``/``rot_err``/``iterations [..., S]``,
+            ``in_domain [..., S]`` (the target's), ``seeds [..., S]`` (seeds refined for the target).
+        """
+        if isinstance(max_solutions, bool) or not isinstance(max_solutions, int) or max_solutions < 1:
+            raise ValueError(f"PoseIK.solve_all: max_solutions must be an int >= 1, got {max_solutions!r}")
+        goal, mask, lead = self._prepare(target, mask, "PoseIK.solve_all")
+        flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
+        dof, s = self.robot.dof, max_solutions
+        if flat.shape[0] == 0:
+            return IKSolution.empty((*lead, s), dof, goal)
+        count = self.settings.all_seeds
+        partial = (m == 0).any(-1)
+        full = (m[:, 3:] != 0).all(-1)
+        chunks = []
+        for i in range(0, flat.shape[0], _torch.CHUNK):
+            g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
+            chunks.append(self._candidates(g, mk, pt, count))
+        theta, ok, steps, pe, re, d2 = (torch.cat(x) for x in zip(*chunks))
+        b = _torch.bounds(self.robot, theta.dtype, theta.device)
+        index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
+        take = index[..., None].expand(-1, -1, dof)
+        picked = torch.where(kept[..., None], theta.gather(1, take), float("nan"))
+        nan = torch.full_like(pe.gather(1, index), float("nan"))
+        pos_err = torch.where(kept, pe.gather(1, index), nan)
+        rot_err = torch.where(kept, re.gather(1, index), nan)
+        iters = torch.where(kept, steps.gather(1, index), 0)
+        inside = (d2 <= self._radius2(full).to(d2))[:, None].expand(-1, s)
+        seeds = torch.full_like(iters, count)
+        sol = IKSolution(picked, kept, inside, pos_err, rot_err, iters, seeds)
+        return sol.to(goal.device).reshape((*lead, s))
+
+    def _candidates(self, goal, mask, partial, count):
+        """``count`` seeds refined per target: ``(theta [B, M, dof], ok, steps, pos_err, rot_err, nearest_d2 [B])``."""
+        if self._use_compiled(goal):
+            from torchik.ik import _compiled as c
+
+            rec = self._compiled()
+            g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
+            mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
+            pt = partial.cpu().numpy()
+            seeds = c.seed_list(g, mk, pt, *rec, count)
+            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True)
+            theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
+            tables, b = self._tables(torch.float64, torch.device("cpu"))
+            d2 = _torch.candidates(goal.double().cpu(), mask.double().cpu(), partial.cpu(), tables, b, self.settings)
+            cast = goal.dtype
+            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), d2.nearest_d2.to(cast)
+        tables, b = self._tables(goal.dtype, goal.device)
+        cands = _torch.candidates(goal, mask, partial, tables, b, self.settings)
+        rows = torch.arange(goal.shape[0], device=goal.device)
+        seeds = _torch.seeds_at(cands, rows, 0, count, goal, mask, partial, tables, b, self.settings, {})
+        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True)
+        return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, cands.nearest_d2
+
+    def forward(self, target: Tensor, *, mask: Tensor | None = None) -> Tensor:
+        """Joint angles of :meth:`solve`, differentiable with respect to the target.
+
+        The gradient is the implicit-function theorem's at the solution, ``dθ = J⁺ ξ`` with ``ξ`` the target's twist
+        (the constrained components, in the target frame, for a partial mask) and ``J⁺`` the minimum-norm
+        pseudo-inverse of the matching Jacobian rows. Meaningful where ``converged`` is True.
+
+        Shape:
+            - target: ``[..., 4, 4]`` or ``[..., 3]``
+            - output: ``[..., dof]``
+        """
+        sol = self.solve(target, mask=mask)
+        theta = sol.theta
+        if theta.numel() == 0:
+            return theta
+        goal, m, lead = self._prepare(target, mask, "PoseIK.forward")
+        dof = self.robot.dof
+        with torch.no_grad():
+            flat = theta.reshape(-1, dof)
+            g, mk = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
+            partial = (mk == 0).any(-1)
+            b = _torch.bounds(self.robot, flat.dtype, flat.device)
+            tight = (1e3 * torch.finfo(flat.dtype).eps) ** 2
+            polished = _torch.lm_rows(
+                self.robot, flat, g, mk, partial, b, self.settings, stall=False, max_iter=POLISH_ITERATIONS,
+                tol2=tight * self.length**2, rot_tol2=tight, damping=0.0,
+            ).theta.reshape(theta.shape)
+            theta = torch.where(sol.converged[..., None], polished, theta)
+            jac = self.robot.jacobian(theta)
+            rt = g[:, :3, :3].transpose(-1, -2).reshape(*lead, 3, 3)
+            framed = torch.cat([rt @ jac[..., :3, :], rt @ jac[..., 3:, :]], dim=-2)
+            jac = torch.where(partial.reshape(*lead, 1, 1), framed, jac) * m[..., :, None]
+        return _ImplicitIK.apply(target, theta, jac, m)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> None:
+        """Write the solver (tables, settings, seed and the identity of its chain) to ``path``, atomically.
+
+        The file is written next to ``path`` and renamed into place, so an interrupted save leaves the old file or
+        none. It carries a digest of the chain it was fitted for and of its tensors, which :meth:`load` checks.
+
+        Raises:
+            ValueError: For a directory, a missing folder, an existing file without ``overwrite=True``, or an
+                unwritable location; NotFittedError before :meth:`fit`.
+        """
+        self._check_fitted("PoseIK.save")
+        target = check_output_path(path, overwrite, "PoseIK.save")
+        tensors = {n: getattr(self, n + "_").detach().cpu() for n in _TABLES}
+        chain = _chain_description(self.robot)
+        state = {
+            "format": _FORMAT,
+            "robot": self.robot.name,
+            "chain": chain,
+            "chain_digest": _digest(chain),
+            "tensors": tensors,
+            "tensor_digest": _digest(tensors),
+            "settings": self.settings.to_dict(),
+            "seed": self.seed,
+            "prototypes": self.prototypes,
+            "samples": self.samples,
+        }
+        atomic_torch_save(state, target, "PoseIK.save")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, robot: Robot, *, backend: str = "auto") -> "PoseIK":
+        """Read a solver written by :meth:`save` for ``robot`` (``torch.load(weights_only=True)``: no code runs).
+
+        Raises:
+            TypeError: If ``robot`` is not a :class:`Robot`.
+            ValueError: If the file is unreadable, not a saved solver, of another format version, corrupted (digest
+                mismatch, missing or malformed fields, non-finite tensors) or fitted for another chain (the message
+                names what differs).
+        """
+        if not isinstance(robot, Robot):
+            raise TypeError(f"PoseIK.load: robot must be a torchik Robot, got {type(robot).__name__}")
+        where = str(path)
+        try:
+            state = torch.load(path, weights_only=True, map_location="cpu")
+        except Exception as err:  # missing file, not a torch file, a pickle that needs code, a truncated file
+            raise ValueError(f"PoseIK.load: cannot read a saved solver from {where!r}: {err}") from err
+        if not isinstance(state, dict) or not str(state.get("format", "")).startswith("torchik."):
+            raise ValueError(f"PoseIK.load: {where!r} is not a solver written by PoseIK.save")
+        if state["format"] != _FORMAT:
+            raise ValueError(
+                f"PoseIK.load: {where!r} has format {state['format']!r}; this torchik reads {_FORMAT!r}. "
+                "Fit the solver again (PoseIK(robot).fit().save(path) or torchik ik fit)"
+            )
+        for key, kind in (("chain", dict), ("tensors", dict), ("settings", dict), ("chain_digest", str),
+                          ("tensor_digest", str), ("seed", int)):
+            if not isinstance(state.get(key), kind):
+                raise ValueError(f"PoseIK.load: {where!r} is corrupted: field {key!r} is missing or not a {kind.__name__}")
+        chain, tensors = state["chain"], state["tensors"]
+        if _digest(chain) != state["chain_digest"] or _digest(tensors) != state["tensor_digest"]:
+            raise ValueError(f"PoseIK.load: {where!r} is corrupted: its digest does not match its contents")
+        missing = [n for n in _TABLES if not isinstance(tensors.get(n), Tensor)]
+        if missing:
+            raise ValueError(f"PoseIK.load: {where!r} is corrupted: tensors {missing} are missing")
+        for n in _TABLES:
+            if tensors[n].is_floating_point() and not bool(torch.isfinite(tensors[n]).all()):
+                raise ValueError(f"PoseIK.load: {where!r} is corrupted: tensor {n!r} has NaN or inf")
+        diff = _chain_difference(chain, robot)
+        if diff is not None:
+            raise ValueError(
+                f"PoseIK.load: {where!r} was fitted for another arm ({state.get('robot')!r}) than {robot.name!r}: {diff}"
+            )
+        try:
+            settings = IKSettings(**state["settings"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"PoseIK.load: {where!r} has invalid settings: {err}") from err
+        dof = robot.dof
+        t = _torch.Tables(*(tensors[n] for n in _TABLES))
+        q = t.feature.shape[0]
+        shapes_ok = (
+            t.feature.shape == (q, 9) and t.theta.shape == (q, dof) and t.pose.shape == (q, 3, 4)
+            and t.rank_map.shape == (q, dof, 6) and t.seed_map.shape == (q, dof, 6) and t.restarts.ndim == 2
+            and t.restarts.shape[1] == dof and t.start.ndim == 1 and t.centres.shape == (t.start.shape[0] - 1, 9)
+        )
+        if not shapes_ok:
+            raise ValueError(f"PoseIK.load: {where!r} is corrupted: its tables have inconsistent shapes")
+        solver = cls(robot, prototypes=state.get("prototypes"), samples=state.get("samples"), seed=state["seed"],
+                     backend=backend, settings=settings)
+        solver._set_tables(t)
+        return solver.to(robot.device)
+
+
+def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
+    """The compiled backend's :class:`~torchik.ik._compiled.Arm` and :class:`~torchik.ik._compiled.Params`."""
+    from torchik.ik import _compiled as c
+
+    def arr(t, dtype=np.float64):
+        return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=dtype)
+
+    length = float(robot.reach)
+    b = _torch.bounds(robot, torch.float64, torch.device("cpu"))
+    origins, joint, axis, prismatic = robot.serial_chain_arrays()
+    arm = c.Arm(origins, joint, axis, prismatic, arr(b.lower), arr(b.upper), arr(b.wrap, np.bool_), arr(b.colscale))
+    tol = s.position_tol(length)
+    params = c.Params(
+        s.max_iter, tol * tol, s.rot_tol**2, s.damping, s.error_damping, s.stall_window, s.stall_factor, length,
+        s.top_seeds, s.max_seeds,
+    )
+    return arm, params
+
+
+def check_output_path(path: object, overwrite: bool, owner: str) -> Path:
+    """Check before any work that ``path`` can be written (a file in an existing, writable folder)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{owner}: path must be a str or os.PathLike, got {type(path).__name__}")
+    target = Path(path)
+    if target.is_dir():
+        raise ValueError(f"{owner}: {str(target)!r} is a directory; expected a file path")
+    if not target.parent.is_dir():
+        raise ValueError(f"{owner}: the folder {str(target.parent)!r} does not exist")
+    if target.exists() and not overwrite:
+        raise ValueError(f"{owner}: {str(target)!r} exists; pass overwrite=True (--overwrite) to replace it")
+    if not os.access(target.parent, os.W_OK):
+        raise ValueError(f"{owner}: the folder {str(target.parent)!r} is not writable")
+    return target
+
+
+def atomic_torch_save(obj: object, target: Path, owner: str) -> None:
+    """``torch.save`` to a temporary file beside ``target``, then an atomic rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise ValueError(f"{owner}: cannot write {str(target)!r}: {err}") from err
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _domain_radius(features: Tensor) -> Tensor:
+    """Twice the largest distance from a prototype to its nearest neighbour (the ``in_domain`` radius)."""
+    if features.shape[0] < 2:
+        return features.new_tensor(float("inf"))
+    best = []
+    for lo in range(0, features.shape[0], 1024):
+        d2 = torch.cdist(features[lo : lo + 1024], features).pow(2)
+        idx = torch.arange(lo, min(lo + 1024, features.shape[0]))
+        d2[idx - lo, idx] = float("inf")
+        best.append(d2.min(-1).values)
+    return 2.0 * torch.cat(best).max().sqrt()
+
+
+class _ImplicitIK(torch.autograd.Function):
+    """θ(T) with the implicit-function gradient ``dθ = J⁺ ξ``.
+
+    ``ξ`` is the target's twist (``δp``, and ``δω`` with ``δR = [δω]× R``), rotated into the target frame and masked
+    like the rows of ``jac`` for a partial mask; the backward pass maps ``g = J⁺ᵀ ∂L/∂θ`` back to the target's entries:
+    ``∂L/∂p = g_p`` and ``∂L/∂R = ½ [g_ω]× R`` (the adjoint of ``δR ↦ vee(skew(δR Rᵀ))``).
+    """
+
+    @staticmethod
+    def forward(ctx, target: Tensor, theta: Tensor, jac: Tensor, mask: Tensor) -> Tensor:
+        ctx.save_for_backward(target, jac, mask)
+        return theta.clone()
+
+    @staticmethod
+    def backward(ctx, grad_theta: Tensor):
+        target, jac, mask = ctx.saved_tensors
+        j = jac.reshape(-1, *jac.shape[-2:])
+        mk = mask.reshape(-1, 6)
+        eye = torch.diag_embed(1.0 - mk)  # free rows: an identity block keeps the Gram matrix invertible
+        gram = j @ j.transpose(-1, -2) + eye
+        rhs = j @ grad_theta.reshape(-1, j.shape[-1], 1)
+        g = solve_normal_equations(gram, rhs, warn=False, what="implicit IK gradient").solution[..., 0] * mk
+        position = target.shape[-1] != 4 or target.ndim < 2 or target.shape[-2] != 4
+        if position:
+            rot = torch.eye(3, dtype=g.dtype, device=g.device).expand(g.shape[0], 3, 3)
+        else:
+            rot = target.reshape(-1, 4, 4)[:, :3, :3]
+        partial = (mk == 0).any(-1)
+        # rows were rotated into the target frame (R*ᵀ): back to the base frame
+        gp = torch.where(partial[:, None], (rot @ g[:, :3, None])[..., 0], g[:, :3])
+        gw = torch.where(partial[:, None], (rot @ g[:, 3:, None])[..., 0], g[:, 3:])
+        if position:
+            return gp.reshape(target.shape), None, None, None
+        wx, wy, wz = gw.unbind(-1)
+        zero = torch.zeros_like(wx)
+        skew = torch.stack([zero, -wz, wy, wz, zero, -wx, -wy, wx, zero], dim=-1).reshape(-1, 3, 3)
+        grad = torch.zeros_like(target).reshape(-1, 4, 4)
+        grad[:, :3, 3] = gp
+        grad[:, :3, :3] = 0.5 * skew @ rot
+        return grad.reshape(target.shape), None, None, None

@@ -1,0 +1,151 @@
+"""The pose-IK algorithm, specified once; :mod:`torchik.ik._torch` and :mod:`torchik.ik._compiled` implement it.
+
+**Units.** Every step works in the arm's own scale: positions are divided by ``L``, the arm's reach
+(:attr:`torchik.robots.Robot.reach`), and prismatic joint values too, so an arm expressed in millimetres takes the
+same steps as the same arm in metres. Tolerances are absolute (metres and radians) unless the solver is built with
+``relative=True``, which multiplies ``tol`` by ``L``.
+
+**Error.** For a current pose ``(R, p)`` and a target ``(R*, p*)`` the error is ``e = [(p* − p) / L; log(R* Rᵀ)]``
+(base frame, rotation vector of angle in [0, π], :func:`rotation_log`). With a partial ``mask`` ``m`` (six 0/1
+entries over ``(x, y, z, rx, ry, rz)`` of the target frame) both halves are rotated into the target frame by
+``R*ᵀ`` and the free components are set to zero, in the error and in the Jacobian's rows alike; a full mask skips
+the rotation. A target is reached when the constrained position components are within ``tol`` (their norm, in
+metres) and the constrained rotation components within ``rot_tol`` (radians).
+
+**Step** (Levenberg-Marquardt with Sugihara's damping, T. Sugihara, IEEE T-RO 27(5), 2011). With ``J`` the
+geometric Jacobian in the same scaled units (rows as the error, prismatic columns times ``L``),
+``λ = error_damping · |e|² + damping`` and ``Δ = S Jᵀ (J Jᵀ + λ I)⁻¹ e`` (``S`` the prismatic column scale), solved
+by Cholesky of the 6×6 matrix. Then :func:`project`: continuous joints are wrapped into ``(upper − 2π, upper]``
+(``(−π, π]`` for the usual window, :meth:`torchik.robots.Robot.wrap`'s convention) and every joint is clipped to its
+limits. A Cholesky failure or a non-finite step ends the seed as failed.
+
+**Give-up rule** (``stall=True`` in :meth:`PoseIK.solve`, off in :func:`refine_pose`): after step ``k``
+(``k > stall_window``), with ``s_i`` the squared scaled errors, a seed is given up when
+``min(s_{k−W+1..k}) > stall_factor · min(s_{0..k−W})``. A seed also ends after ``max_iter`` steps.
+
+**Seed order** of a target ``T``, from the solver's tables (:func:`seed_tables`), one list for every backend:
+
+1. The ``top_seeds`` prototypes nearest to ``T``'s feature (:func:`torchik.data.pose_feature` with ``L``; the
+   position part alone for a target with a free rotation component), exact squared Euclidean distance, ties to the
+   lower index. Each candidate ``k`` becomes ``θ_k + seed_map_k e_k`` (its local linear model's correction, with
+   ``e_k`` the error from its stored pose to ``T``, masked as above), and the candidates are ordered by the length
+   of ``rank_map_k e_k`` (stable).
+2. The further prototypes in distance order, corrected the same way, up to ``max_seeds`` in all.
+3. The ``restarts`` joint vectors drawn uniformly within the limits (a fixed draw of the solver's seed).
+
+Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
+when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
+they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` refines the first ``all_seeds`` seeds
+and keeps the distinct converged answers (:func:`torchik.ik._torch.distinct`). A backend may refine several seeds of
+a target at once, as long as its answer is the one of this order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+__all__ = ["IKSettings", "PROTOTYPES_6DOF", "PROTOTYPES_REDUNDANT", "default_prototypes"]
+
+PROTOTYPES_6DOF, PROTOTYPES_REDUNDANT = 2048, 4096
+"""Default prototype counts of :class:`torchik.ik.PoseIK` for arms of at most 6 joints and for redundant arms."""
+
+
+def default_prototypes(dof: int) -> int:
+    """Prototypes of :class:`torchik.ik.PoseIK`'s default seed model for an arm with ``dof`` joints."""
+    return PROTOTYPES_6DOF if dof <= 6 else PROTOTYPES_REDUNDANT
+
+
+_INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 1}
+_POSITIVE = ("tol", "rot_tol", "separation")
+_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping")
+
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Every setting of the pose solver: one frozen record, validated, saved with the solver.
+
+    Attributes:
+        tol: Position tolerance (m; times the reach when ``relative``).
+        rot_tol: Orientation tolerance (rad, the angle between the orientations).
+        max_iter: Levenberg-Marquardt steps at most per seed. 12: measured from the corrected seeds, 3000 poses per
+            arm, 100 % success on the UR5, PUMA, HP6 and iiwa 14 at 10, 12 and 15, with 6-10 % fewer steps at 12.
+        damping: λ̄, the constant part of the damping (unitless: positions are in reaches).
+        error_damping: w of the damping ``w |e|² + λ̄``. Sugihara's ½ damps seeds a few tenths away more than
+            they need (UR5, nearest prototype: 10.7 steps on average at ½, 7.6 at 0.05, equal success).
+        stall_window: W of the give-up rule.
+        stall_factor: The give-up rule's factor (4 and 0.9: measured from the first seeds of 1500 poses, HP6 27 %
+            of the seeds fail and the rule saves 2.2 steps per target while 1 % of the seeds that would converge
+            are given up and the next seed is tried).
+        top_seeds: Nearest prototypes ordered by their correction.
+        max_seeds: Prototype seeds tried at most per target by ``solve``.
+        restarts: Uniform joint vectors tried after the prototypes (the rare target no prototype reaches, e.g. a
+            PUMA pose with θ1 9 mrad from its limit: 1 in 1000).
+        all_seeds: Seeds refined per target by ``solve_all``.
+        rank_damping: λ of the pseudo-inverse that orders the candidates (``J⁺ = Jᵀ (J Jᵀ + λ I)⁻¹``).
+        seed_damping: λ of the pseudo-inverse that corrects the seeds (UR5 / iiwa 14: 87 / 89 % of the first
+            seeds converge instead of 81 / 83 % uncorrected).
+        separation: Joint-wise distance (rad or m) above which two answers of ``solve_all`` are distinct.
+        relative: Whether ``tol`` is in reaches instead of metres.
+    """
+
+    tol: float = 1e-6
+    rot_tol: float = 1e-6
+    max_iter: int = 12
+    damping: float = 1e-9
+    error_damping: float = 0.05
+    stall_window: int = 4
+    stall_factor: float = 0.9
+    top_seeds: int = 8
+    max_seeds: int = 64
+    restarts: int = 64
+    all_seeds: int = 32
+    rank_damping: float = 1e-3
+    seed_damping: float = 1e-2
+    separation: float = 1e-3
+    relative: bool = False
+
+    def __post_init__(self) -> None:
+        for name, low in _INTS.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"IKSettings: {name} must be an int, got {type(value).__name__}")
+            if value < low:
+                raise ValueError(f"IKSettings: {name} must be >= {low}, got {value}")
+        for name in (*_POSITIVE, *_NON_NEGATIVE, "stall_factor"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"IKSettings: {name} must be a number, got {type(value).__name__}")
+            object.__setattr__(self, name, float(value))
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"IKSettings: {name} must be a finite number > 0, got {value!r}")
+        for name in _NON_NEGATIVE:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"IKSettings: {name} must be a finite number >= 0, got {value!r}")
+        if not 0 < self.stall_factor <= 1:
+            raise ValueError(f"IKSettings: stall_factor must be in (0, 1], got {self.stall_factor!r}")
+        if not isinstance(self.relative, bool):
+            raise TypeError(f"IKSettings: relative must be a bool, got {type(self.relative).__name__}")
+
+    def replace(self, owner: str = "IKSettings", **changes) -> "IKSettings":
+        """A copy with some settings changed (unknown names raise a ValueError naming ``owner``)."""
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise ValueError(f"{owner}: unknown setting(s) {unknown}; expected some of {self.names()}")
+        return IKSettings(**{**asdict(self), **changes})
+
+    def to_dict(self) -> dict:
+        """The settings as plain numbers (what a saved solver stores)."""
+        return asdict(self)
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """The setting names, in declaration order."""
+        return [f.name for f in fields(cls)]
+
+    def position_tol(self, reach: float) -> float:
+        """The position tolerance in metres for an arm of ``reach``."""
+        return self.tol * reach if self.relative else self.tol
