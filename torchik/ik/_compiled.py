@@ -37,7 +37,7 @@ class Arm(NamedTuple):
 
 
 class Params(NamedTuple):
-    """The LM's scalars (see :class:`torchik.ik.spec.IKSettings`); tolerances squared."""
+    """The LM's and the seed order's scalars (see :class:`torchik.ik.spec.IKSettings`); tolerances squared."""
 
     max_iter: int
     tol2: float
@@ -49,6 +49,10 @@ class Params(NamedTuple):
     length: float
     top_seeds: int
     max_seeds: int
+    sibling_sources: int
+    all_seeds: int
+    stages: int
+    stage_iter: int
 
 
 class Tables(NamedTuple):
@@ -64,6 +68,9 @@ class Tables(NamedTuple):
     start: np.ndarray  # [G + 1]
     largest: int
     restarts: np.ndarray  # [R, dof]
+    sibling: np.ndarray  # [Q, S, dof]
+    sibling_ok: np.ndarray  # [Q, S] bool
+    sibling_map: np.ndarray  # [Q, S, dof, 6]
 
 
 @njit(cache=True, nogil=True)
@@ -520,30 +527,87 @@ def _solve_serial(goals, masks, partials, tables, arm, params, out, ok, nearest,
 
 
 @njit(cache=True, nogil=True)
-def _seed_list_one(b, goals, masks, partials, tables, arm, params, out):
+def _interpolate(goal, pose, t, out, v):
+    """``out [4, 4]``: the pose a fraction ``t`` of the way from ``pose [3, 4]`` to ``goal`` (position linearly,
+    rotation ``exp(t log(R* Rᵀ)) R`` about a fixed axis)."""
+    _pose_error(goal, pose[:, :3], pose[:, 3], v)
+    wx, wy, wz = t * v[3], t * v[4], t * v[5]
+    angle = math.sqrt(wx * wx + wy * wy + wz * wz)
+    c, sn = math.cos(angle), math.sin(angle)
+    if angle > 0.0:
+        kx, ky, kz = wx / angle, wy / angle, wz / angle
+    else:
+        kx, ky, kz = 0.0, 0.0, 1.0
+    u = 1.0 - c
+    m = np.empty((3, 3))
+    m[0, 0], m[0, 1], m[0, 2] = c + u * kx * kx, u * kx * ky - sn * kz, u * kx * kz + sn * ky
+    m[1, 0], m[1, 1], m[1, 2] = u * ky * kx + sn * kz, c + u * ky * ky, u * ky * kz - sn * kx
+    m[2, 0], m[2, 1], m[2, 2] = u * kz * kx - sn * ky, u * kz * ky + sn * kx, c + u * kz * kz
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = m[i, 0] * pose[0, j] + m[i, 1] * pose[1, j] + m[i, 2] * pose[2, j]
+        out[i, 3] = pose[i, 3] + t * v[i]
+        out[3, i] = 0.0
+    out[3, 3] = 1.0
+
+
+@njit(cache=True, nogil=True)
+def _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest):
+    """The seed list of ``solve_all`` (the spec's Siblings) into ``out[b] [M, dof]`` and ``use[b] [M]``."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
     feat = np.empty(9)
     errs = np.empty((top, 6))
     order = np.empty(top, dtype=np.int64)
-    near, _ = _prepare(goal, mask, partial, tables, params, feat, errs, order)
+    near, nearest[b] = _prepare(goal, mask, partial, tables, params, feat, errs, order)
+    slots = tables.sibling.shape[1]
+    sources = min(params.sibling_sources, top)
+    stages = params.stages
+    stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
+                   params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
+                   params.all_seeds, params.stages, params.stage_iter)
+    work = _workspace(dof, max(params.max_iter, params.stage_iter))
+    mid = np.empty((stages, 4, 4))
+    v = np.empty(6)
+    m = 0
+    for c in range(sources):
+        k = near[c]
+        for h in range(stages):
+            _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], v)
+        for j in range(slots):
+            theta = out[b, m]
+            for q in range(dof):
+                theta[q] = tables.sibling[k, j, q]
+            use[b, m] = tables.sibling_ok[k, j]
+            if use[b, m]:
+                for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
+                    _lm(theta, mid[h], mask, partial, arm, stage, work, False)
+            m += 1
     rank = np.empty(0, dtype=np.int64)
     theta = np.empty(dof)
-    for attempt in range(out.shape[1]):
+    for attempt in range(params.all_seeds):
         rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
         _project(theta, arm)
-        out[b, attempt] = theta
+        out[b, m] = theta
+        use[b, m] = True
+        m += 1
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _seed_list(goals, masks, partials, tables, arm, params, out):
+def _all_seeds_parallel(goals, masks, partials, tables, arm, params, out, use, nearest):
     for b in prange(goals.shape[0]):
-        _seed_list_one(b, goals, masks, partials, tables, arm, params, out)
+        _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest)
 
 
 @njit(cache=True, nogil=True)
-def _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _all_seeds_serial(goals, masks, partials, tables, arm, params, out, use, nearest):
+    for b in range(goals.shape[0]):
+        _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest)
+
+
+@njit(cache=True, nogil=True)
+def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = seeds.shape[2]
     work = _workspace(dof, params.max_iter)
@@ -552,7 +616,7 @@ def _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, s
         theta = out[b, m]
         theta[:] = seeds[b, m]
         _project(theta, arm)
-        if reachable:
+        if reachable and use[b, m]:
             s = _lm(theta, goal, mask, partial, arm, params, work, stall)
             ok[b, m] = s >= 0
             steps[b, m] = s if s >= 0 else -1 - s
@@ -563,15 +627,15 @@ def _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, s
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _refine_parallel(seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _refine_parallel(seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
     for b in prange(seeds.shape[0]):
-        _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
 
 
 @njit(cache=True, nogil=True)
-def _refine_serial(seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
     for b in range(seeds.shape[0]):
-        _refine_one(b, seeds, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
 
 
 @njit(cache=True, nogil=True)
@@ -615,22 +679,32 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> t
     return out, ok, nearest, iters, seeds, pos_err, rot_err
 
 
-def seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Params, count: int):
-    """The first ``count`` seeds of every target, in the specification's order, projected. ``[B, count, dof]``."""
-    out = np.empty((goals.shape[0], count, tables.theta.shape[1]))
-    _seed_list(goals, masks, partials, tables, arm, params, out)
-    return out
+def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Params):
+    """The seed list of ``solve_all``: ``(seeds [B, M, dof], use [B, M], nearest squared feature distance [B])``."""
+    b = goals.shape[0]
+    top = min(params.top_seeds, tables.cols.shape[1])
+    m = min(params.sibling_sources, top) * tables.sibling.shape[1] + params.all_seeds
+    out = np.empty((b, m, tables.theta.shape[1]))
+    use = np.zeros((b, m), dtype=np.bool_)
+    nearest = np.empty(b)
+    _pick(b, _all_seeds_parallel, _all_seeds_serial)(goals, masks, partials, tables, arm, params, out, use, nearest)
+    return out, use, nearest
 
 
-def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool) -> tuple:
-    """Every seed ``seeds [B, M, dof]`` refined on its own. Returns ``(theta, converged, steps, pos_err, rot_err)``."""
+def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None) -> tuple:
+    """Every seed ``seeds [B, M, dof]`` refined on its own (where ``use [B, M]``, default all).
+
+    Returns ``(theta, converged, steps, pos_err, rot_err)``.
+    """
     b, m, dof = seeds.shape
+    if use is None:
+        use = np.ones((b, m), dtype=np.bool_)
     out = np.empty((b, m, dof))
     ok = np.zeros((b, m), dtype=np.bool_)
     steps = np.zeros((b, m), dtype=np.int64)
     pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
     _pick(b * m, _refine_parallel, _refine_serial)(
-        seeds, goals, masks, partials, arm, params, bool(stall), out, ok, steps, pos_err, rot_err
+        seeds, use, goals, masks, partials, arm, params, bool(stall), out, ok, steps, pos_err, rot_err
     )
     return out, ok, steps, pos_err, rot_err
 

@@ -219,6 +219,9 @@ class Tables(NamedTuple):
     radius: Tensor  # [G]
     start: Tensor  # [G + 1]
     restarts: Tensor  # [R, dof]
+    sibling: Tensor  # [Q, S, dof]
+    sibling_ok: Tensor  # [Q, S]
+    sibling_map: Tensor  # [Q, S, dof, 6]
 
     def to(self, dtype: torch.dtype, device: torch.device) -> "Tables":
         return Tables(*(t.to(device=device, dtype=dtype if t.is_floating_point() else t.dtype) for t in self))
@@ -263,8 +266,78 @@ def seed_tables(robot, feature: Tensor, theta: Tensor, restarts: Tensor, s: IKSe
     gram = jac @ jt
     eye = torch.eye(6, dtype=torch.float64)
     rank_map = jt @ torch.linalg.inv(gram + s.rank_damping * eye)
-    seed_map = b.colscale[:, None] * (jt @ torch.linalg.inv(gram + s.seed_damping * eye))
-    return Tables(feature, theta, pose[:, :3].contiguous(), rank_map, seed_map, centres, radius, start, restarts)
+    seed_map = _seed_maps(robot, theta, b, s)
+    q, dof = theta.shape
+    empty = Tables(
+        feature, theta, pose[:, :3].contiguous(), rank_map, seed_map, centres, radius, start, restarts,
+        theta.new_zeros(q, 0, dof), torch.zeros(q, 0, dtype=torch.bool), theta.new_zeros(q, 0, dof, 6),
+    )
+    return empty
+
+
+def with_siblings(robot, t: Tables, s: IKSettings) -> Tables:
+    """``t`` with its sibling table (:func:`sibling_table`) and the siblings' seed maps (float64 CPU)."""
+    b = bounds(robot, torch.float64, torch.device("cpu"))
+    q, dof = t.theta.shape
+    sibling, ok = sibling_table(robot, t, b, s)
+    smap = _seed_maps(robot, sibling.reshape(-1, dof), b, s).reshape(q, -1, dof, 6)
+    return t._replace(sibling=sibling, sibling_ok=ok, sibling_map=smap)
+
+
+def _seed_maps(robot, theta: Tensor, b: Bounds, s: IKSettings) -> Tensor:
+    """``S Jᵀ (J Jᵀ + seed_damping I)⁻¹`` of the scaled Jacobian at each row of ``theta [N, dof]``. ``[N, dof, 6]``."""
+    _, jac = robot.to(dtype=torch.float64, device="cpu").pose_and_jacobian(theta, check_finite=False)
+    jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * b.colscale
+    jt = jac.transpose(-1, -2)
+    eye = torch.eye(6, dtype=theta.dtype)
+    return b.colscale[:, None] * (jt @ torch.linalg.inv(jac @ jt + s.seed_damping * eye))
+
+
+def sibling_table(robot, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, Tensor]:
+    """The other solutions of each prototype's own pose: ``(sibling [Q, S, dof], ok [Q, S])``, own θ first.
+
+    Built on the torch backend in float64 (the same table whatever is installed): the prototype's θ and its first
+    ``max(all_seeds, 32)`` ordinary seeds refined towards its pose; then, twice, the siblings of its
+    ``sibling_neighbours`` nearest prototypes refined towards its pose too; distinct modulo 2π, at most ``siblings``.
+    """
+    q, dof = t.theta.shape
+    goal = torch.zeros(q, 4, 4, dtype=t.theta.dtype)
+    goal[:, :3] = t.pose
+    goal[:, 3, 3] = 1.0
+    mask = torch.ones(q, 6, dtype=t.theta.dtype)
+    partial = torch.zeros(q, dtype=torch.bool)
+    slots = s.siblings
+
+    def collect(seeds, known=None, known_ok=None):
+        out_t, out_ok = [], []
+        for lo in range(0, q, 1024):
+            hi = min(q, lo + 1024)
+            r = refine(robot, seeds[lo:hi], goal[lo:hi], mask[lo:hi], partial[lo:hi], b, s, stall=True)
+            theta, ok = r.theta, r.converged
+            if known is not None:
+                theta = torch.cat([known[lo:hi], theta], 1)
+                ok = torch.cat([known_ok[lo:hi], ok], 1)
+            idx, kept = distinct(theta, ok, b.angular, s.separation, slots)
+            out_t.append(theta.gather(1, idx[..., None].expand(-1, -1, dof)))
+            out_ok.append(kept)
+        return torch.cat(out_t), torch.cat(out_ok)
+
+    rows = torch.arange(q)
+    count = max(s.all_seeds, 32)
+    c = candidates(goal, mask, partial, t, b, s)
+    first = torch.cat([t.theta[:, None], seeds_at(c, rows, 0, count, goal, mask, partial, t, b, s, {})], 1)
+    sibling, ok = collect(first)
+    if s.sibling_neighbours and q > 1:
+        k = min(s.sibling_neighbours, q - 1)
+        near, _ = nearest(t.feature, t.feature, k + 1, torch.ones(q, dtype=torch.bool))
+        near = near[:, 1:]  # itself first (distance 0)
+        for _ in range(2):  # two passes: a branch found anywhere spreads to the neighbours' neighbours
+            borrowed = sibling[near].reshape(q, k * slots, dof)
+            borrowed_ok = ok[near].reshape(q, k * slots)
+            # only the converged siblings travel; the others are refined from the prototype's own θ (a no-op)
+            borrowed = torch.where(borrowed_ok[..., None], borrowed, t.theta[:, None])
+            sibling, ok = collect(borrowed, sibling, ok)
+    return torch.where(ok[..., None], sibling, t.theta[:, None]).contiguous(), ok
 
 
 def features(goal: Tensor, length: float) -> Tensor:
@@ -332,6 +405,7 @@ def corrected(t: Tables, k: Tensor, err: Tensor) -> Tensor:
 class Candidates(NamedTuple):
     """A target's first seeds: the nearest prototypes in tried order, their errors, the nearest distance."""
 
+    by_distance: Tensor  # [B, top], nearest first
     near: Tensor  # [B, top]
     err: Tensor  # [B, top, 6]
     nearest_d2: Tensor  # [B]
@@ -348,9 +422,62 @@ def candidates(goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds
     err = proto_error(goal, t, near, mask, partial, b)
     length2 = ((t.rank_map[near] @ err[..., None])[..., 0] ** 2).sum(-1)
     order = torch.sort(length2, dim=-1, stable=True).indices
+    by_distance = near
     near = near.gather(1, order)
     err = err.gather(1, order[..., None].expand(-1, -1, 6))
-    return Candidates(near, err, dist[:, 0], feat, full)
+    return Candidates(by_distance, near, err, dist[:, 0], feat, full)
+
+
+def interpolate(goal: Tensor, pose: Tensor, t: float) -> Tensor:
+    """Poses a fraction ``t`` of the way from ``pose [B, 3, 4]`` to ``goal [B, 4, 4]`` (position linearly, rotation
+    ``exp(t log(R* Rᵀ)) R``). ``[B, 4, 4]``."""
+    v = pose_error(pose[:, :, :3], pose[:, :, 3], goal)
+    w = t * v[:, 3:]
+    angle = w.norm(dim=-1, keepdim=True)
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=w.dtype, device=w.device)
+    k = torch.where(angle > 0, w / angle.clamp_min(torch.finfo(w.dtype).tiny), z)
+    c, sn = torch.cos(angle)[..., None], torch.sin(angle)[..., None]
+    kx, ky, kz = k.unbind(-1)
+    zero = torch.zeros_like(kx)
+    skew = torch.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], -1).reshape(-1, 3, 3)
+    rot = c * torch.eye(3, dtype=w.dtype, device=w.device) + sn * skew + (1 - c) * k[:, :, None] * k[:, None, :]
+    out = torch.zeros(goal.shape[0], 4, 4, dtype=goal.dtype, device=goal.device)
+    out[:, :3, :3] = rot @ pose[:, :, :3]
+    out[:, :3, 3] = pose[:, :, 3] + t * v[:, :3]
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def all_seed_list(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, Tensor, Tensor]:
+    """The seed list of ``solve_all``: ``(seeds [B, M, dof], use [B, M], nearest_d2 [B])`` (see the spec's Siblings)."""
+    c = candidates(goal, mask, partial, t, b, s)
+    src = c.by_distance[:, : min(s.sibling_sources, c.by_distance.shape[1])]
+    bsz, n = src.shape
+    slots, dof = t.sibling.shape[1], t.theta.shape[1]
+    parts, use = [], []
+    if n and slots:
+        ok = t.sibling_ok[src].reshape(bsz, n * slots)
+        theta = t.sibling[src].reshape(-1, dof)
+        flat_ok = ok.reshape(-1)
+        pose = t.pose[src]  # [B, n, 3, 4]
+        m = mask.repeat_interleave(n * slots, 0)
+        pt = partial.repeat_interleave(n * slots)
+        for h in range(s.stages):
+            mid = interpolate(goal[:, None].expand(-1, n, -1, -1).reshape(-1, 4, 4), pose.reshape(-1, 3, 4),
+                              (h + 1.0) / (s.stages + 1.0))
+            mid = mid.reshape(bsz, n, 1, 4, 4).expand(-1, -1, slots, -1, -1).reshape(-1, 4, 4)
+            if bool(flat_ok.any()):
+                r = lm_rows(robot, theta[flat_ok], mid[flat_ok], m[flat_ok], pt[flat_ok], b, s, stall=False,
+                            max_iter=s.stage_iter, tol2=-1.0, rot_tol2=-1.0)
+                theta = theta.clone()
+                theta[flat_ok] = r.theta
+        parts.append(theta.reshape(bsz, n * slots, dof))
+        use.append(ok)
+    if s.all_seeds:
+        rows = torch.arange(bsz, device=goal.device)
+        parts.append(seeds_at(c, rows, 0, s.all_seeds, goal, mask, partial, t, b, s, {}))
+        use.append(torch.ones(bsz, s.all_seeds, dtype=torch.bool, device=goal.device))
+    return torch.cat(parts, 1), torch.cat(use, 1), c.nearest_d2
 
 
 def seeds_at(c: Candidates, rows: Tensor, lo: int, hi: int, goal, mask, partial, t: Tables, b: Bounds,
@@ -453,14 +580,18 @@ def seed_list(goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, count: i
     return seeds_at(c, rows, 0, count, goal, mask, partial, t, b, s, {})
 
 
-def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, *, stall: bool) -> Rows:
-    """Every seed ``seeds [B, M, dof]`` refined on its own (targets beyond the reach: the projected seed)."""
+def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, *, stall: bool,
+           use: Tensor | None = None) -> Rows:
+    """Every seed ``seeds [B, M, dof]`` refined on its own (targets beyond the reach, and seeds with ``use [B, M]``
+    False: the projected seed, not converged)."""
     bsz, m, dof = seeds.shape
     flat = project(seeds.reshape(-1, dof), b)
     g = goal.repeat_interleave(m, 0)
     mk = mask.repeat_interleave(m, 0)
     pt = partial.repeat_interleave(m)
     reachable = g[:, :3, 3].norm(dim=-1) <= b.length
+    if use is not None:
+        reachable &= use.reshape(-1)
     theta = flat.clone()
     ok = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
     steps = torch.zeros(flat.shape[0], dtype=torch.long, device=flat.device)

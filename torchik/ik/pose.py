@@ -47,7 +47,8 @@ MAX_SAMPLES = 50_000_000
 """Most joint samples :meth:`PoseIK.fit` accepts (each costs about 200 bytes while the seed model is fitted)."""
 
 _FORMAT = "torchik.PoseIK/2"
-_TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts")
+_TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts", "sibling",
+           "sibling_ok", "sibling_map")
 
 
 class _Records(NamedTuple):
@@ -286,6 +287,7 @@ class PoseIK(nn.Module):
             tables = c.Tables(
                 arr(t.feature.t()), arr(t.theta), arr(t.pose), arr(t.rank_map), arr(t.seed_map), arr(t.centres.t()),
                 arr(t.radius), arr(t.start, np.int64), int((t.start[1:] - t.start[:-1]).max()), arr(t.restarts),
+                arr(t.sibling), arr(t.sibling_ok, np.bool_), arr(t.sibling_map),
             )
             arm, params = compiled_arm(self.robot, s)
             self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
@@ -380,7 +382,7 @@ class PoseIK(nn.Module):
 
     @torch.no_grad()
     def solve_all(self, target: Tensor, *, max_solutions: int = 8, mask: Tensor | None = None) -> IKSolution:
-        """Distinct solutions of every target, from its first ``all_seeds`` seeds refined independently.
+        """Distinct solutions of every target, from its seed list (:mod:`torchik.ik.spec`, Siblings) refined seed by seed.
 
         Two solutions are distinct when some joint differs by more than ``separation`` (modulo 2π for revolute and
         continuous joints: the same arm configuration).
@@ -402,14 +404,14 @@ class PoseIK(nn.Module):
         dof, s = self.robot.dof, max_solutions
         if flat.shape[0] == 0:
             return IKSolution.empty((*lead, s), dof, goal)
-        count = self.settings.all_seeds
         partial = (m == 0).any(-1)
         full = (m[:, 3:] != 0).all(-1)
+        self._ensure_siblings()
         chunks = []
         for i in range(0, flat.shape[0], _torch.CHUNK):
             g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
-            chunks.append(self._candidates(g, mk, pt, count))
-        theta, ok, steps, pe, re, d2 = (torch.cat(x) for x in zip(*chunks))
+            chunks.append(self._candidates(g, mk, pt))
+        theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
         b = _torch.bounds(self.robot, theta.dtype, theta.device)
         index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
         take = index[..., None].expand(-1, -1, dof)
@@ -419,12 +421,22 @@ class PoseIK(nn.Module):
         rot_err = torch.where(kept, re.gather(1, index), nan)
         iters = torch.where(kept, steps.gather(1, index), 0)
         inside = (d2 <= self._radius2(full).to(d2))[:, None].expand(-1, s)
-        seeds = torch.full_like(iters, count)
+        seeds = used.to(iters.device)[:, None].expand(-1, s)
         sol = IKSolution(picked, kept, inside, pos_err, rot_err, iters, seeds)
         return sol.to(goal.device).reshape((*lead, s))
 
-    def _candidates(self, goal, mask, partial, count):
-        """``count`` seeds refined per target: ``(theta [B, M, dof], ok, steps, pos_err, rot_err, nearest_d2 [B])``."""
+    def _ensure_siblings(self) -> None:
+        """Build the sibling table on first use (it costs a few seconds, which ``solve`` alone never needs)."""
+        if self.sibling_.shape[1] == 0 and self.settings.siblings > 0 and self.settings.sibling_sources > 0:
+            master = _torch.Tables(*(getattr(self, n + "_").detach().cpu() for n in _TABLES))
+            built = _torch.with_siblings(self.robot, master, self.settings)
+            device = self.feature_.device
+            for name in ("sibling", "sibling_ok", "sibling_map"):
+                self.register_buffer(name + "_", getattr(built, name).to(device).contiguous())
+            self._records = {}
+
+    def _candidates(self, goal, mask, partial):
+        """The refined seed list of ``solve_all``: ``(theta [B, M, dof], ok, steps, pos_err, rot_err, nearest_d2 [B])``."""
         if self._use_compiled(goal):
             from torchik.ik import _compiled as c
 
@@ -432,19 +444,16 @@ class PoseIK(nn.Module):
             g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
             pt = partial.cpu().numpy()
-            seeds = c.seed_list(g, mk, pt, *rec, count)
-            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True)
+            seeds, use, d2 = c.all_seed_list(g, mk, pt, *rec)
+            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True, use)
             theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
-            tables, b = self._tables(torch.float64, torch.device("cpu"))
-            d2 = _torch.candidates(goal.double().cpu(), mask.double().cpu(), partial.cpu(), tables, b, self.settings)
             cast = goal.dtype
-            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), d2.nearest_d2.to(cast)
+            used = torch.from_numpy(use).sum(-1)
+            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), torch.from_numpy(d2).to(cast), used
         tables, b = self._tables(goal.dtype, goal.device)
-        cands = _torch.candidates(goal, mask, partial, tables, b, self.settings)
-        rows = torch.arange(goal.shape[0], device=goal.device)
-        seeds = _torch.seeds_at(cands, rows, 0, count, goal, mask, partial, tables, b, self.settings, {})
-        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True)
-        return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, cands.nearest_d2
+        seeds, use, d2 = _torch.all_seed_list(self.robot, goal, mask, partial, tables, b, self.settings)
+        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True, use=use)
+        return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, d2, use.sum(-1)
 
     def forward(self, target: Tensor, *, mask: Tensor | None = None) -> Tensor:
         """Joint angles of :meth:`solve`, differentiable with respect to the target.
@@ -562,6 +571,8 @@ class PoseIK(nn.Module):
             t.feature.shape == (q, 9) and t.theta.shape == (q, dof) and t.pose.shape == (q, 3, 4)
             and t.rank_map.shape == (q, dof, 6) and t.seed_map.shape == (q, dof, 6) and t.restarts.ndim == 2
             and t.restarts.shape[1] == dof and t.start.ndim == 1 and t.centres.shape == (t.start.shape[0] - 1, 9)
+            and t.sibling.ndim == 3 and t.sibling.shape[::2] == (q, dof) and t.sibling_ok.shape == t.sibling.shape[:2]
+            and t.sibling_ok.dtype == torch.bool and t.sibling_map.shape == (*t.sibling.shape, 6)
         )
         if not shapes_ok:
             raise ValueError(f"PoseIK.load: {where!r} is corrupted: its tables have inconsistent shapes")
@@ -585,7 +596,7 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
     tol = s.position_tol(length)
     params = c.Params(
         s.max_iter, tol * tol, s.rot_tol**2, s.damping, s.error_damping, s.stall_window, s.stall_factor, length,
-        s.top_seeds, s.max_seeds,
+        s.top_seeds, s.max_seeds, s.sibling_sources, s.all_seeds, s.stages, s.stage_iter,
     )
     return arm, params
 

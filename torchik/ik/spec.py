@@ -33,9 +33,18 @@ limits. A Cholesky failure or a non-finite step ends the seed as failed.
 2. The further prototypes in distance order, corrected the same way, up to ``max_seeds`` in all.
 3. The ``restarts`` joint vectors drawn uniformly within the limits (a fixed draw of the solver's seed).
 
+**Siblings.** Each prototype also stores the other solutions of its own pose (up to ``siblings``, one per branch,
+built on the first ``solve_all`` call, on the torch backend in float64 whatever is installed: its own θ first, then its ordinary seeds and its ``sibling_neighbours`` nearest
+prototypes' siblings refined towards its pose, distinct modulo 2π), each with its own ``seed_map``. The seed list of
+``solve_all`` is the siblings of the ``sibling_sources`` nearest prototypes (by distance), each continued along the
+way from the prototype's pose to the target (``stages`` intermediate poses at ``h / (stages + 1)``, position linear and
+rotation about one axis, ``stage_iter`` plain LM steps at each), then the first ``all_seeds`` seeds of the order
+above: one seed per branch, close to it. Continuation follows a branch where one linear correction from a prototype
+0.3 m away would jump to another.
+
 Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
 when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
-they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` refines the first ``all_seeds`` seeds
+they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` refines its seed list (see Siblings)
 and keeps the distinct converged answers (:func:`torchik.ik._torch.distinct`). A backend may refine several seeds of
 a target at once, as long as its answer is the one of this order.
 """
@@ -56,7 +65,8 @@ def default_prototypes(dof: int) -> int:
     return PROTOTYPES_6DOF if dof <= 6 else PROTOTYPES_REDUNDANT
 
 
-_INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 1}
+_INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 0, "siblings": 1,
+         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1}
 _POSITIVE = ("tol", "rot_tol", "separation")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping")
 
@@ -81,7 +91,15 @@ class IKSettings:
         max_seeds: Prototype seeds tried at most per target by ``solve``.
         restarts: Uniform joint vectors tried after the prototypes (the rare target no prototype reaches, e.g. a
             PUMA pose with θ1 9 mrad from its limit: 1 in 1000).
-        all_seeds: Seeds refined per target by ``solve_all``.
+        all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings.
+        siblings: S, the sibling slots stored per prototype: the other solutions of the prototype's own pose
+            (:func:`torchik.ik._torch.sibling_table`), one per branch.
+        sibling_sources: The nearest prototypes whose siblings seed ``solve_all`` (UR5 / PUMA, 100 poses: see
+            ``benchmarks/``).
+        sibling_neighbours: Neighbouring prototypes whose siblings are carried over when the table is built.
+        stages: Intermediate poses between a source prototype's pose and the target along which each sibling is
+            continued (``solve_all``).
+        stage_iter: LM steps per intermediate pose.
         rank_damping: λ of the pseudo-inverse that orders the candidates (``J⁺ = Jᵀ (J Jᵀ + λ I)⁻¹``).
         seed_damping: λ of the pseudo-inverse that corrects the seeds (UR5 / iiwa 14: 87 / 89 % of the first
             seeds converge instead of 81 / 83 % uncorrected).
@@ -99,7 +117,12 @@ class IKSettings:
     top_seeds: int = 8
     max_seeds: int = 64
     restarts: int = 64
-    all_seeds: int = 32
+    all_seeds: int = 8
+    siblings: int = 16
+    sibling_sources: int = 4
+    sibling_neighbours: int = 8
+    stages: int = 1
+    stage_iter: int = 2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
     separation: float = 1e-3
