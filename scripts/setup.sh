@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Create .venv and install torchik with its test, benchmark, Ray and GP-baseline extras (the Ray study
-# backend's tests run on a real local Ray instance; GPyTorch fits the GP baseline).
+# Create .venv and install torchik with its test, benchmark, Ray, GP-baseline, numba and docs extras (the Ray
+# study backend's tests run on a real local Ray instance; GPyTorch fits the GP baseline; tests/test_docs.py
+# builds the documentation site with MkDocs).
 # The CPU build of torch is installed first so that the permissive torch range in
 # pyproject.toml is already satisfied and no multi-GB CUDA build is downloaded.
 set -euo pipefail
@@ -11,4 +12,4 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet "torch==${TORCH_VERSION:-2.13.0}"
-.venv/bin/python -m pip install --quiet -e ".[test,bench,ray,gp,fast]"
+.venv/bin/python -m pip install --quiet -e ".[test,bench,ray,gp,fast,docs]"

@@ -1,0 +1,105 @@
+"""The documentation site builds with ``mkdocs build --strict`` (any warning fails) and documents every public name.
+
+The build runs the venv's MkDocs (the ``docs`` extra) in a subprocess on a temporary output folder, so the
+work tree is left alone; mkdocstrings reads torchik's docstrings from this checkout.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytest.importorskip("mkdocs", reason="needs the docs extra: pip install -e '.[docs]'")
+pytest.importorskip("material", reason="needs the docs extra: pip install -e '.[docs]'")
+pytest.importorskip("mkdocstrings_handlers.python", reason="needs the docs extra: pip install -e '.[docs]'")
+
+#: Modules whose ``__all__`` the API reference documents, and the page that does.
+API_PAGES = {
+    "torchik.models": "api/models.html",
+    "torchik.quantizers": "api/quantizers.html",
+    "torchik.robots": "api/robots.html",
+    "torchik.data": "api/data.html",
+    "torchik.metrics": "api/metrics.html",
+    "torchik.ik": "api/ik.html",
+    "torchik.study": "api/study.html",
+    "torchik.study.config": "api/study.html",
+    "torchik.study.runner": "api/study.html",
+    "torchik.study.backends": "api/study.html",
+    "torchik.study.registry": "api/study.html",
+    "torchik.study.cells": "api/study.html",
+    "torchik.study.selection": "api/study.html",
+    "torchik.study.records": "api/study.html",
+}
+
+#: Diary language that the issue bans from user-facing text.
+DIARY = ("an hour earlier", "lead's measurement", "last session", "earlier round", "this session",
+         "previous run", "earlier in the session")
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("site")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file",
+                           str(ROOT / "mkdocs.yml"), "--site-dir", str(out)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"mkdocs build --strict failed:\n{log}"
+    assert not re.search(r"^WARNING", log, re.M), log
+    return out
+
+
+def test_strict_build_writes_every_page(site):
+    for page in ("index.html", "install.html", "guides/study.html", "guides/models.html", "guides/pose-ik.html",
+                 "guides/ik-in-motion.html", "guides/ray.html", "guides/benchmarks.html",
+                 "guides/troubleshooting.html", *set(API_PAGES.values())):
+        assert (site / page).is_file(), page
+
+
+def test_api_reference_has_every_public_name(site):
+    missing = []
+    for module, page in API_PAGES.items():
+        html = (site / page).read_text(encoding="utf-8")
+        mod = importlib.import_module(module)
+        for name in mod.__all__:
+            # A name that is also a submodule (torchik.ik.refine) is documented with its module's page.
+            if importlib.util.find_spec(f"{module}.{name}") if hasattr(mod, "__path__") else False:
+                continue
+            if f'id="{module}.{name}"' not in html:
+                missing.append(f"{module}.{name} ({page})")
+    assert not missing, "not in the API reference: " + ", ".join(missing)
+
+
+def test_calibration_page_only_when_the_module_exists(site):
+    exists = (ROOT / "torchik" / "calibration.py").exists() or (ROOT / "torchik" / "calibration").is_dir()
+    assert (site / "api" / "calibration.html").is_file() == exists
+
+
+def test_benchmark_tables_are_included(site):
+    html = (site / "guides" / "benchmarks.html").read_text(encoding="utf-8")
+    text = (ROOT / "benchmarks" / "README.md").read_text(encoding="utf-8")
+    assert "bench_pose_ik.py" in html and "bench_kmeans.py" in html
+    assert text.count("\n|---") == html.count("<table>")
+
+
+def test_no_diary_language():
+    files = [ROOT / "README.md", ROOT / "benchmarks" / "README.md", *sorted((ROOT / "docs").rglob("*.md")),
+             *sorted((ROOT / "examples").glob("*.py"))]
+    hits = [f"{f.relative_to(ROOT)}: {p!r}" for f in files for p in DIARY if p in f.read_text(encoding="utf-8").lower()]
+    assert not hits, hits
+
+
+def test_readme_is_a_front_page():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 300
+    assert "./scripts/setup.sh && .venv/bin/torchik study --robot planar2r" in text
+    assert "./scripts/setup.sh && .venv/bin/python -m pytest -q" in text
