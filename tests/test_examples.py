@@ -1,0 +1,91 @@
+"""Every script in examples/ runs, as a user would run it, at small sizes.
+
+Each runs in a subprocess with this interpreter (the project's venv) and must exit 0 without a
+rank-deficiency warning. Examples written for the pose-IK API (``PoseIK``, ``HybridIK``,
+``solve(T, near=q)``) are skipped until that API is in ``torchik.ik``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import torchik.ik
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+needs_pose_ik = pytest.mark.skipif(not hasattr(torchik.ik, "PoseIK"), reason="needs torchik.ik.PoseIK")
+needs_hybrid_ik = pytest.mark.skipif(not hasattr(torchik.ik, "HybridIK"), reason="needs torchik.ik.HybridIK")
+needs_near = pytest.mark.skipif(
+    not (hasattr(torchik.ik, "PoseIK") and "near" in inspect.signature(torchik.ik.PoseIK.solve).parameters),
+    reason="needs torchik.ik.PoseIK.solve(T, near=q)")
+
+
+def run_example(name: str, *args: str, timeout: float = 300) -> str:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "NO_MKDOCS_2_WARNING": "1"}
+    proc = subprocess.run([sys.executable, str(EXAMPLES / name), *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"examples/{name} failed:\n{log}"
+    assert "rank deficient" not in log, f"examples/{name} warns:\n{log}"
+    return proc.stdout
+
+
+def test_every_example_has_a_test():
+    tested = {"model_in_torch_module.py", "sweep.py", "study_on_ray.py", "pose_ik_urdf.py", "ik_path.py",
+              "hybrid_ik.py"}
+    assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_model_in_torch_module():
+    out = run_example("model_in_torch_module.py", "--steps", "150")
+    assert "learned" in out and "dθ/dx" in out
+
+
+def test_sweep():
+    out = run_example("sweep.py", "--runs", "2")
+    assert out.count("<- selected") == 1 and "test MS" in out
+
+
+def test_study_local(tmp_path):
+    out = run_example("study_on_ray.py", "--out", str(tmp_path), "--models", "RBFN")
+    assert "RBFN" in out and (tmp_path / "planar2r" / "report.md").is_file()
+
+
+def test_study_on_ray_gives_the_local_numbers(tmp_path):
+    pytest.importorskip("ray", reason="needs the ray extra")
+    local = run_example("study_on_ray.py", "--out", str(tmp_path / "local"), "--models", "RBFN")
+    ray = run_example("study_on_ray.py", "--out", str(tmp_path / "ray"), "--models", "RBFN", "--backend", "ray")
+    assert local.splitlines()[:-1] == ray.splitlines()[:-1]   # the same selection and test MS; the path differs
+
+
+@needs_pose_ik
+def test_pose_ik_urdf(tmp_path):
+    out = run_example("pose_ik_urdf.py", "--targets", "20", "--prototypes", "256", "--backend", "torch",
+                      "--save", str(tmp_path / "ur5_ik.pt"))
+    assert "same answers" in out and (tmp_path / "ur5_ik.pt").is_file()
+
+
+@needs_pose_ik
+def test_pose_ik_urdf_other_arm():
+    out = run_example("pose_ik_urdf.py", "--urdf", "urdf/iiwa14.urdf", "--targets", "10", "--prototypes", "256",
+                      "--backend", "torch")
+    assert "iiwa" in out.lower()
+
+
+@needs_near
+def test_ik_path():
+    out = run_example("ik_path.py", "--waypoints", "20", "--prototypes", "256", "--backend", "torch")
+    assert "20/20 waypoints converged" in out
+
+
+@needs_hybrid_ik
+def test_hybrid_ik():
+    out = run_example("hybrid_ik.py")
+    assert "213/213 converged" in out and "in_domain=False" in out
