@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import inspect
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,10 @@ needs_hybrid_ik = pytest.mark.skipif(not hasattr(torchik.ik, "HybridIK"), reason
 needs_near = pytest.mark.skipif(
     not (hasattr(torchik.ik, "PoseIK") and "near" in inspect.signature(torchik.ik.PoseIK.solve).parameters),
     reason="needs torchik.ik.PoseIK.solve(T, near=q)")
+
+
+def readme_blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(encoding="utf-8"), re.S)
 
 
 def run_example(name: str, *args: str, timeout: float = 300) -> str:
@@ -89,3 +94,17 @@ def test_ik_path():
 def test_hybrid_ik():
     out = run_example("hybrid_ik.py")
     assert "213/213 converged" in out and "in_domain=False" in out
+
+
+@pytest.mark.parametrize("index", range(len(readme_blocks())))
+def test_readme_python_block_runs(index, tmp_path):
+    code = readme_blocks()[index]
+    if "PoseIK" in code and not hasattr(torchik.ik, "PoseIK"):
+        pytest.skip("needs torchik.ik.PoseIK")
+    (tmp_path / "urdf").symlink_to(ROOT / "urdf")           # the README's paths are relative to the repository
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"README.md's python block {index} failed:\n{code}\n{log}"
+    assert "Warning" not in log, f"README.md's python block {index} warns:\n{log}"
