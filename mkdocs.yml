@@ -43,6 +43,7 @@ plugins:
               warnings: false
             filters: public
             show_source: false
+            show_if_no_docstring: true
             show_root_heading: true
             show_root_full_path: true
             show_submodules: false

@@ -71,10 +71,11 @@ def test_api_reference_has_every_public_name(site):
         html = (site / page).read_text(encoding="utf-8")
         mod = importlib.import_module(module)
         for name in mod.__all__:
-            # A name that is also a submodule (torchik.ik.refine) is documented with its module's page.
-            if importlib.util.find_spec(f"{module}.{name}") if hasattr(mod, "__path__") else False:
-                continue
-            if f'id="{module}.{name}"' not in html:
+            ids = [f'id="{module}.{name}"']
+            if hasattr(mod, "__path__") and importlib.util.find_spec(f"{module}.{name}") is not None:
+                # A function that shadows its own submodule (torchik.ik.refine) is documented by its full path.
+                ids = [f'id="{module}.{name}.{name}"']
+            if not any(i in html for i in ids):
                 missing.append(f"{module}.{name} ({page})")
     assert not missing, "not in the API reference: " + ", ".join(missing)
 
