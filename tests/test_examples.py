@@ -108,3 +108,14 @@ def test_readme_python_block_runs(index, tmp_path):
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, f"README.md's python block {index} failed:\n{code}\n{log}"
     assert "Warning" not in log, f"README.md's python block {index} warns:\n{log}"
+
+
+def test_models_guide_runs_as_one_session(tmp_path):
+    text = (ROOT / "docs" / "guides" / "models.md").read_text(encoding="utf-8")
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, re.S))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"docs/guides/models.md's python blocks failed:\n{log}"
+    assert "Warning" not in log, f"docs/guides/models.md's python blocks warn:\n{log}"
