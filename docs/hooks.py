@@ -2,11 +2,13 @@
 
 An API page of a module that this checkout does not have (``torchik.calibration`` before it lands) is dropped
 from the files and from the navigation, so the strict build neither fails on it nor references a module that
-does not exist.
+does not exist. After the build, the docstrings' Sphinx roles become links into the API reference.
 """
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
 OPTIONAL_API_PAGES = {"api/calibration.md": "torchik.calibration"}
@@ -50,3 +52,42 @@ def on_files(files, config):
         if f is not None:
             files.remove(f)
     return files
+
+
+# The docstrings cross-reference in Sphinx roles (":class:`LearnedIK`"), which Markdown renders as the role's
+# name before a code span. After the build, each role becomes a link to the object's entry in the API
+# reference where one exists (by full path, or by the unique entry whose path ends with the name), and plain
+# code otherwise.
+_ROLE = re.compile(r":(?:class|func|meth|mod|data|attr|obj|exc):<code>(~?)([\w.]+)(\(\))?</code>")
+_ID = re.compile(r'id="(torchik(?:\.\w+)+)"')
+
+
+def _resolve(name: str, ids: dict[str, Path]) -> str | None:
+    if name in ids:
+        return name
+    ends = sorted(i for i in ids if i.endswith("." + name))
+    return ends[0] if len(ends) == 1 else None
+
+
+def on_post_build(config):
+    site = Path(config["site_dir"])
+    pages = sorted(site.rglob("*.html"))
+    ids: dict[str, Path] = {}
+    for page in pages:
+        for m in _ID.finditer(page.read_text(encoding="utf-8")):
+            ids.setdefault(m.group(1), page)
+    for page in pages:
+        html = page.read_text(encoding="utf-8")
+
+        def link(m: re.Match, page: Path = page) -> str:
+            tilde, name, call = m.groups()
+            shown = (name.rsplit(".", 1)[-1] if tilde else name) + (call or "")
+            target = _resolve(name, ids)
+            if target is None:
+                return f"<code>{shown}</code>"
+            href = Path(os.path.relpath(ids[target], page.parent)).as_posix()
+            return f'<a href="{href}#{target}"><code>{shown}</code></a>'
+
+        new = _ROLE.sub(link, html)
+        if new != html:
+            page.write_text(new, encoding="utf-8")

@@ -114,3 +114,11 @@ def test_readme_is_a_front_page():
     assert len(text.splitlines()) <= 300
     assert "./scripts/setup.sh && .venv/bin/torchik study --robot planar2r" in text
     assert "./scripts/setup.sh && .venv/bin/python -m pytest -q" in text
+
+
+def test_sphinx_roles_become_links(site):
+    html = (site / "api" / "ik.html").read_text(encoding="utf-8")
+    assert not re.search(r":(class|func|meth|mod|data|attr):<code>", html)
+    leftovers = [p.name for p in site.rglob("*.html") if re.search(r":(class|func|meth|mod):<code>", p.read_text("utf-8"))]
+    assert not leftovers, leftovers
+    assert re.search(r'<a href="[^"]*#torchik\.[\w.]+"><code>', html)
