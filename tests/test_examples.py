@@ -58,16 +58,21 @@ def test_sweep():
     assert out.count("<- selected") == 1 and "test MS" in out
 
 
-def test_study_local(tmp_path):
-    out = run_example("study_on_ray.py", "--out", str(tmp_path), "--models", "RBFN")
-    assert "RBFN" in out and (tmp_path / "planar2r" / "report.md").is_file()
+@pytest.fixture(scope="module")
+def local_study(tmp_path_factory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("study-local")
+    return out, run_example("study_on_ray.py", "--out", str(out), "--models", "RBFN")
 
 
-def test_study_on_ray_gives_the_local_numbers(tmp_path):
+def test_study_local(local_study):
+    out, printed = local_study
+    assert printed.startswith("RBFN") and (out / "planar2r" / "report.md").is_file()
+
+
+def test_study_on_ray_gives_the_local_numbers(local_study, tmp_path):
     pytest.importorskip("ray", reason="needs the ray extra")
-    local = run_example("study_on_ray.py", "--out", str(tmp_path / "local"), "--models", "RBFN")
-    ray = run_example("study_on_ray.py", "--out", str(tmp_path / "ray"), "--models", "RBFN", "--backend", "ray")
-    assert local.splitlines()[:-1] == ray.splitlines()[:-1]   # the same selection and test MS; the path differs
+    ray = run_example("study_on_ray.py", "--out", str(tmp_path), "--models", "RBFN", "--backend", "ray")
+    assert local_study[1].splitlines()[:-1] == ray.splitlines()[:-1]   # same selection and test MS; paths differ
 
 
 @needs_pose_ik
