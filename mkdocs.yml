@@ -44,7 +44,7 @@ plugins:
             filters: public
             show_source: false
             show_if_no_docstring: true
-            show_root_heading: true
+            show_root_heading: false
             show_root_full_path: true
             show_submodules: false
             members_order: source
