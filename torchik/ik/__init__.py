@@ -14,12 +14,12 @@ from __future__ import annotations
 import warnings
 
 from torchik.ik.hybrid import HybridIK
-from torchik.ik.pose import BACKENDS, PoseIK
+from torchik.ik.pose import BACKENDS, PathSolution, PoseIK
 from torchik.ik.refine import refine, refine_pose
 from torchik.ik.solution import IKSolution
 from torchik.ik.spec import IKSettings, default_prototypes
 
-__all__ = ["BACKENDS", "HybridIK", "IKSettings", "IKSolution", "LearnedIK", "PoseIK", "default_prototypes",
+__all__ = ["BACKENDS", "HybridIK", "IKSettings", "IKSolution", "LearnedIK", "PathSolution", "PoseIK", "default_prototypes",
            "refine", "refine_pose"]
 
 

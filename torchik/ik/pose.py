@@ -30,7 +30,7 @@ from torchik.ik.spec import IKSettings, default_prototypes
 from torchik.linalg import solve_normal_equations
 from torchik.robots import Robot
 
-__all__ = ["BACKENDS", "PoseIK"]
+__all__ = ["BACKENDS", "PathSolution", "PoseIK"]
 
 BACKENDS = ("auto", "compiled", "torch")
 """``"compiled"``: numba kernels (float64, CPU); ``"torch"``: tensors (CPU or CUDA, float32/float64, autograd);
@@ -104,6 +104,19 @@ def _chain_difference(saved: dict, robot: Robot) -> str | None:
         if saved.get(key) is not None and now.get(key) is not None and saved[key] != now[key]:
             return f"{key} {saved[key]!r} != {now[key]!r}"
     return None
+
+
+class PathSolution(NamedTuple):
+    """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]`` and ``jump [..., N]``."""
+
+    theta: Tensor
+    converged: Tensor
+    in_domain: Tensor
+    pos_err: Tensor
+    rot_err: Tensor
+    iterations: Tensor
+    seeds: Tensor
+    jump: Tensor
 
 
 class PoseIK(nn.Module):
@@ -330,7 +343,7 @@ class PoseIK(nn.Module):
 
     # ------------------------------------------------------------------ queries
     @torch.no_grad()
-    def solve(self, target: Tensor, *, mask: Tensor | None = None) -> IKSolution:
+    def solve(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> IKSolution:
         """Solve pose (or position) IK.
 
         Args:
@@ -338,6 +351,8 @@ class PoseIK(nn.Module):
             mask: Constrained error components ``(x, y, z, rx, ry, rz)`` in the target frame, 1 constrained and 0 free,
                 ``[6]`` or ``[..., 6]``: ``(1, 1, 1, 0, 0, 0)`` position only, ``(1, 1, 1, 1, 1, 0)`` free spin about the
                 tool's z axis. Default: all constrained.
+            near: Current joints ``[..., dof]`` (broadcast against the targets): the answer is the converged in-limit
+                solution nearest to them (:meth:`solve_near`).
 
         Returns:
             :class:`IKSolution` with every field ``[...]`` (``theta [..., dof]``): ``theta`` always finite and within
@@ -346,6 +361,8 @@ class PoseIK(nn.Module):
         Raises:
             TypeError, ValueError: For bad targets or masks; NotFittedError before :meth:`fit`.
         """
+        if near is not None:
+            return self._solve_near(target, mask, near, "PoseIK.solve")
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
         dof = self.robot.dof
@@ -375,6 +392,180 @@ class PoseIK(nn.Module):
         inside = d2.to(flat.device) <= self._radius2(full).to(d2)
         sol = IKSolution(theta, ok, inside, pe, re, iters, seeds)
         return sol.to(flat.device).reshape(lead)
+
+    def _refine_from(self, seeds: Tensor, goal: Tensor, m: Tensor, use: Tensor | None, stall: bool):
+        """Seeds ``[B, M, dof]`` refined on the solver's backend: ``(theta, ok, steps, pos_err, rot_err)``."""
+        partial = (m == 0).any(-1)
+        if self._use_compiled(goal):
+            from torchik.ik import _compiled as c
+
+            rec = self._compiled()
+            arrays = [np.ascontiguousarray(a.detach().cpu().numpy(), dtype=np.float64) for a in (seeds, goal, m)]
+            use_np = None if use is None else np.ascontiguousarray(use.cpu().numpy())
+            out = c.refine(*arrays, partial.cpu().numpy(), rec.arm, rec.params, stall, use_np)
+            theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
+            return theta.to(goal.dtype), ok, steps, pe.to(goal.dtype), re.to(goal.dtype)
+        _, b = self._tables(goal.dtype, goal.device)
+        r = _torch.refine(self.robot, seeds, goal, m, partial, b, self.settings, stall=stall, use=use)
+        return r.theta, r.converged, r.steps, r.pos_err, r.rot_err
+
+    def _posture(self, theta, ok, q, goal, mask, pe, re):
+        """Null-space posture for redundant targets (more joints than constrained components): ``posture_steps`` times,
+        ``θ + (I − J⁺J)(q − θ)`` refined back onto the target, kept where it converges nearer to ``q``."""
+        dof = self.robot.dof
+        rows = (mask != 0).sum(-1)
+        todo = ok & (rows < dof)
+        if self.settings.posture_steps == 0 or not bool(todo.any()):
+            return theta, pe, re
+        idx = torch.nonzero(todo)[:, 0]
+        th, g, mk, qq = theta[idx], goal[idx], mask[idx], q[idx]
+        b = _torch.bounds(self.robot, th.dtype, th.device)
+        for _ in range(self.settings.posture_steps):
+            jac = self.robot.jacobian(th)
+            rt = g[:, :3, :3].transpose(-1, -2)
+            framed = torch.cat([rt @ jac[:, :3], rt @ jac[:, 3:]], dim=1)
+            partial = (mk == 0).any(-1)
+            jac = torch.where(partial[:, None, None], framed, jac) * mk[:, :, None]
+            null = torch.eye(dof, dtype=th.dtype, device=th.device) - torch.linalg.pinv(jac) @ jac
+            trial = _torch.project(th + (null @ (qq - th)[..., None])[..., 0], b)
+            t2, ok2, _, pe2, re2 = self._refine_from(trial[:, None], g, mk, None, stall=False)
+            t2, ok2, pe2, re2 = t2[:, 0], ok2[:, 0], pe2[:, 0], re2[:, 0]
+            closer = ok2 & (self._distance(t2, qq) < self._distance(th, qq))
+            th = torch.where(closer[:, None], t2, th)
+            pe[idx] = torch.where(closer, pe2, pe[idx])
+            re[idx] = torch.where(closer, re2, re[idx])
+        theta = theta.clone()
+        theta[idx] = th
+        return theta, pe, re
+
+    def _nearest_copy(self, theta: Tensor, q: Tensor) -> Tensor:
+        """Each revolute joint of ``theta [..., M, dof]`` moved by a multiple of 2π towards ``q [..., 1, dof]`` while it
+        stays within its limits (limits wider than 2π hold several copies of one configuration)."""
+        lo, hi = self.robot.joint_limits.to(theta).unbind(-1)
+        revolute = torch.tensor([t == "revolute" for t in self.robot.joint_types], device=theta.device)
+        turns = torch.round((q - theta) / (2 * math.pi))
+        for k in (turns, turns - torch.sign(turns)):
+            moved = theta + 2 * math.pi * k
+            ok = (moved >= lo) & (moved <= hi) & revolute
+            theta = torch.where(ok & (k != 0), moved, theta)
+            turns = torch.round((q - theta) / (2 * math.pi))
+        return theta
+
+    def _distance(self, a: Tensor, b: Tensor) -> Tensor:
+        """Joint-space distance (Euclidean; continuous joints wrapped)."""
+        wrap = torch.tensor([t == "continuous" for t in self.robot.joint_types], device=a.device)
+        diff = torch.where(wrap, torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi, a - b)
+        return diff.norm(dim=-1)
+
+    def _solve_near(self, target, mask, near, owner: str) -> IKSolution:
+        """:meth:`solve` with ``near``: ``q`` is the first seed; an answer from it within ``near_accept`` of ``q`` is
+        taken as it is; the other targets refine ``q`` and the whole ``solve_all`` seed list and answer with the
+        converged solution nearest to ``q`` (revolute joints moved by 2π towards ``q`` where the limits allow)."""
+        goal, m, lead = self._prepare(target, mask, owner)
+        dof = self.robot.dof
+        q = check_theta(near, dof, lead, owner, "near").to(goal.dtype).reshape(-1, dof)
+        flat, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
+        n = flat.shape[0]
+        if n == 0:
+            return IKSolution.empty(lead, dof, goal)
+        b = _torch.bounds(self.robot, flat.dtype, flat.device)
+        q0 = _torch.project(q, b)
+        theta, ok, steps, pe, re = self._refine_from(q0[:, None], flat, m, None, stall=False)
+        theta, ok, steps, pe, re = theta[:, 0], ok[:, 0], steps[:, 0], pe[:, 0], re[:, 0]
+        seeds = torch.ones_like(steps)
+        theta = self._nearest_copy(theta[:, None], q[:, None])[:, 0]
+        accept = ok & (self._distance(theta, q) <= self.settings.near_accept)
+        inside = torch.zeros(n, dtype=torch.bool, device=flat.device)
+        rest = torch.nonzero(~accept)[:, 0]
+        self._ensure_siblings()
+        full = (m[:, 3:] != 0).all(-1)
+        for lo in range(0, rest.numel(), _torch.CHUNK):
+            idx = rest[lo : lo + _torch.CHUNK]
+            g, mk = flat[idx], m[idx]
+            cand = self._candidates(g, mk, (mk == 0).any(-1))
+            th = torch.cat([theta[idx, None], cand[0]], 1)
+            good = torch.cat([ok[idx, None], cand[1]], 1)
+            th = self._nearest_copy(th, q[idx, None])
+            # every copy moved towards q is a solution of the same pose: its errors are those of the original
+            dist = torch.where(good, self._distance(th, q[idx, None]), math.inf)
+            best = dist.argmin(-1)
+            rows = torch.arange(idx.numel(), device=flat.device)
+            hit = good[rows, best]
+            theta[idx] = torch.where(hit[:, None], th[rows, best], theta[idx])
+            pe_all = torch.cat([pe[idx, None], cand[3]], 1)
+            re_all = torch.cat([re[idx, None], cand[4]], 1)
+            pe[idx] = torch.where(hit, pe_all[rows, best], pe[idx])
+            re[idx] = torch.where(hit, re_all[rows, best], re[idx])
+            ok[idx] = hit
+            steps[idx] = steps[idx] + cand[2].sum(-1)
+            seeds[idx] = 1 + cand[6].to(seeds)
+            inside[idx] = cand[5].to(flat.device) <= self._radius2(full[idx]).to(cand[5])
+        theta, pe, re = self._posture(theta, ok, q, flat, m, pe, re)
+        if bool(accept.any()):
+            tables, tb = self._tables(flat.dtype, flat.device)
+            d2 = _torch.candidates(flat[accept], m[accept], (m[accept] == 0).any(-1), tables, tb, self.settings)
+            inside[accept] = d2.nearest_d2 <= self._radius2(full[accept]).to(d2.nearest_d2)
+        sol = IKSolution(theta, ok, inside, pe, re, steps, seeds)
+        return sol.to(flat.device).reshape(lead)
+
+    @torch.no_grad()
+    def solve_path(self, target: Tensor, q0: Tensor, *, mask: Tensor | None = None) -> "PathSolution":
+        """Follow a path of targets: each pose solved near the previous answer (the first near ``q0``).
+
+        A smooth joint-space path mapped through forward kinematics is recovered as it is on 6-joint arms and
+        continuously on redundant ones. Where a pose cannot be reached continuously (a joint limit or a singularity
+        forces another branch), ``jump`` is True for it: some joint moved by more than ``jump`` (a setting, rad or m).
+
+        Args:
+            target: Poses ``[..., N, 4, 4]`` (or positions ``[..., N, 3]``), N along the path.
+            q0: The joints before the first pose ``[..., dof]``.
+            mask: As in :meth:`solve` (``[6]``, or broadcast against ``[..., N, 6]``).
+
+        Returns:
+            :class:`PathSolution`: the fields of :class:`IKSolution` ``[..., N]`` and ``jump [..., N]``.
+        """
+        owner = "PoseIK.solve_path"
+        goal, m, lead = self._prepare(target, mask, owner)
+        if len(lead) == 0:
+            raise ValueError(f"{owner}: target must have a path axis, shape [..., N, 4, 4] or [..., N, 3]")
+        dof = self.robot.dof
+        q = check_theta(q0, dof, lead[:-1], owner, "q0").to(goal.dtype)
+        steps = []
+        prev = q
+        jumps = []
+        for i in range(lead[-1]):
+            pose = goal[..., i, :, :]
+            sol = self._polished(self._solve_near(pose, m[..., i, :], prev, owner), pose, m[..., i, :])
+            step = self._joint_step(sol.theta, prev)
+            jumps.append(step > self.settings.jump)
+            prev = torch.where(sol.converged[..., None], sol.theta, prev)
+            steps.append(sol)
+        fields = [torch.stack([getattr(s, f) for s in steps], dim=len(lead) - 1) for f in IKSolution._fields]
+        return PathSolution(*fields, torch.stack(jumps, dim=len(lead) - 1))
+
+    def _polished(self, sol: IKSolution, goal: Tensor, mask: Tensor) -> IKSolution:
+        """Converged answers taken a few undamped steps further, to rounding level (near a singular pose a 1e-6 m
+        tolerance leaves 1e-4 rad in the joints; a path is then recovered to far better than that)."""
+        dof = self.robot.dof
+        flat, g, mk = sol.theta.reshape(-1, dof), goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
+        ok = sol.converged.reshape(-1)
+        if not bool(ok.any()):
+            return sol
+        b = _torch.bounds(self.robot, flat.dtype, flat.device)
+        tight = (1e3 * torch.finfo(flat.dtype).eps) ** 2
+        r = _torch.lm_rows(self.robot, flat[ok], g[ok], mk[ok], (mk[ok] == 0).any(-1), b, self.settings, stall=False,
+                           max_iter=POLISH_ITERATIONS, tol2=tight * self.length**2, rot_tol2=tight, damping=0.0)
+        theta, pe, re = flat.clone(), sol.pos_err.reshape(-1).clone(), sol.rot_err.reshape(-1).clone()
+        better = r.pos_err <= pe[ok]
+        theta[ok] = torch.where(better[:, None], r.theta, flat[ok])
+        pe[ok], re[ok] = torch.where(better, r.pos_err, pe[ok]), torch.where(better, r.rot_err, re[ok])
+        lead = sol.converged.shape
+        return sol._replace(theta=theta.reshape(*lead, dof), pos_err=pe.reshape(lead), rot_err=re.reshape(lead))
+
+    def _joint_step(self, a: Tensor, b: Tensor) -> Tensor:
+        wrap = torch.tensor([t == "continuous" for t in self.robot.joint_types], device=a.device)
+        diff = torch.where(wrap, torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi, a - b)
+        return diff.abs().amax(-1)
 
     def _radius2(self, full: Tensor) -> Tensor:
         r = torch.where(full.cpu(), self.domain_radius_.cpu(), self.position_radius_.cpu()) ** 2
@@ -455,7 +646,7 @@ class PoseIK(nn.Module):
         r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True, use=use)
         return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, d2, use.sum(-1)
 
-    def forward(self, target: Tensor, *, mask: Tensor | None = None) -> Tensor:
+    def forward(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> Tensor:
         """Joint angles of :meth:`solve`, differentiable with respect to the target.
 
         The gradient is the implicit-function theorem's at the solution, ``dθ = J⁺ ξ`` with ``ξ`` the target's twist
@@ -466,7 +657,7 @@ class PoseIK(nn.Module):
             - target: ``[..., 4, 4]`` or ``[..., 3]``
             - output: ``[..., dof]``
         """
-        sol = self.solve(target, mask=mask)
+        sol = self.solve(target, mask=mask, near=near)
         theta = sol.theta
         if theta.numel() == 0:
             return theta

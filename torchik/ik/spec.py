@@ -66,9 +66,10 @@ def default_prototypes(dof: int) -> int:
 
 
 _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 0, "siblings": 1,
-         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1}
-_POSITIVE = ("tol", "rot_tol", "separation")
-_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping")
+         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1,
+         "posture_steps": 0}
+_POSITIVE = ("tol", "rot_tol", "separation", "jump")
+_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept")
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,14 @@ class IKSettings:
         seed_damping: λ of the pseudo-inverse that corrects the seeds (UR5 / iiwa 14: 87 / 89 % of the first
             seeds converge instead of 81 / 83 % uncorrected).
         separation: Joint-wise distance (rad or m) above which two answers of ``solve_all`` are distinct.
+        near_accept: With ``near=q``, an answer refined from ``q`` itself within this joint distance of ``q`` is
+            taken without searching the other branches (the control-loop case: a 0.05 rad step costs one LM run).
+            0 always searches.
+        posture_steps: With ``near=q`` on a redundant target (more joints than constrained components), the
+            null-space steps ``θ + (I − J⁺J)(q − θ)`` (each refined back onto the target and kept where it lands
+            nearer to ``q``) that move the answer towards ``q``'s posture. The only secondary objective; weight 1.
+        jump: Largest joint step (rad or m) between consecutive poses of :meth:`PoseIK.solve_path` not flagged as a
+            jump.
         relative: Whether ``tol`` is in reaches instead of metres.
     """
 
@@ -126,6 +135,9 @@ class IKSettings:
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
     separation: float = 1e-3
+    near_accept: float = 0.1
+    posture_steps: int = 3
+    jump: float = 0.5
     relative: bool = False
 
     def __post_init__(self) -> None:
