@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.save or Path(tmp) / "solver.pt"
         solver.save(path)
-        again = PoseIK.load(path, robot).solve(target)
+        again = PoseIK.load(path, robot, backend=args.backend).solve(target)
         assert torch.equal(again.theta, sol.theta), "a loaded solver must give the same answers"
         print(f"saved and reloaded from {path}: same answers")
     assert bool(ok.float().mean() >= 0.95), "fewer than 95 % of the targets were solved"
