@@ -52,9 +52,9 @@ def _spy_widths(model):
         widths.append(int(ut.shape[-1]) if valid is None else int(valid.sum(1).max()))
         return pairs(q, ut, theta, valid, top)
 
-    def spy_lists(q, g, valid):
+    def spy_lists(q, g, valid, *counts):
         widths.append(int(valid.sum(1).max()))
-        return lists(q, g, valid)
+        return lists(q, g, valid, *counts)
 
     model._pair_moments, model._list_moments = spy_pairs, spy_lists
     return widths

@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from torchik._checks import check_float_dtype, check_number, resolve_device
+from torchik._checks import check_float_dtype, check_number, resolve_device, warn
 
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
@@ -395,6 +395,7 @@ class Robot:
             origins' translation lengths along the chain plus the largest travel of each prismatic joint.
         task_dim: 2 for the planar arm (x, y), 3 otherwise (x, y, z).
         end_link: Name of the end-effector link.
+        base_link: Name of the link whose frame the poses are expressed in (the chain's first link).
         urdf_path: The URDF file the robot was loaded from.
         orientation: Tensor ``[3, 3]``, the fixed end-effector orientation that :meth:`ik` solves for
             (columns: tool axes in the base frame), or ``None`` (planar arm, robots without closed-form IK).
@@ -414,6 +415,7 @@ class Robot:
         task_dim: int,
         end_link: str,
         urdf_path: Path,
+        base_link: str | None = None,
         orientation: torch.Tensor | None,
         ik_solver: Callable[[torch.Tensor, torch.Tensor | None], tuple[torch.Tensor, torch.Tensor]] | None,
         dtype: torch.dtype,
@@ -426,6 +428,7 @@ class Robot:
         self.reach = float(reach)
         self.task_dim = task_dim
         self.end_link = end_link
+        self.base_link = base_link
         self.urdf_path = urdf_path
         self.dtype = dtype
         self.device = torch.device(device)
@@ -958,37 +961,102 @@ def _check_joints(model: yourdfpy.URDF, path: Path) -> None:
                 raise ValueError(f"{where} has lower limit {lower} > upper limit {upper}")
 
 
-def _serial_path(model: yourdfpy.URDF, path: Path, end_link: str | None) -> tuple[str, list]:
-    """Return (end link, joints from the root to the end link) or raise ValueError naming the file."""
+def _serial_path(
+    model: yourdfpy.URDF, path: Path, base_link: str | None, end_link: str | None
+) -> tuple[str, str, list]:
+    """Return (base link, end link, joints from the base link to the end link) or raise ValueError naming the file.
+
+    A file may hold several trees (several root links, e.g. an unconnected sensor tree): the path is looked
+    up in the tree that holds the requested links, and a request that no single tree answers is refused with
+    the list of roots.
+    """
     joints = list(model.robot.joints)
     links = [link.name for link in model.robot.links]
+    where = f"URDF file {str(path)!r}"
     if not joints:
-        raise ValueError(f"load_robot: URDF file {str(path)!r} has no joints")
+        raise ValueError(f"load_robot: {where} has no joints")
     by_child = {j.child: j for j in joints}
     parents = {j.parent for j in joints}
+    roots = [name for name in links if name not in by_child]
+    several = f" (it has {len(roots)} root links {roots})" if len(roots) > 1 else ""
+    for name, value in (("base_link", base_link), ("end_link", end_link)):
+        if value is not None and value not in links:
+            raise ValueError(f"load_robot: {name} {value!r} not found in {where}; links are {links}")
     if end_link is None:
         leaves = [name for name in links if name in by_child and name not in parents]
+        if base_link is not None:
+            leaves = [name for name in leaves if base_link in _ancestors(name, by_child)]
         if len(leaves) != 1:
+            below = "" if base_link is None else f" below base_link {base_link!r}"
             raise ValueError(
-                f"load_robot: URDF file {str(path)!r} has {len(leaves)} leaf links {leaves}; pass end_link"
+                f"load_robot: {where} has {len(leaves)} leaf links{below} {leaves}{several}; pass end_link"
             )
         end_link = leaves[0]
-    if end_link not in links:
-        raise ValueError(
-            f"load_robot: end link {end_link!r} not found in URDF file {str(path)!r}; links are {links}"
-        )
     chain = []
     link = end_link
-    while link in by_child:
+    while link in by_child and link != base_link:
         joint = by_child[link]
         if joint in chain:
-            raise ValueError(f"load_robot: URDF file {str(path)!r} has a kinematic loop through {joint.name!r}")
+            raise ValueError(f"load_robot: {where} has a kinematic loop through {joint.name!r}")
         chain.append(joint)
         link = joint.parent
     chain.reverse()
+    if base_link is not None and link != base_link:
+        raise ValueError(
+            f"load_robot: base_link {base_link!r} is not on the path from end_link {end_link!r} up to its root "
+            f"link {link!r} in {where}{several}; the path passes through {[j.parent for j in reversed(chain)]}"
+        )
     if not chain:
-        raise ValueError(f"load_robot: end link {end_link!r} of URDF file {str(path)!r} is the root link")
-    return end_link, chain
+        which = "base_link" if base_link is not None else "the root link"
+        raise ValueError(f"load_robot: end_link {end_link!r} of {where} is {which}; nothing moves between them")
+    return link, end_link, chain
+
+
+def _ancestors(link: str, by_child: dict) -> list[str]:
+    """The links above ``link`` up to its root (stops at a loop)."""
+    out: list[str] = []
+    while link in by_child and by_child[link].parent not in out:
+        link = by_child[link].parent
+        out.append(link)
+    return out
+
+
+def _path_only(data: bytes, path_joints: list) -> bytes:
+    """The kinematic XML of :func:`_read_urdf` reduced to the path's joints and links.
+
+    pytorch-kinematics builds one tree, from the first root it meets; the path may lie in another tree of
+    the file, so it is handed the path alone, whose root is the base link.
+    """
+    from lxml import etree
+
+    root = etree.fromstring(data, etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False))
+    names = {j.name for j in path_joints}
+    links = {j.parent for j in path_joints} | {j.child for j in path_joints}
+    for child in list(root):
+        keep = child.get("name") in (names if child.tag == "joint" else links)
+        if not keep:
+            root.remove(child)
+    return etree.tostring(root)
+
+
+def _check_path_shape(path_joints: list, path: Path) -> None:
+    """Warn about chains that are rarely what an IK model wants: a finger at the end, or more than 7 joints."""
+    actuated = [j for j in path_joints if j.type != "fixed"]
+    where = f"URDF file {str(path)!r}"
+    if len(actuated) > 1 and actuated[-1].type == "prismatic" and any(j.type != "prismatic" for j in actuated):
+        warn(
+            f"load_robot: the chain of {where} ends in prismatic joint {actuated[-1].name!r} after revolute "
+            f"joint {[j.name for j in actuated if j.type != 'prismatic'][-1]!r}: a gripper finger? Pass the "
+            "wrist or tool link as end_link to leave the gripper out",
+            UserWarning,
+        )
+    if len(actuated) > 7:
+        warn(
+            f"load_robot: the chain of {where} has {len(actuated)} actuated joints "
+            f"{[j.name for j in actuated]}; more than 7 is unusual for one arm (a torso and two arms, or a "
+            "mobile base?). Pass base_link and end_link to pick one arm",
+            UserWarning,
+        )
 
 
 def _limits(joint) -> tuple[float, float]:
@@ -1028,10 +1096,9 @@ def _build_chain(data: bytes, path_joints: list, end_link: str, path: Path) -> p
 
     try:
         with _quiet():
-            chain = pk.build_chain_from_urdf(data)
+            chain = pk.build_chain_from_urdf(_path_only(data, path_joints))
     except Exception as err:
         raise ValueError(f"load_robot: pytorch-kinematics cannot build URDF file {str(path)!r}: {err}") from err
-    # Off-path frames of a tree keep pytorch-kinematics' float32 values, cast so that all offsets share a dtype.
     chain._root.to(dtype=torch.float64, device="cpu")
     for joint in path_joints:
         frame = chain.find_frame(joint.child)
@@ -1048,6 +1115,7 @@ def _build_chain(data: bytes, path_joints: list, end_link: str, path: Path) -> p
 def load_robot(
     name_or_path: str | os.PathLike,
     *,
+    base_link: str | None = None,
     end_link: str | None = None,
     dtype: torch.dtype = torch.float64,
     device: torch.device | str = "cpu",
@@ -1058,20 +1126,30 @@ def load_robot(
 
     Args:
         name_or_path: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or the path of a URDF file.
-        end_link: End-effector link; default ``"tool0"`` for the built-ins, else the chain's only leaf link.
-            Closed-form IK is available for the built-ins with the default end link only.
+        base_link: The link whose frame the kinematics is expressed in; the joints between it and
+            ``end_link`` make the chain (e.g. one arm of a dual-arm torso, or the arm of a mobile
+            manipulator without its base). Default: the root of the tree that holds ``end_link``.
+        end_link: End-effector link; default ``"tool0"`` for the built-ins, else the only leaf link (below
+            ``base_link`` when given). Closed-form IK is available for the built-ins with the default base
+            and end links only.
         dtype: Floating-point dtype of ``joint_limits`` and ``orientation`` (computations follow their inputs).
         device: device of ``joint_limits`` and ``orientation``.
 
     Returns:
         The :class:`Robot`.
 
+    Warns:
+        UserWarning: When the chain ends in a prismatic joint after a revolute one (a gripper finger) or has
+            more than 7 actuated joints; the message names the joints.
+
     Raises:
         TypeError: For arguments of the wrong type.
         ValueError: If the name is neither a built-in nor an existing file, the file is not valid XML or
             declares XML entities, the URDF is malformed (a joint with a zero or non-finite axis, a non-finite
             origin, non-finite limits or lower > upper, a mimic or unsupported joint on the chain), the end
-            link is missing (the message names the file and the joint or link), or ``device`` is not available.
+            or base link is missing, ``base_link`` is not above ``end_link`` in one tree, no single leaf can
+            serve as the end link (the message lists the leaves and, for a file with several trees, the
+            roots), or ``device`` is not available. The message names the file and the joint or link.
 
     Example:
         >>> robot = load_robot("puma560")
@@ -1081,8 +1159,9 @@ def load_robot(
     """
     if not isinstance(name_or_path, (str, os.PathLike)):
         raise TypeError(f"load_robot: name_or_path must be a str or path, got {type(name_or_path).__name__}")
-    if end_link is not None and not isinstance(end_link, str):
-        raise TypeError(f"load_robot: end_link must be a str or None, got {type(end_link).__name__}")
+    for arg, value in (("base_link", base_link), ("end_link", end_link)):
+        if value is not None and not isinstance(value, str):
+            raise TypeError(f"load_robot: {arg} must be a str or None, got {type(value).__name__}")
     dtype = check_float_dtype("load_robot", "dtype", dtype)
     device = resolve_device("load_robot", "device", device)
     name_str = os.fspath(name_or_path)
@@ -1099,11 +1178,12 @@ def load_robot(
     data = _read_urdf(path)
     model = _parse_urdf(data, path)
     _check_joints(model, path)
-    end_link, path_joints = _serial_path(model, path, end_link)
+    base_link, end_link, path_joints = _serial_path(model, path, base_link, end_link)
     _check_path_joints(path_joints, path)
     actuated = [j for j in path_joints if j.type != "fixed"]
     if not actuated:
-        raise ValueError(f"load_robot: no actuated joint between the root and {end_link!r} in {str(path)!r}")
+        raise ValueError(f"load_robot: no actuated joint between {base_link!r} and {end_link!r} in {str(path)!r}")
+    _check_path_shape(path_joints, path)
     chain = _build_chain(data, path_joints, end_link, path)
     joint_names = list(chain.get_joint_parameter_names())
     if joint_names != [j.name for j in actuated]:
@@ -1112,7 +1192,7 @@ def load_robot(
             f"{[j.name for j in actuated]}"
         )
     limits = torch.tensor([_limits(j) for j in actuated], dtype=torch.float64)
-    has_ik = builtin and end_link == _END_LINK
+    has_ik = builtin and end_link == _END_LINK and base_link == "base_link"
     orientation = None
     if has_ik and name_str in _ORIENTATION:
         orientation = torch.tensor(_ORIENTATION[name_str], dtype=torch.float64)
@@ -1124,6 +1204,7 @@ def load_robot(
         joint_limits=limits,
         reach=_reach(path_joints),
         task_dim=2 if name_str == "planar2r" else 3,
+        base_link=base_link,
         end_link=end_link,
         urdf_path=path,
         orientation=orientation,

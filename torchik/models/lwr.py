@@ -157,6 +157,7 @@ class LWR(LocalModel):
         self._tree: cKDTree | None = None
         self._tree_key: tuple | None = None
         self._packed: Tensor | None = None
+        self._packed_counts: Tensor | None = None
         self.register_buffer("x_", torch.empty(0))
         self.register_buffer("theta_", torch.empty(0))
         self.register_buffer("bandwidth_", torch.empty(0))
@@ -260,7 +261,7 @@ class LWR(LocalModel):
         self.bandwidth_ = sigma * self.bandwidth_factor
         self.x_ = x.clone()
         self.theta_ = theta.clone()
-        self._tree = self._tree_key = self._packed = None
+        self._tree = self._tree_key = self._packed = self._packed_counts = None
         if self._search != "dense" and x.device.type == "cpu" and (
             self._search == "tree" or x.shape[0] >= _TREE_MIN_SAMPLES
         ):
@@ -437,15 +438,23 @@ class LWR(LocalModel):
 
         The samples are first put in the order of a tree on them (``_packed``: ``[1, u, θ]`` rows in that order),
         and the tree used is built on that copy, so the neighbours of a query are mostly adjacent rows and
-        gathering them reads memory nearly in sequence.
+        gathering them reads memory nearly in sequence. Exact duplicates of an input are stored once, with
+        their mean θ and their multiplicity (``_packed_counts``, None when all inputs are distinct): every
+        moment of the fit is linear in θ and equal across a group, so the fit is the same, and a query's
+        neighbour list holds distinct inputs only (O(N log N) on duplicate-heavy data instead of O(N²)).
         """
         key = (self.x_.data_ptr(), self.x_._version, self.bandwidth_.data_ptr(), self.bandwidth_._version,
                tuple(self.x_.shape), self.x_.dtype)
         if self._tree is None or self._tree_key != key:
             self._tree = None  # free the old one before building
-            u64 = u.detach().to(torch.float64).numpy()
+            u, theta, counts = u.detach(), self.theta_, None
+            merged = _merge_duplicates(u, theta)
+            if merged is not None:
+                u, theta, counts = merged
+            u64 = u.to(torch.float64).numpy()
             order = torch.from_numpy(cKDTree(u64).indices.astype(np.int64))
-            self._packed = torch.cat([torch.ones_like(u[:, :1]), u.detach(), self.theta_], dim=1)[order].contiguous()
+            self._packed = torch.cat([torch.ones_like(u[:, :1]), u, theta], dim=1)[order].contiguous()
+            self._packed_counts = None if counts is None else counts[order].contiguous()
             self._tree = cKDTree(self._packed[:, 1 : 1 + u.shape[1]].to(torch.float64).numpy())
             self._tree_key = key
         return self._tree
@@ -456,7 +465,8 @@ class LWR(LocalModel):
             r = np.full(qn.shape[0], math.sqrt(-2.0 * math.log(self._cutoff)))
         else:
             dmin, _ = tree.query(qn, k=1, workers=_workers())
-            r = np.sqrt(np.square(dmin) + 2.0 * math.log(tree.n / _TAIL))
+            # The tail bound counts samples, duplicates included, not the tree's distinct points.
+            r = np.sqrt(np.square(dmin) + 2.0 * math.log(self.x_.shape[0] / _TAIL))
         return r * (1.0 + _RADIUS_SLACK)
 
     def _use_tree(self, q: Tensor, u: Tensor) -> bool:
@@ -534,15 +544,20 @@ class LWR(LocalModel):
             valid = slots[None, :] < counts[block][:, None]
             index = flat[np.where(valid, offsets[block][:, None] + slots[None, :], 0)]
             rows_b = torch.from_numpy(rows[block])
-            gathered = self._packed.index_select(0, torch.from_numpy(index).view(-1)).view(block.size, width, -1)
-            out[rows_b] = self._finish(self._list_moments(q[rows_b], gathered, torch.from_numpy(valid)))
+            flat_index = torch.from_numpy(index).view(-1)
+            gathered = self._packed.index_select(0, flat_index).view(block.size, width, -1)
+            counts_b = None
+            if self._packed_counts is not None:
+                counts_b = self._packed_counts.index_select(0, flat_index).view(block.size, width)
+            out[rows_b] = self._finish(self._list_moments(q[rows_b], gathered, torch.from_numpy(valid), counts_b))
             i = j
 
-    def _list_moments(self, q: Tensor, g: Tensor, valid: Tensor) -> Tensor:
+    def _list_moments(self, q: Tensor, g: Tensor, valid: Tensor, counts: Tensor | None = None) -> Tensor:
         """``_pair_moments`` for gathered rows ``g = [1, u, θ]`` of the neighbours ``[B, K, 1+m+n]`` (overwritten).
 
         The rows stay in ``[B, K, ·]`` layout: ``u`` becomes ``d = u − q`` in place, so ``g`` is already
-        ``[a, θ]`` for the affine fit, and the moments are one batched product ``(ω a)ᵀ [a, θ]``.
+        ``[a, θ]`` for the affine fit, and the moments are one batched product ``(ω a)ᵀ [a, θ]``. ``counts``
+        ``[B, K]`` are the multiplicities of merged duplicates (None: one sample per row).
         """
         m = q.shape[1]
         g[..., 1 : 1 + m] -= q[:, None, :]
@@ -557,6 +572,8 @@ class LWR(LocalModel):
         # Out of place from here: the weights' exp output is needed for the gradient with respect to the queries.
         w = (logits - top).exp() if self.weighted else torch.ones_like(logits)
         w = torch.where(keep, w, torch.zeros_like(w))
+        if counts is not None:
+            w = w * counts
         if self._degree == 2:
             i, j = torch.triu_indices(m, m)
             g = torch.cat([g[..., : 1 + m], d[..., i] * d[..., j], g[..., 1 + m :]], dim=-1)
@@ -587,9 +604,18 @@ class LWR(LocalModel):
     def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False) -> Tensor:
         if x.device.type != "cpu" or x.shape[0] * self.x_.shape[0] <= _KDTREE_PAIRS:
             return super()._nearest_anchor_distance(x, training=training)
-        k = 2 if training and self.x_.shape[0] > 1 else 1
-        dist, _ = cKDTree(self.x_.detach().numpy()).query(x.detach().numpy(), k=k, workers=_workers())
-        return torch.from_numpy(dist[:, -1] if k == 2 else dist).to(x.dtype)
+        # The tree holds each distinct input once: a k-d tree scans a leaf of identical points in full, so
+        # duplicate-heavy data would cost O(N²). A duplicated training input's spacing is zero.
+        anchors, inverse, counts = torch.unique(self.x_.detach(), dim=0, return_inverse=True, return_counts=True)
+        tree = cKDTree(anchors.numpy())
+        if not training or self.x_.shape[0] == 1:
+            dist, _ = tree.query(x.detach().numpy(), k=1, workers=_workers())
+            return torch.from_numpy(dist).to(x.dtype)
+        if anchors.shape[0] == 1:
+            return x.new_zeros(x.shape[0])
+        dist, _ = tree.query(anchors.numpy(), k=2, workers=_workers())
+        spacing = torch.from_numpy(dist[:, 1]).to(x.dtype)
+        return torch.where(counts > 1, torch.zeros_like(spacing), spacing)[inverse]
 
     # ------------------------------------------------------------------ helpers
     def _scaled_samples(self) -> tuple[Tensor, Tensor]:
@@ -606,6 +632,20 @@ class LWR(LocalModel):
             left = _log_weight_factor(q[start : start + rows], query=True)
             for s, e in _sample_blocks(u.shape[0]):
                 yield left @ right[s:e].t()
+
+
+def _merge_duplicates(u: Tensor, theta: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
+    """Distinct rows of ``u [N, m]``, the mean ``theta`` of each and its multiplicity, or None if all differ.
+
+    Returns:
+        ``(u [D, m], theta [D, n], counts [D])`` in the dtype of ``u``, or None when ``D = N``.
+    """
+    distinct, inverse, counts = torch.unique(u, dim=0, return_inverse=True, return_counts=True)
+    if distinct.shape[0] == u.shape[0]:
+        return None
+    counts = counts.to(u.dtype)
+    mean = theta.new_zeros(distinct.shape[0], theta.shape[1]).index_add_(0, inverse, theta) / counts[:, None]
+    return distinct, mean, counts
 
 
 def _drop_rounding_noise(cov: Tensor, cross: Tensor, second: Tensor) -> tuple[Tensor, Tensor]:
