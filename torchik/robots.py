@@ -14,8 +14,9 @@ Each joint origin in the URDF carries the previous link's standard-DH transform 
 joint rotates about its z axis, so the URDF chain equals the DH product Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
 A fixed joint adds the end-effector link ``tool0``.
 
-Any other URDF loads too: revolute, continuous, prismatic and fixed joints along the chain from the root to the
-end link (the rest of a tree is ignored). :func:`load_robot` refuses what would give wrong kinematics (zero or
+Any other URDF loads too: revolute, continuous, prismatic and fixed joints along the chain from a base link (by
+default the root of its tree) to the end link; the rest of the tree, and any other tree of the file (an
+unconnected sensor tree, say), is ignored. :func:`load_robot` refuses what would give wrong kinematics (zero or
 non-finite axes, non-finite origins, limits that are non-finite or have lower > upper, mimic joints, XML
 entities) with a ``ValueError`` naming the file and the joint.
 
