@@ -14,6 +14,7 @@ dtype: squaring the condition number in the Gram matrix would cost float32 most 
 
 from __future__ import annotations
 
+import math
 from typing import Iterable, NamedTuple
 
 import torch
@@ -23,7 +24,7 @@ from torchik._checks import warn as _warn
 
 __all__ = [
     "LstsqResult", "lstsq", "lstsq_blocks", "normal_equations", "solve_normal_equations", "add_bias",
-    "quadratic_features", "damped_least_squares", "spd_solve",
+    "quadratic_features", "damped_least_squares", "spd_solve", "offset_scale",
 ]
 
 
@@ -38,6 +39,10 @@ class LstsqResult(NamedTuple):
 
     solution: Tensor
     deficient: Tensor
+
+
+#: Binary orders between the scales :func:`offset_scale` chooses from.
+OFFSET_SCALE_STEP = 20
 
 
 def _rcond(dtype: torch.dtype, p: int) -> float:
@@ -210,6 +215,32 @@ def normal_equations(blocks: Iterable[tuple[Tensor, Tensor, Tensor | None]]) -> 
     if gram is None:
         raise ValueError("lstsq_blocks: got no block of rows")
     return gram, rhs, out_dtype
+
+
+def offset_scale(x: Tensor) -> float:
+    """A power of two to divide the offsets of designs ``[1; x − c]`` by, so that their fits do not depend on the unit.
+
+    The rank test of :func:`solve_normal_equations` is relative to the largest diagonal entry of the Gram
+    matrix, so a design that mixes the constant column with offsets in micrometres (or in units of 1e8) sees
+    its slope (or bias) directions fall under the floor. Dividing by ``2**(STEP j)``, the multiple of
+    ``OFFSET_SCALE_STEP`` = 20 binary orders nearest the spread, keeps the spread within ``2**±10`` of 1, the
+    range over which the rank decisions of well-posed fits do not depend on it. A power of two divides
+    exactly, so well-posed solutions keep their bits, and data whose spread already lies in that range
+    (positions in metres of any arm up to about 1 km) is not scaled at all: its fits are unchanged to the
+    last bit. Input units that differ by a factor ``2**(20 j)`` (``~1e6 j``) give the same fit.
+
+    Args:
+        x: Points. Shape ``[N, m]``.
+
+    Returns:
+        ``2**(20 j)`` with ``j = round(log2(rms) / 20)``, ``rms`` the root mean squared distance of the points
+        to their mean; 1.0 when that is zero or not finite.
+    """
+    rms = float((x - x.mean(dim=0)).square().sum(-1).mean().sqrt()) if x.shape[0] else 0.0
+    if not (math.isfinite(rms) and rms > 0.0):
+        return 1.0
+    octave = math.frexp(rms)[1] - 1  # floor(log2(rms))
+    return math.ldexp(1.0, OFFSET_SCALE_STEP * round(octave / OFFSET_SCALE_STEP))
 
 
 def add_bias(x: Tensor) -> Tensor:

@@ -6,7 +6,7 @@ import torch
 from torch import Tensor
 
 from torchik._checks import check_bool, check_int, warn
-from torchik.linalg import add_bias, lstsq, lstsq_blocks, quadratic_features
+from torchik.linalg import add_bias, lstsq, lstsq_blocks, offset_scale, quadratic_features
 from torchik.models._som_model import SOMModel
 from torchik.quantizers.som import SOMSchedule, sq_distances
 
@@ -124,8 +124,13 @@ class LLM(SOMModel):
         q = w.shape[0]
         win = self.som.winner(x)
         final = self.som.done and not self._warned
-        design = (lambda d: add_bias(d)) if self.bias else None
+        # Offsets in units of a power of two near the data's spread (offset_scale), so the cells' rank tests do
+        # not depend on the input unit; the slopes are scaled back exactly.
+        s = offset_scale(x) if self.bias else 1.0
+        design = (lambda d: add_bias(d / s)) if self.bias else None
         coef, bad = self._cell_fits(x, theta, w, win, design)
+        if self.bias:
+            coef = torch.cat([coef[:, :1], coef[:, 1:] / s], dim=1)
         p = coef.shape[1]
         messages = []
         if bool(bad.any()):
@@ -180,8 +185,12 @@ class LLM(SOMModel):
             borrowed, origin = coef[src], w[src]
         else:
             center = x.mean(0) if self.bias else torch.zeros_like(x[0])
-            design = add_bias(x - center) if self.bias else x
-            borrowed = lstsq(design, theta, what="LLM global fit").solution.expand(bad_idx.numel(), -1, -1)
+            s = offset_scale(x) if self.bias else 1.0
+            design = add_bias((x - center) / s) if self.bias else x
+            borrowed = lstsq(design, theta, what="LLM global fit").solution
+            if self.bias:
+                borrowed = torch.cat([borrowed[:1], borrowed[1:] / s])
+            borrowed = borrowed.expand(bad_idx.numel(), -1, -1)
             origin = center.expand(bad_idx.numel(), -1)
         if self.bias:
             # Re-centre the borrowed affine map b + B (x - origin) on the unit's own prototype.

@@ -38,7 +38,7 @@ from torch import Tensor
 
 from torchik._checks import check_bool, check_choice
 from torchik._checks import warn as warn_user
-from torchik.linalg import add_bias, lstsq, normal_equations, solve_normal_equations
+from torchik.linalg import add_bias, lstsq, normal_equations, offset_scale, solve_normal_equations
 from torchik.models.rbfn import (
     GaussianUnits, add_consensus_ridge, normalized_basis, normalized_mixture, ridge_rcond, sample_blocks,
 )
@@ -124,10 +124,13 @@ class LMN(GaussianUnits):
         c = self.centers_
         q, n = c.shape[0], theta.shape[1]
         p = x.shape[1] + 1 if self.bias else x.shape[1]
+        # Offsets in units of a power of two near the data's spread, so the rank test does not depend on the
+        # input unit (see offset_scale); the slope rows are scaled back at the end, exactly.
+        s = offset_scale(x) if self.bias else 1.0
 
         def features(xb: Tensor) -> Tensor:
             z = normalized_basis(xb, c, self.width_)  # [B, Q]
-            local = add_bias(xb[:, None, :] - c) if self.bias else xb[:, None, :].expand(-1, q, -1)  # [B, Q, p]
+            local = add_bias((xb[:, None, :] - c) / s) if self.bias else xb[:, None, :].expand(-1, q, -1)  # [B, Q, p]
             return (z[:, :, None] * local).reshape(xb.shape[0], -1)
 
         # Normal equations accumulated over blocks of samples: no [N, Q p] design matrix for large N.
@@ -142,14 +145,19 @@ class LMN(GaussianUnits):
                 f"{x.shape[0]} samples) is rank deficient; its minimum-norm solution is used. Fewer centres "
                 "or a wider width make it well posed."
             )
-        return solution.reshape(q, -1, n)
+        solution = solution.reshape(q, -1, n)
+        return torch.cat([solution[:, :1], solution[:, 1:] / s], dim=1) if self.bias else solution
 
     def _fit_cells(self, x: Tensor, theta: Tensor, labels: Tensor, *, warn: bool) -> Tensor:
         c = self.centers_
         q, n = c.shape[0], theta.shape[1]
+        # Offsets in units of a power of two near the data's spread (offset_scale): the rank tests of the
+        # cells and of the global map do not depend on the input unit, and the slopes are scaled back exactly.
+        s = offset_scale(x) if self.bias else 1.0
         if self.bias:
-            design = add_bias(x - c[labels])  # row [1; x_k − c_i] of sample k in its cell i
-            glob = lstsq(add_bias(x), theta, what="LMN global affine fit").solution
+            xs, c = x / s, c / s
+            design = add_bias(xs - c[labels])  # row [1; x_k − c_i] of sample k in its cell i
+            glob = lstsq(add_bias(xs), theta, what="LMN global affine fit").solution
             # The global map θ = g0 + xᵀ G1 written in cell i's coordinates: [g0 + c_iᵀ G1; G1].
             prior = torch.cat([(glob[:1] + c @ glob[1:])[:, None], glob[1:].expand(q, -1, -1)], dim=1)
         else:
@@ -180,7 +188,8 @@ class LMN(GaussianUnits):
                 f"map; they follow the global {'affine' if self.bias else 'linear'} fit where their samples "
                 "leave it open."
             )
-        return prior + delta.to(x.dtype)
+        coef = prior + delta.to(x.dtype)
+        return torch.cat([coef[:, :1], coef[:, 1:] / s], dim=1) if self.bias else coef
 
     def _predict(self, x: Tensor) -> Tensor:
         c, coef = self.centers_, self.coef_
