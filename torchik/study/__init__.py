@@ -43,7 +43,7 @@ from pathlib import Path
 import torch
 
 from torchik.robots import BUILTIN_ROBOTS, load_robot
-from torchik.study.backends import BACKENDS, make_backend
+from torchik.study.backends import BACKENDS, CONNECT_TIMEOUT, make_backend
 from torchik.study.config import MAX_SEED, StudyConfig
 from torchik.study.outputs import writable_dir
 from torchik.study.registry import MODEL_NAMES
@@ -87,6 +87,8 @@ def _parser() -> argparse.ArgumentParser:
                    "(--jobs processes) or ray (one Ray task per cell; needs the ray extra)")
     p.add_argument("--address", default=None, help="--backend ray: a running Ray cluster's address, e.g. "
                    "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
+    p.add_argument("--ray-timeout", type=float, default=CONNECT_TIMEOUT, help="--address: seconds the Ray cluster "
+                   f"has to answer (default {CONNECT_TIMEOUT:g})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-baselines", action="store_true", help="do not fit the GP and MLP baselines")
     p.add_argument("--no-tuned", action="store_true", help="do not run the tuned variants of the models (extended "
@@ -204,6 +206,8 @@ def _parse(argv: list[str]):
         raise _UsageError(f"--jobs: must be >= 1, got {jobs}")
     if args.address is not None and args.backend != "ray":
         raise _UsageError(f"--address: applies to --backend ray only, got --backend {args.backend}")
+    if not (math.isfinite(args.ray_timeout) and args.ray_timeout > 0):
+        raise _UsageError(f"--ray-timeout: must be a positive number of seconds, got {args.ray_timeout}")
     try:
         noise = tuple(float(s) for s in args.input_noise.split(",") if s.strip())
     except ValueError:
@@ -226,19 +230,30 @@ def main(argv: list[str] | None = None) -> int:
         argv: Command-line arguments (without the program name); ``None`` reads ``sys.argv[1:]``.
 
     Returns:
-        0 on success, 2 on a usage error or a study that cannot run (one ``torchik: error: ...`` line on stderr).
+        0 on success, 2 on a usage error or a study that cannot run (one ``torchik: error: ...`` line on stderr),
+        130 after Ctrl-C (one ``torchik: interrupted: ...`` line; the finished cells stay in the cache).
     """
-    from torchik.study.runner import run_study
-
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
         writable_dir(args.out)
-        backend = make_backend(args.backend, jobs=jobs, address=args.address)
+        backend = make_backend(args.backend, jobs=jobs, address=args.address, timeout=args.ray_timeout)
     except (_UsageError, ValueError, ImportError) as exc:
         print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
+    try:
+        return _run(args, robots, models, runs, noise, jobs, backend)
+    except KeyboardInterrupt:
+        # The backend is closed by now (no Ray process left); every finished cell is in the cache.
+        print(f"torchik: interrupted: the cells fitted so far are kept under {str(args.out)!r}; the same command "
+              "resumes from them", file=sys.stderr)
+        return 130
+
+
+def _run(args, robots, models, runs, noise, jobs, backend) -> int:
+    from torchik.study.runner import run_study
+
     with backend:  # one backend (one Ray instance) for every robot
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
