@@ -604,18 +604,26 @@ class LWR(LocalModel):
     def _nearest_anchor_distance(self, x: Tensor, *, training: bool = False) -> Tensor:
         if x.device.type != "cpu" or x.shape[0] * self.x_.shape[0] <= _KDTREE_PAIRS:
             return super()._nearest_anchor_distance(x, training=training)
+        samples = self.x_.detach().numpy()
+        groups = _distinct_rows(samples)
+        if groups is None:
+            k = 2 if training and self.x_.shape[0] > 1 else 1
+            dist, _ = cKDTree(samples).query(x.detach().numpy(), k=k, workers=_workers())
+            return torch.from_numpy(dist[:, -1] if k == 2 else dist).to(x.dtype)
         # The tree holds each distinct input once: a k-d tree scans a leaf of identical points in full, so
-        # duplicate-heavy data would cost O(N²). A duplicated training input's spacing is zero.
-        anchors, inverse, counts = torch.unique(self.x_.detach(), dim=0, return_inverse=True, return_counts=True)
-        tree = cKDTree(anchors.numpy())
-        if not training or self.x_.shape[0] == 1:
+        # duplicate-heavy data would cost O(N²). A duplicated training input's spacing is zero. (training:
+        # x is the stored x_ itself.)
+        first, inverse, counts = groups
+        anchors = samples[first]
+        tree = cKDTree(anchors)
+        if not training:
             dist, _ = tree.query(x.detach().numpy(), k=1, workers=_workers())
             return torch.from_numpy(dist).to(x.dtype)
         if anchors.shape[0] == 1:
             return x.new_zeros(x.shape[0])
-        dist, _ = tree.query(anchors.numpy(), k=2, workers=_workers())
-        spacing = torch.from_numpy(dist[:, 1]).to(x.dtype)
-        return torch.where(counts > 1, torch.zeros_like(spacing), spacing)[inverse]
+        dist, _ = tree.query(anchors, k=2, workers=_workers())
+        spacing = np.where(counts > 1, 0.0, dist[:, 1])
+        return torch.from_numpy(spacing[inverse]).to(x.dtype)
 
     # ------------------------------------------------------------------ helpers
     def _scaled_samples(self) -> tuple[Tensor, Tensor]:
@@ -634,18 +642,40 @@ class LWR(LocalModel):
                 yield left @ right[s:e].t()
 
 
+def _distinct_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Groups of equal rows of ``v [N, m]``: ``(first [D], inverse [N], counts [D])``, or None if all differ.
+
+    ``first`` indexes one row of each group, ``inverse`` maps every row to its group. One lexicographic sort,
+    O(N log N) (``torch.unique(dim=0)`` costs several times as much).
+    """
+    if v.shape[0] < 2:
+        return None
+    order = np.lexsort(v.T[::-1])
+    ordered = v[order]
+    new = np.empty(v.shape[0], dtype=bool)
+    new[0] = True
+    np.any(ordered[1:] != ordered[:-1], axis=1, out=new[1:])
+    if new.all():
+        return None
+    group = np.cumsum(new) - 1
+    inverse = np.empty(v.shape[0], dtype=np.int64)
+    inverse[order] = group
+    return order[new], inverse, np.bincount(group)
+
+
 def _merge_duplicates(u: Tensor, theta: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
     """Distinct rows of ``u [N, m]``, the mean ``theta`` of each and its multiplicity, or None if all differ.
 
     Returns:
         ``(u [D, m], theta [D, n], counts [D])`` in the dtype of ``u``, or None when ``D = N``.
     """
-    distinct, inverse, counts = torch.unique(u, dim=0, return_inverse=True, return_counts=True)
-    if distinct.shape[0] == u.shape[0]:
+    groups = _distinct_rows(u.numpy())
+    if groups is None:
         return None
+    first, inverse, counts = (torch.from_numpy(a) for a in groups)
     counts = counts.to(u.dtype)
-    mean = theta.new_zeros(distinct.shape[0], theta.shape[1]).index_add_(0, inverse, theta) / counts[:, None]
-    return distinct, mean, counts
+    mean = theta.new_zeros(first.shape[0], theta.shape[1]).index_add_(0, inverse, theta) / counts[:, None]
+    return u[first], mean, counts
 
 
 def _drop_rounding_noise(cov: Tensor, cross: Tensor, second: Tensor) -> tuple[Tensor, Tensor]:
