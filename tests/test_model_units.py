@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from torchik.linalg import offset_scale
-from torchik.models import CP, KSOM, LLM, LMN, LWR, RBFN
+from torchik.models import CP, GP, KSOM, LLM, LMN, LWR, MLP, RBFN
 from torchik.quantizers import SOMSchedule
 
 UNITS = [1e-6, 1e-3, 1.0, 1e3, 1e6, 1e8]
@@ -76,12 +76,15 @@ def test_offset_scale_is_one_for_metres_and_follows_the_unit_in_steps_of_2_to_th
 HALF = [torch.float16, torch.bfloat16]
 ALL = {"RBFN": lambda: RBFN(4, seed=0), "LMN": lambda: LMN(4, seed=0), "LWR": lambda: LWR(),
        "KSOM": lambda: KSOM((2, 2), k=2, schedule=SOMSchedule(epochs=2), seed=0),
-       "LLM": lambda: LLM((2, 2), schedule=SOMSchedule(epochs=2), seed=0), "CP": lambda: CP((2, 2), seed=0)}
+       "LLM": lambda: LLM((2, 2), schedule=SOMSchedule(epochs=2), seed=0), "CP": lambda: CP((2, 2), seed=0),
+       "MLP": lambda: MLP((4,), epochs=2), "GP": lambda: GP()}
 
 
 @pytest.mark.parametrize("dtype", HALF)
 @pytest.mark.parametrize("name", list(ALL))
 def test_half_precision_is_a_type_error_naming_the_model_and_the_argument(name, dtype):
+    if name == "GP":
+        pytest.importorskip("gpytorch")
     x, theta = planar_data(80)
     with pytest.raises(TypeError, match=rf"{name}\.fit: x must be .*float32 or float64.*got {dtype}"):
         ALL[name]().fit(x.to(dtype), theta)
