@@ -18,7 +18,10 @@ Speed: no loop over queries. Three paths give the same answer, and ``search="aut
   query-centred, σ-scaled coordinates for blocks of queries and samples and their moments accumulated with
   batched matrix products.
 * **Neighbour lists** (CPU only): a k-d tree (``scipy.spatial.cKDTree``) on the σ-scaled inputs, built at
-  fit in O(N log N), gives each query the samples inside the radius beyond which a weight cannot matter;
+  fit in O(N log N), gives each query the samples inside the radius beyond which a weight cannot matter
+  (exact duplicates of an input are stored once, with their multiplicity and mean θ, which leaves every
+  moment of the fit unchanged and keeps duplicate-heavy data at O(N log N); so does the k-d tree of the
+  domain radius);
   they are gathered into padded ``[B, K]`` blocks and fitted as in the pair path. With ``w_cut > 0`` the
   radius is ``r = √(−2 ln w_cut)`` in σ units, so exactly the samples with ``w_k > w_cut`` are kept and the
   answer equals the dense one up to rounding. With ``w_cut = 0`` the radius is
