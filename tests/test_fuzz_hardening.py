@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import warnings
 
@@ -188,7 +189,8 @@ anything = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(all
 @FUZZ
 @given(timeout=anything, address=st.one_of(st.none(), st.text(max_size=30)))
 def test_ray_settings_are_accepted_exactly_when_valid(timeout, address):
-    pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     from torchik.study.backends import RayBackend, _host_port
 
     number = isinstance(timeout, (int, float)) and not isinstance(timeout, bool)

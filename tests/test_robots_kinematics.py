@@ -94,9 +94,7 @@ def reference_fk(path, q):
 def tree(tmp_path_factory):
     path = tmp_path_factory.mktemp("urdf") / "mixed.urdf"
     path.write_text(TREE)
-    # A prismatic joint after the revolute ones reads as a gripper finger: load_robot says so, naming both.
-    with pytest.warns(UserWarning, match="'p5' after revolute joint 'r4'"):
-        return load_robot(path, end_link="tip")
+    return load_robot(path, end_link="tip")
 
 
 def random_joints(robot, n, seed=0, dtype=torch.float64):

@@ -7,6 +7,7 @@ Unit tests replace ``ray`` by a recording stand-in (no Ray process starts); the 
 from __future__ import annotations
 
 import importlib.machinery
+import importlib.util
 import os
 import signal
 import socket
@@ -103,7 +104,8 @@ def test_a_listener_that_never_lets_ray_connect_times_out(monkeypatch):
     ({"address": " "}, ValueError, "RayBackend: address must name a cluster"),
 ])
 def test_bad_ray_settings_are_refused(kwargs, error, message):
-    pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     with pytest.raises(error, match=message):
         backends.RayBackend(**kwargs)
 
@@ -113,7 +115,8 @@ def _env(**extra):
 
 
 def test_cli_dead_address_is_one_error_line(tmp_path):
-    pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     address = f"127.0.0.1:{_closed_port()}"
     run = subprocess.run([*STUDY, "--models", "RBFN", "--backend", "ray", "--address", address, "--ray-timeout", "3",
                           "--out", str(tmp_path)], env=_env(), capture_output=True, text=True, timeout=300)
@@ -188,7 +191,8 @@ RAY_MODELS = ["--models", "RBFN,LMN,LWR,LLM,KSOM,CP", "--backend", "ray"]
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
 def test_ctrl_c_on_ray_is_one_line_keeps_the_cache_and_leaves_no_ray_process(tmp_path):
-    pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     proc, seen = _start_and_wait([*STUDY, *RAY_MODELS], tmp_path, _ray_up)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
@@ -204,7 +208,8 @@ def test_ctrl_c_on_ray_is_one_line_keeps_the_cache_and_leaves_no_ray_process(tmp
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
 def test_kill_9_of_the_driver_leaves_no_ray_process(tmp_path):
-    pytest.importorskip("ray")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     proc, seen = _start_and_wait([*STUDY, *RAY_MODELS], tmp_path, _ray_up)
     seen.update(_tree(proc.pid))
     proc.kill()

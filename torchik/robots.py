@@ -1044,7 +1044,9 @@ def _check_path_shape(path_joints: list, path: Path) -> None:
     """Warn about chains that are rarely what an IK model wants: a finger at the end, or more than 7 joints."""
     actuated = [j for j in path_joints if j.type != "fixed"]
     where = f"URDF file {str(path)!r}"
-    if len(actuated) > 1 and actuated[-1].type == "prismatic" and any(j.type != "prismatic" for j in actuated):
+    # A finger: a prismatic joint after an arm and a wrist (three or more revolute joints); a SCARA's quill
+    # after its two revolute joints is the arm's own axis.
+    if actuated[-1].type == "prismatic" and sum(j.type != "prismatic" for j in actuated) >= 3:
         warn(
             f"load_robot: the chain of {where} ends in prismatic joint {actuated[-1].name!r} after revolute "
             f"joint {[j.name for j in actuated if j.type != 'prismatic'][-1]!r}: a gripper finger? Pass the "
@@ -1140,8 +1142,8 @@ def load_robot(
         The :class:`Robot`.
 
     Warns:
-        UserWarning: When the chain ends in a prismatic joint after a revolute one (a gripper finger) or has
-            more than 7 actuated joints; the message names the joints.
+        UserWarning: When the chain ends in a prismatic joint after three or more revolute ones (a gripper
+            finger) or has more than 7 actuated joints; the message names the joints.
 
     Raises:
         TypeError: For arguments of the wrong type.
