@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fit a PoseIK solver for a URDF or built-in robot, report its held-out success and warm timings, "
         "and save it (PoseIK.load reads the file).")
     fit.add_argument("--robot", required=True, help="URDF file or built-in robot name (planar2r, puma560, hp6)")
+    fit.add_argument("--base-link", default=None, help="first link of the chain (default: the URDF's root)")
     fit.add_argument("--end-link", default=None, help="end-effector link (default: the chain's only leaf)")
     fit.add_argument("--task", choices=("pose", "position"), default="pose", help="target kind (default pose)")
     fit.add_argument("--samples", type=int, default=None, help="joint samples for the seed model (default: auto)")
@@ -88,7 +89,7 @@ def _run_fit(args: argparse.Namespace) -> int:
         out = check_output_path(args.out, args.overwrite, "--out")
     except ValueError as err:
         raise _UsageError(str(err)) from None
-    robot = load_robot(args.robot, end_link=args.end_link)
+    robot = load_robot(args.robot, base_link=args.base_link, end_link=args.end_link)
     # IK steps are a few dozen operations on tiny tensors: a second intra-op thread only adds synchronisation
     # (measured on a loaded 2-core machine: a batch-1 iiwa solve took 150 ms with two threads, 7 ms with one).
     torch.set_num_threads(1)
