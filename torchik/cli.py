@@ -9,8 +9,9 @@ Subcommands:
     figures   PNG figures of the data sets and trajectories (``--out DIR``).
 
 ``study`` and the Lightning subcommands own their argument parsing; :func:`main` hands them the rest of the
-command line. The Lightning subcommands' names live in :data:`torchik.lightning.cli.SUBCOMMANDS`, read only
-when a command line needs them, so that ``torchik data`` does not import Lightning.
+command line. The Lightning subcommands' names live in :data:`torchik.lightning.commands.SUBCOMMANDS`, a module
+that does not import Lightning: ``torchik --help``, ``torchik study --help`` and ``torchik ik --help`` import
+neither Lightning nor torch.
 
 ``data`` and ``figures`` are each registered by one ``_add_<name>(subparsers)`` function that sets ``func`` (a
 callable taking the parsed ``argparse.Namespace`` and returning an exit status) as the parser default; to add
@@ -38,7 +39,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _seed(text: str) -> int:
-    from torchik.study.config import MAX_SEED
+    from torchik.study.options import MAX_SEED
 
     try:
         value = int(text)
@@ -95,7 +96,7 @@ def _add_figures(subparsers, name: str) -> None:
 
 
 def _lightning_subcommands() -> tuple[str, ...]:
-    from torchik.lightning.cli import SUBCOMMANDS
+    from torchik.lightning.commands import SUBCOMMANDS
 
     return SUBCOMMANDS
 
@@ -115,8 +116,8 @@ def build_parser(*, with_lightning: bool = True) -> argparse.ArgumentParser:
     """The ``torchik`` argument parser with every registered subcommand.
 
     Args:
-        with_lightning: List the Lightning subcommands (this imports Lightning); ``main`` leaves them out when
-            the command is one of its own.
+        with_lightning: List the Lightning subcommands (their names only; Lightning is not imported); ``main``
+            leaves them out when the command is one of its own.
     """
     parser = _Parser(prog="torchik", description="Learning robot inverse kinematics with local models.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -32,13 +32,12 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.cli import LightningCLI
 
 from torchik.lightning.callbacks import FigureCallback, MSECurveCallback, TimingCallback
+from torchik.lightning.commands import SUBCOMMANDS
 from torchik.lightning.datamodule import IKDataModule
 from torchik.lightning.task import LocalModelTask
 
 __all__ = ["TorchikCLI", "main", "SUBCOMMANDS"]
 
-SUBCOMMANDS: tuple[str, ...] = ("fit", "validate", "test", "predict")
-"""The subcommands :func:`main` runs."""
 
 
 def trainer_defaults() -> dict[str, Any]:

@@ -40,17 +40,20 @@ import re
 import sys
 from pathlib import Path
 
-import torch
-
-from torchik.robots import BUILTIN_ROBOTS, load_robot
-from torchik.study.backends import BACKENDS, make_backend
-from torchik.study.config import MAX_SEED, StudyConfig
-from torchik.study.outputs import writable_dir
-from torchik.study.registry import MODEL_NAMES
-from torchik.study.selection import select
-from torchik.study.splits import multi_valued_note
+# Only the standard library and torch-free modules at import time: ``torchik study --help`` then answers in a
+# fraction of a second; torch, the robots and the models are imported once a study is to run.
+from torchik.study.options import BACKENDS, BUILTIN_ROBOTS, MAX_SEED
+from torchik.study.reference import MODELS
 
 __all__ = ["main", "select"]
+
+
+def __getattr__(name: str):
+    if name == "select":  # the selection rule, re-exported without importing torch at ``import torchik.study``
+        from torchik.study.selection import select
+
+        return select
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: Largest magnitude of a --joint-ranges bound: far beyond any joint's travel (±16 turns), small enough that
 #: sampled angles and their forward kinematics stay accurate.
@@ -74,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--joint-ranges", default=None, help='URDF robots: "lo:hi,lo:hi,..." in radians, one per '
                    "joint (numbers or multiples of pi such as -pi/2); default the URDF limits")
     p.add_argument("--end-link", default=None, help="URDF robots: the end-effector link (default the chain's leaf)")
-    p.add_argument("--models", default=",".join(MODEL_NAMES), help="comma-separated subset of " + ",".join(MODEL_NAMES))
+    p.add_argument("--models", default=",".join(MODELS), help="comma-separated subset of " + ",".join(MODELS))
     p.add_argument("--runs", type=int, default=None, help="runs per grid point (default 10; 3 with --quick)")
     p.add_argument("--quick", action="store_true", help="small grids and few runs, for a smoke run")
     p.add_argument("--seed", type=int, default=0, help="study seed; every (model, hp, run) seed derives from it")
@@ -137,6 +140,10 @@ def _joint_ranges(text: str) -> tuple[tuple[float, float], ...]:
 
 def _urdf_robot(args) -> str:
     """Check a URDF ``--robot`` (loadable, ranges one per joint) before anything is written."""
+    import torch
+
+    from torchik.robots import load_robot
+
     try:
         robot = load_robot(args.robot, end_link=args.end_link)
     except (ValueError, TypeError, OSError) as exc:
@@ -178,6 +185,8 @@ def _glue_values(argv: list[str]) -> list[str]:
 
 def _parse(argv: list[str]):
     args = _parser().parse_args(_glue_values(argv))
+    from torchik.study.registry import MODEL_NAMES
+
     robots = list(BUILTIN_ROBOTS) if args.robot == "all" else [args.robot]
     is_urdf = args.robot not in (*BUILTIN_ROBOTS, "all") and (args.robot.lower().endswith(".urdf")
                                                                or os.path.exists(args.robot))
@@ -228,17 +237,26 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         0 on success, 2 on a usage error or a study that cannot run (one ``torchik: error: ...`` line on stderr).
     """
-    from torchik.study.runner import run_study
-
     try:
         args, robots, models, runs, noise, jobs = _parse(sys.argv[1:] if argv is None else list(argv))
-        writable_dir(args.out)
-        backend = make_backend(args.backend, jobs=jobs, address=args.address)
-    except (_UsageError, ValueError, ImportError) as exc:
+    except (_UsageError, ValueError) as exc:
         print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
+    from torchik.robots import load_robot
+    from torchik.study.backends import make_backend
+    from torchik.study.config import StudyConfig
+    from torchik.study.outputs import writable_dir
+    from torchik.study.runner import run_study
+    from torchik.study.splits import multi_valued_note
+
+    try:
+        writable_dir(args.out)
+        backend = make_backend(args.backend, jobs=jobs, address=args.address)
+    except (ValueError, ImportError) as exc:  # ImportError: --backend ray without the ray extra
+        print(f"torchik: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
     with backend:  # one backend (one Ray instance) for every robot
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,

@@ -9,13 +9,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from torchik.study.grids import FitPoint
+from torchik.study.options import MAX_SEED
 from torchik.study.registry import MODEL_NAMES
 
 __all__ = ["StudyConfig", "derive_seed", "MAX_SEED"]
-
-#: Largest study seed (torch generators take 64-bit seeds; the study keeps them non-negative).
-MAX_SEED = 2**63 - 1
-
 
 @dataclass(frozen=True)
 class StudyConfig:

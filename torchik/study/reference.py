@@ -10,6 +10,7 @@ PUMA joint MSE of 3e-2 rad² cannot give 1e-5 m trajectory errors).
 from __future__ import annotations
 
 __all__ = [
+    "MODELS",
     "SELECTED",
     "SELECTION_XI",
     "TEST_MS",
@@ -18,6 +19,10 @@ __all__ = [
     "KNOWN_ISSUES",
     "KS",
 ]
+
+#: The six models the study compares, in its order (the order of :data:`torchik.study.registry.REGISTRY`; a test
+#: checks that they agree). ``torchik study --help`` lists them from here, without importing the models.
+MODELS: tuple[str, ...] = ("RBFN", "LMN", "LWR", "LLM", "CP", "KSOM")
 
 #: Selected hyper-parameters (Tables 3–5). KSOM: (units, K); LWR: the cutoff w_cut; others: units Q.
 SELECTED: dict[str, dict[str, object]] = {

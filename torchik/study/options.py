@@ -1,0 +1,19 @@
+"""The values ``torchik study``'s command line offers, importable without torch, so that ``torchik study
+--help`` lists them in a fraction of a second.
+
+Each duplicates the source it names (a test checks that they agree): the heavy modules own the values, this
+one only spells them for the parser.
+"""
+
+from __future__ import annotations
+
+__all__ = ["BUILTIN_ROBOTS", "BACKENDS", "MAX_SEED"]
+
+#: :data:`torchik.robots.BUILTIN_ROBOTS`.
+BUILTIN_ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
+
+#: :data:`torchik.study.backends.BACKENDS`.
+BACKENDS: tuple[str, ...] = ("local", "ray")
+
+#: Largest study seed (torch generators take 64-bit seeds; the study keeps them non-negative).
+MAX_SEED = 2**63 - 1
