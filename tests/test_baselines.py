@@ -260,6 +260,22 @@ def test_mlp_fits_a_smooth_function_far_better_than_the_mean():
     assert (err < 1e-2 * spread).all()
 
 
+def test_mlp_lbfgs_fits_a_smooth_function_better_than_adam_in_fewer_steps():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(300, 2, dtype=torch.float64, generator=g) * 2 - 1
+    f = lambda v: torch.stack([torch.sin(2 * v[:, 0]) * torch.cos(v[:, 1]), v[:, 0] * v[:, 1]], -1)  # noqa: E731
+    test_x = torch.rand(200, 2, dtype=torch.float64, generator=g) * 2 - 1
+    val_x = torch.rand(100, 2, dtype=torch.float64, generator=g) * 2 - 1
+    adam = MLP(hidden=(32, 32), epochs=600, seed=0).fit(x, f(x))
+    lbfgs = MLP(hidden=(32, 32), epochs=150, optimizer="lbfgs", seed=0).fit(x, f(x), val=(val_x, f(val_x)))
+    err = lambda m: float(((m(test_x) - f(test_x)) ** 2).mean())  # noqa: E731
+    assert err(lbfgs) < err(adam)
+    # Validation is checked every 10 iterations: the kept iteration is a multiple of 10.
+    assert lbfgs.lr == 1.0 and 10 <= int(lbfgs.best_epoch_) <= 150 and int(lbfgs.best_epoch_) % 10 == 0
+    with pytest.raises(ValueError, match="optimizer"):
+        MLP(optimizer="sgd")
+
+
 def test_mlp_keeps_the_best_validation_state():
     g = torch.Generator().manual_seed(0)
     x = torch.rand(200, 2, dtype=torch.float64, generator=g)

@@ -63,3 +63,45 @@ def test_joint_structure_finds_constant_and_tracking_joints():
     (line, _) = joint_structure_lines({"joint_structure": js})
     assert "θ3 is constant" in line and "θ4 tracks θ1" in line and "4 joints" in line and "2 distinct" in line
     assert joint_structure_lines({"joint_structure": joint_structure(theta[:, :2])}) == []
+
+
+def _scalars(run_dir) -> dict[str, list[tuple[int, float]]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+def test_baselines_and_tuned_variants_are_logged_to_tensorboard(tmp_path, capsys):
+    pytest.importorskip("gpytorch")
+    pytest.importorskip("tensorboard")
+    tiny = {"RBFN": registry.get("RBFN").grid(2, True)[:2], "RBFN-tuned": registry.get("RBFN-tuned").grid(2, True)[:2]}
+    cfg = config.StudyConfig(robot="planar2r", models=("RBFN",), runs=2, quick=True, seed=3, out=tmp_path,
+                             progress=False, figures=False, grid_override=tiny, baselines=True, tuned=True,
+                             status=True)
+    result = runner.run_study(cfg)
+    saved = result.summary
+    scalars = _scalars(next((result.root / "tensorboard").iterdir()))
+    for name, b in saved["baselines"].items():
+        assert scalars[f"{name}/test/ms"] == [(0, pytest.approx(b["test_ms"], rel=1e-6))]
+        assert scalars[f"{name}/test/mse_theta2"] == [(0, pytest.approx(b["test_joint_mse"][1], rel=1e-6))]
+        assert f"{name}/fit_seconds" in scalars
+    t = saved["tuned"]["RBFN"]
+    assert t["name"] == "RBFN-tuned"
+    assert scalars["RBFN-tuned/test/ms"] == [(0, pytest.approx(t["test_ms"], rel=1e-6))]
+    # The tuned grid's columns, as the study models' (float32 in the event file).
+    assert [s for s, _ in scalars["RBFN-tuned/val_mse_mean"]] == list(range(len(t["grid"])))
+    assert [v for _, v in scalars["RBFN-tuned/val_mse_mean"]] == pytest.approx(t["val_mse_mean"], rel=1e-6)
+    assert scalars["RBFN-tuned/selected/j"] == [(0, t["selected_index"])]
+    assert "RBFN/val_mse/run01" in scalars
+    # Status lines on stderr for every stage after the progress bar.
+    err = capsys.readouterr().err
+    for needle in ("tuned variants", "baseline GP", "baseline MLP: test MS", "TensorBoard events written"):
+        assert needle in err, err
+    assert all(line.startswith("torchik study: planar2r: ") for line in err.strip().splitlines())
+
+
+def test_the_library_prints_no_status_lines_by_default(tmp_path, capsys):
+    runner.run_study(_cfg(tmp_path, tensorboard=False))
+    assert capsys.readouterr().err == ""

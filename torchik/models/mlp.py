@@ -1,11 +1,14 @@
 """MLP: a multilayer perceptron trained by gradient descent (a baseline for the local models).
 
 ``θ(x) = σ_θ ⊙ f((x − μ_x) / σ_x) + μ_θ`` with ``f`` a stack of affine layers and SiLU activations. Inputs
-and outputs are standardized per coordinate (a constant joint gets scale 1). Training is full batch: Adam
-at ``lr`` with a cosine schedule to zero over ``epochs`` epochs on the mean squared error of the
-standardized outputs, one optimizer step per epoch, as the Lightning task does with automatic
-optimisation. With validation data, ``fit`` keeps the weights of the epoch with the least validation MSE
-and stops once ``patience`` epochs passed without improvement.
+and outputs are standardized per coordinate (a constant joint gets scale 1). Training is full batch on the
+mean squared error of the standardized outputs, one optimizer step per epoch: either Adam at ``lr`` with a
+cosine schedule to zero over ``epochs`` epochs (as the Lightning task does with automatic optimisation), or
+L-BFGS (``optimizer="lbfgs"``: one quasi-Newton iteration with a strong-Wolfe line search per epoch, the
+curvature history kept across epochs). On the study's small, noise-free data sets L-BFGS reaches a lower
+test error in a few times fewer loss evaluations (measured in ``README``/``benchmarks``; the study's MLP
+baseline uses it). With validation data, ``fit`` keeps the weights of the epoch with the least validation
+MSE and stops once ``patience`` epochs passed without improvement.
 
 The weights are trained in float32 (the errors reached, ~1e-3 rad, are far above float32 rounding, and
 float64 doubles the training time on a CPU) and stored as buffers in the dtype of the training data, so
@@ -30,16 +33,23 @@ from torchik.models.gp import check_validation_pair
 __all__ = ["MLP"]
 
 _TRAIN_DTYPE = torch.float32
+#: Optimizer -> its learning rate when ``lr`` is not given.
+_DEFAULT_LR = {"adam": 3e-3, "lbfgs": 1.0}
+#: L-BFGS iterations between two validation checks (the epochs of ``best_epoch_`` are then multiples of it).
+_LBFGS_ROUND = 10
 
 
 class MLP(LocalModel):
-    """Multilayer perceptron with SiLU activations, trained full batch with Adam and a cosine schedule.
+    """Multilayer perceptron with SiLU activations, trained full batch with Adam (cosine schedule) or L-BFGS.
 
     Args:
         hidden: Widths of the hidden layers.
-        epochs: Training epochs (optimizer steps); the cosine schedule spans them.
-        lr: Initial Adam learning rate.
+        epochs: Training epochs (optimizer steps: Adam steps, or L-BFGS iterations); Adam's cosine schedule
+            spans them.
+        lr: Adam's initial learning rate, or the step L-BFGS's line search starts from; ``None``: 3e-3 for
+            Adam, 1 for L-BFGS.
         patience: With validation data, stop after this many epochs without a better validation MSE.
+        optimizer: ``"adam"`` or ``"lbfgs"``.
         seed: Seed of the weight initialization.
         domain_factor: See ``LocalModel``; the anchors are the training inputs.
 
@@ -68,8 +78,9 @@ class MLP(LocalModel):
         hidden: Sequence[int] = (128, 128, 128),
         *,
         epochs: int = 6000,
-        lr: float = 3e-3,
+        lr: float | None = None,
         patience: int = 1000,
+        optimizer: str = "adam",
         seed: int | None = 0,
         domain_factor: float = 1.5,
     ) -> None:
@@ -78,7 +89,10 @@ class MLP(LocalModel):
             raise TypeError(f"MLP: hidden must be a non-empty sequence of ints, got {hidden!r}")
         self.hidden = tuple(check_int("MLP", "hidden", h) for h in hidden)
         self.epochs = check_int("MLP", "epochs", epochs)
-        self.lr = check_number("MLP", "lr", lr)
+        if optimizer not in _DEFAULT_LR:
+            raise ValueError(f"MLP: optimizer must be one of {list(_DEFAULT_LR)}, got {optimizer!r}")
+        self.optimizer = optimizer
+        self.lr = check_number("MLP", "lr", _DEFAULT_LR[optimizer] if lr is None else lr)
         self.patience = check_int("MLP", "patience", patience)
         self._val: tuple[Tensor, Tensor] | None = None
         for name in ("x_train_", "x_mean_", "x_scale_", "theta_mean_", "theta_scale_"):
@@ -142,15 +156,11 @@ class MLP(LocalModel):
             yv = ((self._val[1].to(x.dtype) - self.theta_mean_) / self.theta_scale_).to(_TRAIN_DTYPE)
             # Validation MSE in the joints' own units (rad²), not the standardized ones.
             weight = (self.theta_scale_.to(_TRAIN_DTYPE)) ** 2
-        optimizer = torch.optim.Adam(params, lr=self.lr)
-        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, self.epochs)
+        step, stride = self._optimizer_step(params, xs, ys)
         best, best_params, best_epoch = math.inf, None, self.epochs
-        for epoch in range(1, self.epochs + 1):
-            optimizer.zero_grad(set_to_none=True)
-            loss = F.mse_loss(_network(xs, params), ys)
-            loss.backward()
-            optimizer.step()
-            schedule.step()
+        for epoch in range(stride, self.epochs + stride, stride):
+            step()
+            epoch = min(epoch, self.epochs)
             if self._val is None:
                 continue
             with torch.no_grad():
@@ -168,6 +178,33 @@ class MLP(LocalModel):
             setattr(self, f"bias{i}_", b.to(x.dtype))
         self.best_epoch_ = torch.tensor(best_epoch, device=x.device)
         return True
+
+    def _optimizer_step(self, params: list[Tensor], xs: Tensor, ys: Tensor):
+        """The update of ``params`` on the standardized training pair as a function of no argument, and the
+        epochs it runs per call (1 for Adam; ``_LBFGS_ROUND`` for L-BFGS, whose every call re-evaluates the
+        loss at its starting point, so one call per iteration would double the work)."""
+
+        def closure() -> Tensor:
+            optimizer.zero_grad(set_to_none=True)
+            loss = F.mse_loss(_network(xs, params), ys)
+            loss.backward()
+            return loss
+
+        if self.optimizer == "lbfgs":
+            # Tolerances 0: the epochs and the validation patience decide when to stop, not a float32 test on
+            # a change of loss.
+            optimizer = torch.optim.LBFGS(params, lr=self.lr, max_iter=_LBFGS_ROUND, history_size=50,
+                                          tolerance_grad=0.0, tolerance_change=0.0, line_search_fn="strong_wolfe")
+            return (lambda: optimizer.step(closure)), _LBFGS_ROUND
+        optimizer = torch.optim.Adam(params, lr=self.lr)
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, self.epochs)
+
+        def adam_step() -> None:
+            closure()
+            optimizer.step()
+            schedule.step()
+
+        return adam_step, 1
 
     def _predict(self, x: Tensor) -> Tensor:
         flat = [t for pair in self.layers for t in pair]

@@ -260,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     with backend:  # one backend (one Ray instance) for every robot
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                              input_noise=noise, progress=not args.no_progress, jobs=jobs, samples=args.samples,
+                              input_noise=noise, progress=not args.no_progress, status=True, jobs=jobs, samples=args.samples,
                               baselines=not args.no_baselines, tuned=not args.no_tuned,
                               joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
                               address=args.address, overwrite=args.overwrite)

@@ -8,6 +8,7 @@ split, and is scored on the study's fixed test set, so its test MS compares dire
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import torch
 
@@ -18,34 +19,44 @@ from torchik.study.registry import BASELINES
 __all__ = ["fit_baselines"]
 
 
-def fit_baselines(splits: Splits, *, quick: bool, seed: int) -> dict[str, dict]:
+def fit_baselines(splits: Splits, *, quick: bool, seed: int,
+                  status: Callable[[str], None] | None = None) -> dict[str, dict]:
     """Fit every baseline and score it on the test set.
 
     Args:
         splits: The study's splits (run 0 is used).
         quick: Use the baselines' quick settings.
         seed: The baselines' seed.
+        status: Called with one line before and after each baseline's fit (``None``: silent).
 
     Returns:
         Per baseline name: ``settings``, ``test_ms`` and ``test_joint_mse`` (rad²), ``fit_seconds``; or
         ``error`` (one line) where a baseline could not be fitted, e.g. without GPyTorch.
     """
+    say = status or (lambda line: None)
     out: dict[str, dict] = {}
     for name, spec in BASELINES.items():
         settings = spec.settings(quick)
         model = spec.build(quick, seed)
+        say(f"baseline {name} ({_describe(settings)}): fitting on {splits.train_x[0].shape[0]} samples")
         start = time.perf_counter()
         try:
             model.fit(splits.train_x[0], splits.train_theta[0], val=(splits.val_x[0], splits.val_theta[0]))
         except (ImportError, ValueError) as exc:  # a missing optional dependency or data it cannot fit
             out[name] = {"settings": _plain(settings), "error": " ".join(str(exc).split())}
+            say(f"baseline {name}: not fitted: {out[name]['error']}")
             continue
         seconds = time.perf_counter() - start
         with torch.no_grad():
             per_joint = metrics.joint_mse(model(splits.test_x), splits.test_theta)
         out[name] = {"settings": _plain(settings), "test_ms": float(metrics.selection_metric(per_joint)),
                      "test_joint_mse": [float(v) for v in per_joint], "fit_seconds": seconds}
+        say(f"baseline {name}: test MS {out[name]['test_ms']:.2e} rad² in {seconds:.1f} s")
     return out
+
+
+def _describe(settings: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in settings.items()) or "defaults"
 
 
 def _plain(settings: dict) -> dict:

@@ -34,6 +34,8 @@ class StudyConfig:
         out: The output directory; the robot's outputs go to a folder under it.
         input_noise: Standard deviations (metres) of the noise added to the training inputs, one refit each.
         progress: Show a progress bar.
+        status: Print one status line on stderr at each stage that runs after the progress bar (selection and
+            test, the tuned grids, each baseline, the figures), so that a long stage is never silent.
         jobs: Worker processes of the local backend (1: everything in this process).
         backend: Where the cells are fitted: ``"local"`` (this machine, ``jobs`` processes) or ``"ray"`` (one
             Ray task per cell; :mod:`torchik.study.backends`). Every fit runs torch single-threaded on both.
@@ -63,6 +65,7 @@ class StudyConfig:
     out: Path = Path("results")
     input_noise: tuple[float, ...] = ()
     progress: bool = True
+    status: bool = False
     jobs: int = 1
     backend: str = "local"
     address: str | None = None

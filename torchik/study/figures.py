@@ -3,8 +3,9 @@
 trajectories, desired vs estimated scatter plots, the Cartesian trajectories (desired vs forward kinematics
 of the prediction), the residual ECDFs of the two best models, the ACF of the best model's θ1 residuals with
 95 % bounds, with input noise, the test MS against the noise level, and the test MS of every model (study
-protocol, tuned variants, baselines) against its fit time. The TensorBoard writer logs every
-run's validation MSE over the grid, the selected cells' per-step curves, the test MS and the figures.
+protocol, tuned variants, baselines) against its fit time. The TensorBoard writer logs, for
+the study's models and their tuned variants, every run's validation MSE over the grid, the selected cells'
+per-step curves and the test errors; for the baselines their test errors and fit times; and the figures.
 matplotlib is imported lazily, with the Agg backend, so importing this module does not import it.
 """
 
@@ -267,19 +268,27 @@ def new_run_dir(parent: Path) -> Path:
 
 
 def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
-    """Write TensorBoard event files into a new run folder ``root/tensorboard/run_NNN``: every run's validation
-    MSE over the grid, the selected cells' per-step curves, the test MS and the figures ``figs``.
+    """Write TensorBoard event files into a new run folder ``root/tensorboard/run_NNN``: for every study model
+    and every tuned variant (``RBFN-tuned``, ...), each run's validation MSE over the grid, its mean and
+    standard deviation, the selected column and the test MS and per-joint MSE; the selected cells' per-step
+    curves; for every baseline (``MLP``, ``GP``) its test MS, per-joint MSE and fit time; and the figures
+    ``figs``.
+
+    Tags: ``<model>/val_mse_mean`` (step = grid column j), ``<model>/val_mse/runNN``, ``<model>/selected/j``,
+    ``<model>/test/ms``, ``<model>/test/mse_theta<k>``, ``<model>/fit_seconds``; the baselines have no grid, so
+    only the last three.
 
     Returns:
         The run folder written.
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    results, selections, curves = result.summary, result.selections, result.curves
+    results, curves = result.summary, result.curves
+    tuned = {t["name"]: t for t in results.get("tuned", {}).values()}
     tbdir = new_run_dir(root / "tensorboard")
     writer = SummaryWriter(log_dir=str(tbdir))
     try:
-        for name, sel in selections.items():
+        for name, sel in {**result.selections, **result.tuned_selections}.items():
             xi = sel.xi  # [J, R]
             for j in range(xi.shape[0]):
                 if math.isfinite(float(sel.mu[j])):
@@ -288,17 +297,28 @@ def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
                 for r in range(xi.shape[1]):
                     if math.isfinite(float(xi[j, r])):
                         writer.add_scalar(f"{name}/val_mse/run{r:02d}", float(xi[j, r]), j)
+            writer.add_scalar(f"{name}/selected/j", sel.j_star, 0)
             for step, (tr, va) in enumerate(curves.get(name, [])):
                 writer.add_scalar(f"{name}/selected/train/mse", tr, step)
                 writer.add_scalar(f"{name}/selected/val/mse", va, step)
-            m = results["models"][name]
-            if m["test_ms"] is not None:
-                writer.add_scalar(f"{name}/test/ms", m["test_ms"], 0)
-        for t in results.get("tuned", {}).values():
-            if t["test_ms"] is not None:
-                writer.add_scalar(f"{t['name']}/test/ms", t["test_ms"], 0)
+            _test_scalars(writer, name, results["models"].get(name) or tuned.get(name))
+        for name, b in results.get("baselines", {}).items():
+            _test_scalars(writer, name, b)
         for fname, fig in figs.items():
             writer.add_figure(f"figures/{fname}", fig, close=False)
     finally:
         writer.close()
     return tbdir
+
+
+def _test_scalars(writer, name: str, row: dict | None) -> None:
+    """A model's or a baseline's test MS, per-joint test MSE and fit time (nothing for an unfitted baseline)."""
+    if not row or "error" in row:
+        return
+    if row.get("test_ms") is not None:
+        writer.add_scalar(f"{name}/test/ms", row["test_ms"], 0)
+    for k, v in enumerate(row.get("test_joint_mse", []), 1):
+        if v is not None and math.isfinite(v):
+            writer.add_scalar(f"{name}/test/mse_theta{k}", v, 0)
+    if row.get("fit_seconds") is not None:
+        writer.add_scalar(f"{name}/fit_seconds", row["fit_seconds"], 0)

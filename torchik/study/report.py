@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from torchik.study import reference, registry
@@ -516,14 +518,22 @@ def measured_gap_lines(results: dict, ref_ms: dict) -> list[str]:
     return lines
 
 
-def write_outputs(root: Path, result: StudyResult) -> None:
+def write_outputs(root: Path, result: StudyResult, *, status: Callable[[str], None] | None = None) -> None:
     """Write ``results.json``, ``report.md`` and, as ``result`` asks, the figures and TensorBoard event files
-    under ``root``."""
+    under ``root``; ``status`` (if given) is called with one line before and after the figures and the events."""
+    say = status or (lambda line: None)
     write_json(result.summary, root / "results.json")
     _write_text(render_markdown(result.summary), root / "report.md")
-    figs = write_figures(root, result) if result.figures else {}
+    figs = {}
+    if result.figures:
+        say(f"writing the figures to {root / 'figures'}")
+        start = time.perf_counter()
+        figs = write_figures(root, result)
+        say(f"{len(figs)} figures written in {time.perf_counter() - start:.1f} s")
     if result.tensorboard:
-        write_tensorboard(root, result, figs)
+        start = time.perf_counter()
+        run = write_tensorboard(root, result, figs)
+        say(f"TensorBoard events written to {run} in {time.perf_counter() - start:.1f} s")
     if figs:
         import matplotlib.pyplot as plt
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -88,6 +89,17 @@ class _Progress:
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
+
+
+def _status(cfg: StudyConfig, robot: str):
+    """The study's status printer: ``say(line)`` writes ``torchik study: <robot>: <line>`` on stderr when
+    ``cfg.status``."""
+
+    def say(line: str) -> None:
+        if cfg.status:
+            print(f"torchik study: {robot}: {line}", file=sys.stderr, flush=True)
+
+    return say
 
 
 def _points(name: str, cfg: StudyConfig, task_dim: int) -> list[FitPoint]:
@@ -477,6 +489,9 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     owned = backend is None
     if owned:
         backend = make_backend(cfg.backend, jobs=cfg.jobs, address=cfg.address)
+    say = _status(cfg, robot.name)
+    start = time.perf_counter()
+    n_points = sum(len(_points(n, cfg, task_dim)) for n in tuned_names)
     try:
         prefitted = _prefit(backend, cfg, splits, root, bar) if backend.remote else {}
         for name in cfg.models:
@@ -484,6 +499,10 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
             cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
             selections[name] = _select_checked(name, points, cells, splits, cfg, root, stats)
             tests[name] = test_model(selections[name].model, robot, splits, trajs)
+        if tuned_names:
+            say(f"the study's {len(cfg.models)} models fitted, selected and tested in "
+                f"{time.perf_counter() - start:.0f} s; tuned variants ({n_points} fit points, up to "
+                f"{max(_runs(n, cfg) for n in tuned_names)} runs each)" + (" from the fits above" if prefitted else ""))
         for name in tuned_names:  # the same protocol, after and apart from the study's models
             points = _points(name, cfg, task_dim)
             cells = _model_cells(name, points, splits, cfg, stats, bar, root, prefitted)
@@ -493,16 +512,19 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
         bar.close()
         if owned:
             backend.close()
+    say(f"{len(cfg.models)} models{f' and {len(tuned_names)} tuned variants' if tuned_names else ''} fitted, "
+        f"selected and tested in {time.perf_counter() - start:.0f} s ({len(stats.fitted)} fit points fitted, "
+        f"{len(stats.cached)} from the cache)")
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
     summary["joint_structure"] = joint_structure(torch.cat([splits.train_theta[0], splits.val_theta[0],
                                                             splits.test_theta]))
     if cfg.baselines:
-        summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed)
+        summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed, status=say)
     if tuned_names:
         summary["tuned"] = _tuned_summary(cfg, tuned_sel, tuned_tests)
     curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,
                          robot=robot, curves=curves, stats=stats, root=root, figures=cfg.figures,
                          tensorboard=cfg.tensorboard, tuned_selections=tuned_sel, tuned_tests=tuned_tests)
-    report.write_outputs(root, result)
+    report.write_outputs(root, result, status=say)
     return result
