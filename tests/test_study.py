@@ -53,6 +53,9 @@ def test_quick_study_outputs(quick_run):
     report = (root / "report.md").read_text()
     for heading in ("Selected hyper-parameters", "Test errors and ranking", "Trajectory distances", "Kolmogorov"):
         assert heading in report
+    # Every ratio column says what it divides; the test table has a verdict per model.
+    assert "| ratio |" not in report and "ratio |" not in report
+    assert "| MS ours / study | verdict |" in report
     figures = {p.name for p in (root / "figures").glob("*.png")}
     best = results["ranking"][0]
     assert {"ecdf.png", "acf.png", f"joints_{best}.png", f"scatter_{best}.png", f"cartesian_{best}.png"} <= figures

@@ -224,7 +224,11 @@ class BaselineSpec:
 #: The baselines ``torchik study`` reports beside the study's models (accuracy issue #11).
 BASELINES: dict[str, BaselineSpec] = {spec.name: spec for spec in (
     BaselineSpec(name="GP", cls=GP, quick_kwargs=(("hyper_samples", 100), ("hyper_iter", 10))),
-    BaselineSpec(name="MLP", cls=MLP, quick_kwargs=(("hidden", (32, 32)), ("epochs", 200))),
+    # Full-batch L-BFGS, 1000 iterations: on run 0's split of the three robots (2026-12-18) test MS 3.9e-5 /
+    # 1.1e-6 / 1.7e-6 rad² (planar2r / puma560 / hp6), against 4.2e-5 / 2.7e-6 / 3.0e-6 for the class default
+    # (Adam, 6000 epochs), at about a fifth of its loss evaluations.
+    BaselineSpec(name="MLP", cls=MLP, kwargs=(("optimizer", "lbfgs"), ("epochs", 1000), ("patience", 300)),
+                 quick_kwargs=(("hidden", (32, 32)), ("epochs", 200))),
 )}
 
 #: The baseline the report's ratios divide by (the most accurate of the two in the accuracy issue's measurements).

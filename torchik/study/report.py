@@ -21,7 +21,11 @@ from torchik.study.diagnostics import format_e as _e
 from torchik.study.figures import write_figures, write_tensorboard
 from torchik.study.records import StudyResult
 
-__all__ = ["write_outputs", "write_json", "render_markdown"]
+__all__ = ["write_outputs", "write_json", "render_markdown", "verdict", "REPRODUCED_BAND"]
+
+#: The band of ours / the study's test MS inside which a model's published figure counts as reproduced: a factor
+#: of 10 either way (the report discusses every gap outside it).
+REPRODUCED_BAND = (0.1, 10.0)
 
 
 def write_json(obj, path: Path) -> None:
@@ -42,6 +46,36 @@ def _ratio(ours, theirs) -> str:
     if ours is None or theirs is None or theirs == 0 or not math.isfinite(ours):
         return "—"
     return f"{ours / theirs:.3g}"
+
+
+def verdict(ours: float | None, theirs: float | None) -> str:
+    """``"reproduced"``, ``"better"`` or ``"worse"``: where ours / theirs lies against :data:`REPRODUCED_BAND`
+    (lower is better); ``"—"`` without both figures (or for a non-finite one of ours: ``"worse"``)."""
+    if theirs is None or theirs <= 0 or ours is None:
+        return "—"
+    if not math.isfinite(ours):
+        return "worse"
+    lo, hi = REPRODUCED_BAND
+    r = ours / theirs
+    return "reproduced" if lo <= r <= hi else ("better" if r < lo else "worse")
+
+
+def _verdict_cell(name: str, m: dict, theirs: float | None, results: dict) -> str:
+    """The test table's verdict cell: the verdict, its factor and, outside the band, the first measured reason."""
+    ours = m["test_ms"]
+    v = verdict(ours, theirs)
+    if v == "—" or ours is None or not math.isfinite(ours):
+        return v
+    r = ours / theirs
+    factor = f"{r:.2g}×" if v == "reproduced" else f"{1 / r if r < 1 else r:.2g}× {'lower' if r < 1 else 'higher'}"
+    if v == "reproduced":
+        return f"reproduced ({factor})"
+    why = _model_causes(name, ours, theirs, results.get("diagnostics", {}), results["robot"])
+    robot = results["robot"]
+    if not why and robot in reference.KNOWN_ISSUES and _affected(robot, name):
+        why = [f"known issue: {reference.KNOWN_ISSUES[robot]}"]
+    reason = why[0] if why else "no cause isolated"
+    return f"{v} ({factor}): {reason}"
 
 
 def _hp(sel: dict) -> str:
@@ -135,7 +169,7 @@ def _discussion(results: dict, ref_ms: dict) -> list[str]:
         if ours is None or theirs is None or theirs <= 0:
             continue
         r = ours / theirs
-        if 0.1 <= r <= 10:
+        if verdict(ours, theirs) == "reproduced":
             continue
         gaps += 1
         text = (f"- **{name}**: our test MS {ours:.2e} is {1 / r if r < 1 else r:.3g}× "
@@ -228,6 +262,37 @@ def joint_structure_lines(results: dict) -> list[str]:
             f"{js['distinct_joints']} distinct joint maps (a constant joint is learned exactly and lowers it).", ""]
 
 
+def test_table_lines(results: dict, ref_ms: dict) -> list[str]:
+    """The test-error table (study Tables 6, 8, 10): per-joint MSE, MS ours and the study's, their ratio and the
+    verdict of :func:`verdict` with, outside :data:`REPRODUCED_BAND`, the first measured reason.
+
+    Args:
+        results: The content of ``results.json``.
+        ref_ms: The study's test MS per model (empty where the study did not cover the data set).
+    """
+    models, ranking = results["models"], results["ranking"]
+    lines: list[str] = []
+    n_joints = len(next(iter(models.values()))["test_joint_mse"]) if models else 0
+    joint_cols = " | ".join(f"ξ(θ{k + 1})" for k in range(n_joints))
+    lines += [
+        "",
+        "## Test errors and ranking by MS (study Tables 6, 8, 10)",
+        "",
+        f"Verdict: reproduced where MS ours / study lies in {REPRODUCED_BAND[0]:g}–{REPRODUCED_BAND[1]:g} (a factor "
+        f"of {REPRODUCED_BAND[1]:g} either way), better below, worse above; outside the band the first measured "
+        "reason follows (all of them under Discussion).",
+        "",
+        f"| rank | model | {joint_cols} | MS ours | MS study | MS ours / study | verdict |",
+        "|---|---|" + "---|" * n_joints + "---|---|---|---|",
+    ]
+    for rank, name in enumerate(ranking, 1):
+        m = models[name]
+        joints = " | ".join(_e(v) for v in m["test_joint_mse"])
+        lines.append(f"| {rank} | {name} | {joints} | {_e(m['test_ms'])} | {_e(ref_ms.get(name))} | "
+                     f"{_ratio(m['test_ms'], ref_ms.get(name))} | {_verdict_cell(name, m, ref_ms.get(name), results)} |")
+    return lines
+
+
 def render_markdown(results: dict) -> str:
     """The report: tables mirroring the study's Tables 3–12, ours beside theirs, and a discussion."""
     robot = results["robot"]
@@ -242,14 +307,14 @@ def render_markdown(results: dict) -> str:
         "",
         f"{results['n_samples']} samples; split train/val/test = {results['split']['train']}/"
         f"{results['split']['val']}/{results['split']['test']} (the pool re-split per run, the test set fixed). "
-        "Study figures are the dissertation's published numbers (torchik.study.reference); ratio = ours / "
-        "theirs. Joint errors in rad².",
+        "Study figures are the dissertation's published numbers (torchik.study.reference). Every ratio column "
+        "names what it divides (ours / study: our figure over the study's). Joint errors in rad².",
         "",
         *_data_set_lines(results),
         *joint_structure_lines(results),
         "## Selected hyper-parameters (study Tables 3–5)",
         "",
-        "| model | ours | best run | ξ_i*j* ours | study | ξ_i*j* study | ratio |",
+        "| model | ours | best run | ξ_i*j* ours | study | ξ_i*j* study | ξ_i*j* ours / study |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, m in models.items():
@@ -259,20 +324,7 @@ def render_markdown(results: dict) -> str:
             f"{_ref_hp(reference.SELECTED.get(ref, {}).get(name))} | {_e(ref_xi)} | "
             f"{_ratio(m.get('selected_val_mse'), ref_xi)} |"
         )
-    n_joints = len(next(iter(models.values()))["test_joint_mse"]) if models else 0
-    joint_cols = " | ".join(f"ξ(θ{k + 1})" for k in range(n_joints))
-    lines += [
-        "",
-        "## Test errors and ranking by MS (study Tables 6, 8, 10)",
-        "",
-        f"| rank | model | {joint_cols} | MS ours | MS study | ratio |",
-        "|---|---|" + "---|" * n_joints + "---|---|---|",
-    ]
-    for rank, name in enumerate(ranking, 1):
-        m = models[name]
-        joints = " | ".join(_e(v) for v in m["test_joint_mse"])
-        lines.append(f"| {rank} | {name} | {joints} | {_e(m['test_ms'])} | {_e(ref_ms.get(name))} | "
-                     f"{_ratio(m['test_ms'], ref_ms.get(name))} |")
+    lines += test_table_lines(results, ref_ms)
     study_order = sorted(ref_ms, key=ref_ms.get)
     lines += ["", f"Study ranking: {', '.join(study_order) or '— (not covered)'}. Ours: {', '.join(ranking)}.", ""]
 
@@ -282,7 +334,8 @@ def render_markdown(results: dict) -> str:
     lines += [
         f"## Trajectory distances d, {unit_name} (study Tables 7, 9, 11)",
         "",
-        "| model | " + " | ".join(f"d {k} ours | d {k} study | ratio" for k in kinds) + " | MStraj ours | MStraj study | in-domain share |",
+        "| model | " + " | ".join(f"d {k} ours | d {k} study | d {k} ours / study" for k in kinds)
+        + " | MStraj ours | MStraj study | in-domain share |",
         "|---|" + "---|---|---|" * len(kinds) + "---|---|---|",
     ]
     traj_order = sorted(models, key=lambda n: models[n]["ms_traj"] if models[n]["ms_traj"] is not None else math.inf)
@@ -346,7 +399,8 @@ def render_markdown(results: dict) -> str:
 
     lines += _out_of_domain(results)
     lines += _where_errors(results)
-    lines += ["", "## Discussion of large gaps (ratio outside 0.1–10)", ""]
+    lines += ["", f"## Discussion of large gaps (MS ours / study outside {REPRODUCED_BAND[0]:g}–{REPRODUCED_BAND[1]:g})",
+              ""]
     lines += _discussion(results, ref_ms)
     edge = [n for n, m in models.items() if len(m["grid"]) > 1 and m.get("selected_index") in (0, len(m["grid"]) - 1)]
     if edge:
@@ -379,10 +433,10 @@ def _baseline_lines(results: dict) -> list[str]:
         "## Baselines (outside the study's protocol)",
         "",
         f"Fitted once on run 0's training split, selected on its validation split (MLP: the epoch with the least "
-        f"validation MSE; GP: length-scale and noise factors), scored on the same test set. Ratio = our best "
-        f"study model ({best}) / the baseline.",
+        f"validation MSE; GP: length-scale and noise factors), scored on the same test set.",
         "",
-        "| baseline | settings | test MS (rad²) | per-joint MSE (rad²) | ratio | fit (s) |",
+        f"| baseline | settings | test MS (rad²) | per-joint MSE (rad²) | test MS {best} (our best study model) / "
+        "baseline | fit (s) |",
         "|---|---|---|---|---|---|",
     ]
     for name, b in baselines.items():
@@ -416,12 +470,13 @@ def _tuned_lines(results: dict) -> list[str]:
         f"Each model's tuned variant runs the study's protocol (grid columns j, runs i, j* = argmin of the mean "
         f"validation MSE, i* its best run, test on the fixed test set) on an extended grid "
         f"(`torchik.study.tuned`), {' or '.join(map(str, runs))} runs per column (the study's models: "
-        f"{results.get('protocol', {}).get('runs')}). Test MS in rad²; ratio to MLP = test MS / the MLP's; "
+        f"{results.get('protocol', {}).get('runs')}). Test MS in rad²; test MS / {registry.RATIO_BASELINE}'s = the "
+        f"row's test MS over the {registry.RATIO_BASELINE} baseline's; "
         "one fit = the selected setting's fit time per run; grid = every column and run (s, on this machine, "
         "under whatever load it carried). Figure: `figures/ms_vs_fit_time.png`.",
         "",
-        f"| model | variant | selected | columns × runs | ξ_i*j* (rad²) | test MS (rad²) | ratio to "
-        f"{registry.RATIO_BASELINE} | one fit (s) | grid (s) |",
+        f"| model | variant | selected | columns × runs | ξ_i*j* (rad²) | test MS (rad²) | test MS / "
+        f"{registry.RATIO_BASELINE}'s | one fit (s) | grid (s) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
