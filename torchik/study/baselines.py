@@ -13,6 +13,7 @@ from collections.abc import Callable
 import torch
 
 from torchik import metrics
+from torchik.study.backends import FIT_THREADS
 from torchik.study.records import Splits
 from torchik.study.registry import BASELINES
 
@@ -40,12 +41,18 @@ def fit_baselines(splits: Splits, *, quick: bool, seed: int,
         model = spec.build(quick, seed)
         say(f"baseline {name} ({_describe(settings)}): fitting on {splits.train_x[0].shape[0]} samples")
         start = time.perf_counter()
+        threads = torch.get_num_threads()
+        # The cells' thread count: on a loaded machine (the study's own workers, other jobs) torch's two or more
+        # threads spin against each other; the MLP fit measured 3-4x slower at 2 threads than at 1 there.
+        torch.set_num_threads(FIT_THREADS)
         try:
             model.fit(splits.train_x[0], splits.train_theta[0], val=(splits.val_x[0], splits.val_theta[0]))
         except (ImportError, ValueError) as exc:  # a missing optional dependency or data it cannot fit
             out[name] = {"settings": _plain(settings), "error": " ".join(str(exc).split())}
             say(f"baseline {name}: not fitted: {out[name]['error']}")
             continue
+        finally:
+            torch.set_num_threads(threads)
         seconds = time.perf_counter() - start
         with torch.no_grad():
             per_joint = metrics.joint_mse(model(splits.test_x), splits.test_theta)

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from torchik.study import reference
+from torchik.study.grid_figures import plot_grid
 from torchik.study.records import StudyResult
 
 __all__ = ["new_run_dir", "write_figures", "write_tensorboard"]
@@ -35,16 +36,18 @@ def write_figures(root: Path, result: StudyResult) -> dict:
 
 def _write_figures(root: Path, result: StudyResult) -> dict:
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     results, selections, tests, trajs = result.summary, result.selections, result.tests, result.trajs
     figdir = root / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     figs = {}
 
-    def save(fig, name):
-        # tight_layout costs more than all the quick study's fits; fixed margins, and a tight bounding box at
-        # save so that no label is clipped.
-        fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.9, wspace=0.35, hspace=0.35)
+    def save(fig, name, **spacing):
+        # tight_layout costs more than all the quick study's fits; fixed margins (``spacing`` overrides them),
+        # and a tight bounding box at save so that no label is clipped.
+        fig.subplots_adjust(**{"left": 0.12, "right": 0.97, "bottom": 0.12, "top": 0.9, "wspace": 0.35,
+                               "hspace": 0.35, **spacing})
         path = figdir / f"{name}.png"
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
         fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
@@ -52,20 +55,7 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
         figs[name] = fig
 
     for name, sel in {**selections, **result.tuned_selections}.items():
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-        x, xlabel, ticks = hyper_parameter_axis(sel.columns)
-        a1.plot(x, sel.mu.numpy(), marker=".")
-        a1.axvline(x[sel.j_star], color="r", ls="--", lw=0.8)
-        # A log axis needs a positive value (a single run has σ = 0 everywhere).
-        a1.set(title=f"{name}: mean validation MSE μj", xlabel=xlabel, ylabel="μj (rad²)",
-               yscale="log" if bool((sel.mu > 0).any()) else "linear")
-        a2.plot(x, sel.sigma.numpy(), marker=".", color="C1")
-        a2.set(title=f"{name}: std σj", xlabel=xlabel, ylabel="σj (rad²)",
-               yscale="log" if bool((sel.sigma > 0).any()) else "linear")
-        if ticks is not None:
-            step = max(1, len(ticks) // 12)
-            for ax in (a1, a2):
-                ax.set_xticks(x[::step], ticks[::step], rotation=60, ha="right", fontsize=6)
+        fig = plot_grid(name, [float(v) for v in sel.mu], [float(v) for v in sel.sigma], sel.columns, sel.j_star, plt)
         save(fig, f"val_mse_{name}")
 
     best2 = results["ranking"][:2]
@@ -101,7 +91,8 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
                 ax.set_xlabel("desired (rad)", fontsize=7)
                 ax.set_ylabel("estimated (rad)", fontsize=7)
         fig.suptitle(f"{name}: estimated vs desired", fontsize=9)
-        save(fig, f"scatter_{name}")
+        # Room between the rows for each panel's title above and the x label below.
+        save(fig, f"scatter_{name}", hspace=0.75, wspace=0.45, top=0.86)
         # Figure 28: the Cartesian paths, desired and reached (FK of the prediction).
         fig = plt.figure(figsize=(4 * len(kinds), 4))
         for c, kind in enumerate(kinds):
@@ -121,8 +112,11 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
                 ax.set_aspect("equal")
                 ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
             ax.set_title(f"{name}: {kind}", fontsize=9)
+            # At most five ticks per axis: a few-centimetre path in metres has long tick labels.
+            for axis in (ax.xaxis, ax.yaxis, *((ax.zaxis,) if hasattr(ax, "zaxis") else ())):
+                axis.set_major_locator(MaxNLocator(5))
         ax.legend(fontsize=7)
-        save(fig, f"cartesian_{name}")
+        save(fig, f"cartesian_{name}", wspace=0.45)
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name in best2:
@@ -151,10 +145,12 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
 
     acf_ = results["acf"]
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.stem(acf_["lags"], acf_["values"], basefmt=" ")
+    ax.stem(acf_["lags"], acf_["values"], basefmt=" ", label="r(τ)")
     for s in (1, -1):
-        ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8)
+        ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8,
+                   label=f"95 % bounds ±{acf_['bound']:.3g}" if s == 1 else None)
     ax.set(title=f"ACF of {acf_['model']} θ1 test residuals", xlabel="lag τ (test samples)", ylabel="r(τ)")
+    ax.legend(fontsize=7)
     save(fig, "acf")
     return figs
 
@@ -199,8 +195,6 @@ def ms_vs_fit_time(results: dict, plt):
             for r in pts:
                 ax.plot(r[key], r["test_ms"], _KIND_MARKER[r["kind"]], color=colour[name], ms=7,
                         mfc="none" if r["kind"] == "protocol" else colour[name])
-                ax.annotate(name if r["kind"] != "tuned" else f"{name}-t", (r[key], r["test_ms"]), fontsize=6,
-                            xytext=(4, 3), textcoords="offset points")
         if study_best is not None:
             ax.axhline(study_best[1], color="k", ls=":", lw=0.8)
         ax.set(xscale="log", yscale="log", xlabel=xlabel)
@@ -214,44 +208,15 @@ def ms_vs_fit_time(results: dict, plt):
     if study_best is not None:
         handles.append(Line2D([], [], color="k", ls=":", lw=0.8,
                               label=f"study's best published ({study_best[0]} {study_best[1]:.1e})"))
+    # The models by colour in a legend rather than as text beside each point, where names of nearby points
+    # overlap.
+    models = [Line2D([], [], marker="o", ls="-", lw=0.7, color=colour[n], label=n) for n in names]
     # Below the panels, so it hides no point (the tight bounding box at save keeps it in the file).
-    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.02))
+    fig.legend(handles=models, fontsize=7, loc="upper center", ncol=len(models), bbox_to_anchor=(0.5, 0.03),
+               frameon=False)
+    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, -0.03))
     fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
     return fig
-
-
-def hyper_parameter_axis(columns: list[tuple[int, int, dict]]) -> tuple[list, str, list[str] | None]:
-    """The x axis of a validation curve: the real hyper-parameter of each ξ column, not its index.
-
-    A grid over one numeric hyper-parameter (Q, a map's unit count standing for its P×P grid, a cutoff step K)
-    is drawn against its values; a grid over several (KSOM's map × K) gets one tick per column, labelled with
-    the decoded values (``6×6, K=16``).
-
-    Args:
-        columns: The ξ-matrix columns ``(fit point index, variant index, hyper-parameters)``.
-
-    Returns:
-        The x positions, the axis label, and the tick labels (None for a numeric axis).
-    """
-    hps = [dict(c[2]) for c in columns]
-    for hp in hps:
-        if "units" in hp:
-            hp.pop("grid", None)  # the unit count and the square grid say the same thing
-    varying = [k for k in dict.fromkeys(k for hp in hps for k in hp) if len({repr(hp.get(k)) for hp in hps}) > 1]
-    if len(varying) == 1 and all(isinstance(hp.get(varying[0]), (int, float)) for hp in hps):
-        key = varying[0]
-        label = {"units": "map units (P×P)"}.get(key, key)
-        return [hp[key] for hp in hps], label, None
-    labels = [", ".join(_hp_text(k, v) for k, v in c[2].items() if k != "units") or str(j)
-              for j, c in enumerate(columns)]
-    names = list(dict.fromkeys("map P×P" if k == "units" else k for k in varying))
-    return list(range(len(columns))), " × ".join(names) or "grid column", labels
-
-
-def _hp_text(key: str, value) -> str:
-    if key == "grid" and isinstance(value, (list, tuple)):
-        return "×".join(str(v) for v in value)
-    return f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
 
 
 def new_run_dir(parent: Path) -> Path:
