@@ -5,6 +5,7 @@ spellings of the study's options agree with the modules that own them."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -24,9 +25,9 @@ print(json.dumps({{"code": code, "help": out.getvalue(), "heavy": heavy}}))
 """
 
 
-def _probe(argv: list[str]) -> dict:
+def _probe(argv: list[str], env: dict | None = None) -> dict:
     done = subprocess.run([sys.executable, "-c", _PROBE.format(argv=argv)], capture_output=True, text=True,
-                          check=True)
+                          check=True, env=None if env is None else {**os.environ, **env})
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -48,6 +49,18 @@ def test_a_data_run_still_imports_torch_but_not_lightning():
     got = _probe(["data"])
     assert got["code"] == 0
     assert "torch" in got["heavy"] and "lightning" not in got["heavy"]
+
+
+def test_lightning_help_is_generated_once_then_read_without_lightning(tmp_path):
+    env = {"XDG_CACHE_HOME": str(tmp_path), "COLUMNS": "100"}
+    first = _probe(["fit", "--help"], env)
+    assert first["code"] == 0 and "lightning" in first["heavy"] and "--config" in first["help"]
+    (cached,) = (tmp_path / "torchik" / "help").glob("fit-*.txt")
+    second = _probe(["fit", "--help"], env)
+    assert second == {"code": 0, "help": first["help"], "heavy": []}
+    # Another terminal width is another help text: generated again, not read from the first one's file.
+    third = _probe(["fit", "--help"], {**env, "COLUMNS": "60"})
+    assert "lightning" in third["heavy"] and len(list(cached.parent.glob("fit-*.txt"))) == 2
 
 
 def test_torch_free_spellings_agree_with_their_owners():
