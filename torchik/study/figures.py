@@ -212,9 +212,9 @@ def ms_vs_fit_time(results: dict, plt):
     # overlap.
     models = [Line2D([], [], marker="o", ls="-", lw=0.7, color=colour[n], label=n) for n in names]
     # Below the panels, so it hides no point (the tight bounding box at save keeps it in the file).
-    fig.legend(handles=models, fontsize=7, loc="upper center", ncol=len(models), bbox_to_anchor=(0.5, 0.03),
+    fig.legend(handles=models, fontsize=7, loc="upper center", ncol=len(models), bbox_to_anchor=(0.5, -0.02),
                frameon=False)
-    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, -0.03))
+    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, -0.08))
     fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
     return fig
 
