@@ -132,7 +132,7 @@ def plot_grid(name: str, mu: list[float], sigma: list[float], columns: list[tupl
     """The figure ``val_mse_<name>``: μj (left) and σj (right) over the grid, the selected column j* marked.
 
     Args:
-        name: The model's record name (``"KSOM"``, ``"KSOM-tuned"``).
+        name: The model's record name (a study model's or a tuned variant's, ``<model>-tuned``).
         mu: μj per column (NaN or inf where every run failed).
         sigma: σj per column.
         columns: The ξ-matrix columns.
