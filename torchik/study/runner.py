@@ -515,14 +515,20 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     say(f"{len(cfg.models)} models{f' and {len(tuned_names)} tuned variants' if tuned_names else ''} fitted, "
         f"selected and tested in {time.perf_counter() - start:.0f} s ({len(stats.fitted)} fit points fitted, "
         f"{len(stats.cached)} from the cache)")
+    say("KS test, residual ACF and the report's diagnostics" + (", input noise refits" if cfg.input_noise else ""))
+    start = time.perf_counter()
     summary = _summary(robot, cfg, splits, trajs, selections, tests)
+    say(f"diagnostics done in {time.perf_counter() - start:.1f} s")
     summary["joint_structure"] = joint_structure(torch.cat([splits.train_theta[0], splits.val_theta[0],
                                                             splits.test_theta]))
     if cfg.baselines:
         summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed, status=say)
     if tuned_names:
         summary["tuned"] = _tuned_summary(cfg, tuned_sel, tuned_tests)
-    curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models} if cfg.tensorboard else {}
+    curves = {}
+    if cfg.tensorboard:
+        say("refitting the selected cells step by step for their TensorBoard learning curves")
+        curves = {n: _step_curves(n, selections[n], splits) for n in cfg.models}
     result = StudyResult(summary=summary, selections=selections, tests=tests, splits=splits, trajs=trajs,
                          robot=robot, curves=curves, stats=stats, root=root, figures=cfg.figures,
                          tensorboard=cfg.tensorboard, tuned_selections=tuned_sel, tuned_tests=tuned_tests)
