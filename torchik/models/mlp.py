@@ -5,10 +5,11 @@ and outputs are standardized per coordinate (a constant joint gets scale 1). Tra
 mean squared error of the standardized outputs, one optimizer step per epoch: either Adam at ``lr`` with a
 cosine schedule to zero over ``epochs`` epochs (as the Lightning task does with automatic optimisation), or
 L-BFGS (``optimizer="lbfgs"``: one quasi-Newton iteration with a strong-Wolfe line search per epoch, the
-curvature history kept across epochs). On the study's small, noise-free data sets L-BFGS reaches a lower
-test error in a few times fewer loss evaluations (measured in ``README``/``benchmarks``; the study's MLP
-baseline uses it). With validation data, ``fit`` keeps the weights of the epoch with the least validation
-MSE and stops once ``patience`` epochs passed without improvement.
+curvature history kept across epochs, the validation MSE checked every ``_LBFGS_ROUND`` epochs). On the
+study's small, noise-free data sets L-BFGS reaches a lower test error in about a fifth of the loss
+evaluations (``scripts/bench_mlp.py``; the study's MLP baseline uses it). With validation data, ``fit`` keeps
+the weights of the epoch with the least validation MSE and stops once ``patience`` epochs passed without
+improvement.
 
 The weights are trained in float32 (the errors reached, ~1e-3 rad, are far above float32 rounding, and
 float64 doubles the training time on a CPU) and stored as buffers in the dtype of the training data, so
