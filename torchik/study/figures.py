@@ -3,8 +3,9 @@
 trajectories, desired vs estimated scatter plots, the Cartesian trajectories (desired vs forward kinematics
 of the prediction), the residual ECDFs of the two best models, the ACF of the best model's θ1 residuals with
 95 % bounds, with input noise, the test MS against the noise level, and the test MS of every model (study
-protocol, tuned variants, baselines) against its fit time. The TensorBoard writer logs every
-run's validation MSE over the grid, the selected cells' per-step curves, the test MS and the figures.
+protocol, tuned variants, baselines) against its fit time. The TensorBoard writer logs, for
+the study's models and their tuned variants, every run's validation MSE over the grid, the selected cells'
+per-step curves and the test errors; for the baselines their test errors and fit times; and the figures.
 matplotlib is imported lazily, with the Agg backend, so importing this module does not import it.
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import torch
 
 from torchik.study import reference
+from torchik.study.grid_figures import plot_grid
 from torchik.study.records import StudyResult
 
 __all__ = ["new_run_dir", "write_figures", "write_tensorboard"]
@@ -34,16 +36,18 @@ def write_figures(root: Path, result: StudyResult) -> dict:
 
 def _write_figures(root: Path, result: StudyResult) -> dict:
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     results, selections, tests, trajs = result.summary, result.selections, result.tests, result.trajs
     figdir = root / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     figs = {}
 
-    def save(fig, name):
-        # tight_layout costs more than all the quick study's fits; fixed margins, and a tight bounding box at
-        # save so that no label is clipped.
-        fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.9, wspace=0.35, hspace=0.35)
+    def save(fig, name, **spacing):
+        # tight_layout costs more than all the quick study's fits; fixed margins (``spacing`` overrides them),
+        # and a tight bounding box at save so that no label is clipped.
+        fig.subplots_adjust(**{"left": 0.12, "right": 0.97, "bottom": 0.12, "top": 0.9, "wspace": 0.35,
+                               "hspace": 0.35, **spacing})
         path = figdir / f"{name}.png"
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
         fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
@@ -51,20 +55,7 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
         figs[name] = fig
 
     for name, sel in {**selections, **result.tuned_selections}.items():
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-        x, xlabel, ticks = hyper_parameter_axis(sel.columns)
-        a1.plot(x, sel.mu.numpy(), marker=".")
-        a1.axvline(x[sel.j_star], color="r", ls="--", lw=0.8)
-        # A log axis needs a positive value (a single run has σ = 0 everywhere).
-        a1.set(title=f"{name}: mean validation MSE μj", xlabel=xlabel, ylabel="μj (rad²)",
-               yscale="log" if bool((sel.mu > 0).any()) else "linear")
-        a2.plot(x, sel.sigma.numpy(), marker=".", color="C1")
-        a2.set(title=f"{name}: std σj", xlabel=xlabel, ylabel="σj (rad²)",
-               yscale="log" if bool((sel.sigma > 0).any()) else "linear")
-        if ticks is not None:
-            step = max(1, len(ticks) // 12)
-            for ax in (a1, a2):
-                ax.set_xticks(x[::step], ticks[::step], rotation=60, ha="right", fontsize=6)
+        fig = plot_grid(name, [float(v) for v in sel.mu], [float(v) for v in sel.sigma], sel.columns, sel.j_star, plt)
         save(fig, f"val_mse_{name}")
 
     best2 = results["ranking"][:2]
@@ -100,7 +91,8 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
                 ax.set_xlabel("desired (rad)", fontsize=7)
                 ax.set_ylabel("estimated (rad)", fontsize=7)
         fig.suptitle(f"{name}: estimated vs desired", fontsize=9)
-        save(fig, f"scatter_{name}")
+        # Room between the rows for each panel's title above and the x label below.
+        save(fig, f"scatter_{name}", hspace=0.75, wspace=0.45, top=0.86)
         # Figure 28: the Cartesian paths, desired and reached (FK of the prediction).
         fig = plt.figure(figsize=(4 * len(kinds), 4))
         for c, kind in enumerate(kinds):
@@ -120,8 +112,11 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
                 ax.set_aspect("equal")
                 ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
             ax.set_title(f"{name}: {kind}", fontsize=9)
+            # At most five ticks per axis: a few-centimetre path in metres has long tick labels.
+            for axis in (ax.xaxis, ax.yaxis, *((ax.zaxis,) if hasattr(ax, "zaxis") else ())):
+                axis.set_major_locator(MaxNLocator(5))
         ax.legend(fontsize=7)
-        save(fig, f"cartesian_{name}")
+        save(fig, f"cartesian_{name}", wspace=0.45)
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name in best2:
@@ -150,10 +145,12 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
 
     acf_ = results["acf"]
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.stem(acf_["lags"], acf_["values"], basefmt=" ")
+    ax.stem(acf_["lags"], acf_["values"], basefmt=" ", label="r(τ)")
     for s in (1, -1):
-        ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8)
+        ax.axhline(s * acf_["bound"], color="r", ls="--", lw=0.8,
+                   label=f"95 % bounds ±{acf_['bound']:.3g}" if s == 1 else None)
     ax.set(title=f"ACF of {acf_['model']} θ1 test residuals", xlabel="lag τ (test samples)", ylabel="r(τ)")
+    ax.legend(fontsize=7)
     save(fig, "acf")
     return figs
 
@@ -198,8 +195,6 @@ def ms_vs_fit_time(results: dict, plt):
             for r in pts:
                 ax.plot(r[key], r["test_ms"], _KIND_MARKER[r["kind"]], color=colour[name], ms=7,
                         mfc="none" if r["kind"] == "protocol" else colour[name])
-                ax.annotate(name if r["kind"] != "tuned" else f"{name}-t", (r[key], r["test_ms"]), fontsize=6,
-                            xytext=(4, 3), textcoords="offset points")
         if study_best is not None:
             ax.axhline(study_best[1], color="k", ls=":", lw=0.8)
         ax.set(xscale="log", yscale="log", xlabel=xlabel)
@@ -213,44 +208,15 @@ def ms_vs_fit_time(results: dict, plt):
     if study_best is not None:
         handles.append(Line2D([], [], color="k", ls=":", lw=0.8,
                               label=f"study's best published ({study_best[0]} {study_best[1]:.1e})"))
+    # The models by colour in a legend rather than as text beside each point, where names of nearby points
+    # overlap.
+    models = [Line2D([], [], marker="o", ls="-", lw=0.7, color=colour[n], label=n) for n in names]
     # Below the panels, so it hides no point (the tight bounding box at save keeps it in the file).
-    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.02))
+    fig.legend(handles=models, fontsize=7, loc="upper center", ncol=len(models), bbox_to_anchor=(0.5, -0.02),
+               frameon=False)
+    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, -0.08))
     fig.suptitle(f"{results['robot']}: test MS vs fit time", fontsize=10)
     return fig
-
-
-def hyper_parameter_axis(columns: list[tuple[int, int, dict]]) -> tuple[list, str, list[str] | None]:
-    """The x axis of a validation curve: the real hyper-parameter of each ξ column, not its index.
-
-    A grid over one numeric hyper-parameter (Q, a map's unit count standing for its P×P grid, a cutoff step K)
-    is drawn against its values; a grid over several (KSOM's map × K) gets one tick per column, labelled with
-    the decoded values (``6×6, K=16``).
-
-    Args:
-        columns: The ξ-matrix columns ``(fit point index, variant index, hyper-parameters)``.
-
-    Returns:
-        The x positions, the axis label, and the tick labels (None for a numeric axis).
-    """
-    hps = [dict(c[2]) for c in columns]
-    for hp in hps:
-        if "units" in hp:
-            hp.pop("grid", None)  # the unit count and the square grid say the same thing
-    varying = [k for k in dict.fromkeys(k for hp in hps for k in hp) if len({repr(hp.get(k)) for hp in hps}) > 1]
-    if len(varying) == 1 and all(isinstance(hp.get(varying[0]), (int, float)) for hp in hps):
-        key = varying[0]
-        label = {"units": "map units (P×P)"}.get(key, key)
-        return [hp[key] for hp in hps], label, None
-    labels = [", ".join(_hp_text(k, v) for k, v in c[2].items() if k != "units") or str(j)
-              for j, c in enumerate(columns)]
-    names = list(dict.fromkeys("map P×P" if k == "units" else k for k in varying))
-    return list(range(len(columns))), " × ".join(names) or "grid column", labels
-
-
-def _hp_text(key: str, value) -> str:
-    if key == "grid" and isinstance(value, (list, tuple)):
-        return "×".join(str(v) for v in value)
-    return f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
 
 
 def new_run_dir(parent: Path) -> Path:
@@ -267,19 +233,27 @@ def new_run_dir(parent: Path) -> Path:
 
 
 def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
-    """Write TensorBoard event files into a new run folder ``root/tensorboard/run_NNN``: every run's validation
-    MSE over the grid, the selected cells' per-step curves, the test MS and the figures ``figs``.
+    """Write TensorBoard event files into a new run folder ``root/tensorboard/run_NNN``: for every study model
+    and every tuned variant (``RBFN-tuned``, ...), each run's validation MSE over the grid, its mean and
+    standard deviation, the selected column and the test MS and per-joint MSE; the selected cells' per-step
+    curves; for every baseline (``MLP``, ``GP``) its test MS, per-joint MSE and fit time; and the figures
+    ``figs``.
+
+    Tags: ``<model>/val_mse_mean`` (step = grid column j), ``<model>/val_mse/runNN``, ``<model>/selected/j``,
+    ``<model>/test/ms``, ``<model>/test/mse_theta<k>``, ``<model>/fit_seconds``; the baselines have no grid, so
+    only the last three.
 
     Returns:
         The run folder written.
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    results, selections, curves = result.summary, result.selections, result.curves
+    results, curves = result.summary, result.curves
+    tuned = {t["name"]: t for t in results.get("tuned", {}).values()}
     tbdir = new_run_dir(root / "tensorboard")
     writer = SummaryWriter(log_dir=str(tbdir))
     try:
-        for name, sel in selections.items():
+        for name, sel in {**result.selections, **result.tuned_selections}.items():
             xi = sel.xi  # [J, R]
             for j in range(xi.shape[0]):
                 if math.isfinite(float(sel.mu[j])):
@@ -288,17 +262,28 @@ def write_tensorboard(root: Path, result: StudyResult, figs: dict) -> Path:
                 for r in range(xi.shape[1]):
                     if math.isfinite(float(xi[j, r])):
                         writer.add_scalar(f"{name}/val_mse/run{r:02d}", float(xi[j, r]), j)
+            writer.add_scalar(f"{name}/selected/j", sel.j_star, 0)
             for step, (tr, va) in enumerate(curves.get(name, [])):
                 writer.add_scalar(f"{name}/selected/train/mse", tr, step)
                 writer.add_scalar(f"{name}/selected/val/mse", va, step)
-            m = results["models"][name]
-            if m["test_ms"] is not None:
-                writer.add_scalar(f"{name}/test/ms", m["test_ms"], 0)
-        for t in results.get("tuned", {}).values():
-            if t["test_ms"] is not None:
-                writer.add_scalar(f"{t['name']}/test/ms", t["test_ms"], 0)
+            _test_scalars(writer, name, results["models"].get(name) or tuned.get(name))
+        for name, b in results.get("baselines", {}).items():
+            _test_scalars(writer, name, b)
         for fname, fig in figs.items():
             writer.add_figure(f"figures/{fname}", fig, close=False)
     finally:
         writer.close()
     return tbdir
+
+
+def _test_scalars(writer, name: str, row: dict | None) -> None:
+    """A model's or a baseline's test MS, per-joint test MSE and fit time (nothing for an unfitted baseline)."""
+    if not row or "error" in row:
+        return
+    if row.get("test_ms") is not None:
+        writer.add_scalar(f"{name}/test/ms", row["test_ms"], 0)
+    for k, v in enumerate(row.get("test_joint_mse", []), 1):
+        if v is not None and math.isfinite(v):
+            writer.add_scalar(f"{name}/test/mse_theta{k}", v, 0)
+    if row.get("fit_seconds") is not None:
+        writer.add_scalar(f"{name}/fit_seconds", row["fit_seconds"], 0)
