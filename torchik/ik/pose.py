@@ -242,6 +242,7 @@ class PoseIK(nn.Module):
                 n = SAMPLES_PER_PROTOTYPE * units
             elif self.prototypes is None:
                 units = max(16, min(units, n // SAMPLES_PER_PROTOTYPE))
+            _check_memory(n, dof, "PoseIK.fit")
             g = torch.Generator().manual_seed(self.seed)
             theta = lo + (hi - lo) * torch.rand(n, dof, generator=g, dtype=torch.float64)
         else:
@@ -823,6 +824,25 @@ def atomic_torch_save(obj: object, target: Path, owner: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+BYTES_PER_SAMPLE = 64 * 8
+"""Peak bytes per joint sample while :meth:`PoseIK.fit` runs (samples, poses, features, K-means buffers: measured
+about 400 on the UR5, rounded up)."""
+
+
+def _check_memory(n: int, dof: int, owner: str) -> None:
+    """Refuse a fit whose samples cannot fit in the memory available now (one clear error, not a crash in torch)."""
+    need = n * (BYTES_PER_SAMPLE + 16 * dof)
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on Linux: no check
+        return
+    if need > avail:
+        raise ValueError(
+            f"{owner}: samples={n} needs about {need / 2**30:.1f} GiB while {avail / 2**30:.1f} GiB are available; "
+            "use fewer samples"
+        )
 
 
 def _domain_radius(features: Tensor) -> Tensor:

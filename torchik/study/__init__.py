@@ -39,11 +39,15 @@ import os
 import re
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 # Only the standard library and torch-free modules at import time: ``torchik study --help`` then answers in a
 # fraction of a second; torch, the robots and the models are imported once a study is to run.
 from torchik.study.options import BACKENDS, BUILTIN_ROBOTS, CONNECT_TIMEOUT, MAX_SEED
 from torchik.study.reference import MODELS
+
+if TYPE_CHECKING:  # documented and type-checked here; imported on first use (it needs torch)
+    from torchik.study.selection import select
 
 __all__ = ["main", "select"]
 

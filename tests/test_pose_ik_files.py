@@ -1,0 +1,170 @@
+"""Solver files as contracts: identity of the chain, corrupted files, atomic writes; unit-free solving; memory."""
+
+import math
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchik.data import make_dataset
+from torchik.ik import PoseIK
+from torchik.robots import load_robot
+
+URDF = Path(__file__).resolve().parents[1] / "urdf"
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    robot = load_robot(URDF / "ur5.urdf")
+    solver = PoseIK(robot, prototypes=64, samples=600, seed=0).fit()
+    path = tmp_path_factory.mktemp("files") / "ur5.pt"
+    solver.save(path)
+    return robot, solver, path
+
+
+def _state(path):
+    return torch.load(path, weights_only=True)
+
+
+def test_another_arm_with_the_same_joint_names_is_refused(saved, tmp_path):
+    robot, _, path = saved
+    # the same UR5 with a 0.3 m longer tool: same joint names, another chain
+    text = (URDF / "ur5.urdf").read_text()
+    longer = tmp_path / "ur5_long.urdf"
+    marker = '<joint name="tool0_joint" type="fixed">'
+    assert marker in text
+    start = text.index(marker)
+    origin = text.index("<origin", start)
+    end = text.index("/>", origin)
+    longer.write_text(text[:origin] + '<origin xyz="0 0.0 0.3823" rpy="0 0.0 0.0"' + text[end:])
+    other = load_robot(longer)
+    assert other.joint_names == robot.joint_names
+    with pytest.raises(ValueError, match="another arm.*joint origins differ"):
+        PoseIK.load(path, other)
+    # PUMA 560: also joint1..joint6? any arm with six joints of other geometry is refused, whatever the names
+    puma = load_robot("puma560")
+    with pytest.raises(ValueError, match="another arm"):
+        PoseIK.load(path, puma)
+
+
+@pytest.mark.parametrize("damage", ["flip", "inf", "missing", "list", "extra_setting", "bad_setting", "format"])
+def test_corrupted_files_are_refused(saved, tmp_path, damage):
+    robot, _, path = saved
+    state = _state(path)
+    if damage == "flip":
+        t = state["tensors"]["theta"].clone()
+        t.view(torch.int64)[3, 2] ^= 1 << 40  # one bit of one stored prototype
+        state["tensors"]["theta"] = t
+        match = "digest"
+    elif damage == "inf":
+        state["tensors"]["theta"] = torch.full_like(state["tensors"]["theta"], math.inf)
+        match = "digest|NaN or inf"
+    elif damage == "missing":
+        del state["tensors"]
+        match = "'tensors' is missing"
+    elif damage == "list":
+        state["tensors"] = [1, 2, 3]
+        match = "'tensors' is missing or not a dict"
+    elif damage == "extra_setting":
+        state["settings"]["warp_speed"] = 9
+        match = "invalid settings"
+    elif damage == "bad_setting":
+        state["settings"]["max_iter"] = -3
+        match = "invalid settings"
+    else:
+        state["format"] = "torchik.PoseIK/1"
+        match = "format"
+    bad = tmp_path / f"{damage}.pt"
+    torch.save(state, bad)
+    with pytest.raises(ValueError, match=match):
+        PoseIK.load(bad, robot)
+
+
+def test_a_non_finite_table_is_refused_even_with_a_matching_digest(saved, tmp_path):
+    from torchik.ik.pose import _digest
+
+    robot, _, path = saved
+    state = _state(path)
+    state["tensors"]["pose"] = torch.full_like(state["tensors"]["pose"], math.inf)
+    state["tensor_digest"] = _digest(state["tensors"])
+    bad = tmp_path / "inf.pt"
+    torch.save(state, bad)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        PoseIK.load(bad, robot)
+
+
+def test_truncated_and_foreign_files(saved, tmp_path):
+    robot, _, path = saved
+    data = path.read_bytes()
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="cannot read"):
+        PoseIK.load(cut, robot)
+    with pytest.raises(ValueError, match="cannot read"):
+        PoseIK.load(tmp_path / "missing.pt", robot)
+
+
+def test_save_checks_the_path_first_and_writes_atomically(saved, tmp_path, monkeypatch):
+    _, solver, path = saved
+    with pytest.raises(ValueError, match="is a directory"):
+        solver.save(tmp_path)
+    with pytest.raises(ValueError, match="does not exist"):
+        solver.save(tmp_path / "nowhere" / "s.pt")
+    target = tmp_path / "s.pt"
+    solver.save(target)
+    before = target.read_bytes()
+    with pytest.raises(ValueError, match="exists"):
+        solver.save(target)
+
+    def dies(obj, f, *args, **kwargs):  # a write that stops half way (a full disk, a kill)
+        f.write(b"partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", dies)
+    with pytest.raises(ValueError, match="No space left"):
+        solver.save(target, overwrite=True)
+    assert target.read_bytes() == before  # the old file is intact
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".s.pt")] == []  # no temporary left behind
+
+
+def test_memory_is_checked_before_drawing_samples(monkeypatch):
+    import torchik.ik.pose as pose
+
+    robot = load_robot(URDF / "ur5.urdf")
+    monkeypatch.setattr(os, "sysconf", lambda name: 1024 if name == "SC_AVPHYS_PAGES" else 4096)
+    with pytest.raises(ValueError, match="GiB are available"):
+        PoseIK(robot, prototypes=16, samples=10**6).fit()
+    assert pose.BYTES_PER_SAMPLE > 0
+
+
+def _scaled_ur5(tmp_path, factor):
+    import re
+
+    text = (URDF / "ur5.urdf").read_text()
+
+    def scale(m):
+        values = " ".join(f"{float(v) * factor!r}" for v in m.group(1).split())
+        return f'xyz="{values}"'
+
+    path = tmp_path / f"ur5_{factor:g}.urdf"
+    path.write_text(re.sub(r'xyz="([^"]*)"', scale, text))
+    return load_robot(path)
+
+
+@pytest.mark.parametrize("factor", [1e-3, 1e3])
+def test_success_does_not_depend_on_the_length_unit(tmp_path, factor):
+    """The same arm in other units takes the same steps: the same answers, with a tolerance relative to the reach."""
+    base = load_robot(URDF / "ur5.urdf")
+    scaled = _scaled_ur5(tmp_path, factor)
+    assert math.isclose(scaled.reach, base.reach * factor, rel_tol=1e-9)
+    theta = make_dataset(base, sampling="joint", n=60, seed=60).theta
+    answers = []
+    for robot in (base, scaled):
+        solver = PoseIK(robot, prototypes=256, samples=3000, seed=0, relative=True, backend="torch").fit()
+        answers.append(solver.solve(robot.fk_pose(theta)))
+    a, b = answers
+    assert b.converged.float().mean() >= a.converged.float().mean() - 0.02
+    assert a.converged.float().mean() >= 0.95
+    same = (a.theta - b.theta).abs().amax(-1) <= 1e-4
+    assert same.float().mean() >= 0.9
