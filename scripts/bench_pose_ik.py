@@ -239,7 +239,34 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
             if len(mine):
                 diff = np.abs(np.mod(mine - ref + np.pi, 2 * np.pi) - np.pi).max(axis=-1)
                 found += bool((diff < 1e-3).any())
+    # solve(T, near=q) from a random q within the limits: is the answer the nearest of EAIK's in-limit solutions
+    # (each revolute joint moved by 2π towards q where the limits allow)?
+    g = torch.Generator().manual_seed(7)
+    lo_t, hi_t = robot.joint_limits.unbind(-1)
+    q = lo_t + (hi_t - lo_t) * torch.rand(target.shape[0], robot.dof, generator=g, dtype=torch.float64)
+    solver.solve(target[:2], near=q[:2])
+    start = time.perf_counter()
+    near = solver.solve(target, near=q)
+    near_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    nearest_ok = counted = 0
+    for i, res in enumerate(results):
+        best = math.inf
+        for sol, ls in zip(res.Q, res.is_LS):
+            if ls:
+                continue
+            cand = np.asarray(sol) + 2 * np.pi * np.round((q[i].numpy() - np.asarray(sol)) / (2 * np.pi))
+            cand = np.where(cand > hi, cand - 2 * np.pi, cand)
+            cand = np.where(cand < lo, cand + 2 * np.pi, cand)
+            if ((cand < lo) | (cand > hi)).any() or not bool(success(robot, torch.from_numpy(cand)[None], target[i : i + 1])[0]):
+                continue
+            best = min(best, float(np.linalg.norm(cand - q[i].numpy())))
+        if best < math.inf:
+            counted += 1
+            mine = float((near.theta[i] - q[i]).norm())
+            nearest_ok += bool(near.converged[i]) and mine <= best + 1e-6
     return {
+        "near_is_nearest": nearest_ok / max(counted, 1),
+        "torchik_near_us": near_us,
         "recall": found / max(total, 1),
         "analytic_within_limits_mean": float(np.mean(analytic_counts)),
         "torchik_solutions_mean": valid.sum(dim=-1).double().mean().item(),
@@ -289,7 +316,7 @@ def main() -> None:
         f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
         f"{'us b' + str(args.n) + ' torchik / pk':>20} {'TRAC/torchik':>12} "
         f"{'(CPU time)':>10} {'b' + str(args.n) + ' ' + str(par) + ' thr':>10} {'torch backend: succ / b1 / b' + str(args.n) + ' / same':>36} "
-        f"{'fit s':>6} {'solve_all recall':>16}"
+        f"{'fit s':>6} {'solve_all recall / us / EAIK us':>32} {'near: nearest / us':>19}"
     )
     print(f"threads: torchik {args.threads}, TRAC-IK 1, pytorch-kinematics {args.threads}; compiled: {_numba.ENV_ENABLED}")
     print(header)
@@ -301,7 +328,9 @@ def main() -> None:
         e["tracik_over_torchik_batch1"] = tr["us_per_solve"] / t["us_batch1_median"]
         # CPU time (process_time) of the same calls: less sensitive to other processes than wall time
         e["tracik_over_torchik_batch_n_cpu"] = tr["cpu_us_per_solve"] / t["cpu_us_batch_n"]
-        recall = f"{e['solve_all']['recall']:.1%}" if "solve_all" in e else "-"
+        a = e.get("solve_all")
+        recall = f"{a['recall']:.1%} / {a['torchik_solve_all_us']:.0f} / {a['eaik_us']:.1f}" if a else "-"
+        near_col = f"{a['near_is_nearest']:.1%} / {a['torchik_near_us']:.0f}" if a else "-"
         c = t.get("compiled", {})
         par_col = f"{c['us_batch_n_parallel']:.1f}" if "us_batch_n_parallel" in c else "-"
         tt = t["torch"]
@@ -312,7 +341,7 @@ def main() -> None:
             f"{t['us_batch_n']:>11.1f} / {p['us_batch_n']:6.1f} {ratio:>11.1f}x "
             f"{e['tracik_over_torchik_batch_n_cpu']:>9.1f}x {par_col:>10} "
             f"{tt['success']:>12.1%} / {tt['us_batch1_median']:5.0f} / {tt['us_batch_n']:5.1f} / {same:>6} "
-            f"{t['fit_s']:>6.1f} {recall:>16}"
+            f"{t['fit_s']:>6.1f} {recall:>32} {near_col:>19}"
         )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

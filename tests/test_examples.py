@@ -7,6 +7,8 @@ rank-deficiency warning. Examples written for the pose-IK API (``PoseIK``, ``Hyb
 
 from __future__ import annotations
 
+import importlib.util
+
 import inspect
 import os
 import re
@@ -70,7 +72,8 @@ def test_study_local(local_study):
 
 
 def test_study_on_ray_gives_the_local_numbers(local_study, tmp_path):
-    pytest.importorskip("ray", reason="needs the ray extra")
+    if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+        pytest.skip("needs the ray extra")
     ray = run_example("study_on_ray.py", "--out", str(tmp_path), "--models", "RBFN", "--backend", "ray")
     assert local_study[1].splitlines()[:-1] == ray.splitlines()[:-1]   # same selection and test MS; paths differ
 

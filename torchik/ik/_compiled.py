@@ -34,6 +34,7 @@ class Arm(NamedTuple):
     upper: np.ndarray  # [dof]
     wrap: np.ndarray  # [dof] bool
     colscale: np.ndarray  # [dof]: L for prismatic joints, else 1
+    angular: np.ndarray  # [dof] bool: revolute and continuous joints (compared modulo 2π)
 
 
 class Params(NamedTuple):
@@ -607,7 +608,26 @@ def _all_seeds_serial(goals, masks, partials, tables, arm, params, out, use, nea
 
 
 @njit(cache=True, nogil=True)
-def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _near_found(theta, out_b, ok_b, m, arm, radius):
+    """Whether ``theta`` lies within ``radius`` (every joint, modulo 2π for angular ones) of a converged answer < m."""
+    for j in range(m):
+        if not ok_b[j]:
+            continue
+        close = True
+        for q in range(theta.shape[0]):
+            d = theta[q] - out_b[j, q]
+            if arm.angular[q]:
+                d = (d + math.pi) % _TWO_PI - math.pi
+            if abs(d) > radius:
+                close = False
+                break
+        if close:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = seeds.shape[2]
     work = _workspace(dof, params.max_iter)
@@ -616,7 +636,10 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, 
         theta = out[b, m]
         theta[:] = seeds[b, m]
         _project(theta, arm)
-        if reachable and use[b, m]:
+        if skip > 0.0 and _near_found(theta, out[b], ok[b], m, arm, skip):
+            ok[b, m] = False
+            steps[b, m] = 0
+        elif reachable and use[b, m]:
             s = _lm(theta, goal, mask, partial, arm, params, work, stall)
             ok[b, m] = s >= 0
             steps[b, m] = s if s >= 0 else -1 - s
@@ -627,15 +650,15 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, 
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _refine_parallel(seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _refine_parallel(seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
     for b in prange(seeds.shape[0]):
-        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err)
 
 
 @njit(cache=True, nogil=True)
-def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
+def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
     for b in range(seeds.shape[0]):
-        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
+        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err)
 
 
 @njit(cache=True, nogil=True)
@@ -691,8 +714,9 @@ def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Para
     return out, use, nearest
 
 
-def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None) -> tuple:
-    """Every seed ``seeds [B, M, dof]`` refined on its own (where ``use [B, M]``, default all).
+def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None, skip: float = 0.0) -> tuple:
+    """Every seed ``seeds [B, M, dof]`` refined on its own (where ``use [B, M]``, default all; with ``skip > 0``, a
+    seed within ``skip`` of an earlier converged answer of its target is not refined).
 
     Returns ``(theta, converged, steps, pos_err, rot_err)``.
     """
@@ -704,7 +728,7 @@ def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool,
     steps = np.zeros((b, m), dtype=np.int64)
     pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
     _pick(b * m, _refine_parallel, _refine_serial)(
-        seeds, use, goals, masks, partials, arm, params, bool(stall), out, ok, steps, pos_err, rot_err
+        seeds, use, goals, masks, partials, arm, params, bool(stall), float(skip), out, ok, steps, pos_err, rot_err
     )
     return out, ok, steps, pos_err, rot_err
 
@@ -716,3 +740,50 @@ def fk_jacobian(theta, arm: Arm) -> tuple[np.ndarray, np.ndarray]:
     jac = np.empty((theta.shape[0], 6, theta.shape[1]))
     _fk_jacobian(theta, arm, pose, jac)
     return pose, jac
+
+
+@njit(cache=True, nogil=True)
+def _distinct_one(b, theta, valid, angular, separation, index, kept):
+    """The spec's distinct answers of target ``b``: valid candidates that differ from every earlier valid one by more
+    than ``separation`` in some joint (modulo 2π for angular ones), in candidate order."""
+    m, dof = theta.shape[1], theta.shape[2]
+    slots = index.shape[1]
+    filled = 0
+    for j in range(m):
+        if not valid[b, j]:
+            continue
+        duplicate = False
+        for i in range(j):
+            if not valid[b, i]:
+                continue
+            same = True
+            for q in range(dof):
+                d = theta[b, j, q] - theta[b, i, q]
+                if angular[q]:
+                    d = (d + math.pi) % _TWO_PI - math.pi
+                if abs(d) > separation:
+                    same = False
+                    break
+            if same:
+                duplicate = True
+                break
+        if not duplicate and filled < slots:
+            index[b, filled] = j
+            kept[b, filled] = True
+            filled += 1
+
+
+@njit(cache=True, nogil=True)
+def _distinct(theta, valid, angular, separation, index, kept):
+    for b in range(theta.shape[0]):
+        _distinct_one(b, theta, valid, angular, separation, index, kept)
+
+
+def distinct(theta, valid, angular, separation: float, slots: int) -> tuple:
+    """:func:`torchik.ik._torch.distinct` in loops: ``(index [B, S], kept [B, S])``."""
+    b = theta.shape[0]
+    index = np.zeros((b, slots), dtype=np.int64)
+    kept = np.zeros((b, slots), dtype=np.bool_)
+    _distinct(np.ascontiguousarray(theta), np.ascontiguousarray(valid), np.ascontiguousarray(angular),
+              float(separation), index, kept)
+    return index, kept

@@ -581,9 +581,12 @@ def seed_list(goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, count: i
 
 
 def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, *, stall: bool,
-           use: Tensor | None = None) -> Rows:
+           use: Tensor | None = None, skip: float = 0.0) -> Rows:
     """Every seed ``seeds [B, M, dof]`` refined on its own (targets beyond the reach, and seeds with ``use [B, M]``
-    False: the projected seed, not converged)."""
+    False: the projected seed, not converged). With ``skip > 0`` the seeds of a target run in order, and one within
+    ``skip`` of an earlier converged answer (every joint, modulo 2π for angular ones) is not refined."""
+    if skip > 0:
+        return _refine_skipping(robot, seeds, goal, mask, partial, b, s, stall=stall, use=use, skip=skip)
     bsz, m, dof = seeds.shape
     flat = project(seeds.reshape(-1, dof), b)
     g = goal.repeat_interleave(m, 0)
@@ -604,6 +607,32 @@ def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, 
                 rot_err.reshape(shape))
 
 
+def _refine_skipping(robot, seeds, goal, mask, partial, b, s, *, stall, use, skip) -> Rows:
+    bsz, m, dof = seeds.shape
+    seeds = project(seeds, b)
+    use = torch.ones(bsz, m, dtype=torch.bool, device=seeds.device) if use is None else use.clone()
+    theta = seeds.clone()
+    ok = torch.zeros(bsz, m, dtype=torch.bool, device=seeds.device)
+    steps = torch.zeros(bsz, m, dtype=torch.long, device=seeds.device)
+    reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
+    for j in range(m):
+        start = seeds[:, j]
+        if j:
+            close = angular_difference(start[:, None], theta[:, :j], b.angular).abs().amax(-1) <= skip
+            near_found = (close & ok[:, :j]).any(-1)
+        else:
+            near_found = torch.zeros(bsz, dtype=torch.bool, device=seeds.device)
+        run = use[:, j] & reachable & ~near_found
+        if bool(run.any()):
+            r = lm_rows(robot, start[run], goal[run], mask[run], partial[run], b, s, stall=stall)
+            theta[run, j], ok[run, j], steps[run, j] = r.theta, r.converged, r.steps
+    g = goal.repeat_interleave(m, 0)
+    mk = mask.repeat_interleave(m, 0)
+    pt = partial.repeat_interleave(m)
+    pos_err, rot_err = final_error(robot, theta.reshape(-1, dof), g, mk, pt, b, bool(pt.any()))
+    return Rows(theta, ok, steps, pos_err.reshape(bsz, m), rot_err.reshape(bsz, m))
+
+
 def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
     """``a − b`` with revolute and continuous joints taken modulo 2π into ``[−π, π)``. Broadcasts."""
     diff = a - b
@@ -617,16 +646,23 @@ def distinct(theta: Tensor, valid: Tensor, angular: Tensor, separation: float, m
     joints: the same arm configuration). Returns ``(index [B, S], kept [B, S])`` into the candidate axis (invalid
     slots index 0).
     """
-    b, m, _ = theta.shape
-    diff = angular_difference(theta[:, :, None, :], theta[:, None, :, :], angular).abs().amax(dim=-1)
+    b, m, dof = theta.shape
+    # Only the valid candidates can be kept: compact them to the front (stable), then compare pairwise.
+    front = torch.sort((~valid).to(torch.uint8), dim=1, stable=True).indices
+    width = max(1, int(valid.sum(-1).max())) if valid.numel() else 1
+    front = front[:, :width]
+    cand = theta.gather(1, front[..., None].expand(-1, -1, dof))
+    ok = valid.gather(1, front)
+    diff = angular_difference(cand[:, :, None, :], cand[:, None, :, :], angular).abs().amax(dim=-1)
     same = diff <= separation
-    earlier = torch.ones(m, m, dtype=torch.bool, device=theta.device).tril(-1)
+    earlier = torch.ones(width, width, dtype=torch.bool, device=theta.device).tril(-1)
     # j duplicates an earlier valid i: converged answers of one branch agree far below the separation, so comparing
     # with every earlier valid candidate (not only the kept ones) gives the same answer.
-    duplicate = (same & earlier & valid[:, None, :]).any(dim=-1)
-    keep = valid & ~duplicate
+    duplicate = (same & earlier & ok[:, None, :]).any(dim=-1)
+    keep = ok & ~duplicate
     order = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices[:, :max_solutions]
     kept = keep.gather(1, order)
+    order = front.gather(1, order)
     if order.shape[1] < max_solutions:
         pad = max_solutions - order.shape[1]
         order = torch.cat([order, order.new_zeros(b, pad)], dim=1)

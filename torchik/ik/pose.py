@@ -605,7 +605,14 @@ class PoseIK(nn.Module):
             chunks.append(self._candidates(g, mk, pt))
         theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
         b = _torch.bounds(self.robot, theta.dtype, theta.device)
-        index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
+        if self._use_compiled(flat):
+            from torchik.ik import _compiled as c
+
+            index, kept = (torch.from_numpy(a) for a in c.distinct(
+                theta.detach().cpu().numpy().astype(np.float64), ok.cpu().numpy(), b.angular.cpu().numpy(),
+                self.settings.separation, s))
+        else:
+            index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
         take = index[..., None].expand(-1, -1, dof)
         picked = torch.where(kept[..., None], theta.gather(1, take), float("nan"))
         nan = torch.full_like(pe.gather(1, index), float("nan"))
@@ -637,14 +644,15 @@ class PoseIK(nn.Module):
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
             pt = partial.cpu().numpy()
             seeds, use, d2 = c.all_seed_list(g, mk, pt, *rec)
-            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True, use)
+            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True, use, self.settings.skip_radius)
             theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
             cast = goal.dtype
             used = torch.from_numpy(use).sum(-1)
             return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), torch.from_numpy(d2).to(cast), used
         tables, b = self._tables(goal.dtype, goal.device)
         seeds, use, d2 = _torch.all_seed_list(self.robot, goal, mask, partial, tables, b, self.settings)
-        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True, use=use)
+        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True, use=use,
+                          skip=self.settings.skip_radius)
         return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, d2, use.sum(-1)
 
     def forward(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> Tensor:
@@ -784,7 +792,8 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
     length = float(robot.reach)
     b = _torch.bounds(robot, torch.float64, torch.device("cpu"))
     origins, joint, axis, prismatic = robot.serial_chain_arrays()
-    arm = c.Arm(origins, joint, axis, prismatic, arr(b.lower), arr(b.upper), arr(b.wrap, np.bool_), arr(b.colscale))
+    arm = c.Arm(origins, joint, axis, prismatic, arr(b.lower), arr(b.upper), arr(b.wrap, np.bool_), arr(b.colscale),
+                arr(b.angular, np.bool_))
     tol = s.position_tol(length)
     params = c.Params(
         s.max_iter, tol * tol, s.rot_tol**2, s.damping, s.error_damping, s.stall_window, s.stall_factor, length,

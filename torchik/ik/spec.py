@@ -39,7 +39,8 @@ prototypes' siblings refined towards its pose, distinct modulo 2π), each with i
 ``solve_all`` is the siblings of the ``sibling_sources`` nearest prototypes (by distance), each continued along the
 way from the prototype's pose to the target (``stages`` intermediate poses at ``h / (stages + 1)``, position linear and
 rotation about one axis, ``stage_iter`` plain LM steps at each), then the first ``all_seeds`` seeds of the order
-above: one seed per branch, close to it. Continuation follows a branch where one linear correction from a prototype
+above: one seed per branch, close to it. They are refined in order; a seed that starts within ``skip_radius`` of an
+answer already found for the target is skipped. Continuation follows a branch where one linear correction from a prototype
 0.3 m away would jump to another.
 
 Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
@@ -69,7 +70,7 @@ _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "rest
          "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1,
          "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
-_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept")
+_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius")
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,9 @@ class IKSettings:
         stages: Intermediate poses between a source prototype's pose and the target along which each sibling is
             continued (``solve_all``).
         stage_iter: LM steps per intermediate pose.
+        skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
+            joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
+            0 refines every seed.
         rank_damping: λ of the pseudo-inverse that orders the candidates (``J⁺ = Jᵀ (J Jᵀ + λ I)⁻¹``).
         seed_damping: λ of the pseudo-inverse that corrects the seeds (UR5 / iiwa 14: 87 / 89 % of the first
             seeds converge instead of 81 / 83 % uncorrected).
@@ -132,6 +136,7 @@ class IKSettings:
     sibling_neighbours: int = 8
     stages: int = 1
     stage_iter: int = 2
+    skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
     separation: float = 1e-3
