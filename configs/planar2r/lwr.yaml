@@ -8,6 +8,7 @@ model:
     class_path: torchik.models.lwr.LWR
     init_args:
       cutoff: 0.0
+      bandwidth_factor: 1.0  # the study's bandwidth (the class default is 0.1)
       weighted: true
 data:
   robot: planar2r

@@ -8,6 +8,7 @@ model:
     class_path: torchik.models.lmn.LMN
     init_args:
       n_centers: 100
+      fitting: local  # the study's per-cell fit (the class default is "global")
       seed: 0
 data:
   robot: puma560

@@ -8,6 +8,7 @@ model:
     class_path: torchik.models.rbfn.RBFN
     init_args:
       n_centers: 88
+      width_factor: 1.0  # the study's width rule (the class default is 2.0)
       seed: 0
 data:
   robot: puma560

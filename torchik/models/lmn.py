@@ -15,11 +15,16 @@ fit of the cell's residuals: an empty cell gets the global map, a tiny one fits 
 and follows the global map in the directions they leave open. A ``RuntimeWarning`` counts such cells.
 Well-posed cells get their plain least-squares map (the correction of an exact fit is the fit itself).
 
-``fitting="global"`` (beyond the study) fits all local maps jointly, by one least-squares problem through the
-blended output ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]``, which is linear in the stacked ``M_i`` (the training
-of local model networks by Murray-Smith and Johansen). The local (study) fit ignores the blending: with the
-default width each prediction mixes several neighbours' maps extrapolated out of their cells, which on the
-planar arm makes it ten times worse than using the winner's map alone; the global fit removes that error.
+``fitting="global"`` (beyond the study, the default) fits all local maps jointly, by one least-squares problem
+through the blended output ``θ(x) = Σ_i z_i(x) M_i [1; x − c_i]``, which is linear in the stacked ``M_i`` (the
+training of local model networks by Murray-Smith and Johansen). The local fit (``fitting="local"``, the
+study's) ignores the blending: with the study's width each prediction mixes several neighbours' maps
+extrapolated out of their cells, which on the planar arm makes it ten times worse than using the winner's map
+alone; the global fit removes that error. Measured on the study's three data sets (``scripts/bench_defaults.py``,
+``benchmarks/bench_defaults.json``: test MS in rad², mean of runs 0–2 of ``split(data, seed=0, run=r)``, the
+width rule, no ridge), the global fit is better at every Q measured on every robot, e.g. at Q = 50: planar2r
+3.45e-4 against 1.34e-2 (local), puma560 2.35e-4 against 7.53e-4, hp6 1.37e-4 against 5.52e-4 (Q = 10..100:
+2.7–44× lower). The study's protocol passes ``fitting="local"`` (``torchik.study.registry.STUDY_SETTINGS``).
 
 Beyond the study, ``width_factor`` widens the units and ``ridge`` regularizes the maps. In the global fit the
 penalty is ``λ Σ_j s_j ‖P β_{·j}‖²`` over the units' coefficients β of each local feature j (offset, and the
@@ -59,9 +64,10 @@ class LMN(GaussianUnits):
         width_factor: Multiplies the width, the rule's or the given one (> 0; 1 is the study's).
         ridge: λ >= 0 of the ridge penalty of the module docstring (0: ordinary least squares, the study's).
         bias: Fit affine local maps on ``[1; x − c_i]`` (True) or linear maps on ``x`` (False).
-        fitting: ``"local"`` (the study: each map by least squares on its own cell) or ``"global"`` (all maps
-            jointly through the normalized-Gaussian blend; ``Q (1 + m)`` coefficients per joint, so keep
-            ``Q (1 + m)`` well below the number of samples).
+        fitting: ``"global"`` (the default: all maps jointly through the normalized-Gaussian blend;
+            ``Q (1 + m)`` coefficients per joint, so keep ``Q (1 + m)`` well below the number of samples) or
+            ``"local"`` (the study's: each map by least squares on its own cell). The default is the measured
+            better of the two on the study's three data sets (module docstring).
         max_iter: Most K-means iterations (training steps).
         tol: K-means relative tolerance on the quantization error.
         seed: Seed of the model's generator (initial centres).
@@ -93,7 +99,7 @@ class LMN(GaussianUnits):
         width_factor: float = 1.0,
         ridge: float = 0.0,
         bias: bool = True,
-        fitting: str = "local",
+        fitting: str = "global",
         max_iter: int = 100,
         tol: float = 1e-4,
         seed: int | None = None,

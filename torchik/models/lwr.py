@@ -91,6 +91,9 @@ _TIES = 4
 
 _SEARCHES = ("auto", "dense", "tree")
 
+#: ``bandwidth_factor`` of the standard-deviation rule when none is given (see ``LWR``).
+DEFAULT_BANDWIDTH_FACTOR = 0.1
+
 
 class LWR(LocalModel):
     """Locally weighted regression: a weighted local polynomial fit around every query (study §5, LWR).
@@ -105,7 +108,14 @@ class LWR(LocalModel):
         bandwidth: σ, one scalar for all inputs or one per input (> 0, finite); None uses the per-input
             standard deviation of the training inputs (the study's ``D = diag(1/σ_j²)``).
         bandwidth_factor: Multiplies σ, whether it comes from the standard-deviation rule or is given
-            (> 0, finite; 1 is the study's rule). Read at fit: ``bandwidth_`` holds the product.
+            (> 0, finite). Read at fit: ``bandwidth_`` holds the product. None (the default) is 0.1 with the
+            standard-deviation rule and 1 with a given ``bandwidth``. 0.1 is a tenth of the study's
+            σ_j = std of input j (1 is the study's rule): on the study's three data sets
+            (``scripts/bench_defaults.py``, ``benchmarks/bench_defaults.json``: test MS in rad², mean of runs
+            0–2, ``degree=1``, ``cutoff=0``) planar2r 5.77e-4 against 2.91e-2, puma560 2.24e-4 against
+            2.58e-3, hp6 1.75e-4 against 1.39e-3 (8–50× lower; 1/2, 1/4 and 1/8 of σ are better than σ on every
+            robot too). Much larger data sets want a narrower factor: the MSE-optimal bandwidth of a local
+            linear fit shrinks as N^(−1/(m+4)).
         degree: 1 for the local affine fit (the study's), 2 to add the local quadratic terms. Can be changed
             after fitting.
         cutoff: Weight threshold ``w_cut`` in [0, 1); samples with ``w_k ≤ w_cut`` are dropped. Can be changed
@@ -142,7 +152,7 @@ class LWR(LocalModel):
         self,
         *,
         bandwidth: float | Sequence[float] | None = None,
-        bandwidth_factor: float = 1.0,
+        bandwidth_factor: float | None = None,
         degree: int = 1,
         cutoff: float = 0.0,
         weighted: bool = True,
@@ -152,6 +162,8 @@ class LWR(LocalModel):
     ) -> None:
         super().__init__(seed=seed, domain_factor=domain_factor)
         self.bandwidth = self._check_bandwidth(bandwidth)
+        if bandwidth_factor is None:
+            bandwidth_factor = DEFAULT_BANDWIDTH_FACTOR if self.bandwidth is None else 1.0
         self.bandwidth_factor = check_number("LWR", "bandwidth_factor", bandwidth_factor)
         self.degree = degree
         self.cutoff = cutoff

@@ -34,6 +34,8 @@ __all__ = [
 ]
 
 _CHUNK = 8192
+#: RBFN's ``width_factor`` on the width rule when none is given (see ``RBFN``).
+DEFAULT_WIDTH_FACTOR = 2.0
 # Elements of one block of [N, Q] responses in a fit (32 MB in float64): larger fits accumulate over blocks.
 _BLOCK_ELEMENTS = 1 << 22
 
@@ -368,7 +370,13 @@ class RBFN(GaussianUnits):
         n_centers: Number of centres Q (>= 1, at most the number of training samples).
         width: Common width γ (> 0); None uses the study's rule ``γ = d_max / √(2Q)``, recomputed as the
             centres move (see ``default_width`` for Q = 1).
-        width_factor: Multiplies the width, the rule's or the given one (> 0; 1 is the study's).
+        width_factor: Multiplies the width, the rule's or the given one (> 0). None (the default) is 2 with
+            the rule and 1 with a given ``width``. 2 is twice the study's rule (1 is the study's): on the
+            study's three data sets (``scripts/bench_defaults.py``, ``benchmarks/bench_defaults.json``: test MS
+            in rad², mean of runs 0–2, no ridge) it is better than the rule at every Q measured on every robot,
+            e.g. at Q = 50: planar2r 6.11e-4 against 2.00e-3, puma560 4.32e-4 against 3.47e-3, hp6 2.78e-4
+            against 2.25e-3 (Q = 25, 50, 100: 2.0–11× lower). Factors 3–4 suit the 6R arms better still but
+            the planar arm worse than 2 at every Q.
         ridge: λ >= 0 of the output layer's ridge penalty above (0: ordinary least squares, the study's).
         normalized: Normalized Gaussian units (True, the study's) or plain Gaussians (False).
         trend: Degree (0..4) of the global polynomial tail above, or None for none (the study's).
@@ -401,7 +409,7 @@ class RBFN(GaussianUnits):
         n_centers: int,
         *,
         width: float | None = None,
-        width_factor: float = 1.0,
+        width_factor: float | None = None,
         ridge: float = 0.0,
         normalized: bool = True,
         trend: int | None = None,
@@ -410,6 +418,8 @@ class RBFN(GaussianUnits):
         seed: int | None = None,
         domain_factor: float = 1.5,
     ) -> None:
+        if width_factor is None:
+            width_factor = DEFAULT_WIDTH_FACTOR if width is None else 1.0
         super().__init__(
             n_centers, width=width, width_factor=width_factor, ridge=ridge, max_iter=max_iter, tol=tol,
             seed=seed, domain_factor=domain_factor,

@@ -20,7 +20,7 @@ from torchik.study.records import CellResult, Splits
 __all__ = ["CACHE_VERSION", "atomic_save", "save_cell", "load_cell", "cell_meta"]
 
 #: Bump when the cache layout or the meaning of a cached number changes.
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 def atomic_save(obj, path: Path) -> None:

@@ -63,9 +63,10 @@ def ksom_k_values(units: int, task_dim: int) -> list[int]:
     return ks
 
 
-def unit_points(qs: Iterable[int]) -> list[FitPoint]:
-    """One fit point per number of centres Q (constructor argument ``n_centers``)."""
-    return [FitPoint(key=f"Q{q:03d}", kwargs={"n_centers": q}, hp={"Q": q}) for q in qs]
+def unit_points(qs: Iterable[int], extra: dict | None = None) -> list[FitPoint]:
+    """One fit point per number of centres Q (constructor argument ``n_centers``), with ``extra`` constructor
+    arguments."""
+    return [FitPoint(key=f"Q{q:03d}", kwargs={"n_centers": q, **(extra or {})}, hp={"Q": q}) for q in qs]
 
 
 def square_map_points(sides: Iterable[int], extra: dict | None = None) -> list[FitPoint]:
@@ -95,9 +96,10 @@ def winner_points(sides: Iterable[int], task_dim: int, *, quick: bool, extra: di
     return points
 
 
-def cutoff_points(key: str, ks: Iterable[int]) -> list[FitPoint]:
-    """One fit point named ``key`` (a lazy model's single fit) whose variants are the cutoff steps K."""
-    return [FitPoint(key=key, kwargs={}, hp={}, variants=tuple({"K": k} for k in ks))]
+def cutoff_points(key: str, ks: Iterable[int], extra: dict | None = None) -> list[FitPoint]:
+    """One fit point named ``key`` (a lazy model's single fit) whose variants are the cutoff steps K, with
+    ``extra`` constructor arguments."""
+    return [FitPoint(key=key, kwargs=dict(extra or {}), hp={}, variants=tuple({"K": k} for k in ks))]
 
 
 def columns(points: list[FitPoint]) -> list[tuple[int, int, dict]]:

@@ -18,6 +18,11 @@ Grid choices where the study is silent or inconsistent:
 * LWR: one fit (the stored training set), cutoffs w_cut = mean(W) + 0.1 K for K = −5..5, with W the weights
   of the validation queries; a cutoff at or below zero cuts nothing.
 
+Every fit point passes the study's settings of its model explicitly (:data:`STUDY_SETTINGS`, and the SOM
+schedule), never the constructor defaults: the defaults are the settings measured best for users
+(``scripts/bench_defaults.py``), which are not the study's, and the protocol's cells, numbers and cache keys
+must not move when a default does.
+
 The quick grids keep a few points of each and train the SOMs for ``QUICK_EPOCHS`` epochs, for smoke runs.
 
 :data:`TUNED` holds a second record of each model, ``<name>-tuned``: the same class and variant rule on the
@@ -48,8 +53,8 @@ from torchik.study.grids import (
     winner_points,
 )
 
-__all__ = ["BaselineSpec", "BASELINES", "RATIO_BASELINE", "ModelSpec", "REGISTRY", "MODEL_NAMES", "TUNED", "TUNED_OF", "get",
-           "runs_of", "set_winners", "set_weight_cutoff"]
+__all__ = ["BaselineSpec", "BASELINES", "RATIO_BASELINE", "ModelSpec", "REGISTRY", "MODEL_NAMES", "STUDY_SETTINGS",
+           "TUNED", "TUNED_OF", "get", "runs_of", "set_winners", "set_weight_cutoff"]
 
 
 def set_winners(model, variant: dict, x_val: Tensor) -> dict:
@@ -122,8 +127,26 @@ class ModelSpec:
         return dict(self.robot_notes).get(robot)
 
 
-def _som_extra(quick: bool) -> dict:
-    return {"schedule": SOMSchedule(epochs=QUICK_EPOCHS)} if quick else {}
+#: The study's settings of each model besides its grid's hyper-parameters (study.md §4–§6), passed to every
+#: protocol fit point. RBFN: normalized Gaussian units, width γ = dmax/√(2Q), θ = M [1; z] by OLS. LMN: the
+#: same units, each local map fitted by least squares on its own cell. LWR: D = diag(1/σ_j²) with σ_j the
+#: standard deviation of input j, a local affine fit (the cutoff is the variant). LLM, KSOM: local linear maps.
+#: Where the study's text and torchik differ by a documented known issue (study.md §5), the protocol keeps
+#: torchik's form: affine local maps (``bias=True``) and the weighted LWR fit (``weighted=True``).
+STUDY_SETTINGS: dict[str, dict] = {
+    "RBFN": {"width": None, "width_factor": 1.0, "ridge": 0.0, "normalized": True, "trend": None,
+             "max_iter": 100, "tol": 1e-4},
+    "LMN": {"width": None, "width_factor": 1.0, "ridge": 0.0, "bias": True, "fitting": "local",
+            "max_iter": 100, "tol": 1e-4},
+    "LWR": {"bandwidth": None, "bandwidth_factor": 1.0, "degree": 1, "cutoff": 0.0, "weighted": True},
+    "LLM": {"bias": True, "degree": 1},
+    "CP": {},
+    "KSOM": {"bias": True, "degree": 1},
+}
+
+
+def _som_extra(name: str, quick: bool) -> dict:
+    return {**STUDY_SETTINGS[name], "schedule": SOMSchedule(epochs=QUICK_EPOCHS) if quick else SOMSchedule()}
 
 
 _AFFINE_NOTE = ("our local maps are affine [1; x] where the study's have no constant term (study.md §5 known issue), "
@@ -132,20 +155,21 @@ _AFFINE_NOTE = ("our local maps are affine [1; x] where the study's have no cons
 #: The study's models, in its order.
 REGISTRY: dict[str, ModelSpec] = {spec.name: spec for spec in (
     ModelSpec(name="RBFN", cls=RBFN, seed_family="KMEANS",
-              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101))),
+              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101),
+                                                STUDY_SETTINGS["RBFN"])),
     # Same seed family as RBFN: the same Q and run draw the same K-means centres, so the two models' comparison
     # is about the output layer alone.
     ModelSpec(name="LMN", cls=LMN, seed_family="KMEANS", diagnostic=BLEND, note_when_lower=_AFFINE_NOTE,
-              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101))),
+              grid=lambda m, quick: unit_points([4, 12, 25, 40] if quick else range(2, 101), STUDY_SETTINGS["LMN"])),
     ModelSpec(name="LWR", cls=LWR, seed_family="LWR", variant=set_weight_cutoff, diagnostic=BANDWIDTH,
-              grid=lambda m, quick: cutoff_points("lwr", range(-5, 6))),
+              grid=lambda m, quick: cutoff_points("lwr", range(-5, 6), STUDY_SETTINGS["LWR"])),
     ModelSpec(name="LLM", cls=LLM, seed_family="LLM", note_when_lower=_AFFINE_NOTE,
-              grid=lambda m, quick: square_map_points([4, 7] if quick else range(4, 12), _som_extra(quick))),
+              grid=lambda m, quick: square_map_points([4, 7] if quick else range(4, 12), _som_extra("LLM", quick))),
     ModelSpec(name="CP", cls=CP, seed_family="CP",
-              grid=lambda m, quick: square_map_points([4, 8] if quick else range(2, 17), _som_extra(quick))),
+              grid=lambda m, quick: square_map_points([4, 8] if quick else range(2, 17), _som_extra("CP", quick))),
     ModelSpec(name="KSOM", cls=KSOM, seed_family="KSOM", variant=set_winners,
               grid=lambda m, quick: winner_points([4, 7] if quick else range(4, 12), m, quick=quick,
-                                                  extra=_som_extra(quick)),
+                                                  extra=_som_extra("KSOM", quick)),
               robot_notes=(("planar2r", "the study's planar KSOM selection (23×23 units) lies outside its stated "
                                         "16..121 grid, which torchik keeps, so the selected maps differ"),)),
 )}
