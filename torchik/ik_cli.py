@@ -20,7 +20,11 @@ import sys
 import time
 from pathlib import Path
 
+from torchik._flags import flag_message
+
 _MAX_SEED = 2**63 - 1
+#: Flags that pass a library argument of the same name (``--end-link``: ``end_link``), named so in errors.
+_LIBRARY_FLAGS = ("--base-link", "--end-link")
 
 
 class _UsageError(Exception):
@@ -145,5 +149,5 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     except (_UsageError, ValueError, TypeError, OSError) as exc:
         # torchik raises ValueError/TypeError only for user mistakes (a bad URDF, end link or sample count).
-        print(f"torchik: error: {exc}", file=sys.stderr)
+        print(f"torchik: error: {flag_message(exc, _LIBRARY_FLAGS)}", file=sys.stderr)
         return 2

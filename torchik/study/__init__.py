@@ -42,6 +42,7 @@ from pathlib import Path
 
 # Only the standard library and torch-free modules at import time: ``torchik study --help`` then answers in a
 # fraction of a second; torch, the robots and the models are imported once a study is to run.
+from torchik._flags import flag_message
 from torchik.study.options import BACKENDS, BUILTIN_ROBOTS, CONNECT_TIMEOUT, MAX_SEED
 from torchik.study.reference import MODELS
 
@@ -228,8 +229,12 @@ def _parse(argv: list[str]):
     return args, robots, models, runs, noise, jobs
 
 
+#: Flags of ``torchik study`` that pass a library argument of the same name (``--end-link``: ``end_link``).
+_LIBRARY_FLAGS = ("--end-link", "--joint-ranges")
+
+
 def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+    return flag_message(exc, _LIBRARY_FLAGS)
 
 
 def main(argv: list[str] | None = None) -> int:
