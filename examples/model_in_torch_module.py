@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> None:
 
     robot = load_robot("planar2r")
     train, val, test = split(make_dataset(robot), seed=0)       # the study's data set: x [N, 2] m, theta [N, 2] rad
-    ik = RBFN(100, seed=0).fit(train.x, train.theta)
+    ik = RBFN(100, ridge=1e-12, seed=0).fit(train.x, train.theta)  # a tiny ridge keeps wide units well posed
 
     # The unknown camera pose: rotated by 3 degrees and shifted by (4, -3) mm from the base.
     angle, shift = math.radians(3.0), torch.tensor([0.004, -0.003], dtype=torch.float64)

@@ -43,7 +43,7 @@ def lwr_case(kind: str, n: int, g: torch.Generator) -> dict:
         x = torch.rand(1, 3, generator=g, dtype=torch.float64).expand(n, 3).clone()
     theta = torch.rand(n, 2, generator=g, dtype=torch.float64)
     t0 = time.perf_counter()
-    model = LWR().fit(x, theta)
+    model = LWR(bandwidth_factor=1.0).fit(x, theta)
     fit = time.perf_counter() - t0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # identical points: every local fit is rank deficient, by construction
@@ -60,7 +60,7 @@ def unit_rows() -> list[dict]:
     theta = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * torch.rand(2000, 3, generator=g, dtype=torch.float64)
     x = robot.fk(torch.cat([theta, torch.zeros(2000, 3, dtype=torch.float64)], dim=1))
     makers = {
-        "LMN local (Q=20)": lambda: LMN(20, seed=0),
+        "LMN local (Q=20)": lambda: LMN(20, seed=0, fitting="local"),
         "LMN global (Q=20)": lambda: LMN(20, seed=0, fitting="global"),
         "LLM 4x4": lambda: LLM((4, 4), schedule=SOMSchedule(epochs=5), seed=0),
         "LLM 3x3 degree 2": lambda: LLM((3, 3), degree=2, schedule=SOMSchedule(epochs=5), seed=0),

@@ -71,8 +71,8 @@ def error_stats(robot, theta: torch.Tensor, targets: torch.Tensor) -> dict:
 
 SEED_MODELS = {
     "LMN-global": lambda q, seed: models.LMN(q, seed=seed, fitting="global"),
-    "LMN": lambda q, seed: models.LMN(q, seed=seed),
-    "RBFN": lambda q, seed: models.RBFN(q, seed=seed),
+    "LMN": lambda q, seed: models.LMN(q, seed=seed, fitting="local"),
+    "RBFN": lambda q, seed: models.RBFN(q, seed=seed, width_factor=1.0),
 }
 
 
