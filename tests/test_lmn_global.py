@@ -53,7 +53,7 @@ def test_global_fit_reproduces_affine_maps(seed):
 def test_global_fit_beats_local_fit_on_the_planar_arm():
     x, theta = _planar_data(800)
     xt, tt = _planar_data(200, seed=1)
-    local = LMN(30, seed=0).fit(x, theta)
+    local = LMN(30, seed=0, fitting="local").fit(x, theta)
     joint = LMN(30, seed=0, fitting="global").fit(x, theta)
     assert ((joint(xt) - tt) ** 2).mean() < ((local(xt) - tt) ** 2).mean()
 

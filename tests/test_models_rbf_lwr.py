@@ -42,9 +42,9 @@ def test_rbfn_one_centre_per_sample_equals_reference():
     np.testing.assert_allclose(model(torch.from_numpy(queries)).numpy(), expected, rtol=1e-7, atol=1e-8)
 
 
-def test_rbfn_default_width_follows_study_rule():
+def test_rbfn_study_width_follows_study_rule():
     x, theta = _data()
-    model = RBFN(9, seed=1).fit(x, theta)
+    model = RBFN(9, width_factor=1.0, seed=1).fit(x, theta)
     c = model.centers_
     dmax = max(float((c[i] - c[j]).norm()) for i in range(9) for j in range(9))
     assert float(model.width_) == pytest.approx(dmax / math.sqrt(2 * 9), rel=1e-12)
@@ -98,7 +98,8 @@ def test_affine_maps_are_reproduced(a, b, seed):
     expected = queries @ amat + torch.tensor(b, dtype=torch.float64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # tiny cells are expected at Q = 6
-        models = [LMN(6, seed=seed), LWR(), LWR(bandwidth=0.2, cutoff=0.3), LWR(weighted=False, cutoff=0.5)]
+        models = [LMN(6, fitting="local", seed=seed), LMN(6, seed=seed), LWR(bandwidth_factor=1.0),
+                  LWR(bandwidth=0.2, cutoff=0.3), LWR(bandwidth_factor=1.0, weighted=False, cutoff=0.5)]
         for model in models:
             torch.testing.assert_close(model.fit(x, theta)(queries), expected, rtol=0, atol=1e-8)
 
@@ -183,9 +184,9 @@ def test_lwr_degree_and_factor_survive_a_state_round_trip():
     torch.testing.assert_close(model(x[:20]), LWR(bandwidth_factor=0.7, cutoff=0.05).fit(x, theta)(x[:20]))
 
 
-def test_lwr_default_bandwidth_is_input_std():
+def test_lwr_study_bandwidth_is_input_std():
     x, theta = _data(n=120, m=3)
-    model = LWR().fit(x, theta)
+    model = LWR(bandwidth_factor=1.0).fit(x, theta)
     np.testing.assert_allclose(model.bandwidth_.numpy(), x.numpy().std(0, ddof=1), rtol=1e-12)
     queries = x[:4] + 0.01
     expected = _lwr_reference(x.numpy(), theta.numpy(), queries.numpy(), x.numpy().std(0, ddof=1), 0.0, True)
@@ -198,8 +199,8 @@ def test_lwr_sample_order_does_not_matter(seed, cutoff):
     x, theta = _data(n=50)
     perm = torch.randperm(50, generator=torch.Generator().manual_seed(seed))
     queries = torch.rand(5, 2, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
-    a = LWR(cutoff=cutoff).fit(x, theta)(queries)
-    b = LWR(cutoff=cutoff).fit(x[perm], theta[perm])(queries)
+    a = LWR(bandwidth_factor=1.0, cutoff=cutoff).fit(x, theta)(queries)
+    b = LWR(bandwidth_factor=1.0, cutoff=cutoff).fit(x[perm], theta[perm])(queries)
     torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
@@ -219,7 +220,7 @@ def test_lwr_cutoff_too_high_falls_back_without_nan():
 
 def test_lwr_mean_weight_and_cutoff_grid():
     x, theta = _data(n=60)
-    model = LWR().fit(x, theta)
+    model = LWR(bandwidth_factor=1.0).fit(x, theta)
     queries = x[:10] + 0.01
     sigma = x.numpy().std(0, ddof=1)
     w = np.exp(-0.5 * (((x.numpy()[None] - queries.numpy()[:, None]) / sigma) ** 2).sum(-1))

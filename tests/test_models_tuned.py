@@ -125,7 +125,7 @@ def test_lmn_global_ridge_equals_the_augmented_least_squares(bias):
 def test_lmn_local_ridge_shrinks_each_cell_towards_the_global_slopes():
     x, t = planar()
     ridge = 0.3
-    model = LMN(5, ridge=ridge, seed=0).fit(x, t)
+    model = LMN(5, ridge=ridge, fitting="local", seed=0).fit(x, t)
     c = model.centers_
     labels = ((x[:, None] - c[None]) ** 2).sum(-1).argmin(1)
     glob = torch.linalg.lstsq(torch.cat([torch.ones(len(x), 1, dtype=x.dtype), x], 1), t).solution
@@ -137,7 +137,7 @@ def test_lmn_local_ridge_shrinks_each_cell_towards_the_global_slopes():
         pen = torch.diag(torch.tensor([0.0, ridge * float(s), ridge * float(s)], dtype=x.dtype))
         delta = torch.linalg.solve(a.T @ a + pen, a.T @ (ti - a @ prior))
         torch.testing.assert_close(model.coef_[i], prior + delta, rtol=1e-8, atol=1e-10)
-    huge = LMN(5, ridge=1e6, seed=0).fit(x, t)
+    huge = LMN(5, ridge=1e6, fitting="local", seed=0).fit(x, t)
     torch.testing.assert_close(huge.coef_[:, 1:], glob[1:].expand(5, -1, -1), rtol=0, atol=1e-3)
 
 
@@ -160,7 +160,7 @@ def test_width_factor_and_ridge_must_be_numbers(cls):
 
 # ---------------------------------------------------------------------------------------------- fit refits once
 @pytest.mark.parametrize("make", [lambda: RBFN(10, width_factor=2.0, ridge=1e-6, seed=3),
-                                  lambda: LMN(8, seed=3), lambda: LMN(8, fitting="global", ridge=1e-6, seed=3)])
+                                  lambda: LMN(8, fitting="local", seed=3), lambda: LMN(8, fitting="global", ridge=1e-6, seed=3)])
 def test_fit_equals_start_and_step_until_converged(make):
     x, t = planar()
     fitted = make().fit(x, t)
