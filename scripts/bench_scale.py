@@ -41,7 +41,7 @@ import torch
 # name -> (constructor source, order of the fit in N, order of a query in N).
 MODELS = {
     "RBFN": ("RBFN(50, max_iter=ITER, tol=0.0, seed=0)", 1, 0),
-    "LMN": ("LMN(50, max_iter=ITER, tol=0.0, seed=0)", 1, 0),
+    "LMN": ("LMN(50, fitting=\"local\", max_iter=ITER, tol=0.0, seed=0)", 1, 0),  # the study's fit, as measured
     "LLM": ("LLM((8, 8), schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
     "KSOM": ("KSOM((8, 8), k=8, schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
     "CP": ("CP((8, 8), schedule=SOMSchedule(epochs=EPOCHS), seed=0)", 1, 0),
