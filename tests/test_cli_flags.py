@@ -39,8 +39,10 @@ def test_study_names_the_end_link_flag(fork, tmp_path, capsys):
     assert "pass --end-link" in line and "end_link" not in line
 
 
-@pytest.mark.parametrize("extra, flags", [([], ["--end-link"]),
-                                          (["--base-link", "left", "--end-link", "right"], ["--base-link", "--end-link"])])
+@pytest.mark.parametrize("extra, flags", [
+    ([], ["--end-link"]),
+    (["--base-link", "left", "--end-link", "right"], ["--base-link", "--end-link"]),
+])
 def test_ik_fit_names_the_link_flags(fork, tmp_path, capsys, extra, flags):
     code = main(["ik", "fit", "--robot", fork, *extra, "--out", str(tmp_path / "a.pt")])
     line = _one_error(code, capsys.readouterr().err).replace(fork, "URDF")

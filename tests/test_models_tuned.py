@@ -160,7 +160,8 @@ def test_width_factor_and_ridge_must_be_numbers(cls):
 
 # ---------------------------------------------------------------------------------------------- fit refits once
 @pytest.mark.parametrize("make", [lambda: RBFN(10, width_factor=2.0, ridge=1e-6, seed=3),
-                                  lambda: LMN(8, fitting="local", seed=3), lambda: LMN(8, fitting="global", ridge=1e-6, seed=3)])
+                                  lambda: LMN(8, fitting="local", seed=3),
+                                  lambda: LMN(8, fitting="global", ridge=1e-6, seed=3)])
 def test_fit_equals_start_and_step_until_converged(make):
     x, t = planar()
     fitted = make().fit(x, t)
