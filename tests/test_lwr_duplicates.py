@@ -40,8 +40,8 @@ def test_neighbour_lists_on_duplicates_equal_the_dense_path():
     _, x, theta = duplicate_heavy()
     queries = torch.rand(40, 3, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
     for cutoff in (0.0, 1e-4):  # every query keeps at least 4 distinct points: all fits are well posed
-        tree = LWR(cutoff=cutoff, search="tree").fit(x, theta)
-        dense = LWR(cutoff=cutoff, search="dense").fit(x, theta)
+        tree = LWR(cutoff=cutoff, bandwidth_factor=1.0, search="tree").fit(x, theta)
+        dense = LWR(cutoff=cutoff, bandwidth_factor=1.0, search="dense").fit(x, theta)
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             got, expected = tree(queries), dense(queries)

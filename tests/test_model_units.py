@@ -29,9 +29,9 @@ def planar_data(n=600, seed=0):
 
 
 MODELS = {
-    "LMN-local": lambda: LMN(12, seed=0),
+    "LMN-local": lambda: LMN(12, seed=0, fitting="local"),
     "LMN-global": lambda: LMN(6, seed=0, fitting="global"),
-    "LMN-ridge": lambda: LMN(12, seed=0, ridge=1e-3),
+    "LMN-ridge": lambda: LMN(12, seed=0, fitting="local", ridge=1e-3),
     "LLM": lambda: LLM((3, 3), schedule=SOMSchedule(epochs=4), seed=0),
     "LLM-quadratic": lambda: LLM((2, 2), degree=2, schedule=SOMSchedule(epochs=4), seed=0),
 }
