@@ -218,6 +218,9 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
     eaik = _eaik_robot(urdf_text, robot)
     lo, hi = (t.numpy() for t in robot.joint_limits.unbind(-1))
     start = time.perf_counter()
+    solver.solve_all(target[:2], max_solutions=8)  # builds the sibling table (once per solver)
+    table_s = time.perf_counter() - start
+    start = time.perf_counter()
     sol = solver.solve_all(target, max_solutions=8)
     theta, valid = sol.theta, sol.converged
     all_us = (time.perf_counter() - start) / target.shape[0] * 1e6
@@ -265,6 +268,7 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
             mine = float((near.theta[i] - q[i]).norm())
             nearest_ok += bool(near.converged[i]) and mine <= best + 1e-6
     return {
+        "sibling_table_s": table_s,
         "near_is_nearest": nearest_ok / max(counted, 1),
         "torchik_near_us": near_us,
         "recall": found / max(total, 1),

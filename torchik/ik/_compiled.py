@@ -787,3 +787,33 @@ def distinct(theta, valid, angular, separation: float, slots: int) -> tuple:
     _distinct(np.ascontiguousarray(theta), np.ascontiguousarray(valid), np.ascontiguousarray(angular),
               float(separation), index, kept)
     return index, kept
+
+
+@njit(cache=True, nogil=True)
+def _rigid_ok(goals, tol):
+    """Whether every ``goals[b]`` is finite with an orthonormal, right-handed rotation and last row 0 0 0 1."""
+    for b in range(goals.shape[0]):
+        g = goals[b]
+        for i in range(4):
+            for j in range(4):
+                if not math.isfinite(g[i, j]):
+                    return False
+        for i in range(3):
+            for j in range(3):
+                d = g[0, i] * g[0, j] + g[1, i] * g[1, j] + g[2, i] * g[2, j] - (1.0 if i == j else 0.0)
+                if not abs(d) <= tol:
+                    return False
+        cx = g[1, 0] * g[2, 1] - g[2, 0] * g[1, 1]
+        cy = g[2, 0] * g[0, 1] - g[0, 0] * g[2, 1]
+        cz = g[0, 0] * g[1, 1] - g[1, 0] * g[0, 1]
+        if not cx * g[0, 2] + cy * g[1, 2] + cz * g[2, 2] > 0.0:
+            return False
+        if not (abs(g[3, 0]) <= tol and abs(g[3, 1]) <= tol and abs(g[3, 2]) <= tol and abs(g[3, 3] - 1.0) <= tol):
+            return False
+    return True
+
+
+def rigid_ok(goals, tol: float) -> bool:
+    """Whether every pose ``[B, 4, 4]`` is a finite rigid transform within ``tol`` (the fast path's check; the
+    message for a failure comes from :func:`torchik.ik.checks.check_pose_targets`)."""
+    return bool(_rigid_ok(goals, float(tol)))

@@ -286,7 +286,8 @@ class PoseIK(nn.Module):
         return self._records[key]
 
     def _version_key(self) -> tuple:
-        return tuple((t.data_ptr(), t._version) for t in (getattr(self, n + "_") for n in _TABLES)) + (self.settings,)
+        buffers = self._buffers  # not getattr: nn.Module's attribute lookup costs more than the whole check
+        return tuple((t.data_ptr(), t._version) for t in (buffers[n + "_"] for n in _TABLES)) + (self.settings,)
 
     def _compiled(self) -> _Records:
         key = ("compiled", self._version_key())
@@ -364,6 +365,12 @@ class PoseIK(nn.Module):
         """
         if near is not None:
             return self._solve_near(target, mask, near, "PoseIK.solve")
+        if (
+            mask is None and isinstance(target, Tensor) and target.dtype == torch.float64 and target.ndim >= 2
+            and target.shape[-2:] == (4, 4) and self._backend != "torch" and _numba.ENV_ENABLED
+            and target.device.type == "cpu" and self.is_fitted
+        ):
+            return self._solve_compiled_full(target)
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
         dof = self.robot.dof
@@ -393,6 +400,38 @@ class PoseIK(nn.Module):
         inside = d2.to(flat.device) <= self._radius2(full).to(d2)
         sol = IKSolution(theta, ok, inside, pe, re, iters, seeds)
         return sol.to(flat.device).reshape(lead)
+
+    def _solve_compiled_full(self, target: Tensor) -> IKSolution:
+        """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
+        calls of the general path cost more than the kernel itself at batch 1)."""
+        from torchik.ik import _compiled as c
+        from torchik.ik.checks import RIGID_TOL
+
+        lead = tuple(target.shape[:-2])
+        g = np.ascontiguousarray(target.detach().numpy().reshape(-1, 4, 4))
+        if not c.rigid_ok(g, RIGID_TOL):
+            check_pose_targets(target, "PoseIK.solve")  # says what is wrong
+        n = g.shape[0]
+        if n == 0:
+            return IKSolution.empty(lead, self.robot.dof, target)
+        rec = self._compiled()
+        masks, partials = self._full_masks(n)
+        theta, ok, d2, iters, seeds, pe, re = c.solve(g, masks, partials, *rec)
+        inside = d2 <= self._radius2_full
+        sol = IKSolution(*(torch.from_numpy(a) for a in (theta, ok, inside, pe, re, iters, seeds)))
+        return sol if lead == (n,) else sol.reshape(lead)
+
+    def _full_masks(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        cached = self._records.get("full_masks")
+        if cached is None or cached[0].shape[0] < n:
+            size = max(n, 64)
+            cached = (np.ones((size, 6)), np.zeros(size, dtype=np.bool_))
+            self._records["full_masks"] = cached
+        return cached[0][:n], cached[1][:n]
+
+    @property
+    def _radius2_full(self) -> float:
+        return float(self.domain_radius_) ** 2
 
     def _refine_from(self, seeds: Tensor, goal: Tensor, m: Tensor, use: Tensor | None, stall: bool):
         """Seeds ``[B, M, dof]`` refined on the solver's backend: ``(theta, ok, steps, pos_err, rot_err)``."""

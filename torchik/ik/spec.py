@@ -170,6 +170,14 @@ class IKSettings:
         if not isinstance(self.relative, bool):
             raise TypeError(f"IKSettings: relative must be a bool, got {type(self.relative).__name__}")
 
+    def __hash__(self) -> int:
+        # computed once: solvers key their compiled records by the settings on every call
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            cached = hash(tuple(getattr(self, f.name) for f in fields(self)))
+            object.__setattr__(self, "_hash", cached)
+        return cached
+
     def replace(self, owner: str = "IKSettings", **changes) -> "IKSettings":
         """A copy with some settings changed (unknown names raise a ValueError naming ``owner``)."""
         unknown = sorted(set(changes) - {f.name for f in fields(self)})
