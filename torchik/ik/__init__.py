@@ -32,8 +32,13 @@ class LearnedIK:
         return HybridIK(model, robot, **kwargs)
 
     @staticmethod
-    def fit(robot, *, n_samples=None, seed=0, **kwargs):
+    def fit(robot, *, task="pose", n_samples=None, seed=0, model=None, **kwargs):
         _deprecated("LearnedIK.fit(robot)", "PoseIK(robot, samples=..., seed=...).fit()")
+        if task not in ("pose", "position"):
+            raise ValueError(f"LearnedIK.fit: task must be 'pose' or 'position', got {task!r}")
+        if model is not None:
+            raise TypeError("LearnedIK.fit: model= is no longer taken; PoseIK(robot, prototypes=Q) sets the seed model")
+        # PoseIK answers both kinds of target: poses [..., 4, 4] and positions [..., 3] (position only)
         return PoseIK(robot, samples=n_samples, seed=seed, **kwargs).fit()
 
     @staticmethod
