@@ -106,17 +106,8 @@ def _chain_difference(saved: dict, robot: Robot) -> str | None:
     return None
 
 
-class PathSolution(NamedTuple):
-    """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]`` and ``jump [..., N]``."""
-
-    theta: Tensor
-    converged: Tensor
-    in_domain: Tensor
-    pos_err: Tensor
-    rot_err: Tensor
-    iterations: Tensor
-    seeds: Tensor
-    jump: Tensor
+PathSolution = NamedTuple("PathSolution", [*IKSolution.__annotations__.items(), ("jump", Tensor)])
+PathSolution.__doc__ = """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]`` and ``jump [..., N]``."""
 
 
 class PoseIK(nn.Module):
@@ -491,11 +482,13 @@ class PoseIK(nn.Module):
             turns = torch.round((q - theta) / (2 * math.pi))
         return theta
 
+    def _joint_diff(self, a: Tensor, b: Tensor) -> Tensor:
+        """``a − b`` with continuous joints wrapped (the only joints whose θ and θ ± 2π are one configuration)."""
+        return _torch.angular_difference(a, b, _torch.bounds(self.robot, a.dtype, a.device).wrap)
+
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         """Joint-space distance (Euclidean; continuous joints wrapped)."""
-        wrap = torch.tensor([t == "continuous" for t in self.robot.joint_types], device=a.device)
-        diff = torch.where(wrap, torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi, a - b)
-        return diff.norm(dim=-1)
+        return self._joint_diff(a, b).norm(dim=-1)
 
     def _solve_near(self, target, mask, near, owner: str) -> IKSolution:
         """:meth:`solve` with ``near``: ``q`` is the first seed; an answer from it within ``near_accept`` of ``q`` is
@@ -603,9 +596,8 @@ class PoseIK(nn.Module):
         return sol._replace(theta=theta.reshape(*lead, dof), pos_err=pe.reshape(lead), rot_err=re.reshape(lead))
 
     def _joint_step(self, a: Tensor, b: Tensor) -> Tensor:
-        wrap = torch.tensor([t == "continuous" for t in self.robot.joint_types], device=a.device)
-        diff = torch.where(wrap, torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi, a - b)
-        return diff.abs().amax(-1)
+        """Largest joint move (continuous joints wrapped)."""
+        return self._joint_diff(a, b).abs().amax(-1)
 
     def _radius2(self, full: Tensor) -> Tensor:
         r = torch.where(full.cpu(), self.domain_radius_.cpu(), self.position_radius_.cpu()) ** 2
