@@ -396,6 +396,17 @@ class Robot:
         )
 
     @property
+    def geometric(self) -> Robot:
+        """The chain alone, without a learned correction: the robot itself (a calibrated robot's corrected URDF)."""
+        return self
+
+    @property
+    def joint_map(self):
+        """None: the poses are the chain's at the readings (a calibrated robot's learned correction otherwise,
+        :class:`torchik.calibration.JointResidual`)."""
+        return None
+
+    @property
     def has_ik(self) -> bool:
         """Whether :meth:`ik` (closed form) is available."""
         return self._ik_solver is not None
@@ -827,19 +838,40 @@ def _quiet():
         logger.setLevel(level)
 
 
-def _read_urdf(path: Path) -> bytes:
-    """The kinematic part of the file: its ``<link>`` names and ``<joint>`` elements, re-serialised.
+def _read_urdf(path: Path, data: bytes | None = None) -> bytes:
+    """The kinematic part of the file (or of ``data``, the file's text, read from elsewhere): its ``<link>``
+    names and ``<joint>`` elements, re-serialised.
 
     The file must parse as XML with a ``<robot>`` root and no entity declarations. Everything else (visuals,
     inertias, ``<gazebo>``, ``<transmission>``, ...) is dropped, so the parsers behind us never trip over it.
     """
+    where = f"URDF file {str(path)!r}"
+    if data is None:
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            raise ValueError(f"load_robot: cannot read {where}: {err}") from None
+    root = parse_urdf_xml(data, path)
+    for child in list(root):
+        if child.tag == "link":
+            for part in list(child):
+                child.remove(part)
+        elif child.tag != "joint":
+            root.remove(child)
+    from lxml import etree
+
+    return etree.tostring(root)
+
+
+def parse_urdf_xml(data: bytes, path: Path):
+    """The ``<robot>`` element of a URDF's text (lxml), parsed safely: no entities, no network, no DTD.
+
+    Raises:
+        ValueError: If the text is not XML, declares entities or has another root; the message names ``path``.
+    """
     from lxml import etree
 
     where = f"URDF file {str(path)!r}"
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise ValueError(f"load_robot: cannot read {where}: {err}") from None
     # Entities are never expanded: external ones read other files (XXE), nested ones explode (entity bombs).
     parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False)
     try:
@@ -851,13 +883,7 @@ def _read_urdf(path: Path) -> bytes:
         raise ValueError(f"load_robot: {where} declares XML entities (<!ENTITY ...>), which torchik refuses")
     if not isinstance(root.tag, str) or etree.QName(root).localname != "robot":
         raise ValueError(f"load_robot: {where} has root element <{root.tag}>, expected <robot>")
-    for child in list(root):
-        if child.tag == "link":
-            for part in list(child):
-                child.remove(part)
-        elif child.tag != "joint":
-            root.remove(child)
-    return etree.tostring(root)
+    return root
 
 
 def _parse_urdf(data: bytes, path: Path) -> yourdfpy.URDF:
@@ -1107,7 +1133,27 @@ def load_robot(
             raise ValueError(
                 f"load_robot: {name_str!r} is neither a built-in robot {list(BUILTIN_ROBOTS)} nor a URDF file"
             )
-    data = _read_urdf(path)
+    return _robot_from_urdf(
+        _read_urdf(path), path, builtin_name=name_str if builtin else None, base_link=base_link, end_link=end_link,
+        dtype=dtype, device=device,
+    )
+
+
+def _robot_from_urdf(
+    data: bytes,
+    path: Path,
+    *,
+    builtin_name: str | None,
+    base_link: str | None,
+    end_link: str | None,
+    dtype: torch.dtype,
+    device: torch.device,
+    task_dim: int | None = None,
+) -> Robot:
+    """:func:`load_robot` from the kinematic XML ``data`` (:func:`_read_urdf`) of the file ``path`` (a label);
+    ``task_dim`` overrides the rule (2 for the planar arm, else 3)."""
+    builtin = builtin_name is not None
+    name_str = builtin_name if builtin else str(path)
     model = _parse_urdf(data, path)
     _check_joints(model, path)
     base_link, end_link, path_joints = _serial_path(model, path, base_link, end_link)
@@ -1135,7 +1181,7 @@ def load_robot(
         joint_types=tuple(j.type for j in actuated),
         joint_limits=limits,
         reach=_reach(path_joints),
-        task_dim=2 if name_str == "planar2r" else 3,
+        task_dim=task_dim or (2 if name_str == "planar2r" else 3),
         base_link=base_link,
         end_link=end_link,
         urdf_path=path,
