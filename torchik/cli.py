@@ -112,6 +112,7 @@ def _add_delegated(subparsers, lightning: tuple[str, ...]) -> None:
     # Listed for ``torchik --help``; main() hands these command lines over before argparse sees them.
     subparsers.add_parser("study", help="the reference study's protocol, report and figures (torchik study -h)")
     subparsers.add_parser("ik", help="fit and test a pose IK solver for a URDF (torchik ik fit -h)")
+    subparsers.add_parser("calibrate", help="identify the arm from measured poses (torchik calibrate -h)")
     for name in lightning:
         subparsers.add_parser(name, help=f"LightningCLI {name} from a YAML config (torchik {name} -h)")
 
@@ -191,6 +192,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from torchik.ik_cli import main as ik_main
 
         return ik_main(argv[1:])
+    if argv and argv[0] == "calibrate":
+        from torchik.calibrate_cli import main as calibrate_main
+
+        return calibrate_main(argv[1:])
     own = bool(argv) and argv[0] in _REGISTRARS
     if argv and not own and argv[0] in _lightning_subcommands():
         cached = _help_cache(argv)

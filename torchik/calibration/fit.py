@@ -27,7 +27,7 @@ from torch import Tensor
 
 from torchik.calibration.chain import ChainModel, rotation_vector
 from torchik.calibration.report import CalibrationReport
-from torchik.calibration.residual import JointResidual
+from torchik.calibration.residual import JointResidual, lmn_basis as _lmn_basis
 from torchik.calibration.robot import CalibratedRobot, corrected_urdf
 from torchik.models.base import LocalModel
 from torchik.robots import Robot, _read_urdf, _robot_from_urdf
@@ -169,14 +169,16 @@ def _errors(robot: Robot, theta: Tensor, poses: Tensor, full: bool) -> tuple[np.
 
 
 # ---------------------------------------------------------------------------------------------------- geometric
-def _structure(model: ChainModel, robot: Robot, full: bool, weight: float, seed: int) -> tuple[Tensor, Tensor]:
-    """The identifiable subspace ``V [P, r]`` of the chain (from well-spread nominal configurations) and its
-    singular values."""
+def _structure(model: ChainModel, robot: Robot, full: bool, weight: float, seed: int,
+               p: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The identifiable subspace ``V [P, r]`` of the chain corrected by ``p`` (default none), from well-spread
+    configurations, and its singular values."""
     g = torch.Generator().manual_seed(seed + 7919)
     lo, hi = robot.joint_limits.to(torch.float64).unbind(-1)
     theta = lo + (hi - lo) * torch.rand(_STRUCTURE_SAMPLES, robot.dof, generator=g, dtype=torch.float64)
-    poses = robot.fk_pose(theta)
-    jac = _Problem(model, theta, poses, full, weight).jacobian(torch.zeros(model.n_params, dtype=torch.float64))
+    p = torch.zeros(model.n_params, dtype=torch.float64) if p is None else p
+    poses = model.forward(theta, p[None])[0]
+    jac = _Problem(model, theta, poses, full, weight).jacobian(p)
     _, s, vh = torch.linalg.svd(jac, full_matrices=False)
     rank = int((s > _RANK_RTOL * s[0]).sum())
     return vh[:rank].T.contiguous(), s[:rank]
@@ -237,16 +239,6 @@ def _geometric_robot(nominal: Robot, nominal_text: bytes, model: ChainModel, p: 
 
 
 # ---------------------------------------------------------------------------------------------------- residual
-def _lmn_basis(model, features: Tensor) -> Tensor:
-    """The LMN's basis ``φ [N, Q (1 + F)]``: its prediction is ``φ @ coef_.reshape(Q (1 + F), n)``."""
-    from torchik.models.rbfn import normalized_basis
-
-    c = model.centers_
-    z = normalized_basis(features, c, model.width_)  # [N, Q]
-    local = torch.cat([torch.ones_like(features[:, None, :1]).expand(-1, c.shape[0], 1), features[:, None, :] - c], -1)
-    return (z[:, :, None] * local).reshape(features.shape[0], -1)
-
-
 class _Joint:
     """The linearised joint problem at the identified geometry: geometric increments ``Δz`` and the residual
     model's weights ``W`` explain the remaining errors, ``res0 + A Δz − J_i Wᵀ φ_i ≈ 0`` per sample."""
@@ -428,6 +420,17 @@ def calibrate(
             "as parameters), more for accuracy (hundreds)"
         )
     state = _fit_geometric(nominal, model, v, theta[train], poses[train], full, weight, max_iter, None, owner)
+    # A direction the nominal arm hides can show on the identified one (a tool point moved off the last axis makes
+    # that joint's offset visible in positions): the subspace is taken again there, and the fit continues in it.
+    for _ in range(2):
+        v_new, _ = _structure(model, nominal, full, weight, seed, state["p"])
+        if v_new.shape[1] <= v.shape[1]:
+            break
+        v = v_new
+        more = _fit_geometric(nominal, model, v, theta[train], poses[train], full, weight, max_iter, state["p"], owner)
+        more["iterations"] += state["iterations"]
+        more["cost"] = state["cost"] + more["cost"][1:]
+        state = more
     return _finish(nominal, text, model, v, state, theta, poses, full, weight, train, hold, residual, seed, start,
                    owner)
 

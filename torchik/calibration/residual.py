@@ -21,7 +21,27 @@ from torch import Tensor, nn
 
 from torchik.models.base import LocalModel
 
-__all__ = ["JointResidual"]
+__all__ = ["JointResidual", "lmn_basis"]
+
+
+def _is_lmn(model) -> bool:
+    from torchik.models import LMN
+
+    return isinstance(model, LMN) and model.bias
+
+
+def lmn_basis(model, features: Tensor) -> Tensor:
+    """An affine LMN's basis ``φ [N, Q (1 + F)]``, ``φ_(i, ·) = z_i(x) [1; x − c_i]``: its prediction is
+    ``φ @ coef_.reshape(Q (1 + F), n)``, linear in the coefficients (which is how calibration fits them)."""
+    from torchik.models.rbfn import normalized_basis
+
+    c = model.centers_.to(features)
+    z = normalized_basis(features, c, model.width_.to(features))  # [N, Q]
+    ones = torch.ones_like(features[:, None, :1]).expand(-1, c.shape[0], 1)
+    return (z[:, :, None] * torch.cat([ones, features[:, None, :] - c], -1)).reshape(features.shape[0], -1)
+
+
+_lmn_basis = lmn_basis
 
 _FD_STEP = 1e-6
 
@@ -53,17 +73,21 @@ class JointResidual(nn.Module):
         """Model inputs of readings ``[..., dof] -> [..., F]`` (readings clipped to the measured box first)."""
         lower, upper = self.lower.to(theta), self.upper.to(theta)
         clipped = torch.minimum(torch.maximum(theta, lower), upper)
+        prismatic = [j for j, t in enumerate(self.joint_types) if t == "prismatic"]
+        angular = [j for j, t in enumerate(self.joint_types) if t != "prismatic"]
+        continuous = [j for j, t in enumerate(self.joint_types) if t == "continuous"]
+        # a continuous joint is not clipped: sin and cos are periodic and bounded
+        q = clipped if not continuous else clipped.index_copy(-1, torch.tensor(continuous, device=theta.device),
+                                                             theta[..., continuous])
         parts = []
-        for j, kind in enumerate(self.joint_types):
-            q = clipped[..., j]
-            if kind == "prismatic":
-                half = ((upper[j] - lower[j]) / 2).clamp_min(1e-12)
-                parts.append((q - (upper[j] + lower[j]) / 2) / half)
-            else:
-                # a continuous joint measured over its whole turn needs no clipping; wrap keeps sin/cos exact
-                q = theta[..., j] if kind == "continuous" else q
-                parts += [torch.sin(q), torch.cos(q)]
-        return torch.stack(parts, -1)
+        if angular:
+            qa = q[..., angular]
+            parts += [torch.sin(qa), torch.cos(qa)]
+        if prismatic:
+            mid = (upper[prismatic] + lower[prismatic]) / 2
+            half = ((upper[prismatic] - lower[prismatic]) / 2).clamp_min(1e-12)
+            parts.append((q[..., prismatic] - mid) / half)
+        return torch.cat(parts, -1)
 
     def _model_for(self, like: Tensor) -> LocalModel:
         key = (like.dtype, like.device)
@@ -83,16 +107,23 @@ class JointResidual(nn.Module):
         flat = theta.reshape(-1, theta.shape[-1])
         if flat.shape[0] == 0:
             return torch.zeros_like(theta)
-        out = self._model_for(flat)(self.features(flat)) * self.scale.to(flat)
-        return out.reshape(*lead, -1)
+        model = self._model_for(flat)
+        feats = self.features(flat)
+        if _is_lmn(model):
+            # the LMN's own sum, Σ_i z_i(x) coef_iᵀ [1; x − c_i], as one basis product (a tenth of its general path)
+            out = _lmn_basis(model, feats) @ model.coef_.reshape(-1, model.coef_.shape[-1])
+        else:
+            out = model(feats)
+        return (out * self.scale.to(flat)).reshape(*lead, -1)
 
     def joint_map(self, theta: Tensor) -> Tensor:
         """``φ = θ + Δq(θ)``: the joints of the geometric model at readings ``θ``."""
         return theta + self(theta)
 
-    def inverse(self, phi: Tensor, iterations: int = 3) -> Tensor:
+    def inverse(self, phi: Tensor, iterations: int = 2) -> Tensor:
         """Readings ``θ`` with ``θ + Δq(θ) = φ``, by fixed-point iteration (``Δq`` changes by about 1e-3 of a step in
-        θ, so each iteration gains three digits; differentiable with respect to ``phi``)."""
+        θ, so each iteration gains three digits: two leave ~1e-9 rad of a 1e-3 rad correction; differentiable with
+        respect to ``phi``)."""
         theta = phi
         for _ in range(iterations):
             theta = phi - self(theta)

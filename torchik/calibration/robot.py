@@ -126,7 +126,7 @@ class CalibratedRobot(Robot):
         them; visuals and everything else kept). The learned residual cannot be written into a URDF.
 
         Raises:
-            FileExistsError: If ``path`` exists and ``overwrite`` is False.
+            ValueError: If ``path`` exists and ``overwrite`` is False, or its folder does not exist.
         """
         from torchik.ik.pose import check_output_path
 
@@ -141,7 +141,7 @@ class CalibratedRobot(Robot):
         report's numbers) to one file, atomically; :func:`load_calibration` reads it without the nominal file.
 
         Raises:
-            FileExistsError: If ``path`` exists and ``overwrite`` is False.
+            ValueError: If ``path`` exists and ``overwrite`` is False, or its folder does not exist.
         """
         from torchik.ik.pose import atomic_torch_save, check_output_path
 

@@ -168,6 +168,10 @@ class PoseIK(nn.Module):
         if options:
             settings = settings.replace("PoseIK", **options)
         self.robot = robot
+        # The engine works on the chain; a calibrated robot's learned joint correction is applied at the edges
+        # (readings in, readings out; see _readings). Kept out of nn.Module's registry: not part of the state.
+        self.__dict__["_kin"] = robot.geometric
+        self.__dict__["_map"] = robot.joint_map
         self.prototypes = prototypes
         self.samples = samples
         self.seed = seed
@@ -197,7 +201,7 @@ class PoseIK(nn.Module):
     @property
     def length(self) -> float:
         """``L``, the arm's reach: the scale of positions in the algorithm."""
-        return float(self.robot.reach)
+        return float(self._kin.reach)
 
     def _check_fitted(self, owner: str) -> None:
         if not self.is_fitted:
@@ -223,7 +227,7 @@ class PoseIK(nn.Module):
         """
         from torchik.quantizers import KMeans
 
-        robot = self.robot.to(dtype=torch.float64, device="cpu")
+        robot = self._kin.to(dtype=torch.float64, device="cpu")
         dof = robot.dof
         lo, hi = robot.joint_limits.unbind(-1)
         if theta is None:
@@ -273,7 +277,7 @@ class PoseIK(nn.Module):
         if key not in self._records:
             master = _torch.Tables(*(getattr(self, n + "_") for n in _TABLES))
             self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
-            self._records[key] = (master.to(dtype, device), _torch.bounds(self.robot, dtype, device))
+            self._records[key] = (master.to(dtype, device), _torch.bounds(self._kin, dtype, device))
         return self._records[key]
 
     def _version_key(self) -> tuple:
@@ -295,7 +299,7 @@ class PoseIK(nn.Module):
                 arr(t.radius), arr(t.start, np.int64), int((t.start[1:] - t.start[:-1]).max()), arr(t.restarts),
                 arr(t.sibling), arr(t.sibling_ok, np.bool_), arr(t.sibling_map),
             )
-            arm, params = compiled_arm(self.robot, s)
+            arm, params = compiled_arm(self._kin, s)
             self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
             self._records[key] = _Records(tables, arm, params)
         return self._records[key]
@@ -354,6 +358,12 @@ class PoseIK(nn.Module):
         Raises:
             TypeError, ValueError: For bad targets or masks; NotFittedError before :meth:`fit`.
         """
+        if self._map is None:
+            return self._solve_chain(target, mask, near)
+        sol = self._solve_chain(target, mask, self._chain_joints(near, "near"))
+        return self._readings(sol, target, mask, "PoseIK.solve")
+
+    def _solve_chain(self, target: Tensor, mask: Tensor | None, near: Tensor | None) -> IKSolution:
         if near is not None:
             return self._solve_near(target, mask, near, "PoseIK.solve")
         if (
@@ -364,7 +374,7 @@ class PoseIK(nn.Module):
             return self._solve_compiled_full(target)
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
-        dof = self.robot.dof
+        dof = self._kin.dof
         if flat.shape[0] == 0:
             return IKSolution.empty(lead, dof, goal)
         partial = (m == 0).any(-1)
@@ -383,7 +393,7 @@ class PoseIK(nn.Module):
         else:
             tables, b = self._tables(flat.dtype, flat.device)
             parts = [
-                _torch.solve(self.robot, flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK],
+                _torch.solve(self._kin, flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK],
                              partial[i : i + _torch.CHUNK], tables, b, self.settings)
                 for i in range(0, flat.shape[0], _torch.CHUNK)
             ]
@@ -391,6 +401,45 @@ class PoseIK(nn.Module):
         inside = d2.to(flat.device) <= self._radius2(full).to(d2)
         sol = IKSolution(theta, ok, inside, pe, re, iters, seeds)
         return sol.to(flat.device).reshape(lead)
+
+    def _chain_joints(self, theta: object, name: str) -> object:
+        """Readings as the chain's joints, ``θ + Δq(θ)`` on a calibrated robot (bad input passes on, to be refused
+        with the engine's own message)."""
+        if self._map is None or not isinstance(theta, Tensor) or not theta.is_floating_point():
+            return theta
+        if theta.ndim == 0 or theta.shape[-1] != self._kin.dof or not bool(torch.isfinite(theta).all()):
+            return theta
+        with torch.no_grad():
+            return self._map.joint_map(theta)
+
+    def _readings(self, sol: IKSolution, target: Tensor, mask: Tensor | None, owner: str, slots: bool = False) -> IKSolution:
+        """The chain's answer ``φ`` as readings ``θ`` (``θ + Δq(θ) = φ``, within the limits) with the errors of the
+        calibrated robot at them; ``converged`` where those are within the tolerances (1e-3 of slack for the
+        inverse's rounding)."""
+        dof = self._kin.dof
+        flat = sol.theta.reshape(-1, dof)
+        if flat.shape[0] == 0:
+            return sol
+        valid = torch.isfinite(flat).all(-1)
+        b = _torch.bounds(self._kin, flat.dtype, flat.device)
+        with torch.no_grad():
+            theta = _torch.project(self._map.inverse(flat.nan_to_num(0.0)), b)
+            goal, m, _ = self._prepare(target, mask, owner)
+            goal, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
+            if slots:
+                k = flat.shape[0] // max(goal.shape[0], 1)
+                goal, m = goal.repeat_interleave(k, 0), m.repeat_interleave(k, 0)
+            partial = (m == 0).any(-1)
+            pe, re = _torch.final_error(self.robot, theta, goal, m, partial, b, bool(partial.any()))
+        tol, rot_tol = self.settings.position_tol(b.length), self.settings.rot_tol
+        ok = sol.converged.reshape(-1) & (pe <= tol * (1 + 1e-3)) & (re <= rot_tol * (1 + 1e-3))
+        nan = torch.full_like(pe, float("nan"))
+        theta = torch.where(valid[:, None], theta, flat)
+        lead = sol.converged.shape
+        return sol._replace(
+            theta=theta.reshape(*lead, dof), converged=ok.reshape(lead),
+            pos_err=torch.where(valid, pe, nan).reshape(lead), rot_err=torch.where(valid, re, nan).reshape(lead),
+        )
 
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
@@ -404,7 +453,7 @@ class PoseIK(nn.Module):
             check_pose_targets(target, "PoseIK.solve")  # says what is wrong
         n = g.shape[0]
         if n == 0:
-            return IKSolution.empty(lead, self.robot.dof, target)
+            return IKSolution.empty(lead, self._kin.dof, target)
         rec = self._compiled()
         masks, partials = self._full_masks(n)
         theta, ok, d2, iters, seeds, pe, re = c.solve(g, masks, partials, *rec)
@@ -437,22 +486,22 @@ class PoseIK(nn.Module):
             theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
             return theta.to(goal.dtype), ok, steps, pe.to(goal.dtype), re.to(goal.dtype)
         _, b = self._tables(goal.dtype, goal.device)
-        r = _torch.refine(self.robot, seeds, goal, m, partial, b, self.settings, stall=stall, use=use)
+        r = _torch.refine(self._kin, seeds, goal, m, partial, b, self.settings, stall=stall, use=use)
         return r.theta, r.converged, r.steps, r.pos_err, r.rot_err
 
     def _posture(self, theta, ok, q, goal, mask, pe, re):
         """Null-space posture for redundant targets (more joints than constrained components): ``posture_steps`` times,
         ``θ + (I − J⁺J)(q − θ)`` refined back onto the target, kept where it converges nearer to ``q``."""
-        dof = self.robot.dof
+        dof = self._kin.dof
         rows = (mask != 0).sum(-1)
         todo = ok & (rows < dof)
         if self.settings.posture_steps == 0 or not bool(todo.any()):
             return theta, pe, re
         idx = torch.nonzero(todo)[:, 0]
         th, g, mk, qq = theta[idx], goal[idx], mask[idx], q[idx]
-        b = _torch.bounds(self.robot, th.dtype, th.device)
+        b = _torch.bounds(self._kin, th.dtype, th.device)
         for _ in range(self.settings.posture_steps):
-            jac = self.robot.jacobian(th)
+            jac = self._kin.jacobian(th)
             rt = g[:, :3, :3].transpose(-1, -2)
             framed = torch.cat([rt @ jac[:, :3], rt @ jac[:, 3:]], dim=1)
             partial = (mk == 0).any(-1)
@@ -472,8 +521,8 @@ class PoseIK(nn.Module):
     def _nearest_copy(self, theta: Tensor, q: Tensor) -> Tensor:
         """Each revolute joint of ``theta [..., M, dof]`` moved by a multiple of 2π towards ``q [..., 1, dof]`` while it
         stays within its limits (limits wider than 2π hold several copies of one configuration)."""
-        lo, hi = self.robot.joint_limits.to(theta).unbind(-1)
-        revolute = torch.tensor([t == "revolute" for t in self.robot.joint_types], device=theta.device)
+        lo, hi = self._kin.joint_limits.to(theta).unbind(-1)
+        revolute = torch.tensor([t == "revolute" for t in self._kin.joint_types], device=theta.device)
         turns = torch.round((q - theta) / (2 * math.pi))
         for k in (turns, turns - torch.sign(turns)):
             moved = theta + 2 * math.pi * k
@@ -484,7 +533,7 @@ class PoseIK(nn.Module):
 
     def _joint_diff(self, a: Tensor, b: Tensor) -> Tensor:
         """``a − b`` with continuous joints wrapped (the only joints whose θ and θ ± 2π are one configuration)."""
-        return _torch.angular_difference(a, b, _torch.bounds(self.robot, a.dtype, a.device).wrap)
+        return _torch.angular_difference(a, b, _torch.bounds(self._kin, a.dtype, a.device).wrap)
 
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         """Joint-space distance (Euclidean; continuous joints wrapped)."""
@@ -495,13 +544,13 @@ class PoseIK(nn.Module):
         taken as it is; the other targets refine ``q`` and the whole ``solve_all`` seed list and answer with the
         converged solution nearest to ``q`` (revolute joints moved by 2π towards ``q`` where the limits allow)."""
         goal, m, lead = self._prepare(target, mask, owner)
-        dof = self.robot.dof
+        dof = self._kin.dof
         q = check_theta(near, dof, lead, owner, "near").to(goal.dtype).reshape(-1, dof)
         flat, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
         n = flat.shape[0]
         if n == 0:
             return IKSolution.empty(lead, dof, goal)
-        b = _torch.bounds(self.robot, flat.dtype, flat.device)
+        b = _torch.bounds(self._kin, flat.dtype, flat.device)
         q0 = _torch.project(q, b)
         theta, ok, steps, pe, re = self._refine_from(q0[:, None], flat, m, None, stall=False)
         theta, ok, steps, pe, re = theta[:, 0], ok[:, 0], steps[:, 0], pe[:, 0], re[:, 0]
@@ -557,11 +606,18 @@ class PoseIK(nn.Module):
         Returns:
             :class:`PathSolution`: the fields of :class:`IKSolution` ``[..., N]`` and ``jump [..., N]``.
         """
+        if self._map is None:
+            return self._solve_path_chain(target, q0, mask)
+        path = self._solve_path_chain(target, self._chain_joints(q0, "q0"), mask)
+        sol = self._readings(IKSolution(*path[:-1]), target, mask, "PoseIK.solve_path")
+        return PathSolution(*sol, path.jump)
+
+    def _solve_path_chain(self, target: Tensor, q0: Tensor, mask: Tensor | None) -> "PathSolution":
         owner = "PoseIK.solve_path"
         goal, m, lead = self._prepare(target, mask, owner)
         if len(lead) == 0:
             raise ValueError(f"{owner}: target must have a path axis, shape [..., N, 4, 4] or [..., N, 3]")
-        dof = self.robot.dof
+        dof = self._kin.dof
         q = check_theta(q0, dof, lead[:-1], owner, "q0").to(goal.dtype)
         steps = []
         prev = q
@@ -579,14 +635,14 @@ class PoseIK(nn.Module):
     def _polished(self, sol: IKSolution, goal: Tensor, mask: Tensor) -> IKSolution:
         """Converged answers taken a few undamped steps further, to rounding level (near a singular pose a 1e-6 m
         tolerance leaves 1e-4 rad in the joints; a path is then recovered to far better than that)."""
-        dof = self.robot.dof
+        dof = self._kin.dof
         flat, g, mk = sol.theta.reshape(-1, dof), goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
         ok = sol.converged.reshape(-1)
         if not bool(ok.any()):
             return sol
-        b = _torch.bounds(self.robot, flat.dtype, flat.device)
+        b = _torch.bounds(self._kin, flat.dtype, flat.device)
         tight = (1e3 * torch.finfo(flat.dtype).eps) ** 2
-        r = _torch.lm_rows(self.robot, flat[ok], g[ok], mk[ok], (mk[ok] == 0).any(-1), b, self.settings, stall=False,
+        r = _torch.lm_rows(self._kin, flat[ok], g[ok], mk[ok], (mk[ok] == 0).any(-1), b, self.settings, stall=False,
                            max_iter=POLISH_ITERATIONS, tol2=tight * self.length**2, rot_tol2=tight, damping=0.0)
         theta, pe, re = flat.clone(), sol.pos_err.reshape(-1).clone(), sol.rot_err.reshape(-1).clone()
         better = r.pos_err <= pe[ok]
@@ -620,11 +676,17 @@ class PoseIK(nn.Module):
             (the valid mask; valid solutions first, in seed order), ``pos_err``/``rot_err``/``iterations [..., S]``,
             ``in_domain [..., S]`` (the target's), ``seeds [..., S]`` (seeds refined for the target).
         """
+        sol = self._solve_all_chain(target, max_solutions, mask)
+        if self._map is None:
+            return sol
+        return self._readings(sol, target, mask, "PoseIK.solve_all", slots=True)
+
+    def _solve_all_chain(self, target: Tensor, max_solutions: int, mask: Tensor | None) -> IKSolution:
         if isinstance(max_solutions, bool) or not isinstance(max_solutions, int) or max_solutions < 1:
             raise ValueError(f"PoseIK.solve_all: max_solutions must be an int >= 1, got {max_solutions!r}")
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve_all")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
-        dof, s = self.robot.dof, max_solutions
+        dof, s = self._kin.dof, max_solutions
         if flat.shape[0] == 0:
             return IKSolution.empty((*lead, s), dof, goal)
         partial = (m == 0).any(-1)
@@ -635,7 +697,7 @@ class PoseIK(nn.Module):
             g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
             chunks.append(self._candidates(g, mk, pt))
         theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
-        b = _torch.bounds(self.robot, theta.dtype, theta.device)
+        b = _torch.bounds(self._kin, theta.dtype, theta.device)
         if self._use_compiled(flat):
             from torchik.ik import _compiled as c
 
@@ -659,7 +721,7 @@ class PoseIK(nn.Module):
         """Build the sibling table on first use (it costs a few seconds, which ``solve`` alone never needs)."""
         if self.sibling_.shape[1] == 0 and self.settings.siblings > 0 and self.settings.sibling_sources > 0:
             master = _torch.Tables(*(getattr(self, n + "_").detach().cpu() for n in _TABLES))
-            built = _torch.with_siblings(self.robot, master, self.settings)
+            built = _torch.with_siblings(self._kin, master, self.settings)
             device = self.feature_.device
             for name in ("sibling", "sibling_ok", "sibling_map"):
                 self.register_buffer(name + "_", getattr(built, name).to(device).contiguous())
@@ -681,8 +743,8 @@ class PoseIK(nn.Module):
             used = torch.from_numpy(use).sum(-1)
             return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), torch.from_numpy(d2).to(cast), used
         tables, b = self._tables(goal.dtype, goal.device)
-        seeds, use, d2 = _torch.all_seed_list(self.robot, goal, mask, partial, tables, b, self.settings)
-        r = _torch.refine(self.robot, seeds, goal, mask, partial, b, self.settings, stall=True, use=use,
+        seeds, use, d2 = _torch.all_seed_list(self._kin, goal, mask, partial, tables, b, self.settings)
+        r = _torch.refine(self._kin, seeds, goal, mask, partial, b, self.settings, stall=True, use=use,
                           skip=self.settings.skip_radius)
         return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, d2, use.sum(-1)
 
@@ -697,28 +759,30 @@ class PoseIK(nn.Module):
             - target: ``[..., 4, 4]`` or ``[..., 3]``
             - output: ``[..., dof]``
         """
-        sol = self.solve(target, mask=mask, near=near)
+        sol = self._solve_chain(target, mask, self._chain_joints(near, "near"))
         theta = sol.theta
         if theta.numel() == 0:
             return theta
         goal, m, lead = self._prepare(target, mask, "PoseIK.forward")
-        dof = self.robot.dof
+        dof = self._kin.dof
         with torch.no_grad():
             flat = theta.reshape(-1, dof)
             g, mk = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
             partial = (mk == 0).any(-1)
-            b = _torch.bounds(self.robot, flat.dtype, flat.device)
+            b = _torch.bounds(self._kin, flat.dtype, flat.device)
             tight = (1e3 * torch.finfo(flat.dtype).eps) ** 2
             polished = _torch.lm_rows(
-                self.robot, flat, g, mk, partial, b, self.settings, stall=False, max_iter=POLISH_ITERATIONS,
+                self._kin, flat, g, mk, partial, b, self.settings, stall=False, max_iter=POLISH_ITERATIONS,
                 tol2=tight * self.length**2, rot_tol2=tight, damping=0.0,
             ).theta.reshape(theta.shape)
             theta = torch.where(sol.converged[..., None], polished, theta)
-            jac = self.robot.jacobian(theta)
+            jac = self._kin.jacobian(theta)
             rt = g[:, :3, :3].transpose(-1, -2).reshape(*lead, 3, 3)
             framed = torch.cat([rt @ jac[..., :3, :], rt @ jac[..., 3:, :]], dim=-2)
             jac = torch.where(partial.reshape(*lead, 1, 1), framed, jac) * m[..., :, None]
-        return _ImplicitIK.apply(target, theta, jac, m)
+        theta = _ImplicitIK.apply(target, theta, jac, m)
+        # a calibrated robot: readings θ with θ + Δq(θ) = φ, differentiable through Δq
+        return theta if self._map is None else self._map.inverse(theta)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> None:
@@ -734,10 +798,10 @@ class PoseIK(nn.Module):
         self._check_fitted("PoseIK.save")
         target = check_output_path(path, overwrite, "PoseIK.save")
         tensors = {n: getattr(self, n + "_").detach().cpu() for n in _TABLES}
-        chain = _chain_description(self.robot)
+        chain = _chain_description(self._kin)
         state = {
             "format": _FORMAT,
-            "robot": self.robot.name,
+            "robot": self._kin.name,
             "chain": chain,
             "chain_digest": _digest(chain),
             "tensors": tensors,
