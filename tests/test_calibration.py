@@ -145,6 +145,16 @@ def test_learned_residual_beats_geometry_under_deflection(deflection_case):
     assert float(err["full"].median()) < 1e-4
 
 
+def test_residual_survives_the_file(deflection_case, tmp_path):
+    _, _, _, cal = deflection_case
+    cal.save(tmp_path / "full.pt")
+    loaded = load_calibration(tmp_path / "full.pt")
+    theta = uniform(cal, 30, 14)
+    assert loaded.residual is not None
+    assert torch.allclose(loaded.fk_pose(theta), cal.fk_pose(theta), atol=1e-14)
+    assert loaded.report.residual["model"] == "LMN"
+
+
 def test_calibrated_jacobian_and_gradient(deflection_case):
     _, _, _, cal = deflection_case
     theta = uniform(cal, 5, 12)

@@ -46,8 +46,14 @@ def run_example(name: str, *args: str, timeout: float = 300) -> str:
 
 def test_every_example_has_a_test():
     tested = {"model_in_torch_module.py", "sweep.py", "study_on_ray.py", "pose_ik_urdf.py", "ik_path.py",
-              "hybrid_ik.py"}
+              "hybrid_ik.py", "calibration.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_calibration_example():
+    out = run_example("calibration.py", "--samples", "800")
+    median = {name: float(m) for name, m in re.findall(r"IK with the (\w+) ?\w*\s*: real-arm position error median ([\d.]+)", out)}
+    assert median["calibrated"] < 0.1 < median["nominal"], out
 
 
 def test_model_in_torch_module():

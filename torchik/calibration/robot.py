@@ -152,7 +152,7 @@ class CalibratedRobot(Robot):
             residual = {
                 "class": type(model).__name__,
                 "options": self._state["residual_options"],
-                "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+                "model": {k: v.detach().cpu() if isinstance(v, Tensor) else v for k, v in model.state_dict().items()},
                 "lower": self.residual.lower.cpu(), "upper": self.residual.upper.cpu(),
                 "scale": self.residual.scale.cpu(),
             }
