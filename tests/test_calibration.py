@@ -153,6 +153,10 @@ def test_residual_survives_the_file(deflection_case, tmp_path):
     assert loaded.residual is not None
     assert torch.allclose(loaded.fk_pose(theta), cal.fk_pose(theta), atol=1e-14)
     assert loaded.report.residual["model"] == "LMN"
+    far = theta.clone()
+    far[:, 0] += 3.0  # partly outside the measured box: the NumPy path clips the same way
+    for t in (theta, far):
+        assert torch.allclose(torch.from_numpy(cal.residual.numpy_forward(t.numpy())), cal.residual(t), atol=1e-15)
 
 
 def test_calibrated_jacobian_and_gradient(deflection_case):

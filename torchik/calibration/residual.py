@@ -16,6 +16,7 @@ says where it extrapolates.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -115,6 +116,58 @@ class JointResidual(nn.Module):
         else:
             out = model(feats)
         return (out * self.scale.to(flat)).reshape(*lead, -1)
+
+    # ------------------------------------------------------------------ NumPy path (a control loop's batch 1)
+    def _tables(self):
+        model = self.model
+        if not _is_lmn(model):
+            return None
+        key = (id(model.coef_), model.coef_._version, id(model.centers_))
+        cached = self.__dict__.get("_np")
+        if cached is None or cached[0] != key:
+            c = model.centers_.detach().double().cpu().numpy()
+            inv = float(model.width_.detach().double()) ** -2
+            kinds = self.joint_types
+            cached = (key, {
+                "weight": np.ascontiguousarray((c * inv).T), "offset": -0.5 * inv * (c * c).sum(-1), "centers": c,
+                "coef": model.coef_.detach().double().cpu().numpy().reshape(-1, model.coef_.shape[-1]),
+                "lower": self.lower.double().cpu().numpy(), "upper": self.upper.double().cpu().numpy(),
+                "scale": self.scale.double().cpu().numpy(),
+                "angular": np.array([j for j, t in enumerate(kinds) if t != "prismatic"], dtype=np.int64),
+                "prismatic": np.array([j for j, t in enumerate(kinds) if t == "prismatic"], dtype=np.int64),
+                "continuous": np.array([t == "continuous" for t in kinds]),
+            })
+            self.__dict__["_np"] = cached
+        return cached[1]
+
+    def numpy_forward(self, theta: np.ndarray) -> np.ndarray | None:
+        """:meth:`forward` of float64 readings ``[B, dof]`` in NumPy (None when the model is not an affine LMN)."""
+        t = self._tables()
+        if t is None:
+            return None
+        q = np.where(t["continuous"], theta, np.minimum(np.maximum(theta, t["lower"]), t["upper"]))
+        parts = []
+        if t["angular"].size:
+            qa = q[:, t["angular"]]
+            parts += [np.sin(qa), np.cos(qa)]
+        if t["prismatic"].size:
+            lo, hi = t["lower"][t["prismatic"]], t["upper"][t["prismatic"]]
+            parts.append((q[:, t["prismatic"]] - (hi + lo) / 2) / np.maximum((hi - lo) / 2, 1e-12))
+        x = np.concatenate(parts, -1)
+        logits = x @ t["weight"] + t["offset"]
+        z = np.exp(logits - logits.max(-1, keepdims=True))
+        z /= z.sum(-1, keepdims=True)
+        local = np.concatenate([np.ones((x.shape[0], z.shape[1], 1)), x[:, None, :] - t["centers"]], -1)
+        return ((z[:, :, None] * local).reshape(x.shape[0], -1) @ t["coef"]) * t["scale"]
+
+    def numpy_inverse(self, phi: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`inverse` in NumPy, and the gap ``θ + Δq(θ) − φ`` left (None when not an affine LMN)."""
+        if self._tables() is None:
+            return None
+        theta = phi
+        for _ in range(iterations):
+            theta = phi - self.numpy_forward(theta)
+        return theta, theta + self.numpy_forward(theta) - phi
 
     def joint_map(self, theta: Tensor) -> Tensor:
         """``φ = θ + Δq(θ)``: the joints of the geometric model at readings ``θ``."""

@@ -420,6 +420,10 @@ class PoseIK(nn.Module):
         flat = sol.theta.reshape(-1, dof)
         if flat.shape[0] == 0:
             return sol
+        if not slots and flat.device.type == "cpu" and flat.dtype == torch.float64 and not flat.requires_grad:
+            fast = self._readings_numpy(sol, flat)
+            if fast is not None:
+                return fast
         valid = torch.isfinite(flat).all(-1)
         b = _torch.bounds(self._kin, flat.dtype, flat.device)
         with torch.no_grad():
@@ -440,6 +444,25 @@ class PoseIK(nn.Module):
             theta=theta.reshape(*lead, dof), converged=ok.reshape(lead),
             pos_err=torch.where(valid, pe, nan).reshape(lead), rot_err=torch.where(valid, re, nan).reshape(lead),
         )
+
+    def _readings_numpy(self, sol: IKSolution, flat: Tensor) -> IKSolution | None:
+        """:meth:`_readings` in NumPy where nothing needs the torch path: the inverse lands within the limits and
+        leaves a gap ``θ + Δq(θ) − φ`` whose effect on the pose (at most ``L`` times its 1-norm) is below 1e-3 of the
+        tolerance, so the chain's errors at ``φ`` are the calibrated robot's at ``θ``. None otherwise."""
+        phi = flat.numpy()
+        out = self._map.numpy_inverse(phi)
+        if out is None:
+            return None
+        theta, gap = out
+        lo, hi = (t.numpy() for t in self._kin.joint_limits.detach().to(torch.float64).cpu().unbind(-1))
+        limited = np.array([t != "continuous" for t in self._kin.joint_types])
+        if ((theta < lo) | (theta > hi))[:, limited].any():
+            return None
+        tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
+        if float(np.abs(gap).sum(-1).max(initial=0.0)) * self.length > 1e-3 * tol:
+            return None
+        lead = sol.converged.shape
+        return sol._replace(theta=torch.from_numpy(theta).reshape(*lead, self._kin.dof))
 
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
