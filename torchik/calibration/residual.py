@@ -126,11 +126,13 @@ class JointResidual(nn.Module):
         cached = self.__dict__.get("_np")
         if cached is None or cached[0] != key:
             c = model.centers_.detach().double().cpu().numpy()
+            coef = model.coef_.detach().double().cpu().numpy()  # [Q, 1 + F, n]
             inv = float(model.width_.detach().double()) ** -2
             kinds = self.joint_types
             cached = (key, {
                 "weight": np.ascontiguousarray((c * inv).T), "offset": -0.5 * inv * (c * c).sum(-1), "centers": c,
-                "coef": model.coef_.detach().double().cpu().numpy().reshape(-1, model.coef_.shape[-1]),
+                "offsets": (coef[:, 0] - np.einsum("qm,qmn->qn", c, coef[:, 1:])),
+                "slopes": np.ascontiguousarray(coef[:, 1:].reshape(-1, coef.shape[-1])),
                 "lower": self.lower.double().cpu().numpy(), "upper": self.upper.double().cpu().numpy(),
                 "scale": self.scale.double().cpu().numpy(),
                 "angular": np.array([j for j, t in enumerate(kinds) if t != "prismatic"], dtype=np.int64),
@@ -140,34 +142,35 @@ class JointResidual(nn.Module):
             self.__dict__["_np"] = cached
         return cached[1]
 
-    def numpy_forward(self, theta: np.ndarray) -> np.ndarray | None:
+    def numpy_forward(self, theta: np.ndarray, tables: dict | None = None) -> np.ndarray | None:
         """:meth:`forward` of float64 readings ``[B, dof]`` in NumPy (None when the model is not an affine LMN)."""
-        t = self._tables()
+        t = self._tables() if tables is None else tables
         if t is None:
             return None
         q = np.where(t["continuous"], theta, np.minimum(np.maximum(theta, t["lower"]), t["upper"]))
-        parts = []
-        if t["angular"].size:
-            qa = q[:, t["angular"]]
-            parts += [np.sin(qa), np.cos(qa)]
         if t["prismatic"].size:
             lo, hi = t["lower"][t["prismatic"]], t["upper"][t["prismatic"]]
-            parts.append((q[:, t["prismatic"]] - (hi + lo) / 2) / np.maximum((hi - lo) / 2, 1e-12))
-        x = np.concatenate(parts, -1)
+            qa = q[:, t["angular"]]
+            x = np.concatenate([np.sin(qa), np.cos(qa),
+                                (q[:, t["prismatic"]] - (hi + lo) / 2) / np.maximum((hi - lo) / 2, 1e-12)], -1)
+        else:
+            x = np.concatenate([np.sin(q), np.cos(q)], -1)
         logits = x @ t["weight"] + t["offset"]
         z = np.exp(logits - logits.max(-1, keepdims=True))
         z /= z.sum(-1, keepdims=True)
-        local = np.concatenate([np.ones((x.shape[0], z.shape[1], 1)), x[:, None, :] - t["centers"]], -1)
-        return ((z[:, :, None] * local).reshape(x.shape[0], -1) @ t["coef"]) * t["scale"]
+        # Σ_i z_i (o_i + (x − c_i)ᵀ A_i) = z (o − c A) + Σ_i z_i xᵀ A_i
+        slopes = ((z[:, :, None] * x[:, None, :]).reshape(x.shape[0], -1)) @ t["slopes"]
+        return (z @ t["offsets"] + slopes) * t["scale"]
 
     def numpy_inverse(self, phi: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
         """:meth:`inverse` in NumPy, and the gap ``θ + Δq(θ) − φ`` left (None when not an affine LMN)."""
-        if self._tables() is None:
+        t = self._tables()
+        if t is None:
             return None
         theta = phi
         for _ in range(iterations):
-            theta = phi - self.numpy_forward(theta)
-        return theta, theta + self.numpy_forward(theta) - phi
+            theta = phi - self.numpy_forward(theta, t)
+        return theta, theta + self.numpy_forward(theta, t) - phi
 
     def joint_map(self, theta: Tensor) -> Tensor:
         """``φ = θ + Δq(θ)``: the joints of the geometric model at readings ``θ``."""

@@ -413,56 +413,73 @@ class PoseIK(nn.Module):
             return self._map.joint_map(theta)
 
     def _readings(self, sol: IKSolution, target: Tensor, mask: Tensor | None, owner: str, slots: bool = False) -> IKSolution:
-        """The chain's answer ``φ`` as readings ``θ`` (``θ + Δq(θ) = φ``, within the limits) with the errors of the
-        calibrated robot at them; ``converged`` where those are within the tolerances (1e-3 of slack for the
-        inverse's rounding)."""
+        """The chain's answer ``φ`` as readings ``θ`` (``θ + Δq(θ) = φ``, within the limits) and their errors on the
+        calibrated robot; ``converged`` where those are within the tolerances (1e-3 of slack for the inverse's
+        rounding).
+
+        Float64 CPU answers take the correction's NumPy path. A row whose inverse lands within the limits and leaves
+        a gap ``θ + Δq(θ) − φ`` whose effect on the pose (at most ``L`` times its 1-norm) is below 1e-3 of the
+        tolerance keeps the chain's errors at ``φ``, which are then the calibrated robot's at ``θ``; the other rows
+        are measured again on the calibrated robot.
+        """
         dof = self._kin.dof
         flat = sol.theta.reshape(-1, dof)
         if flat.shape[0] == 0:
             return sol
-        if not slots and flat.device.type == "cpu" and flat.dtype == torch.float64 and not flat.requires_grad:
-            fast = self._readings_numpy(sol, flat)
-            if fast is not None:
-                return fast
+        if not slots and flat.device.type == "cpu" and flat.dtype == torch.float64:
+            quick = self._readings_quick(sol, flat)
+            if quick is not None:
+                return quick
         valid = torch.isfinite(flat).all(-1)
         b = _torch.bounds(self._kin, flat.dtype, flat.device)
         with torch.no_grad():
-            theta = _torch.project(self._map.inverse(flat.nan_to_num(0.0)), b)
-            goal, m, _ = self._prepare(target, mask, owner)
-            goal, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
-            if slots:
-                k = flat.shape[0] // max(goal.shape[0], 1)
-                goal, m = goal.repeat_interleave(k, 0), m.repeat_interleave(k, 0)
-            partial = (m == 0).any(-1)
-            pe, re = _torch.final_error(self.robot, theta, goal, m, partial, b, bool(partial.any()))
+            start = flat.nan_to_num(0.0)
+            fast = None
+            if flat.device.type == "cpu" and flat.dtype == torch.float64:
+                fast = self._map.numpy_inverse(start.numpy())
+            if fast is not None:
+                raw, gap = torch.from_numpy(fast[0]), torch.from_numpy(fast[1])
+                tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
+                exact = gap.abs().sum(-1) * self.length <= 1e-3 * tol
+            else:
+                raw, exact = self._map.inverse(start), torch.zeros_like(valid)
+            theta = _torch.project(raw, b)
+            again = valid & ~(exact & (theta == raw).all(-1))
+            pe, re = sol.pos_err.reshape(-1).clone(), sol.rot_err.reshape(-1).clone()
+            if bool(again.any()):
+                goal, m, _ = self._prepare(target, mask, owner)
+                goal, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
+                if slots:
+                    k = flat.shape[0] // max(goal.shape[0], 1)
+                    goal, m = goal.repeat_interleave(k, 0), m.repeat_interleave(k, 0)
+                g, mk = goal[again], m[again]
+                partial = (mk == 0).any(-1)
+                pe[again], re[again] = _torch.final_error(self.robot, theta[again], g, mk, partial, b, bool(partial.any()))
         tol, rot_tol = self.settings.position_tol(b.length), self.settings.rot_tol
         ok = sol.converged.reshape(-1) & (pe <= tol * (1 + 1e-3)) & (re <= rot_tol * (1 + 1e-3))
-        nan = torch.full_like(pe, float("nan"))
         theta = torch.where(valid[:, None], theta, flat)
         lead = sol.converged.shape
-        return sol._replace(
-            theta=theta.reshape(*lead, dof), converged=ok.reshape(lead),
-            pos_err=torch.where(valid, pe, nan).reshape(lead), rot_err=torch.where(valid, re, nan).reshape(lead),
-        )
+        return sol._replace(theta=theta.reshape(*lead, dof), converged=ok.reshape(lead), pos_err=pe.reshape(lead),
+                            rot_err=re.reshape(lead))
 
-    def _readings_numpy(self, sol: IKSolution, flat: Tensor) -> IKSolution | None:
-        """:meth:`_readings` in NumPy where nothing needs the torch path: the inverse lands within the limits and
-        leaves a gap ``θ + Δq(θ) − φ`` whose effect on the pose (at most ``L`` times its 1-norm) is below 1e-3 of the
-        tolerance, so the chain's errors at ``φ`` are the calibrated robot's at ``θ``. None otherwise."""
-        phi = flat.numpy()
+    def _readings_quick(self, sol: IKSolution, flat: Tensor) -> IKSolution | None:
+        """:meth:`_readings` without a torch call when every row is exact and within the limits (None otherwise)."""
+        phi = flat.detach().numpy()
         out = self._map.numpy_inverse(phi)
         if out is None:
             return None
         theta, gap = out
-        lo, hi = (t.numpy() for t in self._kin.joint_limits.detach().to(torch.float64).cpu().unbind(-1))
-        limited = np.array([t != "continuous" for t in self._kin.joint_types])
-        if ((theta < lo) | (theta > hi))[:, limited].any():
-            return None
+        limits = self._records.get("np_limits")
+        if limits is None:
+            lo, hi = self._kin.joint_limits.detach().to(torch.float64).cpu().numpy().T
+            free = np.array([t == "continuous" for t in self._kin.joint_types])
+            limits = (np.where(free, -np.inf, lo), np.where(free, np.inf, hi))
+            self._records["np_limits"] = limits
         tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
-        if float(np.abs(gap).sum(-1).max(initial=0.0)) * self.length > 1e-3 * tol:
+        if not (np.all(theta >= limits[0]) and np.all(theta <= limits[1])
+                and float(np.abs(gap).sum(-1).max()) * self.length <= 1e-3 * tol):
             return None
-        lead = sol.converged.shape
-        return sol._replace(theta=torch.from_numpy(theta).reshape(*lead, self._kin.dof))
+        return sol._replace(theta=torch.from_numpy(theta).reshape(sol.theta.shape))
 
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
