@@ -262,6 +262,15 @@ def main() -> None:
     for arm, case, name, r in rows:
         print(f"{arm:<10} {case:<11} {name:<11} {100 * r['converged']:6.1f}% {r['median_mm']:10.4f} "
               f"{r['p95_mm']:9.4f} {r['max_mm']:9.4f}")
+    print("\nMarkdown:\n")
+    print("| arm | case | nominal URDF | geometric | geometric + residual | SciPy least squares | fit s (ours / SciPy) | IK calibrated ÷ nominal, batch 500 / 1 | update (200 new) / refit s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for case in results["cases"]:
+        m = case["models"]
+        cell = {n: f"{m[n]['median_mm']:.4f} / {m[n]['p95_mm']:.4f}" for n in m}
+        print(f"| {case['arm']} | {case['case']} | {cell['nominal']} | {cell['geometric']} | {cell['calibrated']} | "
+              f"{cell['scipy']} | {case['fit_s_calibrated']:.1f} / {case['fit_s_scipy']:.1f} | "
+              f"{case['ik_ratio_b500']:.2f} / {case['ik_ratio_b1']:.2f} | {case['update_s']:.1f} / {case['refit_s']:.1f} |")
     Path(args.out).write_text(json.dumps(results, indent=2))
     print(f"\nwritten to {args.out}")
 

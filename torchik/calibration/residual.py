@@ -25,6 +25,17 @@ from torchik.models.base import LocalModel
 __all__ = ["JointResidual", "lmn_basis"]
 
 
+_SERIAL_MACS = 32768  # OpenBLAS runs larger products on its threads, which a busy machine turns into milliseconds
+
+
+def _small_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` in row blocks small enough for OpenBLAS's single-threaded path."""
+    rows = max(1, _SERIAL_MACS // max(1, a.shape[1] * b.shape[1]))
+    if a.shape[0] <= rows:
+        return a @ b
+    return np.concatenate([a[i : i + rows] @ b for i in range(0, a.shape[0], rows)])
+
+
 def _is_lmn(model) -> bool:
     from torchik.models import LMN
 
@@ -132,12 +143,13 @@ class JointResidual(nn.Module):
             cached = (key, {
                 "weight": np.ascontiguousarray((c * inv).T), "offset": -0.5 * inv * (c * c).sum(-1), "centers": c,
                 "offsets": (coef[:, 0] - np.einsum("qm,qmn->qn", c, coef[:, 1:])),
-                "slopes": np.ascontiguousarray(coef[:, 1:].reshape(-1, coef.shape[-1])),
+                "slopes": np.ascontiguousarray(coef[:, 1:].reshape(coef.shape[0], -1)),  # [Q, F n]
                 "lower": self.lower.double().cpu().numpy(), "upper": self.upper.double().cpu().numpy(),
                 "scale": self.scale.double().cpu().numpy(),
                 "angular": np.array([j for j, t in enumerate(kinds) if t != "prismatic"], dtype=np.int64),
                 "prismatic": np.array([j for j, t in enumerate(kinds) if t == "prismatic"], dtype=np.int64),
                 "continuous": np.array([t == "continuous" for t in kinds]),
+                "kind": np.array([{"revolute": 0, "continuous": 1, "prismatic": 2}[t] for t in kinds], dtype=np.int64),
             })
             self.__dict__["_np"] = cached
         return cached[1]
@@ -158,15 +170,24 @@ class JointResidual(nn.Module):
         logits = x @ t["weight"] + t["offset"]
         z = np.exp(logits - logits.max(-1, keepdims=True))
         z /= z.sum(-1, keepdims=True)
-        # Σ_i z_i (o_i + (x − c_i)ᵀ A_i) = z (o − c A) + Σ_i z_i xᵀ A_i
-        slopes = ((z[:, :, None] * x[:, None, :]).reshape(x.shape[0], -1)) @ t["slopes"]
+        # Σ_i z_i (o_i + (x − c_i)ᵀ A_i) = z (o − c A) + Σ_f x_f (z A)_f: two small products (a [B, Q F] one takes
+        # OpenBLAS's threaded path, a hundred times slower on a busy machine)
+        n = t["offsets"].shape[1]
+        slopes = (_small_products(z, t["slopes"]).reshape(x.shape[0], x.shape[1], n) * x[:, :, None]).sum(1)
         return (z @ t["offsets"] + slopes) * t["scale"]
 
-    def numpy_inverse(self, phi: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
+    def numpy_inverse(self, phi: np.ndarray, iterations: int = 3) -> tuple[np.ndarray, np.ndarray] | None:
         """:meth:`inverse` in NumPy, and the gap ``θ + Δq(θ) − φ`` left (None when not an affine LMN)."""
         t = self._tables()
         if t is None:
             return None
+        from torchik import _numba
+
+        if _numba.ENV_ENABLED:
+            from torchik.calibration import _kernels
+
+            return _kernels.inverse(np.ascontiguousarray(phi, dtype=np.float64), iterations, t["lower"], t["upper"],
+                                    t["kind"], t["weight"], t["offset"], t["offsets"], t["slopes"], t["scale"])
         theta = phi
         for _ in range(iterations):
             theta = phi - self.numpy_forward(theta, t)
