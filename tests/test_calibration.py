@@ -256,6 +256,14 @@ def test_bad_input_is_refused(puma_case):
         calibrate(nominal, alike, real.fk_pose(alike))
     with pytest.raises(TypeError, match="torchik Robot"):
         calibrate("puma560", theta, poses)
+    from torchik.models import LMN, RBFN
+
+    with pytest.raises(ValueError, match="affine torchik LMN"):
+        calibrate(nominal, theta, poses, residual=RBFN(4))
+    with pytest.raises(ValueError, match="residual must be"):
+        calibrate(nominal, theta, poses, residual="rbfn")
+    given = calibrate(nominal, theta, poses, residual=LMN(2, seed=0))
+    assert given.residual is not None and given.report.residual["reason"] == "given"
 
 
 def test_measurement_files_round_trip(puma_case, tmp_path):

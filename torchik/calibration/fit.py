@@ -375,7 +375,7 @@ def calibrate(
         poses: Measured end-link poses ``[N, 4, 4]`` in the base frame, or measured positions ``[N, 3]`` (a tracker
             without orientation: the tool's orientation parameters are then left at minimum norm).
         residual: ``"auto"`` (an LMN chosen on a validation split, kept only if it helps), ``None`` (geometric
-            only) or an unfitted :class:`~torchik.models.base.LocalModel` to fit as the joint correction.
+            only) or an unfitted affine :class:`~torchik.models.LMN` to fit as the joint correction.
         holdout: Fraction of the samples (seeded draw) kept out of the fit and reported as held-out error.
         rotation_weight: Metres one radian of orientation error weighs as (default: the reach; 0 ignores
             the measured orientations).
@@ -400,8 +400,15 @@ def calibrate(
         raise ValueError(f"{owner}: max_iter must be an int >= 1, got {max_iter!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"{owner}: seed must be an int >= 0, got {seed!r}")
-    if not (residual is None or residual == "auto" or isinstance(residual, LocalModel)):
-        raise ValueError(f"{owner}: residual must be 'auto', None or a torchik LocalModel, got {residual!r}")
+    from torchik.models import LMN
+
+    if isinstance(residual, LocalModel) and not (isinstance(residual, LMN) and residual.bias):
+        raise ValueError(
+            f"{owner}: the residual model must be an affine torchik LMN (bias=True): its local maps are fitted "
+            f"jointly with the geometry, which needs a model linear in its coefficients; got {type(residual).__name__}"
+        )
+    if not (residual is None or (isinstance(residual, str) and residual == "auto") or isinstance(residual, LMN)):
+        raise ValueError(f"{owner}: residual must be 'auto', None or an unfitted LMN, got {residual!r}")
     if isinstance(residual, LocalModel) and residual.is_fitted:
         raise ValueError(f"{owner}: the residual model is already fitted; pass an unfitted one")
     weight = _rotation_weight(rotation_weight, nominal, owner)
