@@ -287,8 +287,10 @@ def test_no_tuned_flag(tmp_path, monkeypatch):
 
     def spy(cfg, backend=None):
         seen.append(cfg.tuned)
-        # The CLI's settings with the tiny grids of this file, so the run takes seconds.
-        return real(config.StudyConfig(**{**cfg.__dict__, "grid_override": _tiny(), "models": MODELS}), backend)
+        # The CLI's settings with the tiny grids of this file and without figures and TensorBoard (their own tests
+        # cover them), so the run takes seconds.
+        return real(config.StudyConfig(**{**cfg.__dict__, "grid_override": _tiny(), "models": MODELS,
+                                          "figures": False, "tensorboard": False}), backend)
 
     monkeypatch.setattr(runner, "run_study", spy)
     args = ["--robot", "planar2r", "--quick", "--runs", "2", "--no-progress", "--no-baselines", "--models",
