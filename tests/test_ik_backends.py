@@ -127,10 +127,9 @@ def test_compiled_kinematics_match_pytorch_kinematics(stanford, name):
 
 
 @pytest.fixture(scope="module")
-def solvers(stanford):
-    out = {}
-    for name, robot in _robots(stanford).items():
-        out[name] = (robot, PoseIK(robot, prototypes=512, samples=4000, seed=0).fit())
+def solvers(stanford, pose_ik_512):
+    out = {name: pose_ik_512(name) for name in ("ur5", "iiwa14")}
+    out["stanford"] = (stanford, PoseIK(stanford, prototypes=512, samples=4000, seed=0).fit())
     return out
 
 

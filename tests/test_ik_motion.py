@@ -27,15 +27,13 @@ def backend(request):
 
 
 @pytest.fixture(scope="module")
-def ur5():
-    robot = load_robot(URDF / "ur5.urdf")
-    return robot, PoseIK(robot, prototypes=512, samples=4000, seed=0).fit()
+def ur5(pose_ik_512):
+    return pose_ik_512("ur5")
 
 
 @pytest.fixture(scope="module")
-def iiwa():
-    robot = load_robot(URDF / "iiwa14.urdf")
-    return robot, PoseIK(robot, prototypes=512, samples=4000, seed=0).fit()
+def iiwa(pose_ik_512):
+    return pose_ik_512("iiwa14")
 
 
 def _unit(n, dof, seed):

@@ -42,11 +42,10 @@ def _random_poses(robot, n, seed):
 
 
 @pytest.fixture(scope="module", params=ARMS)
-def arm(request):
-    robot = load_robot(URDF / f"{request.param}.urdf")
-    # A small seed model keeps the test fast; the benchmark measures the default one.
-    solver = PoseIK(robot, prototypes=768, samples=6000, seed=0).fit()
-    return robot, solver
+def arm(request, pose_ik_512):
+    # A small seed model keeps the test fast (the one the other pose-IK tests share); the benchmark measures the
+    # default one.
+    return pose_ik_512(request.param)
 
 
 def test_solve_reaches_random_poses_within_limits(arm):
