@@ -104,9 +104,26 @@ def test_hybrid_ik():
     assert "213/213 converged" in out and "in_domain=False" in out
 
 
+#: The README's blocks run at small sizes, like the examples: a 256-prototype seed model (the default 2048 makes
+#: the first ``solve_all`` build a sibling table for 20 s) and a study without figures and TensorBoard (the study's
+#: tests check those). Every other line runs as written.
+README_SMALL = {
+    "PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)",
+    'quick=True))': 'quick=True, figures=False, tensorboard=False))',
+}
+
+
+def test_readme_small_sizes_apply():
+    blocks = readme_blocks()
+    for text in README_SMALL:
+        assert sum(text in code for code in blocks) == 1, text
+
+
 @pytest.mark.parametrize("index", range(len(readme_blocks())))
 def test_readme_python_block_runs(index, tmp_path):
     code = readme_blocks()[index]
+    for text, small in README_SMALL.items():
+        code = code.replace(text, small)
     if "PoseIK" in code and not hasattr(torchik.ik, "PoseIK"):
         pytest.skip("needs torchik.ik.PoseIK")
     (tmp_path / "urdf").symlink_to(ROOT / "urdf")           # the README's paths are relative to the repository
