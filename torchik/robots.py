@@ -58,7 +58,10 @@ if TYPE_CHECKING:
     import pytorch_kinematics as pk
     import yourdfpy
 
-__all__ = ["BUILTIN_ROBOTS", "IK_BRANCHES", "JOINT_TYPES", "Robot", "load_robot", "builtin_urdf_path"]
+__all__ = [
+    "BUILTIN_ROBOTS", "IK_BRANCHES", "JOINT_TYPES", "Robot", "load_robot", "builtin_urdf_path", "orthonormalize",
+    "parse_urdf_xml", "robot_from_urdf_text",
+]
 
 BUILTIN_ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
 """Names accepted by :func:`load_robot` besides URDF paths."""
@@ -1136,6 +1139,40 @@ def load_robot(
     return _robot_from_urdf(
         _read_urdf(path), path, builtin_name=name_str if builtin else None, base_link=base_link, end_link=end_link,
         dtype=dtype, device=device,
+    )
+
+
+def robot_from_urdf_text(
+    text: bytes | str,
+    label: str | os.PathLike,
+    *,
+    base_link: str | None = None,
+    end_link: str | None = None,
+    task_dim: int | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+) -> Robot:
+    """:func:`load_robot` from a URDF's text rather than a file (a corrected URDF held in memory or in a file of
+    torchik's own, such as a calibration).
+
+    Args:
+        text: The URDF's XML.
+        label: The path the text stands for: named in messages and kept as :attr:`Robot.urdf_path` (never read).
+        base_link, end_link, dtype, device: As in :func:`load_robot`.
+        task_dim: 2 or 3 (default: 3, the planar arm's 2 when ``text`` is its URDF by name).
+
+    Returns:
+        The :class:`Robot` (no closed-form IK).
+
+    Raises:
+        ValueError: As :func:`load_robot`, for the text.
+    """
+    path = Path(os.fspath(label))
+    data = text.encode("utf-8") if isinstance(text, str) else bytes(text)
+    return _robot_from_urdf(
+        _read_urdf(path, data), path, builtin_name=None, base_link=base_link, end_link=end_link,
+        dtype=check_float_dtype("robot_from_urdf_text", "dtype", dtype),
+        device=resolve_device("robot_from_urdf_text", "device", device), task_dim=task_dim,
     )
 
 

@@ -5,11 +5,10 @@ back as a corrected URDF) and, on top, a learned joint correction for what no UR
 is a :class:`CalibratedRobot`, which every part of torchik takes in place of the nominal robot.
 """
 
-from torchik.calibration.fit import calibrate, update
+from torchik.calibration.fit import CalibratedRobot, calibrate, load_calibration, update
 from torchik.calibration.io import read_measurements, write_measurements
 from torchik.calibration.report import CalibrationReport
 from torchik.calibration.residual import JointResidual
-from torchik.calibration.robot import CalibratedRobot, load_calibration
 
 __all__ = [
     "CalibratedRobot", "CalibrationReport", "JointResidual", "calibrate", "load_calibration", "read_measurements",

@@ -53,8 +53,6 @@ def lmn_basis(model, features: Tensor) -> Tensor:
     return (z[:, :, None] * torch.cat([ones, features[:, None, :] - c], -1)).reshape(features.shape[0], -1)
 
 
-_lmn_basis = lmn_basis
-
 _FD_STEP = 1e-6
 
 
@@ -123,7 +121,7 @@ class JointResidual(nn.Module):
         feats = self.features(flat)
         if _is_lmn(model):
             # the LMN's own sum, Σ_i z_i(x) coef_iᵀ [1; x − c_i], as one basis product (a tenth of its general path)
-            out = _lmn_basis(model, feats) @ model.coef_.reshape(-1, model.coef_.shape[-1])
+            out = lmn_basis(model, feats) @ model.coef_.reshape(-1, model.coef_.shape[-1])
         else:
             out = model(feats)
         return (out * self.scale.to(flat)).reshape(*lead, -1)
@@ -181,12 +179,12 @@ class JointResidual(nn.Module):
         t = self._tables()
         if t is None:
             return None
-        from torchik import _numba
+        from torchik._numba import ENV_ENABLED
 
-        if _numba.ENV_ENABLED:
-            from torchik.calibration import _kernels
+        if ENV_ENABLED:
+            from torchik.calibration._kernels import inverse as compiled_inverse
 
-            return _kernels.inverse(np.ascontiguousarray(phi, dtype=np.float64), iterations, t["lower"], t["upper"],
+            return compiled_inverse(np.ascontiguousarray(phi, dtype=np.float64), iterations, t["lower"], t["upper"],
                                     t["kind"], t["weight"], t["offset"], t["offsets"], t["slopes"], t["scale"])
         theta = phi
         for _ in range(iterations):
