@@ -191,6 +191,24 @@ class JointResidual(nn.Module):
             theta = phi - self.numpy_forward(theta, t)
         return theta, theta + self.numpy_forward(theta, t) - phi
 
+    def numpy_inverse_checked(self, phi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                              threshold: float) -> tuple[np.ndarray, bool] | None:
+        """:meth:`numpy_inverse` (three iterations) and whether every row lies within ``[lo, hi]`` with a gap whose
+        1-norm is at most ``threshold``: one compiled call where numba is available (a control loop's batch 1)."""
+        t = self._tables()
+        if t is None:
+            return None
+        from torchik._numba import ENV_ENABLED
+
+        if ENV_ENABLED:
+            from torchik.calibration._kernels import inverse_checked
+
+            return inverse_checked(np.ascontiguousarray(phi, dtype=np.float64), 3, t["lower"], t["upper"], t["kind"],
+                                   t["weight"], t["offset"], t["offsets"], t["slopes"], t["scale"], lo, hi, threshold)
+        theta, gap = self.numpy_inverse(phi)
+        ok = bool(np.all(theta >= lo) and np.all(theta <= hi) and np.abs(gap).sum(-1).max() <= threshold)
+        return theta, ok
+
     def joint_map(self, theta: Tensor) -> Tensor:
         """``φ = θ + Δq(θ)``: the joints of the geometric model at readings ``θ``."""
         return theta + self(theta)

@@ -464,22 +464,17 @@ class PoseIK(nn.Module):
 
     def _readings_quick(self, sol: IKSolution, flat: Tensor) -> IKSolution | None:
         """:meth:`_readings` without a torch call when every row is exact and within the limits (None otherwise)."""
-        phi = flat.detach().numpy()
-        out = self._map.numpy_inverse(phi)
-        if out is None:
-            return None
-        theta, gap = out
-        limits = self._records.get("np_limits")
-        if limits is None:
+        check = self._records.get("np_check")
+        if check is None:
             lo, hi = self._kin.joint_limits.detach().to(torch.float64).cpu().numpy().T
             free = np.array([t == "continuous" for t in self._kin.joint_types])
-            limits = (np.where(free, -np.inf, lo), np.where(free, np.inf, hi))
-            self._records["np_limits"] = limits
-        tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
-        if not (np.all(theta >= limits[0]) and np.all(theta <= limits[1])
-                and float(np.abs(gap).sum(-1).max()) * self.length <= 1e-3 * tol):
+            tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
+            check = (np.where(free, -np.inf, lo), np.where(free, np.inf, hi), 1e-3 * tol / self.length)
+            self._records["np_check"] = check
+        out = self._map.numpy_inverse_checked(flat.detach().numpy(), *check)
+        if out is None or not out[1]:
             return None
-        return sol._replace(theta=torch.from_numpy(theta).reshape(sol.theta.shape))
+        return sol._replace(theta=torch.from_numpy(out[0]).reshape(sol.theta.shape))
 
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
