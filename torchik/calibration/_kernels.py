@@ -86,15 +86,16 @@ def inverse(phi, iterations, lower, upper, kind, weight, offset, offsets, slopes
 
 @njit(cache=True, nogil=True)
 def inverse_checked(phi, iterations, lower, upper, kind, weight, offset, offsets, slopes, scale, lo, hi, threshold):
-    """:func:`inverse`, and whether every row lies within ``[lo, hi]`` with a gap whose 1-norm is at most ``threshold``."""
+    """:func:`inverse`'s ``θ``, and per row whether it lies within ``[lo, hi]`` with a gap whose 1-norm is at most
+    ``threshold``."""
     theta, gap = inverse(phi, iterations, lower, upper, kind, weight, offset, offsets, slopes, scale)
-    ok = True
+    exact = np.ones(theta.shape[0], dtype=np.bool_)
     for r in range(theta.shape[0]):
         total = 0.0
         for j in range(theta.shape[1]):
             if theta[r, j] < lo[j] or theta[r, j] > hi[j]:
-                ok = False
+                exact[r] = False
             total += abs(gap[r, j])
         if total > threshold:
-            ok = False
-    return theta, ok
+            exact[r] = False
+    return theta, exact

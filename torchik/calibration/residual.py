@@ -174,40 +174,28 @@ class JointResidual(nn.Module):
         slopes = (_small_products(z, t["slopes"]).reshape(x.shape[0], x.shape[1], n) * x[:, :, None]).sum(1)
         return (z @ t["offsets"] + slopes) * t["scale"]
 
-    def numpy_inverse(self, phi: np.ndarray, iterations: int = 3) -> tuple[np.ndarray, np.ndarray] | None:
-        """:meth:`inverse` in NumPy, and the gap ``θ + Δq(θ) − φ`` left (None when not an affine LMN)."""
+    def numpy_inverse(self, phi: np.ndarray, lo: np.ndarray, hi: np.ndarray, threshold: float,
+                      iterations: int = 3) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`inverse` of float64 ``phi [B, dof]`` in NumPy, and per row whether the readings lie within
+        ``[lo, hi]`` and leave a gap ``θ + Δq(θ) − φ`` whose 1-norm is at most ``threshold`` (None when the model is
+        not an affine LMN). One compiled call where numba is available (a control loop's batch 1)."""
         t = self._tables()
         if t is None:
             return None
-        from torchik._numba import ENV_ENABLED
-
-        if ENV_ENABLED:
-            from torchik.calibration._kernels import inverse as compiled_inverse
-
-            return compiled_inverse(np.ascontiguousarray(phi, dtype=np.float64), iterations, t["lower"], t["upper"],
-                                    t["kind"], t["weight"], t["offset"], t["offsets"], t["slopes"], t["scale"])
-        theta = phi
-        for _ in range(iterations):
-            theta = phi - self.numpy_forward(theta, t)
-        return theta, theta + self.numpy_forward(theta, t) - phi
-
-    def numpy_inverse_checked(self, phi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                              threshold: float) -> tuple[np.ndarray, bool] | None:
-        """:meth:`numpy_inverse` (three iterations) and whether every row lies within ``[lo, hi]`` with a gap whose
-        1-norm is at most ``threshold``: one compiled call where numba is available (a control loop's batch 1)."""
-        t = self._tables()
-        if t is None:
-            return None
+        phi = np.ascontiguousarray(phi, dtype=np.float64)
         from torchik._numba import ENV_ENABLED
 
         if ENV_ENABLED:
             from torchik.calibration._kernels import inverse_checked
 
-            return inverse_checked(np.ascontiguousarray(phi, dtype=np.float64), 3, t["lower"], t["upper"], t["kind"],
-                                   t["weight"], t["offset"], t["offsets"], t["slopes"], t["scale"], lo, hi, threshold)
-        theta, gap = self.numpy_inverse(phi)
-        ok = bool(np.all(theta >= lo) and np.all(theta <= hi) and np.abs(gap).sum(-1).max() <= threshold)
-        return theta, ok
+            return inverse_checked(phi, iterations, t["lower"], t["upper"], t["kind"], t["weight"], t["offset"],
+                                   t["offsets"], t["slopes"], t["scale"], lo, hi, threshold)
+        theta = phi
+        for _ in range(iterations):
+            theta = phi - self.numpy_forward(theta, t)
+        gap = theta + self.numpy_forward(theta, t) - phi
+        exact = (theta >= lo).all(-1) & (theta <= hi).all(-1) & (np.abs(gap).sum(-1) <= threshold)
+        return theta, exact
 
     def joint_map(self, theta: Tensor) -> Tensor:
         """``φ = θ + Δq(θ)``: the joints of the geometric model at readings ``θ``."""

@@ -426,23 +426,20 @@ class PoseIK(nn.Module):
         flat = sol.theta.reshape(-1, dof)
         if flat.shape[0] == 0:
             return sol
-        if not slots and flat.device.type == "cpu" and flat.dtype == torch.float64:
-            quick = self._readings_quick(sol, flat)
-            if quick is not None:
-                return quick
+        fast = None
+        if flat.device.type == "cpu" and flat.dtype == torch.float64:
+            phi = flat.detach().numpy()
+            fast = self._map.numpy_inverse(np.nan_to_num(phi) if slots else phi, *self._exact_bounds())
+            if fast is not None and not slots and bool(fast[1].all()):
+                # every row exact and within the limits: the chain's errors stand, and no torch call is needed
+                return sol._replace(theta=torch.from_numpy(fast[0]).reshape(sol.theta.shape))
         valid = torch.isfinite(flat).all(-1)
-        b = _torch.bounds(self._kin, flat.dtype, flat.device)
         with torch.no_grad():
-            start = flat.nan_to_num(0.0)
-            fast = None
-            if flat.device.type == "cpu" and flat.dtype == torch.float64:
-                fast = self._map.numpy_inverse(start.numpy())
             if fast is not None:
-                raw, gap = torch.from_numpy(fast[0]), torch.from_numpy(fast[1])
-                tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
-                exact = gap.abs().sum(-1) * self.length <= 1e-3 * tol
+                raw, exact = torch.from_numpy(fast[0]), torch.from_numpy(fast[1])
             else:
-                raw, exact = self._map.inverse(start), torch.zeros_like(valid)
+                raw, exact = self._map.inverse(flat.nan_to_num(0.0)), torch.zeros_like(valid)
+            b = _torch.bounds(self._kin, flat.dtype, flat.device)
             theta = _torch.project(raw, b)
             again = valid & ~(exact & (theta == raw).all(-1))
             pe, re = sol.pos_err.reshape(-1).clone(), sol.rot_err.reshape(-1).clone()
@@ -462,8 +459,9 @@ class PoseIK(nn.Module):
         return sol._replace(theta=theta.reshape(*lead, dof), converged=ok.reshape(lead), pos_err=pe.reshape(lead),
                             rot_err=re.reshape(lead))
 
-    def _readings_quick(self, sol: IKSolution, flat: Tensor) -> IKSolution | None:
-        """:meth:`_readings` without a torch call when every row is exact and within the limits (None otherwise)."""
+    def _exact_bounds(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(lower, upper, gap)`` for :meth:`_readings`' NumPy path: the limits (none for continuous joints) and the
+        largest 1-norm of the inverse's gap whose effect on the pose (at most ``L`` times it) is 1e-3 of the tolerance."""
         check = self._records.get("np_check")
         if check is None:
             lo, hi = self._kin.joint_limits.detach().to(torch.float64).cpu().numpy().T
@@ -471,10 +469,7 @@ class PoseIK(nn.Module):
             tol = min(self.settings.position_tol(self.length), self.settings.rot_tol * self.length)
             check = (np.where(free, -np.inf, lo), np.where(free, np.inf, hi), 1e-3 * tol / self.length)
             self._records["np_check"] = check
-        out = self._map.numpy_inverse_checked(flat.detach().numpy(), *check)
-        if out is None or not out[1]:
-            return None
-        return sol._replace(theta=torch.from_numpy(out[0]).reshape(sol.theta.shape))
+        return check
 
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
