@@ -188,7 +188,10 @@ def test_residual_is_bounded_outside_the_measured_box(deflection_case):
 
 @pytest.mark.parametrize("backend", ["compiled", "torch"])
 def test_pose_ik_on_calibrated_robot(deflection_case, backend):
-    pytest.importorskip("numba") if backend == "compiled" else None
+    from torchik._numba import ENV_ENABLED
+
+    if backend == "compiled" and not ENV_ENABLED:
+        pytest.skip("needs numba (and TORCHIK_NUMBA not 0)")
     nominal, real, _, cal = deflection_case
     solver = PoseIK(cal, seed=0, backend=backend, prototypes=256, samples=4096).fit()
     theta = uniform(nominal, 40, 13)
