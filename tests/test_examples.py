@@ -72,11 +72,13 @@ def local_study(tmp_path_factory) -> tuple[Path, str]:
     return out, run_example("study_on_ray.py", "--out", str(out), "--models", "RBFN")
 
 
+@pytest.mark.xdist_group("ray")  # with the other Ray tests; the local run is its reference
 def test_study_local(local_study):
     out, printed = local_study
     assert printed.startswith("RBFN") and (out / "planar2r" / "report.md").is_file()
 
 
+@pytest.mark.xdist_group("ray")  # with the other Ray tests; the local run is its reference
 def test_study_on_ray_gives_the_local_numbers(local_study, tmp_path):
     if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
         pytest.skip("needs the ray extra")

@@ -149,7 +149,14 @@ def test_solve_reaches_targets_on_both_backends(solvers, backend, name):
     assert torch.allclose(sol.pos_err, (pose[:, :3, 3] - target[:, :3, 3]).norm(dim=-1), atol=1e-9)
     assert torch.allclose(sol.rot_err, _angle(pose[:, :3, :3], target[:, :3, :3]), atol=1e-7)
     assert (sol.seeds >= 1).all() and (sol.iterations >= 0).all()
-    # batch 1 takes the serial kernel, larger batches the parallel one: the same answers
+    # batch 1 takes the serial kernel, larger batches the parallel one (two threads, also under pytest-xdist's
+    # one-thread workers): the same answers
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        sol = solver.solve(target)
+    finally:
+        torch.set_num_threads(threads)
     one = solver.solve(target[:3].reshape(3, 1, 4, 4))
     assert one.theta.shape == (3, 1, robot.dof)
     assert one.converged[:, 0].tolist() == sol.converged[:3].tolist()

@@ -702,6 +702,31 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> t
     return out, ok, nearest, iters, seeds, pos_err, rot_err
 
 
+def solve_full(goals, masks, partials, rec) -> tuple:
+    """:func:`solve` for :meth:`PoseIK.solve`'s batch-1 path: ``rec`` is the solver's record (tables, arm, params, and
+    ``entry``, a one-item list). Below :data:`PARALLEL_MIN` targets the serial kernel is called through its compiled
+    entry point, found on the first call for this record: numba's dispatcher would type every argument again on each
+    call. ``goals`` must be a C-contiguous float64 array ``[B, 4, 4]`` (``masks``/``partials`` from the solver's
+    cache); another kind takes the dispatcher.
+    """
+    b, dof = goals.shape[0], rec.tables.theta.shape[1]
+    out = np.empty((b, dof))
+    ok = np.zeros(b, dtype=np.bool_)
+    nearest, pos_err, rot_err = np.empty(b), np.empty(b), np.empty(b)
+    iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
+    args = (goals, masks, partials, rec.tables, rec.arm, rec.params, out, ok, nearest, iters, seeds, pos_err, rot_err)
+    if b >= PARALLEL_MIN:
+        _pick(b, _solve_parallel, _solve_serial)(*args)
+    elif rec.entry[0] is not None and goals.flags.writeable and goals.flags.aligned:
+        rec.entry[0](*args)
+    else:
+        _solve_serial(*args)
+        if goals.flags.writeable and goals.flags.aligned and masks.flags.writeable:
+            sig = tuple(_solve_serial.typeof_pyval(a) for a in args)
+            rec.entry[0] = _solve_serial.overloads[sig].entry_point
+    return out, ok, nearest, iters, seeds, pos_err, rot_err
+
+
 def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Params):
     """The seed list of ``solve_all``: ``(seeds [B, M, dof], use [B, M], nearest squared feature distance [B])``."""
     b = goals.shape[0]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 import os
 import tempfile
 import warnings
@@ -23,7 +24,8 @@ from torch import Tensor, nn
 from torchik import _numba
 from torchik.exceptions import NotFittedError
 from torchik.ik import _torch
-from torchik.ik.checks import POSITION_MASK, check_mask, check_pose_targets, check_position_targets, check_theta
+from torchik.ik.checks import POSITION_MASK, RIGID_TOL, check_mask, check_pose_targets, check_position_targets
+from torchik.ik.checks import check_theta
 from torchik.ik.checks import position_targets
 from torchik.ik.solution import IKSolution
 from torchik.ik.spec import IKSettings, default_prototypes
@@ -51,10 +53,29 @@ _TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radiu
            "sibling_ok", "sibling_map")
 
 
+_TABLE_BUFFERS = operator.itemgetter(*(n + "_" for n in _TABLES))
+_VERSION = operator.attrgetter("_version")
+
+
 class _Records(NamedTuple):
     tables: object
     arm: object
     params: object
+    entry: list  # [the serial solve kernel's compiled entry point for these tables], see _compiled.solve_full
+    radius2: float  # squared domain radius of full-pose targets
+
+
+_KERNELS: list = []
+_RIGID_TOL = RIGID_TOL
+
+
+def _compiled_kernels():
+    """:mod:`torchik.ik._compiled`, imported on first use (it imports numba)."""
+    if not _KERNELS:
+        from torchik.ik import _compiled
+
+        _KERNELS.append(_compiled)
+    return _KERNELS[0]
 
 
 def _chain_description(robot: Robot) -> dict:
@@ -285,6 +306,15 @@ class PoseIK(nn.Module):
         return tuple((t.data_ptr(), t._version) for t in (buffers[n + "_"] for n in _TABLES)) + (self.settings,)
 
     def _compiled(self) -> _Records:
+        """The compiled backend's record of the tables, the arm and the settings, rebuilt when a table or the
+        settings changed (checked by identity and version counter: this runs on every batch-1 call)."""
+        cached = self._records.get("compiled")
+        if cached is not None:
+            stamp, rec = cached
+            current = _TABLE_BUFFERS(self._buffers)
+            if (self.settings is stamp[0] and all(map(operator.is_, current, stamp[1]))
+                    and tuple(map(_VERSION, current)) == stamp[2]):
+                return rec
         key = ("compiled", self._version_key())
         if key not in self._records:
             from torchik.ik import _compiled as c
@@ -301,7 +331,9 @@ class PoseIK(nn.Module):
             )
             arm, params = compiled_arm(self._kin, s)
             self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
-            self._records[key] = _Records(tables, arm, params)
+            self._records[key] = _Records(tables, arm, params, [None], self._radius2_full)
+        current = _TABLE_BUFFERS(self._buffers)
+        self._records["compiled"] = ((self.settings, current, tuple(map(_VERSION, current))), self._records[key])
         return self._records[key]
 
     def _use_compiled(self, target: Tensor) -> bool:
@@ -339,7 +371,6 @@ class PoseIK(nn.Module):
         return target.detach(), m, lead
 
     # ------------------------------------------------------------------ queries
-    @torch.no_grad()
     def solve(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> IKSolution:
         """Solve pose (or position) IK.
 
@@ -358,19 +389,26 @@ class PoseIK(nn.Module):
         Raises:
             TypeError, ValueError: For bad targets or masks; NotFittedError before :meth:`fit`.
         """
-        if self._map is None:
-            return self._solve_chain(target, mask, near)
-        sol = self._solve_chain(target, mask, self._chain_joints(near, "near"))
-        return self._readings(sol, target, mask, "PoseIK.solve")
+        if self._map is None and near is None and self._full_compiled(target, mask):
+            return self._solve_compiled_full(target)  # the batch-1 path: no torch call before the kernel
+        with torch.no_grad():
+            if self._map is None:
+                return self._solve_chain(target, mask, near)
+            sol = self._solve_chain(target, mask, self._chain_joints(near, "near"))
+            return self._readings(sol, target, mask, "PoseIK.solve")
+
+    def _full_compiled(self, target: object, mask: object) -> bool:
+        """Whether ``target`` is a float64 CPU batch of full poses for the fitted compiled backend."""
+        return (
+            mask is None and isinstance(target, Tensor) and target.dtype == torch.float64 and target.ndim >= 2
+            and target.shape[-2:] == (4, 4) and self._backend != "torch" and _numba.ENV_ENABLED
+            and target.device.type == "cpu" and "feature_" in self._buffers
+        )
 
     def _solve_chain(self, target: Tensor, mask: Tensor | None, near: Tensor | None) -> IKSolution:
         if near is not None:
             return self._solve_near(target, mask, near, "PoseIK.solve")
-        if (
-            mask is None and isinstance(target, Tensor) and target.dtype == torch.float64 and target.ndim >= 2
-            and target.shape[-2:] == (4, 4) and self._backend != "torch" and _numba.ENV_ENABLED
-            and target.device.type == "cpu" and self.is_fitted
-        ):
+        if self._full_compiled(target, mask):
             return self._solve_compiled_full(target)
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
@@ -385,7 +423,7 @@ class PoseIK(nn.Module):
             rec = self._compiled()
             g = np.ascontiguousarray(flat.cpu().numpy(), dtype=np.float64)
             theta, ok, d2, iters, seeds, pe, re = c.solve(
-                g, np.ascontiguousarray(m.cpu().numpy(), dtype=np.float64), partial.cpu().numpy(), *rec
+                g, np.ascontiguousarray(m.cpu().numpy(), dtype=np.float64), partial.cpu().numpy(), *rec[:3]
             )
             out = [torch.from_numpy(a) for a in (theta, ok, d2, iters, seeds, pe, re)]
             out = [o.to(flat.dtype) if o.is_floating_point() else o for o in out]
@@ -474,30 +512,32 @@ class PoseIK(nn.Module):
     def _solve_compiled_full(self, target: Tensor) -> IKSolution:
         """:meth:`solve` of full float64 CPU poses on the compiled backend, in NumPy around the kernel (the torch
         calls of the general path cost more than the kernel itself at batch 1)."""
-        from torchik.ik import _compiled as c
-        from torchik.ik.checks import RIGID_TOL
-
-        lead = tuple(target.shape[:-2])
-        g = np.ascontiguousarray(target.detach().numpy().reshape(-1, 4, 4))
-        if not c.rigid_ok(g, RIGID_TOL):
+        c = _compiled_kernels()
+        lead = target.shape[:-2]
+        g = (target.detach() if target.requires_grad else target).numpy()
+        if g.ndim != 3:
+            g = g.reshape(-1, 4, 4)
+        g = np.ascontiguousarray(g)
+        if not c.rigid_ok(g, _RIGID_TOL):
             check_pose_targets(target, "PoseIK.solve")  # says what is wrong
         n = g.shape[0]
         if n == 0:
-            return IKSolution.empty(lead, self._kin.dof, target)
+            return IKSolution.empty(tuple(lead), self._kin.dof, target)
         rec = self._compiled()
         masks, partials = self._full_masks(n)
-        theta, ok, d2, iters, seeds, pe, re = c.solve(g, masks, partials, *rec)
-        inside = d2 <= self._radius2_full
-        sol = IKSolution(*(torch.from_numpy(a) for a in (theta, ok, inside, pe, re, iters, seeds)))
-        return sol if lead == (n,) else sol.reshape(lead)
+        theta, ok, d2, iters, seeds, pe, re = c.solve_full(g, masks, partials, rec)
+        t = torch.from_numpy
+        sol = IKSolution(t(theta), t(ok), t(d2 <= rec.radius2), t(pe), t(re), t(iters), t(seeds))
+        return sol if len(lead) == 1 else sol.reshape(tuple(lead))
 
     def _full_masks(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """All-ones masks and no partial flags for ``n`` targets (kept between calls)."""
         cached = self._records.get("full_masks")
         if cached is None or cached[0].shape[0] < n:
             size = max(n, 64)
             cached = (np.ones((size, 6)), np.zeros(size, dtype=np.bool_))
             self._records["full_masks"] = cached
-        return cached[0][:n], cached[1][:n]
+        return (cached[0], cached[1]) if n == cached[0].shape[0] else (cached[0][:n], cached[1][:n])
 
     @property
     def _radius2_full(self) -> float:
@@ -766,7 +806,7 @@ class PoseIK(nn.Module):
             g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
             pt = partial.cpu().numpy()
-            seeds, use, d2 = c.all_seed_list(g, mk, pt, *rec)
+            seeds, use, d2 = c.all_seed_list(g, mk, pt, *rec[:3])
             out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True, use, self.settings.skip_radius)
             theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
             cast = goal.dtype
@@ -921,8 +961,9 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
                 arr(b.angular, np.bool_))
     tol = s.position_tol(length)
     params = c.Params(
-        s.max_iter, tol * tol, s.rot_tol**2, s.damping, s.error_damping, s.stall_window, s.stall_factor, length,
-        s.top_seeds, s.max_seeds, s.sibling_sources, s.all_seeds, s.stages, s.stage_iter,
+        int(s.max_iter), float(tol * tol), float(s.rot_tol**2), float(s.damping), float(s.error_damping),
+        int(s.stall_window), float(s.stall_factor), length, int(s.top_seeds), int(s.max_seeds), int(s.sibling_sources),
+        int(s.all_seeds), int(s.stages), int(s.stage_iter),
     )
     return arm, params
 
