@@ -769,18 +769,17 @@ def fk_jacobian(theta, arm: Arm) -> tuple[np.ndarray, np.ndarray]:
 
 @njit(cache=True, nogil=True)
 def _distinct_one(b, theta, valid, angular, separation, index, kept):
-    """The spec's distinct answers of target ``b``: valid candidates that differ from every earlier valid one by more
-    than ``separation`` in some joint (modulo 2π for angular ones), in candidate order."""
+    """The spec's distinct answers of target ``b``: valid candidates that differ from every answer kept before them
+    by more than ``separation`` in some joint (modulo 2π for angular ones), in candidate order."""
     m, dof = theta.shape[1], theta.shape[2]
     slots = index.shape[1]
     filled = 0
     for j in range(m):
-        if not valid[b, j]:
+        if not valid[b, j] or filled >= slots:
             continue
         duplicate = False
-        for i in range(j):
-            if not valid[b, i]:
-                continue
+        for k in range(filled):
+            i = index[b, k]
             same = True
             for q in range(dof):
                 d = theta[b, j, q] - theta[b, i, q]

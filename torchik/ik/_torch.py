@@ -640,31 +640,34 @@ def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
 
 
 def distinct(theta: Tensor, valid: Tensor, angular: Tensor, separation: float, max_solutions: int) -> tuple[Tensor, Tensor]:
-    """The valid candidates that differ from every earlier valid one by more than ``separation``, moved to the front.
+    """The valid candidates, in candidate order, that differ from every answer kept before them by more than
+    ``separation``, at most ``max_solutions`` (S) of them.
 
     Two candidates are one solution when every joint differs by at most ``separation`` (modulo 2π for angular
-    joints: the same arm configuration). Returns ``(index [B, S], kept [B, S])`` into the candidate axis (invalid
-    slots index 0).
+    joints: the same arm configuration). Converged answers of one branch agree far below the separation, so comparing
+    with the kept answers alone gives what comparing with every earlier valid candidate would, in ``M·S`` comparisons
+    instead of ``M²``. Returns ``(index [B, S], kept [B, S])`` into the candidate axis (invalid slots index 0).
     """
     b, m, dof = theta.shape
-    # Only the valid candidates can be kept: compact them to the front (stable), then compare pairwise.
+    s = max_solutions
+    index = torch.zeros(b, s, dtype=torch.long, device=theta.device)
+    kept = torch.zeros(b, s, dtype=torch.bool, device=theta.device)
+    if b == 0 or m == 0:
+        return index, kept
+    # Only the valid candidates can be kept: compact them to the front (stable), then take them in order.
     front = torch.sort((~valid).to(torch.uint8), dim=1, stable=True).indices
-    width = max(1, int(valid.sum(-1).max())) if valid.numel() else 1
-    front = front[:, :width]
-    cand = theta.gather(1, front[..., None].expand(-1, -1, dof))
-    ok = valid.gather(1, front)
-    diff = angular_difference(cand[:, :, None, :], cand[:, None, :, :], angular).abs().amax(dim=-1)
-    same = diff <= separation
-    earlier = torch.ones(width, width, dtype=torch.bool, device=theta.device).tril(-1)
-    # j duplicates an earlier valid i: converged answers of one branch agree far below the separation, so comparing
-    # with every earlier valid candidate (not only the kept ones) gives the same answer.
-    duplicate = (same & earlier & ok[:, None, :]).any(dim=-1)
-    keep = ok & ~duplicate
-    order = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices[:, :max_solutions]
-    kept = keep.gather(1, order)
-    order = front.gather(1, order)
-    if order.shape[1] < max_solutions:
-        pad = max_solutions - order.shape[1]
-        order = torch.cat([order, order.new_zeros(b, pad)], dim=1)
-        kept = torch.cat([kept, kept.new_zeros(b, pad)], dim=1)
-    return torch.where(kept, order, 0), kept
+    width = int(valid.sum(-1).max())
+    answers = torch.zeros(b, s, dof, dtype=theta.dtype, device=theta.device)
+    filled = torch.zeros(b, dtype=torch.long, device=theta.device)
+    rows = torch.arange(b, device=theta.device)
+    for j in range(width):
+        col = front[:, j]
+        cand = theta[rows, col]  # [B, dof]
+        gap = angular_difference(cand[:, None, :], answers, angular).abs().amax(dim=-1)  # [B, S]
+        new = valid[rows, col] & ~((gap <= separation) & kept).any(dim=-1) & (filled < s)
+        slot = filled.clamp(max=s - 1)
+        index[rows, slot] = torch.where(new, col, index[rows, slot])
+        answers[rows, slot] = torch.where(new[:, None], cand, answers[rows, slot])
+        kept[rows, slot] = kept[rows, slot] | new
+        filled = filled + new.long()
+    return index, kept
