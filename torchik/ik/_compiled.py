@@ -1,8 +1,9 @@
 """The compiled backend of the pose solver (numba, ``pip install torchik[fast]``): :mod:`torchik.ik.spec` in loops.
 
-One kernel call does a whole batch, in parallel over targets (``prange``) on :func:`torchik._numba.threads`
-threads, so ``torch.set_num_threads(1)`` makes it single-threaded. A query costs microseconds and no Python: the
-torch backend spends about 0.1 ms of dispatch per step at batch 1. Each target tries its seeds one after the other,
+One serial kernel call does a batch; from :data:`PARALLEL_MIN` targets the batch is split into contiguous parts run
+on :func:`torchik._numba.threads` threads at once (the kernels release the GIL), so ``torch.set_num_threads(1)``
+makes it single-threaded (a numba ``parallel=True`` variant would be a second compilation of every kernel). A query
+costs microseconds and no Python: the torch backend spends about 0.1 ms of dispatch per step at batch 1. Each target tries its seeds one after the other,
 in the order of the specification, and stops at the first that converges.
 
 Everything here is unchecked and float64; :class:`torchik.ik.PoseIK` validates at the edge and builds the records
@@ -13,11 +14,13 @@ is imported without numba (:mod:`torchik._numba`).
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
 
-from torchik._numba import njit, prange
+from torchik._numba import njit
 
 _TWO_PI = 2 * math.pi
 _TINY = np.finfo(np.float64).tiny
@@ -515,12 +518,6 @@ def _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest,
     pos_err[b], rot_err[b] = _final_error(out[b], goal, mask, partial, arm, params, work)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _solve_parallel(goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err):
-    for b in prange(goals.shape[0]):
-        _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err)
-
-
 @njit(cache=True, nogil=True)
 def _solve_serial(goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err):
     for b in range(goals.shape[0]):
@@ -595,12 +592,6 @@ def _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nea
         m += 1
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _all_seeds_parallel(goals, masks, partials, tables, arm, params, out, use, nearest):
-    for b in prange(goals.shape[0]):
-        _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest)
-
-
 @njit(cache=True, nogil=True)
 def _all_seeds_serial(goals, masks, partials, tables, arm, params, out, use, nearest):
     for b in range(goals.shape[0]):
@@ -649,12 +640,6 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip,
         pos_err[b, m], rot_err[b, m] = _final_error(theta, goal, mask, partial, arm, params, work)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _refine_parallel(seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
-    for b in prange(seeds.shape[0]):
-        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err)
-
-
 @njit(cache=True, nogil=True)
 def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
     for b in range(seeds.shape[0]):
@@ -677,13 +662,40 @@ def _fk_jacobian(theta, arm, pose, jac):
 
 
 PARALLEL_MIN = 8
-"""Targets from which a call runs the parallel kernel (when more than one thread is allowed)."""
+"""Targets from which a call splits its batch over threads (when more than one thread is allowed)."""
+
+_POOL: list = []
 
 
-def _pick(n: int, parallel, serial):
-    from torchik._numba import set_threads
+def _forget_pool() -> None:  # a forked child has none of the parent's threads
+    _POOL.clear()
 
-    return parallel if n >= PARALLEL_MIN and set_threads() > 1 else serial
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
+def _run(kernel, n: int, args: tuple, batched: tuple) -> None:
+    """``kernel(*args)``; from :data:`PARALLEL_MIN` targets on several threads, each on a contiguous part of the batch
+    (the arguments at positions ``batched``, which share their first axis of length ``n``; the rest are shared)."""
+    from torchik._numba import threads
+
+    count = min(threads(), n // PARALLEL_MIN) if n >= PARALLEL_MIN else 1
+    if count <= 1:
+        kernel(*args)
+        return
+    if not _POOL or _POOL[0]._max_workers < count:
+        _POOL[:] = [ThreadPoolExecutor(max_workers=count, thread_name_prefix="torchik-ik")]
+    edges = [n * k // count for k in range(count + 1)]
+    parts = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        part = tuple(a[lo:hi] if i in batched else a for i, a in enumerate(args))
+        parts.append(_POOL[0].submit(kernel, *part))
+    for f in parts:
+        f.result()
+
+
+_SOLVE_BATCHED = (0, 1, 2, 6, 7, 8, 9, 10, 11, 12)
 
 
 def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> tuple:
@@ -696,9 +708,8 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> t
     ok = np.zeros(b, dtype=np.bool_)
     nearest, pos_err, rot_err = np.empty(b), np.empty(b), np.empty(b)
     iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
-    _pick(b, _solve_parallel, _solve_serial)(
-        goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err
-    )
+    _run(_solve_serial, b, (goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err,
+                            rot_err), _SOLVE_BATCHED)
     return out, ok, nearest, iters, seeds, pos_err, rot_err
 
 
@@ -716,7 +727,7 @@ def solve_full(goals, masks, partials, rec) -> tuple:
     iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
     args = (goals, masks, partials, rec.tables, rec.arm, rec.params, out, ok, nearest, iters, seeds, pos_err, rot_err)
     if b >= PARALLEL_MIN:
-        _pick(b, _solve_parallel, _solve_serial)(*args)
+        _run(_solve_serial, b, args, _SOLVE_BATCHED)
     elif rec.entry[0] is not None and goals.flags.writeable and goals.flags.aligned:
         rec.entry[0](*args)
     else:
@@ -735,7 +746,7 @@ def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Para
     out = np.empty((b, m, tables.theta.shape[1]))
     use = np.zeros((b, m), dtype=np.bool_)
     nearest = np.empty(b)
-    _pick(b, _all_seeds_parallel, _all_seeds_serial)(goals, masks, partials, tables, arm, params, out, use, nearest)
+    _run(_all_seeds_serial, b, (goals, masks, partials, tables, arm, params, out, use, nearest), (0, 1, 2, 6, 7, 8))
     return out, use, nearest
 
 
@@ -752,9 +763,8 @@ def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool,
     ok = np.zeros((b, m), dtype=np.bool_)
     steps = np.zeros((b, m), dtype=np.int64)
     pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
-    _pick(b * m, _refine_parallel, _refine_serial)(
-        seeds, use, goals, masks, partials, arm, params, bool(stall), float(skip), out, ok, steps, pos_err, rot_err
-    )
+    _run(_refine_serial, b, (seeds, use, goals, masks, partials, arm, params, bool(stall), float(skip), out, ok,
+                             steps, pos_err, rot_err), (0, 1, 2, 3, 4, 9, 10, 11, 12, 13))
     return out, ok, steps, pos_err, rot_err
 
 
