@@ -253,3 +253,27 @@ def test_prismatic_joint_position_task(tmp_path):
     assert sol.converged.equal(sol.pos_err <= POSE_TOL)
     valid = solver.solve_all(x[:5], max_solutions=4).converged
     assert valid[:, 0].all()
+
+
+def test_solve_all_finds_solutions_next_to_the_joint_limits():
+    """A solution with a joint next to its limit is a branch whose counterpart at the nearest prototypes may lie just
+    beyond that limit: ``solve_all`` still finds it (the sibling table is built with the limits lifted)."""
+    from torchik.robots import builtin_urdf_path
+
+    robot = load_robot(builtin_urdf_path("puma560"))
+    solver = PoseIK(robot, prototypes=512, samples=4000, seed=0).fit()
+    g = torch.Generator().manual_seed(21)
+    lo, hi = robot.joint_limits.unbind(-1)
+    theta = lo + (hi - lo) * torch.rand(60, robot.dof, generator=g, dtype=torch.float64)
+    joint = torch.randint(0, robot.dof, (60,), generator=g)
+    upper = torch.rand(60, generator=g) < 0.5
+    inset = 0.02 + 0.1 * torch.rand(60, generator=g, dtype=torch.float64)  # 0.02-0.12 rad inside the limit
+    rows = torch.arange(60)
+    theta[rows, joint] = torch.where(upper, hi[joint] - inset, lo[joint] + inset)
+    target = robot.fk_pose(theta)
+    sol = solver.solve_all(target, max_solutions=8)
+    gap = theta[:, None] - sol.theta
+    gap = (torch.remainder(gap + math.pi, 2 * math.pi) - math.pi).abs().amax(dim=-1)
+    found = (gap.nan_to_num(math.inf) < 1e-4).any(dim=-1)
+    assert found.float().mean() >= 0.95
+    assert _within_limits(robot, sol.theta[sol.converged]).all()

@@ -550,7 +550,29 @@ def _interpolate(goal, pose, t, out, v):
 
 
 @njit(cache=True, nogil=True)
-def _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest):
+def _into_limits(theta, arm):
+    """:func:`torchik.ik._torch.into_limits`: revolute joints outside their limits moved by −2π, else +2π, where that
+    lands inside."""
+    for q in range(theta.shape[0]):
+        if arm.angular[q] and not arm.wrap[q]:
+            t = theta[q]
+            lo, hi = arm.lower[q], arm.upper[q]
+            if not (lo <= t <= hi):
+                if lo <= t - _TWO_PI <= hi:
+                    theta[q] = t - _TWO_PI
+                elif lo <= t + _TWO_PI <= hi:
+                    theta[q] = t + _TWO_PI
+
+
+def lifted(arm: Arm) -> Arm:
+    """:func:`torchik.ik._torch.lifted`: ``arm`` with each revolute joint wrapped into (−π, π] instead of clipped."""
+    rev = arm.angular & ~arm.wrap
+    return arm._replace(lower=np.where(rev, -math.pi, arm.lower), upper=np.where(rev, math.pi, arm.upper),
+                        wrap=arm.wrap | rev)
+
+
+@njit(cache=True, nogil=True)
+def _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, use, nearest):
     """The seed list of ``solve_all`` (the spec's Siblings) into ``out[b] [M, dof]`` and ``use[b] [M]``."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
@@ -578,9 +600,10 @@ def _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nea
             for q in range(dof):
                 theta[q] = tables.sibling[k, j, q]
             use[b, m] = tables.sibling_ok[k, j]
-            if use[b, m]:
+            if use[b, m] and stages > 0:
                 for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
-                    _lm(theta, mid[h], mask, partial, arm, stage, work, False)
+                    _lm(theta, mid[h], mask, partial, free, stage, work, False)
+                _into_limits(theta, arm)
             m += 1
     rank = np.empty(0, dtype=np.int64)
     theta = np.empty(dof)
@@ -593,9 +616,9 @@ def _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nea
 
 
 @njit(cache=True, nogil=True)
-def _all_seeds_serial(goals, masks, partials, tables, arm, params, out, use, nearest):
+def _all_seeds_serial(goals, masks, partials, tables, arm, free, params, out, use, nearest):
     for b in range(goals.shape[0]):
-        _all_seeds_one(b, goals, masks, partials, tables, arm, params, out, use, nearest)
+        _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, use, nearest)
 
 
 @njit(cache=True, nogil=True)
@@ -746,7 +769,8 @@ def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Para
     out = np.empty((b, m, tables.theta.shape[1]))
     use = np.zeros((b, m), dtype=np.bool_)
     nearest = np.empty(b)
-    _run(_all_seeds_serial, b, (goals, masks, partials, tables, arm, params, out, use, nearest), (0, 1, 2, 6, 7, 8))
+    _run(_all_seeds_serial, b, (goals, masks, partials, tables, arm, lifted(arm), params, out, use, nearest),
+         (0, 1, 2, 7, 8, 9))
     return out, use, nearest
 
 

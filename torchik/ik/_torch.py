@@ -62,6 +62,27 @@ def project(theta: Tensor, b: Bounds) -> Tensor:
     return torch.clamp(theta, b.lower, b.upper)
 
 
+def lifted(b: Bounds) -> Bounds:
+    """``b`` with the revolute joints' limits lifted: each wrapped into (−π, π] like a continuous joint (the
+    specification's Siblings)."""
+    rev = b.angular & ~b.wrap
+    pi = torch.full_like(b.lower, math.pi)
+    return b._replace(lower=torch.where(rev, -pi, b.lower), upper=torch.where(rev, pi, b.upper), wrap=b.wrap | rev,
+                      any_wrap=b.any_wrap or bool(rev.any()))
+
+
+def into_limits(theta: Tensor, b: Bounds) -> Tensor:
+    """Revolute joints outside their limits moved by −2π, else +2π, where that lands inside (else left). ``[..., dof]``."""
+    rev = b.angular & ~b.wrap
+
+    def inside(x):
+        return (x >= b.lower) & (x <= b.upper)
+
+    down, up = theta - TWO_PI, theta + TWO_PI
+    moved = torch.where(inside(theta), theta, torch.where(inside(down), down, torch.where(inside(up), up, theta)))
+    return torch.where(rev, moved, theta)
+
+
 _AXIAL_ROW, _AXIAL_COL = (2, 0, 1), (1, 2, 0)
 
 
@@ -296,10 +317,13 @@ def _seed_maps(robot, theta: Tensor, b: Bounds, s: IKSettings) -> Tensor:
 def sibling_table(robot, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, Tensor]:
     """The other solutions of each prototype's own pose: ``(sibling [Q, S, dof], ok [Q, S])``, own θ first.
 
-    Built on the torch backend in float64 (the same table whatever is installed): the prototype's θ and its first
-    ``max(all_seeds, 32)`` ordinary seeds refined towards its pose; then, twice, the siblings of its
-    ``sibling_neighbours`` nearest prototypes refined towards its pose too; distinct modulo 2π, at most ``siblings``.
+    Built on the torch backend in float64 (the same table whatever is installed), with the revolute joints' limits
+    lifted (:func:`lifted`): the prototype's θ and its first ``max(all_seeds, 32)`` ordinary seeds refined towards its
+    pose; then, twice, the siblings of its ``sibling_neighbours`` nearest prototypes refined towards its pose too;
+    distinct modulo 2π, at most ``siblings``. Then moved :func:`into_limits`, and kept where no joint lies more than
+    ``sibling_margin`` beyond its limits.
     """
+    limits, b = b, lifted(b)
     q, dof = t.theta.shape
     goal = torch.zeros(q, 4, 4, dtype=t.theta.dtype)
     goal[:, :3] = t.pose
@@ -325,7 +349,7 @@ def sibling_table(robot, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, T
     rows = torch.arange(q)
     count = max(s.all_seeds, 32)
     c = candidates(goal, mask, partial, t, b, s)
-    first = torch.cat([t.theta[:, None], seeds_at(c, rows, 0, count, goal, mask, partial, t, b, s, {})], 1)
+    first = torch.cat([t.theta[:, None], seeds_at(c, rows, 0, count, goal, mask, partial, t, limits, s, {})], 1)
     sibling, ok = collect(first)
     if s.sibling_neighbours and q > 1:
         k = min(s.sibling_neighbours, q - 1)
@@ -337,6 +361,9 @@ def sibling_table(robot, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, T
             # only the converged siblings travel; the others are refined from the prototype's own θ (a no-op)
             borrowed = torch.where(borrowed_ok[..., None], borrowed, t.theta[:, None])
             sibling, ok = collect(borrowed, sibling, ok)
+    sibling = into_limits(sibling, limits)
+    beyond = torch.maximum(limits.lower - sibling, sibling - limits.upper).clamp_min(0.0).amax(-1)
+    ok = ok & (beyond <= s.sibling_margin)
     return torch.where(ok[..., None], sibling, t.theta[:, None]).contiguous(), ok
 
 
@@ -462,15 +489,18 @@ def all_seed_list(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSetting
         pose = t.pose[src]  # [B, n, 3, 4]
         m = mask.repeat_interleave(n * slots, 0)
         pt = partial.repeat_interleave(n * slots)
+        free = lifted(b)
         for h in range(s.stages):
             mid = interpolate(goal[:, None].expand(-1, n, -1, -1).reshape(-1, 4, 4), pose.reshape(-1, 3, 4),
                               (h + 1.0) / (s.stages + 1.0))
             mid = mid.reshape(bsz, n, 1, 4, 4).expand(-1, -1, slots, -1, -1).reshape(-1, 4, 4)
             if bool(flat_ok.any()):
-                r = lm_rows(robot, theta[flat_ok], mid[flat_ok], m[flat_ok], pt[flat_ok], b, s, stall=False,
+                r = lm_rows(robot, theta[flat_ok], mid[flat_ok], m[flat_ok], pt[flat_ok], free, s, stall=False,
                             max_iter=s.stage_iter, tol2=-1.0, rot_tol2=-1.0)
                 theta = theta.clone()
                 theta[flat_ok] = r.theta
+        if s.stages:
+            theta = into_limits(theta, b)
         parts.append(theta.reshape(bsz, n * slots, dof))
         use.append(ok)
     if s.all_seeds:

@@ -33,15 +33,19 @@ limits. A Cholesky failure or a non-finite step ends the seed as failed.
 2. The further prototypes in distance order, corrected the same way, up to ``max_seeds`` in all.
 3. The ``restarts`` joint vectors drawn uniformly within the limits (a fixed draw of the solver's seed).
 
-**Siblings.** Each prototype also stores the other solutions of its own pose (up to ``siblings``, one per branch,
-built on the first ``solve_all`` call, on the torch backend in float64 whatever is installed: its own θ first, then its ordinary seeds and its ``sibling_neighbours`` nearest
-prototypes' siblings refined towards its pose, distinct modulo 2π), each with its own ``seed_map``. The seed list of
-``solve_all`` is the siblings of the ``sibling_sources`` nearest prototypes (by distance), each continued along the
-way from the prototype's pose to the target (``stages`` intermediate poses at ``h / (stages + 1)``, position linear and
-rotation about one axis, ``stage_iter`` plain LM steps at each), then the first ``all_seeds`` seeds of the order
-above: one seed per branch, close to it. They are refined in order; a seed that starts within ``skip_radius`` of an
-answer already found for the target is skipped. Continuation follows a branch where one linear correction from a prototype
-0.3 m away would jump to another.
+**Siblings.** Each prototype also stores the other solutions of its own pose (up to ``siblings``, one per branch),
+built on the first ``solve_all`` call, on the torch backend in float64 whatever is installed: its own θ first, then its
+ordinary seeds and its ``sibling_neighbours`` nearest prototypes' siblings refined towards its pose, distinct modulo
+2π, all with the revolute joints' limits *lifted* (each wrapped into (−π, π] like a continuous joint). Each sibling
+is then moved *into the limits*: a revolute joint outside its limits moves by −2π, else +2π, where that lands inside.
+It is kept when no joint then lies more than ``sibling_margin`` beyond its limits, with its own ``seed_map``. The
+seed list of ``solve_all`` is the siblings of the ``sibling_sources`` nearest prototypes (by distance), each continued
+along the way from the prototype's pose to the target with the limits lifted (``stages`` intermediate poses at
+``h / (stages + 1)``, position linear and rotation about one axis, ``stage_iter`` plain LM steps at each) and moved
+into the limits, then the first ``all_seeds`` seeds of the order above: one seed per branch, close to it. They are
+refined in order; a seed that starts within ``skip_radius`` of an answer already found for the target is skipped.
+Continuation follows a branch where one linear correction from a prototype 0.3 m away would jump to another; the
+lifted limits let it follow a branch that the prototype has just beyond a limit and the target just inside.
 
 Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
 when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
@@ -70,7 +74,8 @@ _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "rest
          "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1,
          "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
-_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius")
+_NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
+                 "sibling_margin")
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,10 @@ class IKSettings:
         sibling_sources: The nearest prototypes whose siblings seed ``solve_all`` (UR5 / PUMA, 100 poses: see
             ``benchmarks/``).
         sibling_neighbours: Neighbouring prototypes whose siblings are carried over when the table is built.
+        sibling_margin: The sibling table is built with the revolute joints' limits lifted; a sibling is kept when,
+            moved by 2π into the limits where that lands inside, no joint lies more than this (rad or m) beyond its
+            limits. Near a limit the target's branch can be one that the prototype has just beyond it (PUMA,
+            ``solve_all`` recall: 95 % within the limits alone, 98 % with 0.5).
         stages: Intermediate poses between a source prototype's pose and the target along which each sibling is
             continued (``solve_all``).
         stage_iter: LM steps per intermediate pose.
@@ -134,6 +143,7 @@ class IKSettings:
     siblings: int = 16
     sibling_sources: int = 4
     sibling_neighbours: int = 8
+    sibling_margin: float = 0.5
     stages: int = 1
     stage_iter: int = 2
     skip_radius: float = 0.2
