@@ -5,13 +5,14 @@ within the limits and measures, side by side in one run:
 
 * the success rate: the answer's forward kinematics within 1e-5 m and 1e-4 rad of the target, and every
   joint within its limits (checked here with torchik's float64 forward kinematics, the same for all solvers);
-* microseconds per query: torchik at batch 1 (median over ``--single`` queries) and at batch ``--n``; TRAC-IK
+* microseconds per query: torchik at batch 1 (median over ``--single`` queries) and at batch ``--n`` (the best of
+  three calls after a warm-up call); TRAC-IK
   (pytracik, one pose per call, 5 ms timeout, eps 1e-5, seeded at the middle of the limits: mean over all
   poses); pytorch-kinematics ``PseudoInverseIK`` (the same mid-limit seed, 1e-5 m / 1e-4 rad, at batch 1
   and batch ``--n``);
-* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` against EAIK's analytic solutions that lie
-  within the limits (an EAIK solution counts as found when a torchik solution equals it within 1e-3 rad in
-  every joint, modulo 2π).
+* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` (timed at batch 100) against EAIK's analytic
+  solutions that lie within the limits (an EAIK solution counts as found when a torchik solution equals it within
+  1e-3 rad in every joint, modulo 2π).
 
 torchik runs on both backends of one fitted solver, the compiled one (numba) and the torch one, with the share of
 targets on which the torch backend returns the compiled one's branch (within 1e-5 rad), and torchik's batch with
@@ -97,13 +98,18 @@ def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel:
         solver.backend = backend
         solver.solve(target[:10])  # warm-up (compilation or first-call allocations, seed tables)
         solver.solve(target[:1])
-        start, cpu = time.perf_counter(), time.process_time()
-        sol = solver.solve(target)
+        sol = solver.solve(target)  # and one call of the timed size
+        wall = cpu_time = math.inf
+        for _ in range(3):  # the best of three calls
+            start, cpu = time.perf_counter(), time.process_time()
+            sol = solver.solve(target)
+            wall = min(wall, time.perf_counter() - start)
+            cpu_time = min(cpu_time, time.process_time() - cpu)
         answers[backend] = sol
         queries = [target[i : i + 1] for i in range(min(single, len(target)))]
         row[backend] = {
-            "us_batch_n": (time.perf_counter() - start) / target.shape[0] * 1e6,
-            "cpu_us_batch_n": (time.process_time() - cpu) / target.shape[0] * 1e6,
+            "us_batch_n": wall / target.shape[0] * 1e6,
+            "cpu_us_batch_n": cpu_time / target.shape[0] * 1e6,
             "success": (success(robot, sol.theta, target) & sol.converged).double().mean().item(),
             "us_batch1_median": _median_us(lambda t: solver.solve(t), queries),
             "us_batch1_mean": _mean_us(lambda t: solver.solve(t), queries),
@@ -119,10 +125,13 @@ def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel:
         threads = torch.get_num_threads()
         torch.set_num_threads(parallel)
         try:
-            solver.solve(target[:64])
-            start = time.perf_counter()
             solver.solve(target)
-            row["compiled"]["us_batch_n_parallel"] = (time.perf_counter() - start) / target.shape[0] * 1e6
+            wall = math.inf
+            for _ in range(3):
+                start = time.perf_counter()
+                solver.solve(target)
+                wall = min(wall, time.perf_counter() - start)
+            row["compiled"]["us_batch_n_parallel"] = wall / target.shape[0] * 1e6
             row["compiled"]["parallel_threads"] = _numba.threads()
         finally:
             torch.set_num_threads(threads)
@@ -221,9 +230,10 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
     solver.solve_all(target[:2], max_solutions=8)  # builds the sibling table (once per solver)
     table_s = time.perf_counter() - start
     start = time.perf_counter()
-    sol = solver.solve_all(target, max_solutions=8)
-    theta, valid = sol.theta, sol.converged
-    all_us = (time.perf_counter() - start) / target.shape[0] * 1e6
+    parts = [solver.solve_all(target[i : i + 100], max_solutions=8) for i in range(0, target.shape[0], 100)]
+    all_us = (time.perf_counter() - start) / target.shape[0] * 1e6  # at batch 100, as the target is stated
+    theta = torch.cat([p.theta for p in parts])
+    valid = torch.cat([p.converged for p in parts])
     found = total = 0
     analytic_counts = []
     start = time.perf_counter()
