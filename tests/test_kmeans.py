@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 
@@ -12,6 +13,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from torchik import _numba
 from torchik.exceptions import NotFittedError
 from torchik.quantizers import _kmeans_kernels
 from torchik.quantizers.kmeans import KMeans
@@ -289,3 +291,21 @@ def test_numba_is_imported_only_by_a_large_run():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+@pytest.mark.skipif(not _numba.ENV_ENABLED or (os.cpu_count() or 1) < 2, reason="needs numba and two cores")
+def test_a_compiled_run_keeps_torchs_thread_count():
+    # numba's OpenMP layer shares torch's OpenMP runtime: its first parallel launch set the runtime's thread count to
+    # numba's pool, so a user's torch.set_num_threads(1) was undone by a large K-means fit. In a fresh process, with
+    # the pool at two threads whatever the test run's environment.
+    code = (
+        "import torch, torchik.quantizers\n"
+        "torch.set_num_threads(1)\n"
+        "x = torch.rand(100000, 9, generator=torch.Generator().manual_seed(0), dtype=torch.float64)\n"
+        "torchik.quantizers.KMeans(256, max_iter=2, seed=0).fit(x)\n"
+        "print(torch.get_num_threads())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env["NUMBA_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.split() == ["1"]

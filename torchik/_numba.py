@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from contextlib import contextmanager
 
 _OFF = os.environ.get("TORCHIK_NUMBA", "1") == "0"
 if _OFF:  # switched off: numba is never imported
@@ -22,7 +23,7 @@ else:
     except ImportError:  # pragma: no cover - exercised by the fallback tests through each path's ENABLED
         numba = prange = None
 
-__all__ = ["AVAILABLE", "ENV_ENABLED", "njit", "numba", "prange", "set_threads", "threads"]
+__all__ = ["AVAILABLE", "ENV_ENABLED", "keep_torch_threads", "njit", "numba", "prange", "set_threads", "threads"]
 
 AVAILABLE = numba is not None
 """Whether numba could be imported (False, without importing it, when ``TORCHIK_NUMBA=0``)."""
@@ -75,3 +76,21 @@ def set_threads() -> int:
     if AVAILABLE:
         numba.set_num_threads(count)
     return count
+
+
+@contextmanager
+def keep_torch_threads():
+    """Around a numba ``parallel=True`` call: put torch's thread count back afterwards.
+
+    numba's OpenMP threading layer can share torch's OpenMP runtime, and its first parallel launch sets that runtime's
+    thread count to numba's pool size, which torch then reports as its own: a ``torch.set_num_threads(1)`` made
+    before a K-means fit was silently undone (measured: 1 before, 2 after).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)

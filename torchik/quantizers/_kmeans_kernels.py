@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from torchik._numba import AVAILABLE, ENV_ENABLED, njit, prange, set_threads
+from torchik._numba import AVAILABLE, ENV_ENABLED, keep_torch_threads, njit, prange, set_threads
 
 __all__ = ["ENABLED", "GroupedAssignment", "n_groups"]
 
@@ -241,29 +241,30 @@ class GroupedAssignment:
             self._lower = np.empty((self.x.shape[0], counts.shape[0]))
         cs = c[self.order]
         cneg, csq = np.ascontiguousarray(-2.0 * cs.T), np.einsum("ij,ij->i", cs, cs)
-        set_threads()
-        t0 = time.perf_counter()
-        if self._prev is None or self._full > 0:
-            _grouped_start(self.x, self.xsq, cneg, csq, self.order, self.starts,
-                           score, self._index, self._upper, self._lower)
-            self._full = max(0, self._full - 1)
-            self._full_s = time.perf_counter() - t0
-        else:
-            delta = np.sqrt(((c - self._prev) ** 2).sum(1))[self.order]
-            gdelta = np.maximum.reduceat(delta, self.starts[:-1])
-            # A bound on the rounding error of a score |‖c‖² − 2 x·c| (d + 1 products and sums, 2|x·c| <=
-            # ‖x‖² + ‖c‖²), in squared distance; its square root bounds the error of a distance taken from it.
-            err = 4.0 * (self.x.shape[1] + 2) * np.finfo(np.float64).eps * (self.xsq.max() + 2.0 * csq.max())
-            _grouped_step(self.x, self.xsq, cneg, csq, self.order, self.starts, self.group, self.position,
-                          delta, gdelta, float(np.sqrt(err)), float(err), score, self._index, self._upper,
-                          self._lower)
-            # Where the bounds prune little (high dimensions, few groups, centres still moving far), a full
-            # scan is cheaper: then the next 1, 2, 4, ... iterations scan all centres (which also makes the
-            # bounds exact again). Both give the same result, so this choice by measured time changes the
-            # speed only.
-            if time.perf_counter() - t0 > self._full_s:
-                self._full, self._backoff = self._backoff, 2 * self._backoff
+        with keep_torch_threads():  # numba's OpenMP layer would change torch's thread count
+            set_threads()
+            t0 = time.perf_counter()
+            if self._prev is None or self._full > 0:
+                _grouped_start(self.x, self.xsq, cneg, csq, self.order, self.starts,
+                               score, self._index, self._upper, self._lower)
+                self._full = max(0, self._full - 1)
+                self._full_s = time.perf_counter() - t0
             else:
-                self._backoff = 1
+                delta = np.sqrt(((c - self._prev) ** 2).sum(1))[self.order]
+                gdelta = np.maximum.reduceat(delta, self.starts[:-1])
+                # A bound on the rounding error of a score |‖c‖² − 2 x·c| (d + 1 products and sums, 2|x·c| <=
+                # ‖x‖² + ‖c‖²), in squared distance; its square root bounds the error of a distance taken from it.
+                err = 4.0 * (self.x.shape[1] + 2) * np.finfo(np.float64).eps * (self.xsq.max() + 2.0 * csq.max())
+                _grouped_step(self.x, self.xsq, cneg, csq, self.order, self.starts, self.group, self.position,
+                              delta, gdelta, float(np.sqrt(err)), float(err), score, self._index, self._upper,
+                              self._lower)
+                # Where the bounds prune little (high dimensions, few groups, centres still moving far), a full
+                # scan is cheaper: then the next 1, 2, 4, ... iterations scan all centres (which also makes the
+                # bounds exact again). Both give the same result, so this choice by measured time changes the
+                # speed only.
+                if time.perf_counter() - t0 > self._full_s:
+                    self._full, self._backoff = self._backoff, 2 * self._backoff
+                else:
+                    self._backoff = 1
         self._prev = c.copy()
         return score, self._index.copy()
