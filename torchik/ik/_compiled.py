@@ -721,8 +721,13 @@ def _run(kernel, n: int, args: tuple, batched: tuple) -> None:
 _SOLVE_BATCHED = (0, 1, 2, 6, 7, 8, 9, 10, 11, 12)
 
 
-def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> tuple:
+def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params, entry: list | None = None) -> tuple:
     """:meth:`PoseIK.solve` of float64 targets ``[B, 4, 4]``.
+
+    ``entry``, a one-item list kept with the solver's record, holds the serial kernel's compiled entry point for these
+    tables, found on the first call: below :data:`PARALLEL_MIN` targets the kernel is then called through it, since
+    numba's dispatcher would type every argument again on each call (6 µs of a batch-1 solve). Only for goals that are
+    C-contiguous float64 ``[B, 4, 4]`` and the solver's cached masks; another kind of array takes the dispatcher.
 
     Returns ``(theta [B, dof], converged, nearest squared feature distance, iterations, seeds, pos_err, rot_err)``.
     """
@@ -731,33 +736,14 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params) -> t
     ok = np.zeros(b, dtype=np.bool_)
     nearest, pos_err, rot_err = np.empty(b), np.empty(b), np.empty(b)
     iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
-    _run(_solve_serial, b, (goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err,
-                            rot_err), _SOLVE_BATCHED)
-    return out, ok, nearest, iters, seeds, pos_err, rot_err
-
-
-def solve_full(goals, masks, partials, rec) -> tuple:
-    """:func:`solve` for :meth:`PoseIK.solve`'s batch-1 path: ``rec`` is the solver's record (tables, arm, params, and
-    ``entry``, a one-item list). Below :data:`PARALLEL_MIN` targets the serial kernel is called through its compiled
-    entry point, found on the first call for this record: numba's dispatcher would type every argument again on each
-    call. ``goals`` must be a C-contiguous float64 array ``[B, 4, 4]`` (``masks``/``partials`` from the solver's
-    cache); another kind takes the dispatcher.
-    """
-    b, dof = goals.shape[0], rec.tables.theta.shape[1]
-    out = np.empty((b, dof))
-    ok = np.zeros(b, dtype=np.bool_)
-    nearest, pos_err, rot_err = np.empty(b), np.empty(b), np.empty(b)
-    iters, seeds = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
-    args = (goals, masks, partials, rec.tables, rec.arm, rec.params, out, ok, nearest, iters, seeds, pos_err, rot_err)
-    if b >= PARALLEL_MIN:
-        _run(_solve_serial, b, args, _SOLVE_BATCHED)
-    elif rec.entry[0] is not None and goals.flags.writeable and goals.flags.aligned:
-        rec.entry[0](*args)
+    args = (goals, masks, partials, tables, arm, params, out, ok, nearest, iters, seeds, pos_err, rot_err)
+    direct = entry is not None and b < PARALLEL_MIN and goals.flags.writeable and goals.flags.aligned
+    if direct and entry[0] is not None:
+        entry[0](*args)
     else:
-        _solve_serial(*args)
-        if goals.flags.writeable and goals.flags.aligned and masks.flags.writeable:
-            sig = tuple(_solve_serial.typeof_pyval(a) for a in args)
-            rec.entry[0] = _solve_serial.overloads[sig].entry_point
+        _run(_solve_serial, b, args, _SOLVE_BATCHED)
+        if direct:
+            entry[0] = _solve_serial.overloads[tuple(_solve_serial.typeof_pyval(a) for a in args)].entry_point
     return out, ok, nearest, iters, seeds, pos_err, rot_err
 
 

@@ -61,12 +61,11 @@ class _Records(NamedTuple):
     tables: object
     arm: object
     params: object
-    entry: list  # [the serial solve kernel's compiled entry point for these tables], see _compiled.solve_full
+    entry: list  # [the serial solve kernel's compiled entry point for these tables], see _compiled.solve
     radius2: float  # squared domain radius of full-pose targets
 
 
 _KERNELS: list = []
-_RIGID_TOL = RIGID_TOL
 
 
 def _compiled_kernels():
@@ -308,33 +307,29 @@ class PoseIK(nn.Module):
     def _compiled(self) -> _Records:
         """The compiled backend's record of the tables, the arm and the settings, rebuilt when a table or the
         settings changed (checked by identity and version counter: this runs on every batch-1 call)."""
+        current = _TABLE_BUFFERS(self._buffers)
+        versions = tuple(map(_VERSION, current))
         cached = self._records.get("compiled")
         if cached is not None:
-            stamp, rec = cached
-            current = _TABLE_BUFFERS(self._buffers)
-            if (self.settings is stamp[0] and all(map(operator.is_, current, stamp[1]))
-                    and tuple(map(_VERSION, current)) == stamp[2]):
+            (settings, tensors, seen), rec = cached
+            if self.settings is settings and all(map(operator.is_, current, tensors)) and versions == seen:
                 return rec
-        key = ("compiled", self._version_key())
-        if key not in self._records:
-            from torchik.ik import _compiled as c
+        c = _compiled_kernels()
 
-            def arr(t, dtype=np.float64):
-                return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=dtype)
+        def arr(t, dtype=np.float64):
+            return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=dtype)
 
-            s = self.settings
-            t = _torch.Tables(*(getattr(self, n + "_") for n in _TABLES))
-            tables = c.Tables(
-                arr(t.feature.t()), arr(t.theta), arr(t.pose), arr(t.rank_map), arr(t.seed_map), arr(t.centres.t()),
-                arr(t.radius), arr(t.start, np.int64), int((t.start[1:] - t.start[:-1]).max()), arr(t.restarts),
-                arr(t.sibling), arr(t.sibling_ok, np.bool_), arr(t.sibling_map),
-            )
-            arm, params = compiled_arm(self._kin, s)
-            self._records = {k: v for k, v in self._records.items() if k[-1] == key[-1]}
-            self._records[key] = _Records(tables, arm, params, [None], self._radius2_full)
-        current = _TABLE_BUFFERS(self._buffers)
-        self._records["compiled"] = ((self.settings, current, tuple(map(_VERSION, current))), self._records[key])
-        return self._records[key]
+        t = _torch.Tables(*current)
+        tables = c.Tables(
+            arr(t.feature.t()), arr(t.theta), arr(t.pose), arr(t.rank_map), arr(t.seed_map), arr(t.centres.t()),
+            arr(t.radius), arr(t.start, np.int64), int((t.start[1:] - t.start[:-1]).max()), arr(t.restarts),
+            arr(t.sibling), arr(t.sibling_ok, np.bool_), arr(t.sibling_map),
+        )
+        arm, params = compiled_arm(self._kin, self.settings)
+        rec = _Records(tables, arm, params, [None], self._radius2_full)
+        self._records.pop("np_check", None)  # it depends on the settings too
+        self._records["compiled"] = ((self.settings, current, versions), rec)
+        return rec
 
     def _use_compiled(self, target: Tensor) -> bool:
         if self._backend == "torch":
@@ -518,14 +513,14 @@ class PoseIK(nn.Module):
         if g.ndim != 3:
             g = g.reshape(-1, 4, 4)
         g = np.ascontiguousarray(g)
-        if not c.rigid_ok(g, _RIGID_TOL):
+        if not c.rigid_ok(g, RIGID_TOL):
             check_pose_targets(target, "PoseIK.solve")  # says what is wrong
         n = g.shape[0]
         if n == 0:
             return IKSolution.empty(tuple(lead), self._kin.dof, target)
         rec = self._compiled()
         masks, partials = self._full_masks(n)
-        theta, ok, d2, iters, seeds, pe, re = c.solve_full(g, masks, partials, rec)
+        theta, ok, d2, iters, seeds, pe, re = c.solve(g, masks, partials, *rec[:3], rec.entry)
         t = torch.from_numpy
         sol = IKSolution(t(theta), t(ok), t(d2 <= rec.radius2), t(pe), t(re), t(iters), t(seeds))
         return sol if len(lead) == 1 else sol.reshape(tuple(lead))
