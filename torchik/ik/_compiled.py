@@ -27,17 +27,57 @@ _TINY = np.finfo(np.float64).tiny
 
 
 class Arm(NamedTuple):
-    """The chain and its limits as the kernels read them (from :meth:`torchik.robots.Robot.serial_chain_arrays`)."""
+    """The chain and its limits as the kernels read them (:func:`arm`, from
+    :meth:`torchik.robots.Robot.serial_chain_arrays`)."""
 
-    origins: np.ndarray  # [S, 4, 4]
-    joint: np.ndarray  # [S] int64, -1 for a fixed step
-    axis: np.ndarray  # [dof, 3]
+    links: np.ndarray  # [dof + 1, 3, 4]: the fixed transform before each actuated joint's motion, then the tail
+    order: np.ndarray  # [dof] int64: the actuated joint moved after links[i]
     prismatic: np.ndarray  # [dof] bool
     lower: np.ndarray  # [dof]
     upper: np.ndarray  # [dof]
     wrap: np.ndarray  # [dof] bool
     colscale: np.ndarray  # [dof]: L for prismatic joints, else 1
     angular: np.ndarray  # [dof] bool: revolute and continuous joints (compared modulo 2π)
+
+
+def _z_frame(k: np.ndarray) -> np.ndarray:
+    """A rotation ``A [3, 3]`` with ``A e_z = k`` (a signed permutation when ``k`` is a coordinate axis)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(k)))]  # the coordinate axis least aligned with k
+    u = np.cross(helper, k)
+    u /= np.linalg.norm(u)
+    if np.abs(k).max() == 1.0:  # exact for the axes URDFs use: u, v, k coordinate axes up to sign
+        u = np.round(u)
+    return np.stack([u, np.cross(k, u), k], axis=1)
+
+
+def arm(origins: np.ndarray, joint: np.ndarray, axis: np.ndarray, prismatic: np.ndarray, lower, upper, wrap, colscale,
+        angular) -> Arm:
+    """The kernels' chain from :meth:`torchik.robots.Robot.serial_chain_arrays`: fixed steps are multiplied into the
+    next joint's origin, and each joint frame is turned so that its axis is z.
+
+    With ``A e_z = k``, a rotation (translation) about (along) ``k`` is ``A Rz(q) Aᵀ`` (``A Tz(q) Aᵀ``), so
+    ``links[i] = A_{i−1}ᵀ · (steps from joint i − 1 to joint i) · A_i`` and the pose is
+    ``links[0] M_0(q) links[1] ... M_{dof−1}(q) links[dof]`` with ``M`` a rotation about or a translation along z.
+    """
+    dof = axis.shape[0]
+    links = np.empty((dof + 1, 3, 4))
+    order = np.empty(dof, dtype=np.int64)
+    carry = np.eye(4)
+    i = 0
+    for s in range(origins.shape[0]):
+        carry = carry @ origins[s]
+        q = int(joint[s])
+        if q >= 0:
+            k = np.asarray(axis[q], dtype=np.float64)
+            frame = np.eye(4)
+            frame[:3, :3] = _z_frame(k / np.linalg.norm(k))
+            links[i], order[i] = (carry @ frame)[:3], q
+            carry = frame.T
+            i += 1
+    links[dof] = carry[:3]
+    if i != dof:
+        raise ValueError(f"the chain moves {i} joints, expected {dof}")
+    return Arm(links, order, np.asarray(prismatic, dtype=np.bool_), lower, upper, wrap, colscale, angular)
 
 
 class Params(NamedTuple):
@@ -78,54 +118,45 @@ class Tables(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _forward(theta, arm, rot, pos, zs, ps, local, tmp):
+def _forward(theta, arm, rot, pos, zs, ps):
     """Pose (``rot [3, 3]``, ``pos [3]``), each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``."""
-    for i in range(3):
-        for j in range(3):
-            rot[i, j] = 1.0 if i == j else 0.0
-        pos[i] = 0.0
-    for s in range(arm.origins.shape[0]):
-        o = arm.origins[s]
-        q = arm.joint[s]
-        if q < 0:
-            for i in range(3):
-                for j in range(4):
-                    local[i, j] = o[i, j]
-        else:
-            kx, ky, kz = arm.axis[q, 0], arm.axis[q, 1], arm.axis[q, 2]
-            if arm.prismatic[q]:
-                t = theta[q]
-                for i in range(3):
-                    for j in range(3):
-                        local[i, j] = o[i, j]
-                    local[i, 3] = o[i, 3] + t * (o[i, 0] * kx + o[i, 1] * ky + o[i, 2] * kz)
-            else:
-                c, sn = math.cos(theta[q]), math.sin(theta[q])
-                v = 1.0 - c
-                # Rodrigues: c I + s [k]x + (1 - c) k kᵀ
-                m00, m01, m02 = c + v * kx * kx, v * kx * ky - sn * kz, v * kx * kz + sn * ky
-                m10, m11, m12 = v * ky * kx + sn * kz, c + v * ky * ky, v * ky * kz - sn * kx
-                m20, m21, m22 = v * kz * kx - sn * ky, v * kz * ky + sn * kx, c + v * kz * kz
-                for i in range(3):
-                    a0, a1, a2 = o[i, 0], o[i, 1], o[i, 2]
-                    local[i, 0] = a0 * m00 + a1 * m10 + a2 * m20
-                    local[i, 1] = a0 * m01 + a1 * m11 + a2 * m21
-                    local[i, 2] = a0 * m02 + a1 * m12 + a2 * m22
-                    local[i, 3] = o[i, 3]
-        for i in range(3):
-            r0, r1, r2 = rot[i, 0], rot[i, 1], rot[i, 2]
-            for j in range(4):
-                tmp[i, j] = r0 * local[0, j] + r1 * local[1, j] + r2 * local[2, j]
-            tmp[i, 3] += pos[i]
-        for i in range(3):
-            for j in range(3):
-                rot[i, j] = tmp[i, j]
-            pos[i] = tmp[i, 3]
-        if q >= 0:
-            kx, ky, kz = arm.axis[q, 0], arm.axis[q, 1], arm.axis[q, 2]
-            for i in range(3):
-                zs[q, i] = rot[i, 0] * kx + rot[i, 1] * ky + rot[i, 2] * kz
-                ps[q, i] = pos[i]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    p0, p1, p2 = 0.0, 0.0, 0.0
+    links = arm.links
+    dof = arm.order.shape[0]
+    for i in range(dof + 1):
+        a = links[i]  # the pose times a: rotation columns and translation
+        c00 = r00 * a[0, 0] + r01 * a[1, 0] + r02 * a[2, 0]
+        c10 = r10 * a[0, 0] + r11 * a[1, 0] + r12 * a[2, 0]
+        c20 = r20 * a[0, 0] + r21 * a[1, 0] + r22 * a[2, 0]
+        c01 = r00 * a[0, 1] + r01 * a[1, 1] + r02 * a[2, 1]
+        c11 = r10 * a[0, 1] + r11 * a[1, 1] + r12 * a[2, 1]
+        c21 = r20 * a[0, 1] + r21 * a[1, 1] + r22 * a[2, 1]
+        c02 = r00 * a[0, 2] + r01 * a[1, 2] + r02 * a[2, 2]
+        c12 = r10 * a[0, 2] + r11 * a[1, 2] + r12 * a[2, 2]
+        c22 = r20 * a[0, 2] + r21 * a[1, 2] + r22 * a[2, 2]
+        p0, p1, p2 = (r00 * a[0, 3] + r01 * a[1, 3] + r02 * a[2, 3] + p0,
+                      r10 * a[0, 3] + r11 * a[1, 3] + r12 * a[2, 3] + p1,
+                      r20 * a[0, 3] + r21 * a[1, 3] + r22 * a[2, 3] + p2)
+        r02, r12, r22 = c02, c12, c22
+        if i == dof:
+            r00, r10, r20, r01, r11, r21 = c00, c10, c20, c01, c11, c21
+            break
+        q = arm.order[i]
+        zs[q, 0], zs[q, 1], zs[q, 2] = c02, c12, c22
+        ps[q, 0], ps[q, 1], ps[q, 2] = p0, p1, p2
+        t = theta[q]
+        if arm.prismatic[q]:  # along z
+            r00, r10, r20, r01, r11, r21 = c00, c10, c20, c01, c11, c21
+            p0, p1, p2 = p0 + t * c02, p1 + t * c12, p2 + t * c22
+        else:  # about z: the first two columns turn by t
+            c, sn = math.cos(t), math.sin(t)
+            r00, r10, r20 = c * c00 + sn * c01, c * c10 + sn * c11, c * c20 + sn * c21
+            r01, r11, r21 = c * c01 - sn * c00, c * c11 - sn * c10, c * c21 - sn * c20
+    rot[0, 0], rot[0, 1], rot[0, 2] = r00, r01, r02
+    rot[1, 0], rot[1, 1], rot[1, 2] = r10, r11, r12
+    rot[2, 0], rot[2, 1], rot[2, 2] = r20, r21, r22
+    pos[0], pos[1], pos[2] = p0, p1, p2
 
 
 @njit(cache=True, nogil=True)
@@ -213,8 +244,6 @@ class _Work(NamedTuple):
     gram: np.ndarray
     x: np.ndarray
     dq: np.ndarray
-    local: np.ndarray
-    tmp: np.ndarray
     tmp3: np.ndarray
     history: np.ndarray
 
@@ -224,8 +253,7 @@ def _workspace(dof, max_iter):
     err2 = np.empty((6, 1))
     return _Work(
         np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
-        err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty((3, 4)), np.empty((3, 4)),
-        np.empty(3), np.empty(max_iter + 1),
+        err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty(3), np.empty(max_iter + 1),
     )
 
 
@@ -240,7 +268,7 @@ def _lm(theta, goal, mask, partial, arm, params, work, stall):
     inv_length = 1.0 / params.length
     window = params.stall_window
     for it in range(params.max_iter + 1):
-        _forward(theta, arm, rot, pos, zs, ps, work.local, work.tmp)
+        _forward(theta, arm, rot, pos, zs, ps)
         _scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, work.tmp3)
         ep2, er2 = _squares(err, params.length)
         if ep2 <= params.tol2 and er2 <= params.rot_tol2:
@@ -318,7 +346,7 @@ def _lm(theta, goal, mask, partial, arm, params, work, stall):
 @njit(cache=True, nogil=True)
 def _final_error(theta, goal, mask, partial, arm, params, work):
     """Constrained position error (m) and rotation error (rad) of ``theta``."""
-    _forward(theta, arm, work.rot, work.pos, work.zs, work.ps, work.local, work.tmp)
+    _forward(theta, arm, work.rot, work.pos, work.zs, work.ps)
     _scaled_error(goal, work.rot, work.pos, mask, partial, 1.0 / params.length, work.err, work.err2, work.tmp3)
     ep2, er2 = _squares(work.err, params.length)
     return math.sqrt(ep2), math.sqrt(er2)
@@ -674,9 +702,8 @@ def _fk_jacobian(theta, arm, pose, jac):
     dof = theta.shape[1]
     rot, pos = np.empty((3, 3)), np.empty(3)
     zs, ps = np.zeros((dof, 3)), np.zeros((dof, 3))
-    local, tmp = np.empty((3, 4)), np.empty((3, 4))
     for b in range(theta.shape[0]):
-        _forward(theta[b], arm, rot, pos, zs, ps, local, tmp)
+        _forward(theta[b], arm, rot, pos, zs, ps)
         _jacobian(pos, zs, ps, arm.prismatic, jac[b])
         pose[b, :3, :3] = rot
         pose[b, :3, 3] = pos

@@ -952,7 +952,7 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
     length = float(robot.reach)
     b = _torch.bounds(robot, torch.float64, torch.device("cpu"))
     origins, joint, axis, prismatic = robot.serial_chain_arrays()
-    arm = c.Arm(origins, joint, axis, prismatic, arr(b.lower), arr(b.upper), arr(b.wrap, np.bool_), arr(b.colscale),
+    arm = c.arm(origins, joint, axis, prismatic, arr(b.lower), arr(b.upper), arr(b.wrap, np.bool_), arr(b.colscale),
                 arr(b.angular, np.bool_))
     tol = s.position_tol(length)
     params = c.Params(
