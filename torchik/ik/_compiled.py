@@ -176,11 +176,30 @@ def _jacobian(pos, zs, ps, prismatic, jac):
 
 
 @njit(cache=True, nogil=True)
+def _wrap(d):
+    """``d`` modulo 2π into [−π, π) (a floor instead of Python's slower float modulo)."""
+    return d - _TWO_PI * math.floor((d + math.pi) / _TWO_PI)
+
+
+@njit(cache=True, nogil=True)
+def _close(a, b, arm, radius):
+    """Whether every joint of ``a`` is within ``radius`` of ``b`` (modulo 2π for angular joints)."""
+    for q in range(a.shape[0]):
+        d = a[q] - b[q]
+        if arm.angular[q]:
+            d = _wrap(d)
+        if abs(d) > radius:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _project(theta, arm):
     for q in range(theta.shape[0]):
         t = theta[q]
         if arm.wrap[q]:
-            t = arm.upper[q] - (arm.upper[q] - t) % _TWO_PI
+            x = arm.upper[q] - t
+            t = arm.upper[q] - (x - _TWO_PI * math.floor(x / _TWO_PI))
         theta[q] = min(max(t, arm.lower[q]), arm.upper[q])
 
 
@@ -600,8 +619,76 @@ def lifted(arm: Arm) -> Arm:
 
 
 @njit(cache=True, nogil=True)
-def _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, use, nearest):
-    """The seed list of ``solve_all`` (the spec's Siblings) into ``out[b] [M, dof]`` and ``use[b] [M]``."""
+def _joint_gap2(a, b, arm):
+    """Squared joint distance in scaled units (modulo 2π for angular joints, prismatic ones divided by L)."""
+    acc = 0.0
+    for q in range(a.shape[0]):
+        d = a[q] - b[q]
+        if arm.angular[q]:
+            d = _wrap(d)
+        d /= arm.colscale[q]
+        acc += d * d
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
+    """Claim the siblings matched to the answers found: the closest (answer, sibling) pair first, then the closest of
+    the rest, each answer and each valid sibling once."""
+    nv = 0
+    for j in range(sibling.shape[0]):
+        claimed[j] = False
+        if sibling_ok[j]:
+            cols[nv] = j
+            nv += 1
+    for f in range(nfound):
+        for v in range(nv):
+            gap[f, v] = _joint_gap2(out_b[found[f]], sibling[cols[v]], arm)
+    for _ in range(min(nfound, nv)):
+        best, bf, bv = np.inf, -1, -1
+        for f in range(nfound):
+            for v in range(nv):
+                if gap[f, v] < best:
+                    best, bf, bv = gap[f, v], f, v
+        if bv < 0:
+            return
+        claimed[cols[bv]] = True
+        for v in range(nv):
+            gap[bf, v] = np.inf
+        for f in range(nfound):
+            gap[f, bv] = np.inf
+
+
+@njit(cache=True, nogil=True)
+def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out_b, ok_b, steps_b,
+                found, nfound):
+    """One seed of ``solve_all`` (slot ``m``): skipped near an answer found, else LM with the limits lifted and moved
+    into the limits; kept (``ok_b[m]``) when converged inside them. A converged answer distinct from those found, inside
+    or not, is appended to ``found``; returns their new count (``-1 − count`` for a seed skipped)."""
+    for j in range(nfound):
+        if _close(theta, out_b[found[j]], arm, skip):
+            return -1 - nfound
+    s = _lm(theta, goal, mask, partial, free, params, work, True)
+    steps_b[m] = s if s >= 0 else -1 - s
+    if s < 0:
+        return nfound
+    _into_limits(theta, arm)
+    inside = True
+    for q in range(theta.shape[0]):
+        inside = inside and arm.lower[q] <= theta[q] <= arm.upper[q]
+    ok_b[m] = inside
+    for j in range(nfound):
+        if _close(theta, out_b[found[j]], arm, separation):
+            return nfound
+    found[nfound] = m
+    return nfound + 1
+
+
+@njit(cache=True, nogil=True)
+def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
+             rot_err, used, nearest):
+    """``solve_all``'s candidates of target ``b`` (the spec's Siblings): ``out[b] [M, dof]`` with ``ok``, ``steps``,
+    the errors (NaN where not converged) and the number of seeds refined; it stops at ``limit`` answers."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
@@ -611,6 +698,7 @@ def _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, us
     near, nearest[b] = _prepare(goal, mask, partial, tables, params, feat, errs, order)
     slots = tables.sibling.shape[1]
     sources = min(params.sibling_sources, top)
+    total = out.shape[1]
     stages = params.stages
     stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
                    params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
@@ -618,52 +706,82 @@ def _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, us
     work = _workspace(dof, max(params.max_iter, params.stage_iter))
     mid = np.empty((stages, 4, 4))
     v = np.empty(6)
+    found = np.empty(total, dtype=np.int64)
+    claimed = np.zeros(slots, dtype=np.bool_)
+    gap = np.empty((total, slots))
+    cols = np.empty(slots, dtype=np.int64)
+    reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
+    nfound = 0
+    refined = 0
+    for m in range(total):
+        ok[b, m] = False
+        steps[b, m] = 0
+    kept = 0
     m = 0
     for c in range(sources):
+        if kept >= limit:
+            break
         k = near[c]
-        for h in range(stages):
-            _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], v)
+        if c > 0:
+            _match(out[b], found, nfound, tables.sibling[k], tables.sibling_ok[k], arm, claimed, gap, cols)
+        staged = False
         for j in range(slots):
             theta = out[b, m]
             for q in range(dof):
                 theta[q] = tables.sibling[k, j, q]
-            use[b, m] = tables.sibling_ok[k, j]
-            if use[b, m] and stages > 0:
+            if reachable and tables.sibling_ok[k, j] and not claimed[j] and kept < limit:
+                if not staged:
+                    for h in range(stages):
+                        _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], v)
+                    staged = True
                 for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
                     _lm(theta, mid[h], mask, partial, free, stage, work, False)
-                _into_limits(theta, arm)
+                before = nfound
+                nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
+                                     ok[b], steps[b], found, nfound)
+                if nfound < 0:
+                    nfound = -1 - nfound
+                else:
+                    refined += 1
+                kept += nfound > before and ok[b, m]
             m += 1
+    m = sources * slots
     rank = np.empty(0, dtype=np.int64)
-    theta = np.empty(dof)
     for attempt in range(params.all_seeds):
+        theta = out[b, m]
         rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
         _project(theta, arm)
-        out[b, m] = theta
-        use[b, m] = True
+        if reachable and kept < limit:
+            before = nfound
+            nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
+                                 ok[b], steps[b], found, nfound)
+            if nfound < 0:
+                nfound = -1 - nfound
+            else:
+                refined += 1
+            kept += nfound > before and ok[b, m]
         m += 1
+    used[b] = refined
+    for m in range(total):
+        if ok[b, m]:
+            pos_err[b, m], rot_err[b, m] = _final_error(out[b, m], goal, mask, partial, arm, params, work)
+        else:
+            pos_err[b, m], rot_err[b, m] = np.nan, np.nan
 
 
 @njit(cache=True, nogil=True)
-def _all_seeds_serial(goals, masks, partials, tables, arm, free, params, out, use, nearest):
+def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
+                rot_err, used, nearest):
     for b in range(goals.shape[0]):
-        _all_seeds_one(b, goals, masks, partials, tables, arm, free, params, out, use, nearest)
+        _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
+                 rot_err, used, nearest)
 
 
 @njit(cache=True, nogil=True)
 def _near_found(theta, out_b, ok_b, m, arm, radius):
     """Whether ``theta`` lies within ``radius`` (every joint, modulo 2π for angular ones) of a converged answer < m."""
     for j in range(m):
-        if not ok_b[j]:
-            continue
-        close = True
-        for q in range(theta.shape[0]):
-            d = theta[q] - out_b[j, q]
-            if arm.angular[q]:
-                d = (d + math.pi) % _TWO_PI - math.pi
-            if abs(d) > radius:
-                close = False
-                break
-        if close:
+        if ok_b[j] and _close(theta, out_b[j], arm, radius):
             return True
     return False
 
@@ -774,17 +892,22 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params, entr
     return out, ok, nearest, iters, seeds, pos_err, rot_err
 
 
-def all_seed_list(goals, masks, partials, tables: Tables, arm: Arm, params: Params):
-    """The seed list of ``solve_all``: ``(seeds [B, M, dof], use [B, M], nearest squared feature distance [B])``."""
+def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, skip: float, separation: float,
+              limit: int):
+    """``solve_all``'s refined candidates, stopping at ``limit`` distinct answers within the limits: ``(theta [B, M,
+    dof], converged, steps, pos_err, rot_err [B, M], seeds refined [B], nearest squared feature distance [B])``."""
     b = goals.shape[0]
     top = min(params.top_seeds, tables.cols.shape[1])
     m = min(params.sibling_sources, top) * tables.sibling.shape[1] + params.all_seeds
     out = np.empty((b, m, tables.theta.shape[1]))
-    use = np.zeros((b, m), dtype=np.bool_)
+    ok = np.zeros((b, m), dtype=np.bool_)
+    steps = np.zeros((b, m), dtype=np.int64)
+    pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
+    used = np.zeros(b, dtype=np.int64)
     nearest = np.empty(b)
-    _run(_all_seeds_serial, b, (goals, masks, partials, tables, arm, lifted(arm), params, out, use, nearest),
-         (0, 1, 2, 7, 8, 9))
-    return out, use, nearest
+    _run(_all_serial, b, (goals, masks, partials, tables, arm, lifted(arm), params, float(skip), float(separation),
+                          int(limit), out, ok, steps, pos_err, rot_err, used, nearest), (0, 1, 2, 10, 11, 12, 13, 14, 15, 16))
+    return out, ok, steps, pos_err, rot_err, used, nearest
 
 
 def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None, skip: float = 0.0) -> tuple:
@@ -831,7 +954,7 @@ def _distinct_one(b, theta, valid, angular, separation, index, kept):
             for q in range(dof):
                 d = theta[b, j, q] - theta[b, i, q]
                 if angular[q]:
-                    d = (d + math.pi) % _TWO_PI - math.pi
+                    d = _wrap(d)
                 if abs(d) > separation:
                     same = False
                     break

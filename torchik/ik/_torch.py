@@ -475,39 +475,97 @@ def interpolate(goal: Tensor, pose: Tensor, t: float) -> Tensor:
     return out
 
 
-def all_seed_list(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, Tensor, Tensor]:
-    """The seed list of ``solve_all``: ``(seeds [B, M, dof], use [B, M], nearest_d2 [B])`` (see the spec's Siblings)."""
+def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int) -> tuple:
+    """``solve_all``'s refined candidates (the spec's Siblings), stopping at ``limit`` distinct answers within the
+    limits: ``(theta [B, M, dof], converged, steps, pos_err, rot_err [B, M] (NaN where not converged), seeds refined
+    [B], nearest squared feature distance [B])``."""
     c = candidates(goal, mask, partial, t, b, s)
-    src = c.by_distance[:, : min(s.sibling_sources, c.by_distance.shape[1])]
-    bsz, n = src.shape
-    slots, dof = t.sibling.shape[1], t.theta.shape[1]
-    parts, use = [], []
-    if n and slots:
-        ok = t.sibling_ok[src].reshape(bsz, n * slots)
-        theta = t.sibling[src].reshape(-1, dof)
-        flat_ok = ok.reshape(-1)
-        pose = t.pose[src]  # [B, n, 3, 4]
-        m = mask.repeat_interleave(n * slots, 0)
-        pt = partial.repeat_interleave(n * slots)
-        free = lifted(b)
-        for h in range(s.stages):
-            mid = interpolate(goal[:, None].expand(-1, n, -1, -1).reshape(-1, 4, 4), pose.reshape(-1, 3, 4),
-                              (h + 1.0) / (s.stages + 1.0))
-            mid = mid.reshape(bsz, n, 1, 4, 4).expand(-1, -1, slots, -1, -1).reshape(-1, 4, 4)
-            if bool(flat_ok.any()):
-                r = lm_rows(robot, theta[flat_ok], mid[flat_ok], m[flat_ok], pt[flat_ok], free, s, stall=False,
-                            max_iter=s.stage_iter, tol2=-1.0, rot_tol2=-1.0)
-                theta = theta.clone()
-                theta[flat_ok] = r.theta
-        if s.stages:
-            theta = into_limits(theta, b)
-        parts.append(theta.reshape(bsz, n * slots, dof))
-        use.append(ok)
+    bsz, dof = goal.shape[0], t.theta.shape[1]
+    n = min(s.sibling_sources, c.by_distance.shape[1])
+    slots = t.sibling.shape[1]
+    total = n * slots + s.all_seeds
+    dev = goal.device
+    theta = goal.new_zeros(bsz, total, dof)
+    ok = torch.zeros(bsz, total, dtype=torch.bool, device=dev)
+    new = torch.zeros_like(ok)  # the distinct converged answers, inside the limits or not, in the order found
+    steps = torch.zeros(bsz, total, dtype=torch.long, device=dev)
+    refined = torch.zeros(bsz, dtype=torch.long, device=dev)
+    kept = torch.zeros(bsz, dtype=torch.long, device=dev)
+    reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
+    free = lifted(b)
+
+    def refine_slot(m: int, run: Tensor) -> None:
+        start = theta[:, m]
+        run = run & (kept < limit)
+        if m:
+            gap = angular_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
+            run = run & ~((gap <= s.skip_radius) & new[:, :m]).any(-1)
+        if not bool(run.any()):
+            return
+        refined.add_(run.long())
+        r = lm_rows(robot, start[run], goal[run], mask[run], partial[run], free, s, stall=True)
+        x = into_limits(r.theta, b)
+        good = r.converged & ((x >= b.lower) & (x <= b.upper)).all(-1)
+        fresh = r.converged
+        if m:
+            gap = angular_difference(x[:, None], theta[run, :m], b.angular).abs().amax(-1)
+            fresh = fresh & ~((gap <= s.separation) & new[run, :m]).any(-1)
+        theta[run, m], ok[run, m], steps[run, m], new[run, m] = x, good, r.steps, fresh
+        kept[run] += (fresh & good).long()
+
+    for ci in range(n):
+        k = c.by_distance[:, ci]
+        m0 = ci * slots
+        sib = t.sibling[k]
+        run = t.sibling_ok[k] & reachable[:, None]
+        if ci:
+            run = run & ~match(theta[:, :m0], new[:, :m0], sib, run, b)
+        theta[:, m0 : m0 + slots] = sib
+        rows, cols = run.nonzero(as_tuple=True)
+        if s.stages and rows.numel():
+            x, pose = sib[rows, cols], t.pose[k[rows]]
+            for h in range(s.stages):  # continuation: each branch followed from the prototype's pose to the target
+                mid = interpolate(goal[rows], pose, (h + 1.0) / (s.stages + 1.0))
+                x = lm_rows(robot, x, mid, mask[rows], partial[rows], free, s, stall=False, max_iter=s.stage_iter,
+                            tol2=-1.0, rot_tol2=-1.0).theta
+            theta[rows, m0 + cols] = x
+        for j in range(slots):
+            refine_slot(m0 + j, run[:, j])
     if s.all_seeds:
-        rows = torch.arange(bsz, device=goal.device)
-        parts.append(seeds_at(c, rows, 0, s.all_seeds, goal, mask, partial, t, b, s, {}))
-        use.append(torch.ones(bsz, s.all_seeds, dtype=torch.bool, device=goal.device))
-    return torch.cat(parts, 1), torch.cat(use, 1), c.nearest_d2
+        m0 = n * slots
+        every = torch.arange(bsz, device=dev)
+        theta[:, m0:] = seeds_at(c, every, 0, s.all_seeds, goal, mask, partial, t, b, s, {})
+        for j in range(s.all_seeds):
+            refine_slot(m0 + j, reachable)
+    flat = theta.reshape(-1, dof)
+    pt = partial.repeat_interleave(total)
+    pos_err, rot_err = final_error(robot, flat, goal.repeat_interleave(total, 0), mask.repeat_interleave(total, 0),
+                                   pt, b, bool(pt.any()))
+    nan = torch.full_like(pos_err, float("nan"))
+    pos_err = torch.where(ok.reshape(-1), pos_err, nan).reshape(bsz, total)
+    rot_err = torch.where(ok.reshape(-1), rot_err, nan).reshape(bsz, total)
+    return theta, ok, steps, pos_err, rot_err, refined, c.nearest_d2
+
+
+def match(found_theta: Tensor, found: Tensor, sibling: Tensor, valid: Tensor, b: Bounds) -> Tensor:
+    """The siblings ``[B, S, dof]`` claimed by the answers found (``found_theta [B, m, dof]`` where ``found``): the
+    closest (answer, sibling) pair first (squared joint distance, modulo 2π for angular joints, prismatic ones in
+    reaches), then the closest of the rest, each answer and each valid sibling once. ``[B, S]`` bool."""
+    bsz, slots = valid.shape
+    d = angular_difference(found_theta[:, :, None], sibling[:, None], b.angular) / b.colscale
+    gap = torch.where(found[:, :, None] & valid[:, None], (d * d).sum(-1), math.inf)
+    claimed = torch.zeros_like(valid)
+    rows = torch.arange(bsz, device=valid.device)
+    for _ in range(min(found_theta.shape[1], slots)):
+        best, idx = gap.reshape(bsz, -1).min(-1)
+        hit = torch.isfinite(best)
+        if not bool(hit.any()):
+            break
+        r, f, j = rows[hit], idx[hit] // slots, idx[hit] % slots
+        claimed[r, j] = True
+        gap[r, f, :] = math.inf
+        gap[r, :, j] = math.inf
+    return claimed
 
 
 def seeds_at(c: Candidates, rows: Tensor, lo: int, hi: int, goal, mask, partial, t: Tables, b: Bounds,

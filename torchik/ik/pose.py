@@ -53,6 +53,8 @@ _TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radiu
            "sibling_ok", "sibling_map")
 
 
+_EVERY = 1 << 30  # no limit on the answers of solve_all's seed list (``near`` compares all of them)
+
 _TABLE_BUFFERS = operator.itemgetter(*(n + "_" for n in _TABLES))
 _VERSION = operator.attrgetter("_version")
 
@@ -629,7 +631,7 @@ class PoseIK(nn.Module):
         for lo in range(0, rest.numel(), _torch.CHUNK):
             idx = rest[lo : lo + _torch.CHUNK]
             g, mk = flat[idx], m[idx]
-            cand = self._candidates(g, mk, (mk == 0).any(-1))
+            cand = self._candidates(g, mk, (mk == 0).any(-1), _EVERY)
             th = torch.cat([theta[idx, None], cand[0]], 1)
             good = torch.cat([ok[idx, None], cand[1]], 1)
             th = self._nearest_copy(th, q[idx, None])
@@ -760,7 +762,7 @@ class PoseIK(nn.Module):
         chunks = []
         for i in range(0, flat.shape[0], _torch.CHUNK):
             g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
-            chunks.append(self._candidates(g, mk, pt))
+            chunks.append(self._candidates(g, mk, pt, s))
         theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
         b = _torch.bounds(self._kin, theta.dtype, theta.device)
         if self._use_compiled(flat):
@@ -792,26 +794,24 @@ class PoseIK(nn.Module):
                 self.register_buffer(name + "_", getattr(built, name).to(device).contiguous())
             self._records = {}
 
-    def _candidates(self, goal, mask, partial):
-        """The refined seed list of ``solve_all``: ``(theta [B, M, dof], ok, steps, pos_err, rot_err, nearest_d2 [B])``."""
+    def _candidates(self, goal, mask, partial, limit: int):
+        """The refined candidates of ``solve_all``, up to ``limit`` answers: ``(theta [B, M, dof], ok, steps, pos_err,
+        rot_err, nearest_d2 [B], seeds refined [B])``."""
         if self._use_compiled(goal):
             from torchik.ik import _compiled as c
 
             rec = self._compiled()
             g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
-            pt = partial.cpu().numpy()
-            seeds, use, d2 = c.all_seed_list(g, mk, pt, *rec[:3])
-            out = c.refine(seeds, g, mk, pt, rec.arm, rec.params, True, use, self.settings.skip_radius)
-            theta, ok, steps, pe, re = (torch.from_numpy(a) for a in out)
+            out = c.solve_all(g, mk, partial.cpu().numpy(), *rec[:3], self.settings.skip_radius,
+                              self.settings.separation, limit)
+            theta, ok, steps, pe, re, used, d2 = (torch.from_numpy(a) for a in out)
             cast = goal.dtype
-            used = torch.from_numpy(use).sum(-1)
-            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), torch.from_numpy(d2).to(cast), used
+            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), d2.to(cast), used
         tables, b = self._tables(goal.dtype, goal.device)
-        seeds, use, d2 = _torch.all_seed_list(self._kin, goal, mask, partial, tables, b, self.settings)
-        r = _torch.refine(self._kin, seeds, goal, mask, partial, b, self.settings, stall=True, use=use,
-                          skip=self.settings.skip_radius)
-        return r.theta, r.converged, r.steps, r.pos_err, r.rot_err, d2, use.sum(-1)
+        theta, ok, steps, pe, re, used, d2 = _torch.solve_all(self._kin, goal, mask, partial, tables, b, self.settings,
+                                                              limit)
+        return theta, ok, steps, pe, re, d2, used
 
     def forward(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> Tensor:
         """Joint angles of :meth:`solve`, differentiable with respect to the target.

@@ -38,19 +38,27 @@ built on the first ``solve_all`` call, on the torch backend in float64 whatever 
 ordinary seeds and its ``sibling_neighbours`` nearest prototypes' siblings refined towards its pose, distinct modulo
 2π, all with the revolute joints' limits *lifted* (each wrapped into (−π, π] like a continuous joint). Each sibling
 is then moved *into the limits*: a revolute joint outside its limits moves by −2π, else +2π, where that lands inside.
-It is kept when no joint then lies more than ``sibling_margin`` beyond its limits, with its own ``seed_map``. The
-seed list of ``solve_all`` is the siblings of the ``sibling_sources`` nearest prototypes (by distance), each continued
-along the way from the prototype's pose to the target with the limits lifted (``stages`` intermediate poses at
-``h / (stages + 1)``, position linear and rotation about one axis, ``stage_iter`` plain LM steps at each) and moved
-into the limits, then the first ``all_seeds`` seeds of the order above: one seed per branch, close to it. They are
-refined in order; a seed that starts within ``skip_radius`` of an answer already found for the target is skipped.
+It is kept when no joint then lies more than ``sibling_margin`` beyond its limits, with its own ``seed_map``.
+
+**solve_all** takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the
+other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct
+answers found so far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints,
+prismatic joints in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once;
+only the unmatched siblings are refined (the others lie on branches already solved). Then come the first
+``all_seeds`` seeds of the ordinary order, projected. A sibling refined is first continued along the way from its
+prototype's pose to the target with the limits lifted (``stages`` intermediate poses at ``h / (stages + 1)``,
+position linear and rotation about one axis, ``stage_iter`` plain LM steps at each). Every seed, in this order, is
+skipped when it starts within ``skip_radius`` of an answer found; otherwise it is refined with the limits lifted and
+moved into the limits. A converged answer distinct from those found (``separation``) is added to them, inside the
+limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
+it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found.
 Continuation follows a branch where one linear correction from a prototype 0.3 m away would jump to another; the
 lifted limits let it follow a branch that the prototype has just beyond a limit and the target just inside.
 
 Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
 when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
-they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` refines its seed list (see Siblings)
-and keeps the distinct converged answers (:func:`torchik.ik._torch.distinct`). A backend may refine several seeds of
+they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` returns the distinct solutions in
+the order found (:func:`torchik.ik._torch.distinct`). A backend may refine several seeds of
 a target at once, as long as its answer is the one of this order.
 """
 
@@ -98,11 +106,13 @@ class IKSettings:
         max_seeds: Prototype seeds tried at most per target by ``solve``.
         restarts: Uniform joint vectors tried after the prototypes (the rare target no prototype reaches, e.g. a
             PUMA pose with θ1 9 mrad from its limit: 1 in 1000).
-        all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings.
+        all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings (UR5 / PUMA, 300 poses:
+            recall 99.1 / 98.0 % with none, 99.3 / 98.2 % with 4).
         siblings: S, the sibling slots stored per prototype: the other solutions of the prototype's own pose
             (:func:`torchik.ik._torch.sibling_table`), one per branch.
-        sibling_sources: The nearest prototypes whose siblings seed ``solve_all`` (UR5 / PUMA, 100 poses: see
-            ``benchmarks/``).
+        sibling_sources: The nearest prototypes whose siblings seed ``solve_all``, at most ``top_seeds`` (UR5 / PUMA,
+            300 poses, recall: 97.1 / 98.0 % with 4, 99.3 / 98.2 % with 8; each later source refines only the
+            siblings left unmatched, 1-2 on average).
         sibling_neighbours: Neighbouring prototypes whose siblings are carried over when the table is built.
         sibling_margin: The sibling table is built with the revolute joints' limits lifted; a sibling is kept when,
             moved by 2π into the limits where that lands inside, no joint lies more than this (rad or m) beyond its
@@ -139,9 +149,9 @@ class IKSettings:
     top_seeds: int = 8
     max_seeds: int = 64
     restarts: int = 64
-    all_seeds: int = 8
+    all_seeds: int = 4
     siblings: int = 16
-    sibling_sources: int = 4
+    sibling_sources: int = 8
     sibling_neighbours: int = 8
     sibling_margin: float = 0.5
     stages: int = 1
