@@ -118,12 +118,11 @@ class Tables(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _forward(theta, arm, rot, pos, zs, ps):
+def _forward(theta, links, order, prismatic, rot, pos, zs, ps):
     """Pose (``rot [3, 3]``, ``pos [3]``), each joint's world axis ``zs [dof, 3]`` and origin ``ps [dof, 3]``."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     p0, p1, p2 = 0.0, 0.0, 0.0
-    links = arm.links
-    dof = arm.order.shape[0]
+    dof = order.shape[0]
     for i in range(dof + 1):
         a = links[i]  # the pose times a: rotation columns and translation
         c00 = r00 * a[0, 0] + r01 * a[1, 0] + r02 * a[2, 0]
@@ -142,11 +141,11 @@ def _forward(theta, arm, rot, pos, zs, ps):
         if i == dof:
             r00, r10, r20, r01, r11, r21 = c00, c10, c20, c01, c11, c21
             break
-        q = arm.order[i]
+        q = order[i]
         zs[q, 0], zs[q, 1], zs[q, 2] = c02, c12, c22
         ps[q, 0], ps[q, 1], ps[q, 2] = p0, p1, p2
         t = theta[q]
-        if arm.prismatic[q]:  # along z
+        if prismatic[q]:  # along z
             r00, r10, r20, r01, r11, r21 = c00, c10, c20, c01, c11, c21
             p0, p1, p2 = p0 + t * c02, p1 + t * c12, p2 + t * c22
         else:  # about z: the first two columns turn by t
@@ -182,11 +181,11 @@ def _wrap(d):
 
 
 @njit(cache=True, nogil=True)
-def _close(a, b, arm, radius):
-    """Whether every joint of ``a`` is within ``radius`` of ``b`` (modulo 2π for angular joints)."""
+def _close(a, b, angular, radius):
+    """Whether every joint of ``a`` is within ``radius`` of ``b`` (modulo 2π for ``angular`` joints)."""
     for q in range(a.shape[0]):
         d = a[q] - b[q]
-        if arm.angular[q]:
+        if angular[q]:
             d = _wrap(d)
         if abs(d) > radius:
             return False
@@ -194,13 +193,13 @@ def _close(a, b, arm, radius):
 
 
 @njit(cache=True, nogil=True)
-def _project(theta, arm):
+def _project(theta, lower, upper, wrap):
     for q in range(theta.shape[0]):
         t = theta[q]
-        if arm.wrap[q]:
-            x = arm.upper[q] - t
-            t = arm.upper[q] - (x - _TWO_PI * math.floor(x / _TWO_PI))
-        theta[q] = min(max(t, arm.lower[q]), arm.upper[q])
+        if wrap[q]:
+            x = upper[q] - t
+            t = upper[q] - (x - _TWO_PI * math.floor(x / _TWO_PI))
+        theta[q] = min(max(t, lower[q]), upper[q])
 
 
 @njit(cache=True, nogil=True)
@@ -265,6 +264,8 @@ class _Work(NamedTuple):
     dq: np.ndarray
     tmp3: np.ndarray
     history: np.ndarray
+    last: np.ndarray  # [2]: the squared position (m²) and rotation errors at the last pose evaluated
+    inv: np.ndarray  # [6]: the Cholesky factor's inverse diagonal
 
 
 @njit(cache=True, nogil=True)
@@ -272,7 +273,8 @@ def _workspace(dof, max_iter):
     err2 = np.empty((6, 1))
     return _Work(
         np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
-        err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty(3), np.empty(max_iter + 1),
+        err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty(3), np.empty(max_iter + 1), np.empty(2),
+        np.empty(6),
     )
 
 
@@ -287,9 +289,12 @@ def _lm(theta, goal, mask, partial, arm, params, work, stall):
     inv_length = 1.0 / params.length
     window = params.stall_window
     for it in range(params.max_iter + 1):
-        _forward(theta, arm, rot, pos, zs, ps)
+        if it == params.max_iter and params.tol2 < 0.0:  # plain steps (continuation): no test, no pose needed
+            return -1 - it
+        _forward(theta, arm.links, arm.order, arm.prismatic, rot, pos, zs, ps)
         _scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, work.tmp3)
         ep2, er2 = _squares(err, params.length)
+        work.last[0], work.last[1] = ep2, er2
         if ep2 <= params.tol2 and er2 <= params.rot_tol2:
             return it
         if it == params.max_iter:
@@ -311,42 +316,67 @@ def _lm(theta, goal, mask, partial, arm, params, work, stall):
         _jacobian(pos, zs, ps, arm.prismatic, jac)
         for q in range(dof):
             c = arm.colscale[q]
-            for i in range(3):
-                jac[i, q] *= inv_length * c
-            for i in range(3, 6):
-                jac[i, q] *= c
+            cl = inv_length * c
+            jac[0, q] *= cl
+            jac[1, q] *= cl
+            jac[2, q] *= cl
+            if c != 1.0:
+                jac[3, q] *= c
+                jac[4, q] *= c
+                jac[5, q] *= c
         if partial:
             _to_target_frame(goal, mask, jac, work.tmp3)
         for i in range(6):
             for j in range(i + 1):
-                acc = 0.0
-                for q in range(dof):
-                    acc += jac[i, q] * jac[j, q]
-                gram[i, j] = acc
-            gram[i, i] += lam
-        for j in range(6):  # Cholesky G = L Lᵀ in the lower triangle, then L y = e, Lᵀ x = y
+                gram[i, j] = 0.0
+            gram[i, i] = lam
+        for q in range(dof):
+            j0, j1, j2, j3, j4, j5 = jac[0, q], jac[1, q], jac[2, q], jac[3, q], jac[4, q], jac[5, q]
+            gram[0, 0] += j0 * j0
+            gram[1, 0] += j1 * j0
+            gram[1, 1] += j1 * j1
+            gram[2, 0] += j2 * j0
+            gram[2, 1] += j2 * j1
+            gram[2, 2] += j2 * j2
+            gram[3, 0] += j3 * j0
+            gram[3, 1] += j3 * j1
+            gram[3, 2] += j3 * j2
+            gram[3, 3] += j3 * j3
+            gram[4, 0] += j4 * j0
+            gram[4, 1] += j4 * j1
+            gram[4, 2] += j4 * j2
+            gram[4, 3] += j4 * j3
+            gram[4, 4] += j4 * j4
+            gram[5, 0] += j5 * j0
+            gram[5, 1] += j5 * j1
+            gram[5, 2] += j5 * j2
+            gram[5, 3] += j5 * j3
+            gram[5, 4] += j5 * j4
+            gram[5, 5] += j5 * j5
+        inv = work.inv
+        for j in range(6):  # Cholesky G = L Lᵀ in the lower triangle (1 / L_jj in inv), then L y = e, Lᵀ x = y
             d = gram[j, j]
             for k in range(j):
                 d -= gram[j, k] * gram[j, k]
             if not d > 0.0:
                 return -1 - it
-            d = math.sqrt(d)
-            gram[j, j] = d
+            d = 1.0 / math.sqrt(d)
+            inv[j] = d
             for i in range(j + 1, 6):
                 acc = gram[i, j]
                 for k in range(j):
                     acc -= gram[i, k] * gram[j, k]
-                gram[i, j] = acc / d
+                gram[i, j] = acc * d
         for i in range(6):
             acc = err[i]
             for k in range(i):
                 acc -= gram[i, k] * x[k]
-            x[i] = acc / gram[i, i]
+            x[i] = acc * inv[i]
         for i in range(5, -1, -1):
             acc = x[i]
             for k in range(i + 1, 6):
                 acc -= gram[k, i] * x[k]
-            x[i] = acc / gram[i, i]
+            x[i] = acc * inv[i]
         finite = True
         for q in range(dof):
             step = 0.0
@@ -358,14 +388,14 @@ def _lm(theta, goal, mask, partial, arm, params, work, stall):
             return -1 - it
         for q in range(dof):
             theta[q] += dq[q]
-        _project(theta, arm)
+        _project(theta, arm.lower, arm.upper, arm.wrap)
     return -1 - params.max_iter
 
 
 @njit(cache=True, nogil=True)
 def _final_error(theta, goal, mask, partial, arm, params, work):
     """Constrained position error (m) and rotation error (rad) of ``theta``."""
-    _forward(theta, arm, work.rot, work.pos, work.zs, work.ps)
+    _forward(theta, arm.links, arm.order, arm.prismatic, work.rot, work.pos, work.zs, work.ps)
     _scaled_error(goal, work.rot, work.pos, mask, partial, 1.0 / params.length, work.err, work.err2, work.tmp3)
     ep2, er2 = _squares(work.err, params.length)
     return math.sqrt(ep2), math.sqrt(er2)
@@ -549,7 +579,7 @@ def _solve_one(b, goals, masks, partials, tables, arm, params, out, ok, nearest,
     reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
     for attempt in range(total):
         rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
-        _project(theta, arm)
+        _project(theta, arm.lower, arm.upper, arm.wrap)
         if attempt == 0:
             out[b] = theta
             if not reachable:
@@ -619,31 +649,30 @@ def lifted(arm: Arm) -> Arm:
 
 
 @njit(cache=True, nogil=True)
-def _joint_gap2(a, b, arm):
-    """Squared joint distance in scaled units (modulo 2π for angular joints, prismatic ones divided by L)."""
-    acc = 0.0
-    for q in range(a.shape[0]):
-        d = a[q] - b[q]
-        if arm.angular[q]:
-            d = _wrap(d)
-        d /= arm.colscale[q]
-        acc += d * d
-    return acc
-
-
-@njit(cache=True, nogil=True)
 def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
-    """Claim the siblings matched to the answers found: the closest (answer, sibling) pair first, then the closest of
-    the rest, each answer and each valid sibling once."""
+    """Claim the siblings matched to the answers found: the closest (answer, sibling) pair first (squared joint
+    distance, modulo 2π for angular joints, prismatic ones in reaches), then the closest of the rest, each answer and
+    each valid sibling once."""
+    angular, scale = arm.angular, arm.colscale
     nv = 0
     for j in range(sibling.shape[0]):
         claimed[j] = False
         if sibling_ok[j]:
             cols[nv] = j
             nv += 1
+    dof = sibling.shape[1]
     for f in range(nfound):
+        a = out_b[found[f]]
         for v in range(nv):
-            gap[f, v] = _joint_gap2(out_b[found[f]], sibling[cols[v]], arm)
+            z = sibling[cols[v]]
+            acc = 0.0
+            for q in range(dof):
+                d = a[q] - z[q]
+                if angular[q]:
+                    d = d - _TWO_PI * math.floor((d + math.pi) / _TWO_PI)
+                d /= scale[q]
+                acc += d * d
+            gap[f, v] = acc
     for _ in range(min(nfound, nv)):
         best, bf, bv = np.inf, -1, -1
         for f in range(nfound):
@@ -661,12 +690,12 @@ def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
 
 @njit(cache=True, nogil=True)
 def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out_b, ok_b, steps_b,
-                found, nfound):
+                pos_err_b, rot_err_b, found, nfound):
     """One seed of ``solve_all`` (slot ``m``): skipped near an answer found, else LM with the limits lifted and moved
     into the limits; kept (``ok_b[m]``) when converged inside them. A converged answer distinct from those found, inside
     or not, is appended to ``found``; returns their new count (``-1 − count`` for a seed skipped)."""
     for j in range(nfound):
-        if _close(theta, out_b[found[j]], arm, skip):
+        if _close(theta, out_b[found[j]], arm.angular, skip):
             return -1 - nfound
     s = _lm(theta, goal, mask, partial, free, params, work, True)
     steps_b[m] = s if s >= 0 else -1 - s
@@ -677,8 +706,10 @@ def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separ
     for q in range(theta.shape[0]):
         inside = inside and arm.lower[q] <= theta[q] <= arm.upper[q]
     ok_b[m] = inside
+    if inside:  # the errors of the last pose evaluated: θ moved by 2π is the same pose
+        pos_err_b[m], rot_err_b[m] = math.sqrt(work.last[0]), math.sqrt(work.last[1])
     for j in range(nfound):
-        if _close(theta, out_b[found[j]], arm, separation):
+        if _close(theta, out_b[found[j]], arm.angular, separation):
             return nfound
     found[nfound] = m
     return nfound + 1
@@ -716,6 +747,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     for m in range(total):
         ok[b, m] = False
         steps[b, m] = 0
+        pos_err[b, m], rot_err[b, m] = np.nan, np.nan
     kept = 0
     m = 0
     for c in range(sources):
@@ -738,7 +770,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
                     _lm(theta, mid[h], mask, partial, free, stage, work, False)
                 before = nfound
                 nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
-                                     ok[b], steps[b], found, nfound)
+                                     ok[b], steps[b], pos_err[b], rot_err[b], found, nfound)
                 if nfound < 0:
                     nfound = -1 - nfound
                 else:
@@ -750,11 +782,11 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     for attempt in range(params.all_seeds):
         theta = out[b, m]
         rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
-        _project(theta, arm)
+        _project(theta, arm.lower, arm.upper, arm.wrap)
         if reachable and kept < limit:
             before = nfound
             nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
-                                 ok[b], steps[b], found, nfound)
+                                 ok[b], steps[b], pos_err[b], rot_err[b], found, nfound)
             if nfound < 0:
                 nfound = -1 - nfound
             else:
@@ -762,11 +794,6 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
             kept += nfound > before and ok[b, m]
         m += 1
     used[b] = refined
-    for m in range(total):
-        if ok[b, m]:
-            pos_err[b, m], rot_err[b, m] = _final_error(out[b, m], goal, mask, partial, arm, params, work)
-        else:
-            pos_err[b, m], rot_err[b, m] = np.nan, np.nan
 
 
 @njit(cache=True, nogil=True)
@@ -781,7 +808,7 @@ def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separat
 def _near_found(theta, out_b, ok_b, m, arm, radius):
     """Whether ``theta`` lies within ``radius`` (every joint, modulo 2π for angular ones) of a converged answer < m."""
     for j in range(m):
-        if ok_b[j] and _close(theta, out_b[j], arm, radius):
+        if ok_b[j] and _close(theta, out_b[j], arm.angular, radius):
             return True
     return False
 
@@ -795,7 +822,7 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip,
     for m in range(seeds.shape[1]):
         theta = out[b, m]
         theta[:] = seeds[b, m]
-        _project(theta, arm)
+        _project(theta, arm.lower, arm.upper, arm.wrap)
         if skip > 0.0 and _near_found(theta, out[b], ok[b], m, arm, skip):
             ok[b, m] = False
             steps[b, m] = 0
@@ -821,7 +848,7 @@ def _fk_jacobian(theta, arm, pose, jac):
     rot, pos = np.empty((3, 3)), np.empty(3)
     zs, ps = np.zeros((dof, 3)), np.zeros((dof, 3))
     for b in range(theta.shape[0]):
-        _forward(theta[b], arm, rot, pos, zs, ps)
+        _forward(theta[b], arm.links, arm.order, arm.prismatic, rot, pos, zs, ps)
         _jacobian(pos, zs, ps, arm.prismatic, jac[b])
         pose[b, :3, :3] = rot
         pose[b, :3, 3] = pos

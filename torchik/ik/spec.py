@@ -52,8 +52,8 @@ skipped when it starts within ``skip_radius`` of an answer found; otherwise it i
 moved into the limits. A converged answer distinct from those found (``separation``) is added to them, inside the
 limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
 it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found.
-Continuation follows a branch where one linear correction from a prototype 0.3 m away would jump to another; the
-lifted limits let it follow a branch that the prototype has just beyond a limit and the target just inside.
+Continuation (off by default) follows a branch where one step from a prototype 0.3 m away would jump to another; the
+lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
 
 Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
 when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
@@ -119,7 +119,8 @@ class IKSettings:
             limits. Near a limit the target's branch can be one that the prototype has just beyond it (PUMA,
             ``solve_all`` recall: 95 % within the limits alone, 98 % with 0.5).
         stages: Intermediate poses between a source prototype's pose and the target along which each sibling is
-            continued (``solve_all``).
+            continued (``solve_all``). 0: each sibling is refined towards the target directly (UR5 / PUMA, 300 poses,
+            recall 99.0 / 98.2 % at 0, 99.3 / 98.2 % at 1, which costs 15 / 10 % more time).
         stage_iter: LM steps per intermediate pose.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
@@ -154,7 +155,7 @@ class IKSettings:
     sibling_sources: int = 8
     sibling_neighbours: int = 8
     sibling_margin: float = 0.5
-    stages: int = 1
+    stages: int = 0
     stage_iter: int = 2
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
