@@ -280,6 +280,9 @@ def test_solve_all_backends_agree(solvers):
     assert (a.converged == b.converged).all(-1).float().mean() >= 0.95
     both = a.converged & b.converged
     assert ((a.theta - b.theta).abs().amax(-1)[both] <= 1e-5).float().mean() >= 0.99
+    # the same search: the same seeds refined (matching, skips and stops alike) and the same steps
+    assert (a.seeds[:, 0] == b.seeds[:, 0]).float().mean() >= 0.95
+    assert (a.iterations[both] == b.iterations[both]).float().mean() >= 0.95
 
 
 def test_far_and_unreachable_targets(solvers, backend):

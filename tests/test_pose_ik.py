@@ -277,3 +277,53 @@ def test_solve_all_finds_solutions_next_to_the_joint_limits():
     found = (gap.nan_to_num(math.inf) < 1e-4).any(dim=-1)
     assert found.float().mean() >= 0.95
     assert _within_limits(robot, sol.theta[sol.converged]).all()
+
+
+def _same_configuration(a, b):
+    """Rows of ``a [n, dof]`` that equal some row of ``b [m, dof]`` modulo 2π (1e-6 rad; the UR5 has revolute joints
+    only)."""
+    gap = torch.remainder(a[:, None] - b[None] + math.pi, 2 * math.pi) - math.pi
+    return (gap.abs().amax(-1) <= 1e-6).any(-1)
+
+
+def test_solve_all_fewer_slots_give_the_first_solutions_with_fewer_seeds(pose_ik_512):
+    """``solve_all`` stops once ``max_solutions`` solutions are found: the answer is the first ones of a larger
+    search, in the same order, found with at most as many seeds refined."""
+    robot, solver = pose_ik_512("ur5")
+    _, target = _random_poses(robot, 20, seed=61)
+    wide = solver.solve_all(target, max_solutions=8)
+    narrow = solver.solve_all(target, max_solutions=2)
+    for i in range(20):
+        count = int(narrow.converged[i].sum())
+        assert count == min(2, int(wide.converged[i].sum()))
+        assert torch.equal(narrow.theta[i, :count], wide.theta[i, :count])
+    assert (narrow.seeds[:, 0] <= wide.seeds[:, 0]).all() and (narrow.seeds[:, 0] < wide.seeds[:, 0]).any()
+    # a later source refines only its siblings not matched to a branch already solved: far fewer than it holds
+    held = solver.settings.sibling_sources * solver.sibling_ok_.sum(-1).double().mean()
+    assert wide.seeds[:, 0].double().mean() <= 0.5 * held
+
+
+def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
+    """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
+    every later source's unmatched siblings fail. With ``fail_streak`` (8, the default) the search stops after that
+    many failures in a row and keeps what it found; with 0 it tries every source."""
+    robot, solver = pose_ik_512("ur5")
+    _, target = _random_poses(robot, 120, seed=62)
+    settings = solver.settings
+    try:
+        solver.settings = settings.replace(fail_streak=0)
+        every = solver.solve_all(target, max_solutions=8)
+        solver.settings = settings.replace(fail_streak=8)
+        short = solver.solve_all(target, max_solutions=8)
+    finally:
+        solver.settings = settings
+    assert (short.seeds <= every.seeds).all()
+    saved = every.seeds[:, 0] - short.seeds[:, 0]
+    assert (saved > 0).sum() >= 10 and saved.sum() >= 100  # the barren searches end early (22 and 416 measured)
+    # what the shorter search found is a prefix of the full one; it misses little
+    for i in range(120):
+        count = int(short.converged[i].sum())
+        assert torch.equal(short.theta[i, :count], every.theta[i, :count])
+    assert short.converged.sum() >= 0.98 * every.converged.sum()  # 817 of 823 measured
+    with pytest.raises(ValueError, match="fail_streak"):
+        settings.replace(fail_streak=-1)

@@ -97,6 +97,7 @@ class Params(NamedTuple):
     all_seeds: int
     stages: int
     stage_iter: int
+    fail_streak: int
 
 
 class Tables(NamedTuple):
@@ -689,18 +690,24 @@ def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
 
 
 @njit(cache=True, nogil=True)
-def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out_b, ok_b, steps_b,
-                pos_err_b, rot_err_b, found, nfound):
+def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, later, out_b, ok_b, steps_b,
+                pos_err_b, rot_err_b, found, tally):
     """One seed of ``solve_all`` (slot ``m``): skipped near an answer found, else LM with the limits lifted and moved
     into the limits; kept (``ok_b[m]``) when converged inside them. A converged answer distinct from those found, inside
-    or not, is appended to ``found``; returns their new count (``-1 − count`` for a seed skipped)."""
+    or not, is appended to ``found``. ``tally``: distinct answers found, seeds refined, solutions kept, and the
+    consecutive failures of ``later`` seeds (those after the first source, of a full-pose target)."""
+    nfound = tally[0]
     for j in range(nfound):
         if _close(theta, out_b[found[j]], arm.angular, skip):
-            return -1 - nfound
+            return
+    tally[1] += 1
     s = _lm(theta, goal, mask, partial, free, params, work, True)
     steps_b[m] = s if s >= 0 else -1 - s
     if s < 0:
-        return nfound
+        tally[3] += later
+        return
+    if later:
+        tally[3] = 0
     _into_limits(theta, arm)
     inside = True
     for q in range(theta.shape[0]):
@@ -710,16 +717,24 @@ def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separ
         pos_err_b[m], rot_err_b[m] = math.sqrt(work.last[0]), math.sqrt(work.last[1])
     for j in range(nfound):
         if _close(theta, out_b[found[j]], arm.angular, separation):
-            return nfound
+            return
     found[nfound] = m
-    return nfound + 1
+    tally[0] += 1
+    tally[2] += inside
+
+
+@njit(cache=True, nogil=True)
+def _searching(tally, limit, params):
+    """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept and fewer than ``fail_streak`` later seeds
+    failed in a row."""
+    return tally[2] < limit and (params.fail_streak == 0 or tally[3] < params.fail_streak)
 
 
 @njit(cache=True, nogil=True)
 def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
              rot_err, used, nearest):
-    """``solve_all``'s candidates of target ``b`` (the spec's Siblings): ``out[b] [M, dof]`` with ``ok``, ``steps``,
-    the errors (NaN where not converged) and the number of seeds refined; it stops at ``limit`` answers."""
+    """``solve_all``'s candidates of target ``b`` (the spec's solve_all): ``out[b] [M, dof]`` with ``ok``, ``steps``,
+    the errors (NaN where not converged) and the number of seeds refined; it stops at ``limit`` solutions."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
@@ -733,7 +748,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     stages = params.stages
     stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
                    params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
-                   params.all_seeds, params.stages, params.stage_iter)
+                   params.all_seeds, params.stages, params.stage_iter, params.fail_streak)
     work = _workspace(dof, max(params.max_iter, params.stage_iter))
     mid = np.empty((stages, 4, 4))
     v = np.empty(6)
@@ -741,41 +756,31 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     claimed = np.zeros(slots, dtype=np.bool_)
     gap = np.empty((total, slots))
     cols = np.empty(slots, dtype=np.int64)
+    tally = np.zeros(4, dtype=np.int64)
     reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
-    nfound = 0
-    refined = 0
     for m in range(total):
         ok[b, m] = False
         steps[b, m] = 0
         pos_err[b, m], rot_err[b, m] = np.nan, np.nan
-    kept = 0
     m = 0
     for c in range(sources):
-        if kept >= limit:
-            break
         k = near[c]
         if c > 0:
-            _match(out[b], found, nfound, tables.sibling[k], tables.sibling_ok[k], arm, claimed, gap, cols)
+            _match(out[b], found, tally[0], tables.sibling[k], tables.sibling_ok[k], arm, claimed, gap, cols)
         staged = False
         for j in range(slots):
             theta = out[b, m]
             for q in range(dof):
                 theta[q] = tables.sibling[k, j, q]
-            if reachable and tables.sibling_ok[k, j] and not claimed[j] and kept < limit:
-                if not staged:
+            if reachable and tables.sibling_ok[k, j] and not claimed[j] and _searching(tally, limit, params):
+                if stages and not staged:
                     for h in range(stages):
                         _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], v)
                     staged = True
                 for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
                     _lm(theta, mid[h], mask, partial, free, stage, work, False)
-                before = nfound
-                nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
-                                     ok[b], steps[b], pos_err[b], rot_err[b], found, nfound)
-                if nfound < 0:
-                    nfound = -1 - nfound
-                else:
-                    refined += 1
-                kept += nfound > before and ok[b, m]
+                _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m,
+                            c > 0 and not partial, out[b], ok[b], steps[b], pos_err[b], rot_err[b], found, tally)
             m += 1
     m = sources * slots
     rank = np.empty(0, dtype=np.int64)
@@ -783,17 +788,11 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
         theta = out[b, m]
         rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
         _project(theta, arm.lower, arm.upper, arm.wrap)
-        if reachable and kept < limit:
-            before = nfound
-            nfound = _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, out[b],
-                                 ok[b], steps[b], pos_err[b], rot_err[b], found, nfound)
-            if nfound < 0:
-                nfound = -1 - nfound
-            else:
-                refined += 1
-            kept += nfound > before and ok[b, m]
+        if reachable and _searching(tally, limit, params):
+            _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, not partial, out[b],
+                        ok[b], steps[b], pos_err[b], rot_err[b], found, tally)
         m += 1
-    used[b] = refined
+    used[b] = tally[1]
 
 
 @njit(cache=True, nogil=True)

@@ -491,12 +491,16 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     steps = torch.zeros(bsz, total, dtype=torch.long, device=dev)
     refined = torch.zeros(bsz, dtype=torch.long, device=dev)
     kept = torch.zeros(bsz, dtype=torch.long, device=dev)
+    failed = torch.zeros(bsz, dtype=torch.long, device=dev)  # consecutive failures of the seeds after the first source
     reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
     free = lifted(b)
+    first = slots if n else 0  # the first source's slots
 
     def refine_slot(m: int, run: Tensor) -> None:
         start = theta[:, m]
         run = run & (kept < limit)
+        if s.fail_streak:
+            run = run & (failed < s.fail_streak)
         if m:
             gap = angular_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
             run = run & ~((gap <= s.skip_radius) & new[:, :m]).any(-1)
@@ -512,6 +516,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
             fresh = fresh & ~((gap <= s.separation) & new[run, :m]).any(-1)
         theta[run, m], ok[run, m], steps[run, m], new[run, m] = x, good, r.steps, fresh
         kept[run] += (fresh & good).long()
+        if m >= first:  # a later source's sibling or an ordinary seed, of a full-pose target
+            failed[run] = torch.where(r.converged | partial[run], 0, failed[run] + 1)
 
     for ci in range(n):
         k = c.by_distance[:, ci]

@@ -51,7 +51,8 @@ position linear and rotation about one axis, ``stage_iter`` plain LM steps at ea
 skipped when it starts within ``skip_radius`` of an answer found; otherwise it is refined with the limits lifted and
 moved into the limits. A converged answer distinct from those found (``separation``) is added to them, inside the
 limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
-it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found.
+it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or,
+for a full-pose target, once ``fail_streak`` seeds after the first source's have failed to converge in a row.
 Continuation (off by default) follows a branch where one step from a prototype 0.3 m away would jump to another; the
 lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
 
@@ -79,7 +80,7 @@ def default_prototypes(dof: int) -> int:
 
 
 _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 0, "siblings": 1,
-         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1,
+         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1, "fail_streak": 0,
          "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
@@ -122,6 +123,10 @@ class IKSettings:
             continued (``solve_all``). 0: each sibling is refined towards the target directly (UR5 / PUMA, 300 poses,
             recall 99.0 / 98.2 % at 0, 99.3 / 98.2 % at 1, which costs 15 / 10 % more time).
         stage_iter: LM steps per intermediate pose.
+        fail_streak: ``solve_all`` stops once this many seeds after the first source fail to converge in a row (0:
+            never; full-pose targets only: a partial one has a continuum of solutions, not branches). Where the target has fewer solutions than its nearest prototypes (a UR5 pose with 4 against their
+            8), every later source's unmatched siblings fail: UR5, 300 poses, 16 % fewer LM steps at 8 and the same
+            recall (99.0 %; 98.8 % at 6).
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -157,6 +162,7 @@ class IKSettings:
     sibling_margin: float = 0.5
     stages: int = 0
     stage_iter: int = 2
+    fail_streak: int = 8
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
