@@ -305,8 +305,8 @@ def test_solve_all_fewer_slots_give_the_first_solutions_with_fewer_seeds(pose_ik
 
 def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
-    every later source's unmatched siblings fail. With ``fail_streak`` (8, the default) the search stops after that
-    many failures in a row and keeps what it found; with 0 it tries every source."""
+    every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 0, never, by default) the search stops
+    after that many failures in a row and keeps what it found; with 0 it tries every source."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 120, seed=62)
     settings = solver.settings

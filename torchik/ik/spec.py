@@ -124,9 +124,10 @@ class IKSettings:
             recall 99.0 / 98.2 % at 0, 99.3 / 98.2 % at 1, which costs 15 / 10 % more time).
         stage_iter: LM steps per intermediate pose.
         fail_streak: ``solve_all`` stops once this many seeds after the first source fail to converge in a row (0:
-            never; full-pose targets only: a partial one has a continuum of solutions, not branches). Where the target has fewer solutions than its nearest prototypes (a UR5 pose with 4 against their
-            8), every later source's unmatched siblings fail: UR5, 300 poses, 16 % fewer LM steps at 8 and the same
-            recall (99.0 %; 98.8 % at 6).
+            never; full-pose targets only: a partial one has a continuum of solutions, not branches). Where the target
+            has fewer solutions than its nearest prototypes (a UR5 pose with 4 against their 8), every later source's
+            unmatched siblings fail. UR5, 1000 poses: 8 takes 13 % less time and finds 98.4 % of the solutions
+            instead of 99.0 %; 12, 4 % and 98.8 %.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -162,7 +163,7 @@ class IKSettings:
     sibling_margin: float = 0.5
     stages: int = 0
     stage_iter: int = 2
-    fail_streak: int = 8
+    fail_streak: int = 0
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
