@@ -670,7 +670,7 @@ def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
             for q in range(dof):
                 d = a[q] - z[q]
                 if angular[q]:
-                    d = d - _TWO_PI * math.floor((d + math.pi) / _TWO_PI)
+                    d = _wrap(d)
                 d /= scale[q]
                 acc += d * d
             gap[f, v] = acc
