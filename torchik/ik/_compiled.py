@@ -804,16 +804,7 @@ def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separat
 
 
 @njit(cache=True, nogil=True)
-def _near_found(theta, out_b, ok_b, m, arm, radius):
-    """Whether ``theta`` lies within ``radius`` (every joint, modulo 2π for angular ones) of a converged answer < m."""
-    for j in range(m):
-        if ok_b[j] and _close(theta, out_b[j], arm.angular, radius):
-            return True
-    return False
-
-
-@njit(cache=True, nogil=True)
-def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
+def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = seeds.shape[2]
     work = _workspace(dof, params.max_iter)
@@ -822,10 +813,7 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip,
         theta = out[b, m]
         theta[:] = seeds[b, m]
         _project(theta, arm.lower, arm.upper, arm.wrap)
-        if skip > 0.0 and _near_found(theta, out[b], ok[b], m, arm, skip):
-            ok[b, m] = False
-            steps[b, m] = 0
-        elif reachable and use[b, m]:
+        if reachable and use[b, m]:
             s = _lm(theta, goal, mask, partial, arm, params, work, stall)
             ok[b, m] = s >= 0
             steps[b, m] = s if s >= 0 else -1 - s
@@ -836,9 +824,9 @@ def _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip,
 
 
 @njit(cache=True, nogil=True)
-def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err):
+def _refine_serial(seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err):
     for b in range(seeds.shape[0]):
-        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, skip, out, ok, steps, pos_err, rot_err)
+        _refine_one(b, seeds, use, goals, masks, partials, arm, params, stall, out, ok, steps, pos_err, rot_err)
 
 
 @njit(cache=True, nogil=True)
@@ -936,9 +924,8 @@ def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, 
     return out, ok, steps, pos_err, rot_err, used, nearest
 
 
-def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None, skip: float = 0.0) -> tuple:
-    """Every seed ``seeds [B, M, dof]`` refined on its own (where ``use [B, M]``, default all; with ``skip > 0``, a
-    seed within ``skip`` of an earlier converged answer of its target is not refined).
+def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None) -> tuple:
+    """Every seed ``seeds [B, M, dof]`` refined on its own (where ``use [B, M]``, default all).
 
     Returns ``(theta, converged, steps, pos_err, rot_err)``.
     """
@@ -949,8 +936,8 @@ def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool,
     ok = np.zeros((b, m), dtype=np.bool_)
     steps = np.zeros((b, m), dtype=np.int64)
     pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
-    _run(_refine_serial, b, (seeds, use, goals, masks, partials, arm, params, bool(stall), float(skip), out, ok,
-                             steps, pos_err, rot_err), (0, 1, 2, 3, 4, 9, 10, 11, 12, 13))
+    _run(_refine_serial, b, (seeds, use, goals, masks, partials, arm, params, bool(stall), out, ok, steps, pos_err,
+                             rot_err), (0, 1, 2, 3, 4, 8, 9, 10, 11, 12))
     return out, ok, steps, pos_err, rot_err
 
 

@@ -667,20 +667,10 @@ def solve(robot, goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Boun
     return Solved(theta, converged, c.nearest_d2, iterations, seeds, pos_err, rot_err)
 
 
-def seed_list(goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, count: int) -> Tensor:
-    """The first ``count`` seeds of every target, projected. ``[B, count, dof]``."""
-    c = candidates(goal, mask, partial, t, b, s)
-    rows = torch.arange(goal.shape[0], device=goal.device)
-    return seeds_at(c, rows, 0, count, goal, mask, partial, t, b, s, {})
-
-
 def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, *, stall: bool,
-           use: Tensor | None = None, skip: float = 0.0) -> Rows:
+           use: Tensor | None = None) -> Rows:
     """Every seed ``seeds [B, M, dof]`` refined on its own (targets beyond the reach, and seeds with ``use [B, M]``
-    False: the projected seed, not converged). With ``skip > 0`` the seeds of a target run in order, and one within
-    ``skip`` of an earlier converged answer (every joint, modulo 2π for angular ones) is not refined."""
-    if skip > 0:
-        return _refine_skipping(robot, seeds, goal, mask, partial, b, s, stall=stall, use=use, skip=skip)
+    False: the projected seed, not converged)."""
     bsz, m, dof = seeds.shape
     flat = project(seeds.reshape(-1, dof), b)
     g = goal.repeat_interleave(m, 0)
@@ -699,32 +689,6 @@ def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, 
     shape = (bsz, m)
     return Rows(theta.reshape(bsz, m, dof), ok.reshape(shape), steps.reshape(shape), pos_err.reshape(shape),
                 rot_err.reshape(shape))
-
-
-def _refine_skipping(robot, seeds, goal, mask, partial, b, s, *, stall, use, skip) -> Rows:
-    bsz, m, dof = seeds.shape
-    seeds = project(seeds, b)
-    use = torch.ones(bsz, m, dtype=torch.bool, device=seeds.device) if use is None else use.clone()
-    theta = seeds.clone()
-    ok = torch.zeros(bsz, m, dtype=torch.bool, device=seeds.device)
-    steps = torch.zeros(bsz, m, dtype=torch.long, device=seeds.device)
-    reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
-    for j in range(m):
-        start = seeds[:, j]
-        if j:
-            close = angular_difference(start[:, None], theta[:, :j], b.angular).abs().amax(-1) <= skip
-            near_found = (close & ok[:, :j]).any(-1)
-        else:
-            near_found = torch.zeros(bsz, dtype=torch.bool, device=seeds.device)
-        run = use[:, j] & reachable & ~near_found
-        if bool(run.any()):
-            r = lm_rows(robot, start[run], goal[run], mask[run], partial[run], b, s, stall=stall)
-            theta[run, j], ok[run, j], steps[run, j] = r.theta, r.converged, r.steps
-    g = goal.repeat_interleave(m, 0)
-    mk = mask.repeat_interleave(m, 0)
-    pt = partial.repeat_interleave(m)
-    pos_err, rot_err = final_error(robot, theta.reshape(-1, dof), g, mk, pt, b, bool(pt.any()))
-    return Rows(theta, ok, steps, pos_err.reshape(bsz, m), rot_err.reshape(bsz, m))
 
 
 def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
