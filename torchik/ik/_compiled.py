@@ -954,7 +954,7 @@ def fk_jacobian(theta, arm: Arm) -> tuple[np.ndarray, np.ndarray]:
 def _distinct_one(b, theta, valid, angular, separation, index, kept):
     """The spec's distinct answers of target ``b``: valid candidates that differ from every answer kept before them
     by more than ``separation`` in some joint (modulo 2π for angular ones), in candidate order."""
-    m, dof = theta.shape[1], theta.shape[2]
+    m = theta.shape[1]
     slots = index.shape[1]
     filled = 0
     for j in range(m):
@@ -962,16 +962,7 @@ def _distinct_one(b, theta, valid, angular, separation, index, kept):
             continue
         duplicate = False
         for k in range(filled):
-            i = index[b, k]
-            same = True
-            for q in range(dof):
-                d = theta[b, j, q] - theta[b, i, q]
-                if angular[q]:
-                    d = _wrap(d)
-                if abs(d) > separation:
-                    same = False
-                    break
-            if same:
+            if _close(theta[b, j], theta[b, index[b, k]], angular, separation):
                 duplicate = True
                 break
         if not duplicate and filled < slots:

@@ -543,13 +543,13 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         theta[:, m0:] = seeds_at(c, every, 0, s.all_seeds, goal, mask, partial, t, b, s, {})
         for j in range(s.all_seeds):
             refine_slot(m0 + j, reachable)
-    flat = theta.reshape(-1, dof)
-    pt = partial.repeat_interleave(total)
-    pos_err, rot_err = final_error(robot, flat, goal.repeat_interleave(total, 0), mask.repeat_interleave(total, 0),
-                                   pt, b, bool(pt.any()))
-    nan = torch.full_like(pos_err, float("nan"))
-    pos_err = torch.where(ok.reshape(-1), pos_err, nan).reshape(bsz, total)
-    rot_err = torch.where(ok.reshape(-1), rot_err, nan).reshape(bsz, total)
+    pos_err = torch.full((bsz, total), float("nan"), dtype=goal.dtype, device=dev)
+    rot_err = pos_err.clone()
+    rows, cols = ok.nonzero(as_tuple=True)  # the solutions only: most slots were never refined
+    if rows.numel():
+        pt = partial[rows]
+        pos_err[rows, cols], rot_err[rows, cols] = final_error(robot, theta[rows, cols], goal[rows], mask[rows], pt, b,
+                                                               bool(pt.any()))
     return theta, ok, steps, pos_err, rot_err, refined, c.nearest_d2
 
 

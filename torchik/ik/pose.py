@@ -759,54 +759,30 @@ class PoseIK(nn.Module):
         partial = (m == 0).any(-1)
         full = (m[:, 3:] != 0).all(-1)
         self._ensure_siblings()
+        chunks = []
+        for i in range(0, flat.shape[0], _torch.CHUNK):
+            g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
+            chunks.append(self._candidates(g, mk, pt, s))
+        theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
+        b = _torch.bounds(self._kin, theta.dtype, theta.device)
         if self._use_compiled(flat):
-            picked, kept, pos_err, rot_err, iters, seeds, d2 = self._solutions_compiled(flat, m, partial, s)
+            from torchik.ik import _compiled as c
+
+            index, kept = (torch.from_numpy(a) for a in c.distinct(
+                theta.detach().cpu().numpy().astype(np.float64), ok.cpu().numpy(), b.angular.cpu().numpy(),
+                self.settings.separation, s))
         else:
-            chunks = []
-            for i in range(0, flat.shape[0], _torch.CHUNK):
-                g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
-                chunks.append(self._candidates(g, mk, pt, s))
-            theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
-            b = _torch.bounds(self._kin, theta.dtype, theta.device)
             index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
-            take = index[..., None].expand(-1, -1, dof)
-            picked = torch.where(kept[..., None], theta.gather(1, take), float("nan"))
-            nan = torch.full_like(pe.gather(1, index), float("nan"))
-            pos_err = torch.where(kept, pe.gather(1, index), nan)
-            rot_err = torch.where(kept, re.gather(1, index), nan)
-            iters = torch.where(kept, steps.gather(1, index), 0)
-            seeds = used.to(iters.device)[:, None].expand(-1, s)
+        take = index[..., None].expand(-1, -1, dof)
+        picked = torch.where(kept[..., None], theta.gather(1, take), float("nan"))
+        nan = torch.full_like(pe.gather(1, index), float("nan"))
+        pos_err = torch.where(kept, pe.gather(1, index), nan)
+        rot_err = torch.where(kept, re.gather(1, index), nan)
+        iters = torch.where(kept, steps.gather(1, index), 0)
         inside = (d2 <= self._radius2(full).to(d2))[:, None].expand(-1, s)
+        seeds = used.to(iters.device)[:, None].expand(-1, s)
         sol = IKSolution(picked, kept, inside, pos_err, rot_err, iters, seeds)
         return sol.to(goal.device).reshape((*lead, s))
-
-    def _solutions_compiled(self, goal, mask, partial, slots: int) -> tuple:
-        """``solve_all`` on the compiled backend, its distinct solutions picked in NumPy (:data:`_torch.CHUNK` targets
-        at a time): ``(theta [B, S, dof], valid, pos_err, rot_err, iterations, seeds [B, S], nearest_d2 [B])``."""
-        from torchik.ik import _compiled as c
-
-        rec = self._compiled()
-        g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
-        mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
-        pt = partial.cpu().numpy()
-        parts = []
-        for i in range(0, g.shape[0], _torch.CHUNK):
-            part = slice(i, i + _torch.CHUNK)
-            theta, ok, steps, pe, re, used, d2 = c.solve_all(g[part], mk[part], pt[part], *rec[:3],
-                                                             self.settings.skip_radius, self.settings.separation, slots)
-            index, kept = c.distinct(theta, ok, rec.arm.angular, self.settings.separation, slots)
-
-            def pick(a, fill):
-                return np.where(kept, np.take_along_axis(a, index, 1), fill)
-
-            picked = np.where(kept[..., None], np.take_along_axis(theta, index[..., None], 1), np.nan)
-            parts.append((picked, kept, pick(pe, np.nan), pick(re, np.nan), pick(steps, 0),
-                          np.repeat(used[:, None], slots, 1), d2))
-        picked, kept, pe, re, iters, seeds, d2 = (np.concatenate(x) for x in zip(*parts))
-        cast = goal.dtype
-        return (torch.from_numpy(picked).to(cast), torch.from_numpy(kept), torch.from_numpy(pe).to(cast),
-                torch.from_numpy(re).to(cast), torch.from_numpy(iters), torch.from_numpy(seeds),
-                torch.from_numpy(d2).to(cast))
 
     def _ensure_siblings(self) -> None:
         """Build the sibling table on first use (it costs a few seconds, which ``solve`` alone never needs)."""
