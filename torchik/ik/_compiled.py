@@ -650,10 +650,11 @@ def lifted(arm: Arm) -> Arm:
 
 
 @njit(cache=True, nogil=True)
-def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
+def _match(cand, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols, best, arg):
     """Claim the siblings matched to the answers found: the closest (answer, sibling) pair first (squared joint
     distance, modulo 2π for angular joints, prismatic ones in reaches), then the closest of the rest, each answer and
-    each valid sibling once."""
+    each valid sibling once (ties: the lower answer, then the lower sibling). ``best``/``arg [M]``: each answer's
+    closest sibling still free."""
     angular, scale = arm.angular, arm.colscale
     nv = 0
     for j in range(sibling.shape[0]):
@@ -663,64 +664,77 @@ def _match(out_b, found, nfound, sibling, sibling_ok, arm, claimed, gap, cols):
             nv += 1
     dof = sibling.shape[1]
     for f in range(nfound):
-        a = out_b[found[f]]
+        a = cand[found[f]]
+        low, at = np.inf, -1
         for v in range(nv):
             z = sibling[cols[v]]
             acc = 0.0
             for q in range(dof):
                 d = a[q] - z[q]
-                if angular[q]:
-                    d = _wrap(d)
-                d /= scale[q]
+                d = _wrap(d) if angular[q] else d / scale[q]
                 acc += d * d
             gap[f, v] = acc
+            if acc < low:
+                low, at = acc, v
+        best[f], arg[f] = low, at
     for _ in range(min(nfound, nv)):
-        best, bf, bv = np.inf, -1, -1
+        low, bf = np.inf, -1
         for f in range(nfound):
-            for v in range(nv):
-                if gap[f, v] < best:
-                    best, bf, bv = gap[f, v], f, v
-        if bv < 0:
+            if best[f] < low:
+                low, bf = best[f], f
+        if bf < 0:
             return
+        bv = arg[bf]
         claimed[cols[bv]] = True
-        for v in range(nv):
-            gap[bf, v] = np.inf
+        best[bf] = np.inf
         for f in range(nfound):
             gap[f, bv] = np.inf
+        for f in range(nfound):  # the answers whose closest free sibling that was
+            if arg[f] == bv and best[f] < np.inf:
+                low, at = np.inf, -1
+                for v in range(nv):
+                    if gap[f, v] < low:
+                        low, at = gap[f, v], v
+                best[f], arg[f] = low, at
 
 
 @njit(cache=True, nogil=True)
-def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, later, out_b, ok_b, steps_b,
-                pos_err_b, rot_err_b, found, tally):
-    """One seed of ``solve_all`` (slot ``m``): skipped near an answer found, else LM with the limits lifted and moved
-    into the limits; kept (``ok_b[m]``) when converged inside them. A converged answer distinct from those found, inside
-    or not, is appended to ``found``. ``tally``: distinct answers found, seeds refined, solutions kept, and the
-    consecutive failures of ``later`` seeds (those after the first source, of a full-pose target)."""
+def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, later, cand, found, tally,
+                sol, sol_ok, sol_steps, sol_pos, sol_rot):
+    """One seed of ``solve_all`` (``theta``, row ``m`` of ``cand``): skipped near an answer found, else LM with the
+    limits lifted and moved into the limits. A converged answer distinct from those found, inside or not, is appended
+    to ``found``; one inside the limits is also the next solution (``sol*``). ``tally``: distinct answers found, seeds
+    refined, solutions kept, the consecutive failures of ``later`` seeds (those after the first source, of a full-pose
+    target) and the LM steps taken."""
     nfound = tally[0]
     for j in range(nfound):
-        if _close(theta, out_b[found[j]], arm.angular, skip):
+        if _close(theta, cand[found[j]], arm.angular, skip):
             return
     tally[1] += 1
     s = _lm(theta, goal, mask, partial, free, params, work, True)
-    steps_b[m] = s if s >= 0 else -1 - s
+    tally[4] += s if s >= 0 else -1 - s
     if s < 0:
         tally[3] += later
         return
     if later:
         tally[3] = 0
     _into_limits(theta, arm)
-    inside = True
-    for q in range(theta.shape[0]):
-        inside = inside and arm.lower[q] <= theta[q] <= arm.upper[q]
-    ok_b[m] = inside
-    if inside:  # the errors of the last pose evaluated: θ moved by 2π is the same pose
-        pos_err_b[m], rot_err_b[m] = math.sqrt(work.last[0]), math.sqrt(work.last[1])
     for j in range(nfound):
-        if _close(theta, out_b[found[j]], arm.angular, separation):
+        if _close(theta, cand[found[j]], arm.angular, separation):
             return
     found[nfound] = m
     tally[0] += 1
-    tally[2] += inside
+    for q in range(theta.shape[0]):
+        if not arm.lower[q] <= theta[q] <= arm.upper[q]:
+            return
+    k = tally[2]
+    for q in range(theta.shape[0]):
+        sol[k, q] = theta[q]
+    sol_ok[k] = True
+    sol_steps[k] = s
+    # the errors of the last pose evaluated: θ moved by 2π is the same pose
+    sol_pos[k], sol_rot[k] = math.sqrt(work.last[0]), math.sqrt(work.last[1])
+    tally[2] += 1
 
 
 @njit(cache=True, nogil=True)
@@ -730,77 +744,105 @@ def _searching(tally, limit, params):
     return tally[2] < limit and (params.fail_streak == 0 or tally[3] < params.fail_streak)
 
 
+class _AllWork(NamedTuple):
+    """``solve_all``'s scratch for one target, reused across the targets of one thread."""
+
+    feat: np.ndarray  # [9]
+    errs: np.ndarray  # [top, 6]
+    order: np.ndarray  # [top]
+    cand: np.ndarray  # [M, dof]: the seeds refined, by slot
+    found: np.ndarray  # [M]: the rows of cand holding the distinct answers
+    claimed: np.ndarray  # [S]
+    gap: np.ndarray  # [M, S]
+    cols: np.ndarray  # [S]
+    best: np.ndarray  # [M]
+    arg: np.ndarray  # [M]
+    tally: np.ndarray  # [5]
+    mid: np.ndarray  # [stages, 4, 4]
+    v: np.ndarray  # [6]
+
+
 @njit(cache=True, nogil=True)
-def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
-             rot_err, used, nearest):
-    """``solve_all``'s candidates of target ``b`` (the spec's solve_all): ``out[b] [M, dof]`` with ``ok``, ``steps``,
-    the errors (NaN where not converged) and the number of seeds refined; it stops at ``limit`` solutions."""
+def _all_work(tables, params, total):
+    dof = tables.theta.shape[1]
+    top = min(params.top_seeds, tables.cols.shape[1])
+    slots = tables.sibling.shape[1]
+    return _AllWork(np.empty(9), np.empty((top, 6)), np.empty(top, dtype=np.int64), np.empty((total, dof)),
+                    np.empty(total, dtype=np.int64), np.zeros(slots, dtype=np.bool_), np.empty((total, slots)),
+                    np.empty(slots, dtype=np.int64), np.empty(total), np.empty(total, dtype=np.int64),
+                    np.zeros(5, dtype=np.int64),
+                    np.empty((params.stages, 4, 4)), np.empty(6))
+
+
+@njit(cache=True, nogil=True)
+def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, stage, sol,
+             sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest):
+    """``solve_all`` of target ``b`` (the spec's solve_all): its first ``limit`` solutions in the order found into
+    ``sol[b] [limit, dof]`` with ``sol_ok``, their steps and errors, the number of seeds refined and the LM steps
+    spent on them."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
-    feat = np.empty(9)
-    errs = np.empty((top, 6))
-    order = np.empty(top, dtype=np.int64)
-    near, nearest[b] = _prepare(goal, mask, partial, tables, params, feat, errs, order)
+    near, nearest[b] = _prepare(goal, mask, partial, tables, params, aw.feat, aw.errs, aw.order)
     slots = tables.sibling.shape[1]
     sources = min(params.sibling_sources, top)
-    total = out.shape[1]
     stages = params.stages
-    stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
-                   params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
-                   params.all_seeds, params.stages, params.stage_iter, params.fail_streak)
-    work = _workspace(dof, max(params.max_iter, params.stage_iter))
-    mid = np.empty((stages, 4, 4))
-    v = np.empty(6)
-    found = np.empty(total, dtype=np.int64)
-    claimed = np.zeros(slots, dtype=np.bool_)
-    gap = np.empty((total, slots))
-    cols = np.empty(slots, dtype=np.int64)
-    tally = np.zeros(4, dtype=np.int64)
-    reachable = goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2
-    for m in range(total):
-        ok[b, m] = False
-        steps[b, m] = 0
-        pos_err[b, m], rot_err[b, m] = np.nan, np.nan
-    m = 0
+    cand, found, claimed, tally, mid = aw.cand, aw.found, aw.claimed, aw.tally, aw.mid
+    for i in range(5):
+        tally[i] = 0
+    if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2:
+        return  # unreachable: nothing refined
+    out_b, ok_b, steps_b, pos_b, rot_b = sol[b], sol_ok[b], sol_steps[b], sol_pos[b], sol_rot[b]
     for c in range(sources):
+        if not _searching(tally, limit, params):
+            break
         k = near[c]
         if c > 0:
-            _match(out[b], found, tally[0], tables.sibling[k], tables.sibling_ok[k], arm, claimed, gap, cols)
+            _match(cand, found, tally[0], tables.sibling[k], tables.sibling_ok[k], arm, claimed, aw.gap, aw.cols,
+                   aw.best, aw.arg)
         staged = False
         for j in range(slots):
-            theta = out[b, m]
+            if not tables.sibling_ok[k, j] or (c > 0 and claimed[j]):
+                continue
+            if not _searching(tally, limit, params):
+                break
+            m = c * slots + j
+            theta = cand[m]
             for q in range(dof):
                 theta[q] = tables.sibling[k, j, q]
-            if reachable and tables.sibling_ok[k, j] and not claimed[j] and _searching(tally, limit, params):
-                if stages and not staged:
-                    for h in range(stages):
-                        _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], v)
-                    staged = True
-                for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
-                    _lm(theta, mid[h], mask, partial, free, stage, work, False)
-                _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m,
-                            c > 0 and not partial, out[b], ok[b], steps[b], pos_err[b], rot_err[b], found, tally)
-            m += 1
+            if stages and not staged:
+                for h in range(stages):
+                    _interpolate(goal, tables.pose[k], (h + 1.0) / (stages + 1.0), mid[h], aw.v)
+                staged = True
+            for h in range(stages):  # continuation: the branch followed from the prototype's pose to the target
+                _lm(theta, mid[h], mask, partial, free, stage, work, False)
+            _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m,
+                        c > 0 and not partial, cand, found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
     m = sources * slots
     rank = np.empty(0, dtype=np.int64)
     for attempt in range(params.all_seeds):
-        theta = out[b, m]
-        rank = _seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta)
+        if not _searching(tally, limit, params):
+            break
+        theta = cand[m]
+        rank = _seed(attempt, goal, mask, partial, tables, params, aw.feat, near, aw.errs, aw.order, rank, theta)
         _project(theta, arm.lower, arm.upper, arm.wrap)
-        if reachable and _searching(tally, limit, params):
-            _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, not partial, out[b],
-                        ok[b], steps[b], pos_err[b], rot_err[b], found, tally)
+        _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m, not partial, cand,
+                    found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
         m += 1
-    used[b] = tally[1]
+    used[b], spent[b] = tally[1], tally[4]
 
 
 @njit(cache=True, nogil=True)
-def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
-                rot_err, used, nearest):
+def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separation, limit, total, sol, sol_ok,
+                sol_steps, sol_pos, sol_rot, used, spent, nearest):
+    aw = _all_work(tables, params, total)
+    work = _workspace(tables.theta.shape[1], max(params.max_iter, params.stage_iter))
+    stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
+                   params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
+                   params.all_seeds, params.stages, params.stage_iter, params.fail_streak)
     for b in range(goals.shape[0]):
-        _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, out, ok, steps, pos_err,
-                 rot_err, used, nearest)
+        _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, stage, sol,
+                 sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest)
 
 
 @njit(cache=True, nogil=True)
@@ -908,20 +950,23 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params, entr
 
 def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, skip: float, separation: float,
               limit: int):
-    """``solve_all``'s refined candidates, stopping at ``limit`` distinct answers within the limits: ``(theta [B, M,
-    dof], converged, steps, pos_err, rot_err [B, M], seeds refined [B], nearest squared feature distance [B])``."""
+    """``solve_all``'s first ``limit`` solutions (at most the number of seeds) in the order found: ``(theta [B, S,
+    dof] (NaN past the solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined [B], LM steps spent [B],
+    nearest squared feature distance [B])``."""
     b = goals.shape[0]
     top = min(params.top_seeds, tables.cols.shape[1])
-    m = min(params.sibling_sources, top) * tables.sibling.shape[1] + params.all_seeds
-    out = np.empty((b, m, tables.theta.shape[1]))
-    ok = np.zeros((b, m), dtype=np.bool_)
-    steps = np.zeros((b, m), dtype=np.int64)
-    pos_err, rot_err = np.empty((b, m)), np.empty((b, m))
-    used = np.zeros(b, dtype=np.int64)
+    total = min(params.sibling_sources, top) * tables.sibling.shape[1] + params.all_seeds
+    s = max(1, min(int(limit), total))
+    sol = np.full((b, s, tables.theta.shape[1]), np.nan)
+    sol_ok = np.zeros((b, s), dtype=np.bool_)
+    sol_steps = np.zeros((b, s), dtype=np.int64)
+    sol_pos, sol_rot = np.full((b, s), np.nan), np.full((b, s), np.nan)
+    used, spent = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
     nearest = np.empty(b)
     _run(_all_serial, b, (goals, masks, partials, tables, arm, lifted(arm), params, float(skip), float(separation),
-                          int(limit), out, ok, steps, pos_err, rot_err, used, nearest), (0, 1, 2, 10, 11, 12, 13, 14, 15, 16))
-    return out, ok, steps, pos_err, rot_err, used, nearest
+                          int(limit), total, sol, sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest),
+         (0, 1, 2, 11, 12, 13, 14, 15, 16, 17, 18))
+    return sol, sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest
 
 
 def refine(seeds, goals, masks, partials, arm: Arm, params: Params, stall: bool, use=None) -> tuple:
@@ -948,43 +993,6 @@ def fk_jacobian(theta, arm: Arm) -> tuple[np.ndarray, np.ndarray]:
     jac = np.empty((theta.shape[0], 6, theta.shape[1]))
     _fk_jacobian(theta, arm, pose, jac)
     return pose, jac
-
-
-@njit(cache=True, nogil=True)
-def _distinct_one(b, theta, valid, angular, separation, index, kept):
-    """The spec's distinct answers of target ``b``: valid candidates that differ from every answer kept before them
-    by more than ``separation`` in some joint (modulo 2π for angular ones), in candidate order."""
-    m = theta.shape[1]
-    slots = index.shape[1]
-    filled = 0
-    for j in range(m):
-        if not valid[b, j] or filled >= slots:
-            continue
-        duplicate = False
-        for k in range(filled):
-            if _close(theta[b, j], theta[b, index[b, k]], angular, separation):
-                duplicate = True
-                break
-        if not duplicate and filled < slots:
-            index[b, filled] = j
-            kept[b, filled] = True
-            filled += 1
-
-
-@njit(cache=True, nogil=True)
-def _distinct(theta, valid, angular, separation, index, kept):
-    for b in range(theta.shape[0]):
-        _distinct_one(b, theta, valid, angular, separation, index, kept)
-
-
-def distinct(theta, valid, angular, separation: float, slots: int) -> tuple:
-    """:func:`torchik.ik._torch.distinct` in loops: ``(index [B, S], kept [B, S])``."""
-    b = theta.shape[0]
-    index = np.zeros((b, slots), dtype=np.int64)
-    kept = np.zeros((b, slots), dtype=np.bool_)
-    _distinct(np.ascontiguousarray(theta), np.ascontiguousarray(valid), np.ascontiguousarray(angular),
-              float(separation), index, kept)
-    return index, kept
 
 
 @njit(cache=True, nogil=True)

@@ -476,9 +476,9 @@ def interpolate(goal: Tensor, pose: Tensor, t: float) -> Tensor:
 
 
 def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int) -> tuple:
-    """``solve_all``'s refined candidates (the spec's Siblings), stopping at ``limit`` distinct answers within the
-    limits: ``(theta [B, M, dof], converged, steps, pos_err, rot_err [B, M] (NaN where not converged), seeds refined
-    [B], nearest squared feature distance [B])``."""
+    """``solve_all`` (the spec's Siblings): the first ``limit`` solutions (at most the number of seeds) in the order
+    found, ``(theta [B, S, dof] (NaN past the solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined
+    [B], LM steps spent [B], nearest squared feature distance [B])``."""
     c = candidates(goal, mask, partial, t, b, s)
     bsz, dof = goal.shape[0], t.theta.shape[1]
     n = min(s.sibling_sources, c.by_distance.shape[1])
@@ -543,14 +543,20 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         theta[:, m0:] = seeds_at(c, every, 0, s.all_seeds, goal, mask, partial, t, b, s, {})
         for j in range(s.all_seeds):
             refine_slot(m0 + j, reachable)
-    pos_err = torch.full((bsz, total), float("nan"), dtype=goal.dtype, device=dev)
+    solution = new & ok  # the first `limit` of them, in the order found
+    width = max(1, min(limit, total))
+    front = torch.sort((~solution).to(torch.uint8), dim=1, stable=True).indices[:, :width]
+    valid = solution.gather(1, front)
+    picked = torch.where(valid[..., None], theta.gather(1, front[..., None].expand(-1, -1, dof)), float("nan"))
+    iters = torch.where(valid, steps.gather(1, front), 0)
+    pos_err = torch.full((bsz, width), float("nan"), dtype=goal.dtype, device=dev)
     rot_err = pos_err.clone()
-    rows, cols = ok.nonzero(as_tuple=True)  # the solutions only: most slots were never refined
+    rows, cols = valid.nonzero(as_tuple=True)
     if rows.numel():
         pt = partial[rows]
-        pos_err[rows, cols], rot_err[rows, cols] = final_error(robot, theta[rows, cols], goal[rows], mask[rows], pt, b,
+        pos_err[rows, cols], rot_err[rows, cols] = final_error(robot, picked[rows, cols], goal[rows], mask[rows], pt, b,
                                                                bool(pt.any()))
-    return theta, ok, steps, pos_err, rot_err, refined, c.nearest_d2
+    return picked, valid, iters, pos_err, rot_err, refined, steps.sum(-1), c.nearest_d2
 
 
 def match(found_theta: Tensor, found: Tensor, sibling: Tensor, valid: Tensor, b: Bounds) -> Tensor:

@@ -632,7 +632,7 @@ class PoseIK(nn.Module):
             idx = rest[lo : lo + _torch.CHUNK]
             g, mk = flat[idx], m[idx]
             cand = self._candidates(g, mk, (mk == 0).any(-1), _EVERY)
-            th = torch.cat([theta[idx, None], cand[0]], 1)
+            th = torch.cat([theta[idx, None], cand[0].to(theta)], 1)
             good = torch.cat([ok[idx, None], cand[1]], 1)
             th = self._nearest_copy(th, q[idx, None])
             # every copy moved towards q is a solution of the same pose: its errors are those of the original
@@ -641,14 +641,14 @@ class PoseIK(nn.Module):
             rows = torch.arange(idx.numel(), device=flat.device)
             hit = good[rows, best]
             theta[idx] = torch.where(hit[:, None], th[rows, best], theta[idx])
-            pe_all = torch.cat([pe[idx, None], cand[3]], 1)
-            re_all = torch.cat([re[idx, None], cand[4]], 1)
+            pe_all = torch.cat([pe[idx, None], cand[3].to(pe)], 1)
+            re_all = torch.cat([re[idx, None], cand[4].to(re)], 1)
             pe[idx] = torch.where(hit, pe_all[rows, best], pe[idx])
             re[idx] = torch.where(hit, re_all[rows, best], re[idx])
             ok[idx] = hit
-            steps[idx] = steps[idx] + cand[2].sum(-1)
-            seeds[idx] = 1 + cand[6].to(seeds)
-            inside[idx] = cand[5].to(flat.device) <= self._radius2(full[idx]).to(cand[5])
+            steps[idx] = steps[idx] + cand[6].to(steps)
+            seeds[idx] = 1 + cand[5].to(seeds)
+            inside[idx] = cand[7].to(flat.device) <= self._radius2(full[idx]).to(cand[7])
         theta, pe, re = self._posture(theta, ok, q, flat, m, pe, re)
         if bool(accept.any()):
             tables, tb = self._tables(flat.dtype, flat.device)
@@ -759,26 +759,20 @@ class PoseIK(nn.Module):
         partial = (m == 0).any(-1)
         full = (m[:, 3:] != 0).all(-1)
         self._ensure_siblings()
-        chunks = []
-        for i in range(0, flat.shape[0], _torch.CHUNK):
-            g, mk, pt = flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK]
-            chunks.append(self._candidates(g, mk, pt, s))
-        theta, ok, steps, pe, re, d2, used = (torch.cat(x) for x in zip(*chunks))
-        b = _torch.bounds(self._kin, theta.dtype, theta.device)
-        if self._use_compiled(flat):
-            from torchik.ik import _compiled as c
-
-            index, kept = (torch.from_numpy(a) for a in c.distinct(
-                theta.detach().cpu().numpy().astype(np.float64), ok.cpu().numpy(), b.angular.cpu().numpy(),
-                self.settings.separation, s))
-        else:
-            index, kept = _torch.distinct(theta, ok, b.angular, self.settings.separation, s)
-        take = index[..., None].expand(-1, -1, dof)
-        picked = torch.where(kept[..., None], theta.gather(1, take), float("nan"))
-        nan = torch.full_like(pe.gather(1, index), float("nan"))
-        pos_err = torch.where(kept, pe.gather(1, index), nan)
-        rot_err = torch.where(kept, re.gather(1, index), nan)
-        iters = torch.where(kept, steps.gather(1, index), 0)
+        chunks = [self._candidates(flat[i : i + _torch.CHUNK], m[i : i + _torch.CHUNK], partial[i : i + _torch.CHUNK], s)
+                  for i in range(0, flat.shape[0], _torch.CHUNK)]
+        picked, kept, iters, pos_err, rot_err, used, _, d2 = (
+            chunks[0] if len(chunks) == 1 else (torch.cat(x) for x in zip(*chunks))
+        )
+        if picked.shape[1] < s:  # more slots than seeds
+            pad = s - picked.shape[1]
+            picked = torch.cat([picked, picked.new_full((picked.shape[0], pad, dof), float("nan"))], 1)
+            kept = torch.cat([kept, kept.new_zeros(kept.shape[0], pad)], 1)
+            iters = torch.cat([iters, iters.new_zeros(iters.shape[0], pad)], 1)
+            pos_err = torch.cat([pos_err, pos_err.new_full((pos_err.shape[0], pad), float("nan"))], 1)
+            rot_err = torch.cat([rot_err, rot_err.new_full((rot_err.shape[0], pad), float("nan"))], 1)
+        cast = goal.dtype
+        picked, pos_err, rot_err = picked.to(cast), pos_err.to(cast), rot_err.to(cast)
         inside = (d2 <= self._radius2(full).to(d2))[:, None].expand(-1, s)
         seeds = used.to(iters.device)[:, None].expand(-1, s)
         sol = IKSolution(picked, kept, inside, pos_err, rot_err, iters, seeds)
@@ -795,8 +789,9 @@ class PoseIK(nn.Module):
             self._records = {}
 
     def _candidates(self, goal, mask, partial, limit: int):
-        """The refined candidates of ``solve_all``, up to ``limit`` answers: ``(theta [B, M, dof], ok, steps, pos_err,
-        rot_err, nearest_d2 [B], seeds refined [B])``."""
+        """The first ``limit`` solutions of ``solve_all`` in the order found, ``(theta [B, S, dof] (NaN past the
+        solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined [B], LM steps spent [B], nearest squared
+        feature distance [B])``, S = ``limit`` (at most the number of seeds); float64 on the compiled backend."""
         if self._use_compiled(goal):
             from torchik.ik import _compiled as c
 
@@ -805,13 +800,9 @@ class PoseIK(nn.Module):
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
             out = c.solve_all(g, mk, partial.cpu().numpy(), *rec[:3], self.settings.skip_radius,
                               self.settings.separation, limit)
-            theta, ok, steps, pe, re, used, d2 = (torch.from_numpy(a) for a in out)
-            cast = goal.dtype
-            return theta.to(cast), ok, steps, pe.to(cast), re.to(cast), d2.to(cast), used
+            return tuple(torch.from_numpy(a) for a in out)
         tables, b = self._tables(goal.dtype, goal.device)
-        theta, ok, steps, pe, re, used, d2 = _torch.solve_all(self._kin, goal, mask, partial, tables, b, self.settings,
-                                                              limit)
-        return theta, ok, steps, pe, re, d2, used
+        return _torch.solve_all(self._kin, goal, mask, partial, tables, b, self.settings, limit)
 
     def forward(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> Tensor:
         """Joint angles of :meth:`solve`, differentiable with respect to the target.
