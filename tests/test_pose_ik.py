@@ -303,6 +303,39 @@ def test_solve_all_fewer_slots_give_the_first_solutions_with_fewer_seeds(pose_ik
     assert wide.seeds[:, 0].double().mean() <= 0.5 * held
 
 
+def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
+    """A PUMA 560 pose has at most 8 solutions without joint limits (a spherical wrist: 4 arm configurations, each
+    with its wrist flip θ4 + π, −θ5, θ6 + π). ``solve_all`` stops once it has found ``branches`` answers, inside the
+    limits or not (0: the most siblings that 1 % of the prototypes hold, 8 here). Within the PUMA's limits fewer than
+    8 are solutions, so ``max_solutions`` alone rarely ends the search: the cap gives the same solutions from fewer
+    seeds."""
+    robot, solver = pose_ik_512("puma560")
+    _, target = _random_poses(robot, 100, seed=63)
+    settings = solver.settings
+    try:
+        solver.settings = settings.replace(branches=0)
+        capped = solver.solve_all(target, max_solutions=8)
+        solver.settings = settings.replace(branches=1000)
+        every = solver.solve_all(target, max_solutions=8)
+        solver.settings = settings.replace(branches=2)
+        two = solver.solve_all(target, max_solutions=8)
+    finally:
+        solver.settings = settings
+    # the wrist flip of a solution reaches the same pose: 8 answers at most, so the cap misses nothing
+    theta = every.theta[every.converged]
+    flip = theta + torch.tensor([0.0, 0.0, 0.0, math.pi, 0.0, math.pi], dtype=theta.dtype)
+    flip[:, 4] = -theta[:, 4]
+    assert torch.allclose(robot.fk_pose(flip), robot.fk_pose(theta), atol=1e-9)
+    for i in range(100):
+        count = int(every.converged[i].sum())
+        assert int(capped.converged[i].sum()) == count
+        assert torch.equal(capped.theta[i, :count], every.theta[i, :count])
+        assert int(two.converged[i].sum()) <= 2  # two answers found, inside the limits or not
+    assert (capped.seeds <= every.seeds).all() and (capped.seeds < every.seeds).sum() >= 30
+    with pytest.raises(ValueError, match="branches"):
+        settings.replace(branches=-1)
+
+
 def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
     every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 0, never, by default) the search stops

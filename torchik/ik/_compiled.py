@@ -98,6 +98,7 @@ class Params(NamedTuple):
     stages: int
     stage_iter: int
     fail_streak: int
+    branches: int  # resolved from the sibling table (:func:`torchik.ik._torch.branch_count`)
 
 
 class Tables(NamedTuple):
@@ -738,10 +739,11 @@ def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separ
 
 
 @njit(cache=True, nogil=True)
-def _searching(tally, limit, params):
-    """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept and fewer than ``fail_streak`` later seeds
-    failed in a row."""
-    return tally[2] < limit and (params.fail_streak == 0 or tally[3] < params.fail_streak)
+def _searching(tally, limit, cap, params):
+    """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept, fewer than ``cap`` answers found (0: no
+    cap) and fewer than ``fail_streak`` later seeds failed in a row."""
+    return (tally[2] < limit and (cap == 0 or tally[0] < cap)
+            and (params.fail_streak == 0 or tally[3] < params.fail_streak))
 
 
 class _AllWork(NamedTuple):
@@ -793,8 +795,9 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     if not goal[0, 3] * goal[0, 3] + goal[1, 3] * goal[1, 3] + goal[2, 3] * goal[2, 3] <= params.length ** 2:
         return  # unreachable: nothing refined
     out_b, ok_b, steps_b, pos_b, rot_b = sol[b], sol_ok[b], sol_steps[b], sol_pos[b], sol_rot[b]
+    cap = 0 if partial else params.branches  # a partial target has a continuum of solutions, not branches
     for c in range(sources):
-        if not _searching(tally, limit, params):
+        if not _searching(tally, limit, cap, params):
             break
         k = near[c]
         if c > 0:
@@ -804,7 +807,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
         for j in range(slots):
             if not tables.sibling_ok[k, j] or (c > 0 and claimed[j]):
                 continue
-            if not _searching(tally, limit, params):
+            if not _searching(tally, limit, cap, params):
                 break
             m = c * slots + j
             theta = cand[m]
@@ -821,7 +824,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     m = sources * slots
     rank = np.empty(0, dtype=np.int64)
     for attempt in range(params.all_seeds):
-        if not _searching(tally, limit, params):
+        if not _searching(tally, limit, cap, params):
             break
         theta = cand[m]
         rank = _seed(attempt, goal, mask, partial, tables, params, aw.feat, near, aw.errs, aw.order, rank, theta)
@@ -839,7 +842,7 @@ def _all_serial(goals, masks, partials, tables, arm, free, params, skip, separat
     work = _workspace(tables.theta.shape[1], max(params.max_iter, params.stage_iter))
     stage = Params(params.stage_iter, -1.0, -1.0, params.damping, params.error_damping, params.stall_window,
                    params.stall_factor, params.length, params.top_seeds, params.max_seeds, params.sibling_sources,
-                   params.all_seeds, params.stages, params.stage_iter, params.fail_streak)
+                   params.all_seeds, params.stages, params.stage_iter, params.fail_streak, params.branches)
     for b in range(goals.shape[0]):
         _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, stage, sol,
                  sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest)

@@ -475,6 +475,15 @@ def interpolate(goal: Tensor, pose: Tensor, t: float) -> Tensor:
     return out
 
 
+def branch_count(sibling_ok: Tensor, s: IKSettings) -> int:
+    """``solve_all``'s cap on the answers of a full pose: ``branches``, or where that is 0 the most siblings that at
+    least 1 % of the prototypes hold (0, no cap, without a sibling table)."""
+    if s.branches or sibling_ok.numel() == 0:
+        return s.branches
+    counts = torch.sort(sibling_ok.sum(-1), descending=True).values
+    return int(counts[math.ceil(0.01 * counts.numel()) - 1])
+
+
 def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int) -> tuple:
     """``solve_all`` (the spec's Siblings): the first ``limit`` solutions (at most the number of seeds) in the order
     found, ``(theta [B, S, dof] (NaN past the solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined
@@ -492,6 +501,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     refined = torch.zeros(bsz, dtype=torch.long, device=dev)
     kept = torch.zeros(bsz, dtype=torch.long, device=dev)
     failed = torch.zeros(bsz, dtype=torch.long, device=dev)  # consecutive failures of the seeds after the first source
+    answers = torch.zeros(bsz, dtype=torch.long, device=dev)  # distinct answers found, inside the limits or not
+    cap = branch_count(t.sibling_ok, s)
     reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
     free = lifted(b)
     first = slots if n else 0  # the first source's slots
@@ -499,6 +510,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     def refine_slot(m: int, run: Tensor) -> None:
         start = theta[:, m]
         run = run & (kept < limit)
+        if cap:  # a partial target has a continuum of solutions, not branches
+            run = run & ((answers < cap) | partial)
         if s.fail_streak:
             run = run & (failed < s.fail_streak)
         if m:
@@ -516,6 +529,7 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
             fresh = fresh & ~((gap <= s.separation) & new[run, :m]).any(-1)
         theta[run, m], ok[run, m], steps[run, m], new[run, m] = x, good, r.steps, fresh
         kept[run] += (fresh & good).long()
+        answers[run] += fresh.long()
         if m >= first:  # a later source's sibling or an ordinary seed, of a full-pose target
             failed[run] = torch.where(r.converged | partial[run], 0, failed[run] + 1)
 

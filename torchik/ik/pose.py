@@ -328,6 +328,7 @@ class PoseIK(nn.Module):
             arr(t.sibling), arr(t.sibling_ok, np.bool_), arr(t.sibling_map),
         )
         arm, params = compiled_arm(self._kin, self.settings)
+        params = params._replace(branches=_torch.branch_count(t.sibling_ok, self.settings))
         rec = _Records(tables, arm, params, [None], self._radius2_full)
         self._records.pop("np_check", None)  # it depends on the settings too
         self._records["compiled"] = ((self.settings, current, versions), rec)
@@ -949,7 +950,7 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
     params = c.Params(
         int(s.max_iter), float(tol * tol), float(s.rot_tol**2), float(s.damping), float(s.error_damping),
         int(s.stall_window), float(s.stall_factor), length, int(s.top_seeds), int(s.max_seeds), int(s.sibling_sources),
-        int(s.all_seeds), int(s.stages), int(s.stage_iter), int(s.fail_streak),
+        int(s.all_seeds), int(s.stages), int(s.stage_iter), int(s.fail_streak), int(s.branches),
     )
     return arm, params
 

@@ -52,7 +52,8 @@ skipped when it starts within ``skip_radius`` of an answer found; otherwise it i
 moved into the limits. A converged answer distinct from those found (``separation``) is added to them, inside the
 limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
 it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or,
-for a full-pose target, once ``fail_streak`` seeds after the first source's have failed to converge in a row.
+for a full-pose target, once ``branches`` answers are found (inside the limits or not: a pose has no more), or once
+``fail_streak`` seeds after the first source's have failed to converge in a row.
 Continuation (off by default) follows a branch where one step from a prototype 0.3 m away would jump to another; the
 lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
 
@@ -80,7 +81,7 @@ def default_prototypes(dof: int) -> int:
 
 
 _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 0, "siblings": 1,
-         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1, "fail_streak": 0,
+         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1, "fail_streak": 0, "branches": 0,
          "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
@@ -128,6 +129,10 @@ class IKSettings:
             has fewer solutions than its nearest prototypes (a UR5 pose with 4 against their 8), every later source's
             unmatched siblings fail. UR5, 1000 poses: 8 takes 13 % less time and finds 98.4 % of the solutions
             instead of 99.0 %; 12, 4 % and 98.8 %.
+        branches: The most distinct solutions a full pose can have without limits (a 6R arm at most 16; a UR5 or a
+            PUMA 560 8): ``solve_all`` stops once it has found this many answers, inside the limits or not. 0: the
+            most siblings that at least 1 % of the prototypes hold (8 on the UR5 and the PUMA). Where the limits
+            exclude some answers (the PUMA), this ends the search that ``max_solutions`` cannot.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -164,6 +169,7 @@ class IKSettings:
     stages: int = 0
     stage_iter: int = 2
     fail_streak: int = 0
+    branches: int = 0
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
