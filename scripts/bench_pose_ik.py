@@ -10,8 +10,9 @@ within the limits and measures, side by side in one run:
   (pytracik, one pose per call, 5 ms timeout, eps 1e-5, seeded at the middle of the limits: mean over all
   poses); pytorch-kinematics ``PseudoInverseIK`` (the same mid-limit seed, 1e-5 m / 1e-4 rad, at batch 1
   and batch ``--n``);
-* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` (timed at batch 100) against EAIK's analytic
-  solutions that lie within the limits (an EAIK solution counts as found when a torchik solution equals it within
+* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` (timed at batch 100; five passes over the poses,
+  each followed by one of EAIK's, and the fastest of each reported) against EAIK's analytic solutions that lie
+  within the limits (an EAIK solution counts as found when a torchik solution equals it within
   1e-3 rad in every joint, modulo 2π).
 
 torchik runs on both backends of one fitted solver, the compiled one (numba) and the torch one, with the share of
@@ -53,6 +54,7 @@ ARMS = {
 EAIK_ARMS = ("ur5", "puma560")
 POS_TOL, ROT_TOL = 1e-5, 1e-4
 TRACIK_TIMEOUT_S, TRACIK_EPS = 0.005, 1e-5
+ROUNDS = 5  # solve_all and EAIK passes, in turn; the fastest of each is reported
 
 
 def success(robot, theta: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -229,16 +231,20 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
     start = time.perf_counter()
     solver.solve_all(target[:2], max_solutions=8)  # builds the sibling table (once per solver)
     table_s = time.perf_counter() - start
-    start = time.perf_counter()
-    parts = [solver.solve_all(target[i : i + 100], max_solutions=8) for i in range(0, target.shape[0], 100)]
-    all_us = (time.perf_counter() - start) / target.shape[0] * 1e6  # at batch 100, as the target is stated
+    # Passes of both solvers in turn, ROUNDS of each: the machine's speed drifts (EAIK's time per pose varied
+    # 2x between runs minutes apart), so each takes its fastest pass and the ratio is of passes run side by side.
+    all_us, eaik_us = math.inf, math.inf
+    for _ in range(ROUNDS):
+        start = time.perf_counter()
+        parts = [solver.solve_all(target[i : i + 100], max_solutions=8) for i in range(0, target.shape[0], 100)]
+        all_us = min(all_us, (time.perf_counter() - start) / target.shape[0] * 1e6)  # at batch 100, as stated
+        start = time.perf_counter()
+        results = [eaik.IK(pose) for pose in target.numpy()]
+        eaik_us = min(eaik_us, (time.perf_counter() - start) / target.shape[0] * 1e6)
     theta = torch.cat([p.theta for p in parts])
     valid = torch.cat([p.converged for p in parts])
     found = total = 0
     analytic_counts = []
-    start = time.perf_counter()
-    results = [eaik.IK(pose) for pose in target.numpy()]
-    eaik_us = (time.perf_counter() - start) / target.shape[0] * 1e6
     for i, res in enumerate(results):
         refs = []
         for q, ls in zip(res.Q, res.is_LS):

@@ -336,10 +336,34 @@ def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
         settings.replace(branches=-1)
 
 
+def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
+    """A generic pose of a 6R arm has an even number of solutions without limits (the real roots of a polynomial
+    whose complex roots come in conjugate pairs); the UR5's limits (±2π) exclude none. An odd count is therefore
+    not all of them: a failure streak ends a search only while the answers found are even in number. With a streak
+    of 1, every search that ends with an odd count ran to its last seed: it returns what the unbounded one does."""
+    robot, solver = pose_ik_512("ur5")
+    _, target = _random_poses(robot, 150, seed=64)
+    settings = solver.settings
+    try:
+        solver.settings = settings.replace(fail_streak=0)
+        every = solver.solve_all(target, max_solutions=16)
+        solver.settings = settings.replace(fail_streak=1)
+        short = solver.solve_all(target, max_solutions=16)
+    finally:
+        solver.settings = settings
+    count = short.converged.sum(-1)
+    odd = count % 2 == 1
+    assert (short.seeds[:, 0] < every.seeds[:, 0]).sum() >= 20  # the streak ends many searches
+    assert odd.sum() >= 1  # a search that ends odd ran to its end (without the rule: many stop at 5 or 7)
+    for i in torch.nonzero(odd)[:, 0].tolist():
+        assert short.seeds[i, 0] == every.seeds[i, 0]
+        assert torch.equal(short.converged[i], every.converged[i])
+
+
 def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
-    every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 0, never, by default) the search stops
-    after that many failures in a row and keeps what it found; with 0 it tries every source."""
+    every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 6 by default) the search stops after
+    that many failures in a row and keeps what it found; with 0 it tries every source."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 120, seed=62)
     settings = solver.settings

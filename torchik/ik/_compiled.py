@@ -741,9 +741,9 @@ def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separ
 @njit(cache=True, nogil=True)
 def _searching(tally, limit, cap, params):
     """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept, fewer than ``cap`` answers found (0: no
-    cap) and fewer than ``fail_streak`` later seeds failed in a row."""
+    cap) and, while the answers found are even in number, fewer than ``fail_streak`` later seeds failed in a row."""
     return (tally[2] < limit and (cap == 0 or tally[0] < cap)
-            and (params.fail_streak == 0 or tally[3] < params.fail_streak))
+            and (params.fail_streak == 0 or tally[3] < params.fail_streak or tally[0] % 2 == 1))
 
 
 class _AllWork(NamedTuple):

@@ -512,8 +512,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         run = run & (kept < limit)
         if cap:  # a partial target has a continuum of solutions, not branches
             run = run & ((answers < cap) | partial)
-        if s.fail_streak:
-            run = run & (failed < s.fail_streak)
+        if s.fail_streak:  # an odd number of answers is not all of them
+            run = run & ((failed < s.fail_streak) | (answers % 2 == 1))
         if m:
             gap = angular_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
             run = run & ~((gap <= s.skip_radius) & new[:, :m]).any(-1)

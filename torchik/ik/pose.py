@@ -528,6 +528,33 @@ class PoseIK(nn.Module):
         sol = IKSolution(t(theta), t(ok), t(d2 <= rec.radius2), t(pe), t(re), t(iters), t(seeds))
         return sol if len(lead) == 1 else sol.reshape(tuple(lead))
 
+    def _solve_all_compiled_full(self, target: Tensor, slots: int) -> IKSolution:
+        """:meth:`solve_all` of full float64 CPU poses on the compiled backend, in NumPy around the kernel."""
+        c = _compiled_kernels()
+        lead = tuple(target.shape[:-2])
+        g = (target.detach() if target.requires_grad else target).numpy()
+        g = np.ascontiguousarray(g.reshape(-1, 4, 4))
+        if not c.rigid_ok(g, RIGID_TOL):
+            check_pose_targets(target, "PoseIK.solve_all")  # says what is wrong
+        n, dof = g.shape[0], self._kin.dof
+        if n == 0:
+            return IKSolution.empty((*lead, slots), dof, target)
+        self._ensure_siblings()
+        rec = self._compiled()
+        masks, partials = self._full_masks(n)
+        theta, ok, steps, pe, re, used, _, d2 = c.solve_all(g, masks, partials, *rec[:3], self.settings.skip_radius,
+                                                            self.settings.separation, slots)
+        pad = slots - ok.shape[1]  # more slots than seeds
+        if pad:
+            theta = np.concatenate([theta, np.full((n, pad, dof), np.nan)], 1)
+            ok = np.concatenate([ok, np.zeros((n, pad), dtype=np.bool_)], 1)
+            steps = np.concatenate([steps, np.zeros((n, pad), dtype=np.int64)], 1)
+            pe, re = (np.concatenate([e, np.full((n, pad), np.nan)], 1) for e in (pe, re))
+        inside = np.repeat((d2 <= rec.radius2)[:, None], slots, 1)
+        t = torch.from_numpy
+        sol = IKSolution(t(theta), t(ok), t(inside), t(pe), t(re), t(steps), t(np.repeat(used[:, None], slots, 1)))
+        return sol.reshape((*lead, slots))
+
     def _full_masks(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """All-ones masks and no partial flags for ``n`` targets (kept between calls)."""
         cached = self._records.get("full_masks")
@@ -752,6 +779,8 @@ class PoseIK(nn.Module):
     def _solve_all_chain(self, target: Tensor, max_solutions: int, mask: Tensor | None) -> IKSolution:
         if isinstance(max_solutions, bool) or not isinstance(max_solutions, int) or max_solutions < 1:
             raise ValueError(f"PoseIK.solve_all: max_solutions must be an int >= 1, got {max_solutions!r}")
+        if self._full_compiled(target, mask):
+            return self._solve_all_compiled_full(target, max_solutions)
         goal, mask, lead = self._prepare(target, mask, "PoseIK.solve_all")
         flat, m = goal.reshape(-1, 4, 4), mask.reshape(-1, 6)
         dof, s = self._kin.dof, max_solutions

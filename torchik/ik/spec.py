@@ -53,7 +53,8 @@ moved into the limits. A converged answer distinct from those found (``separatio
 limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
 it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or,
 for a full-pose target, once ``branches`` answers are found (inside the limits or not: a pose has no more), or once
-``fail_streak`` seeds after the first source's have failed to converge in a row.
+``fail_streak`` seeds after the first source's have failed to converge in a row while the answers found are even
+in number (an odd count is not all of them).
 Continuation (off by default) follows a branch where one step from a prototype 0.3 m away would jump to another; the
 lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
 
@@ -124,11 +125,14 @@ class IKSettings:
             continued (``solve_all``). 0: each sibling is refined towards the target directly (UR5 / PUMA, 300 poses,
             recall 99.0 / 98.2 % at 0, 99.3 / 98.2 % at 1, which costs 15 / 10 % more time).
         stage_iter: LM steps per intermediate pose.
-        fail_streak: ``solve_all`` stops once this many seeds after the first source fail to converge in a row (0:
-            never; full-pose targets only: a partial one has a continuum of solutions, not branches). Where the target
-            has fewer solutions than its nearest prototypes (a UR5 pose with 4 against their 8), every later source's
-            unmatched siblings fail. UR5, 1000 poses: 8 takes 13 % less time and finds 98.4 % of the solutions
-            instead of 99.0 %; 12, 4 % and 98.8 %.
+        fail_streak: ``solve_all`` stops once this many seeds after the first source fail to converge in a row
+            while the answers found (inside the limits or not) are even in number (0: never; full-pose targets
+            only: a partial one has a continuum of solutions, not branches). A generic pose of a 6R arm has an even
+            number of solutions (the real roots of a polynomial whose complex ones come in pairs), so an odd count is
+            never all of them. Where the target has fewer solutions than its nearest prototypes (a UR5 pose with 4
+            against their 8), every later source's unmatched siblings fail. UR5, 1000 poses, ``solve_all`` recall
+            of EAIK's solutions and time per pose: 99.0 % at 0; 98.8 / 98.6 / 98.4 % at 10 / 8 / 6, for 12 / 17 /
+            24 % fewer LM steps (6: 18-19x EAIK's time instead of 23-26x).
         branches: The most distinct solutions a full pose can have without limits (a 6R arm at most 16; a UR5 or a
             PUMA 560 8): ``solve_all`` stops once it has found this many answers, inside the limits or not. 0: the
             most siblings that at least 1 % of the prototypes hold (8 on the UR5 and the PUMA). Where the limits
@@ -168,7 +172,7 @@ class IKSettings:
     sibling_margin: float = 0.5
     stages: int = 0
     stage_iter: int = 2
-    fail_streak: int = 0
+    fail_streak: int = 6
     branches: int = 0
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
