@@ -659,7 +659,7 @@ class PoseIK(nn.Module):
         for lo in range(0, rest.numel(), _torch.CHUNK):
             idx = rest[lo : lo + _torch.CHUNK]
             g, mk = flat[idx], m[idx]
-            cand = self._candidates(g, mk, (mk == 0).any(-1), _EVERY)
+            cand = self._candidates(g, mk, (mk == 0).any(-1), _EVERY, streak=False)
             th = torch.cat([theta[idx, None], cand[0].to(theta)], 1)
             good = torch.cat([ok[idx, None], cand[1]], 1)
             th = self._nearest_copy(th, q[idx, None])
@@ -818,21 +818,24 @@ class PoseIK(nn.Module):
                 self.register_buffer(name + "_", getattr(built, name).to(device).contiguous())
             self._records = {}
 
-    def _candidates(self, goal, mask, partial, limit: int):
+    def _candidates(self, goal, mask, partial, limit: int, streak: bool = True):
         """The first ``limit`` solutions of ``solve_all`` in the order found, ``(theta [B, S, dof] (NaN past the
         solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined [B], LM steps spent [B], nearest squared
-        feature distance [B])``, S = ``limit`` (at most the number of seeds); float64 on the compiled backend."""
+        feature distance [B])``, S = ``limit`` (at most the number of seeds); float64 on the compiled backend.
+        ``streak=False`` ignores ``fail_streak`` (``near`` wants the nearest of all the solutions)."""
         if self._use_compiled(goal):
             from torchik.ik import _compiled as c
 
-            rec = self._compiled()
+            tables, arm, params = self._compiled()[:3]
             g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
             mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
-            out = c.solve_all(g, mk, partial.cpu().numpy(), *rec[:3], self.settings.skip_radius,
+            out = c.solve_all(g, mk, partial.cpu().numpy(), tables, arm,
+                              params if streak else params._replace(fail_streak=0), self.settings.skip_radius,
                               self.settings.separation, limit)
             return tuple(torch.from_numpy(a) for a in out)
         tables, b = self._tables(goal.dtype, goal.device)
-        return _torch.solve_all(self._kin, goal, mask, partial, tables, b, self.settings, limit)
+        s = self.settings if streak else self.settings.replace(fail_streak=0)
+        return _torch.solve_all(self._kin, goal, mask, partial, tables, b, s, limit)
 
     def forward(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> Tensor:
         """Joint angles of :meth:`solve`, differentiable with respect to the target.
