@@ -303,6 +303,19 @@ def test_solve_all_fewer_slots_give_the_first_solutions_with_fewer_seeds(pose_ik
     assert wide.seeds[:, 0].double().mean() <= 0.5 * held
 
 
+def _solve_all_with(solver, target, slots, *changes):
+    """``solve_all`` once under each of ``changes`` (dicts of settings), the solver's settings restored after."""
+    settings = solver.settings
+    try:
+        out = []
+        for change in changes:
+            solver.settings = settings.replace(**change)
+            out.append(solver.solve_all(target, max_solutions=slots))
+        return out
+    finally:
+        solver.settings = settings
+
+
 def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
     """A PUMA 560 pose has at most 8 solutions without joint limits (a spherical wrist: 4 arm configurations, each
     with its wrist flip θ4 + π, −θ5, θ6 + π). ``solve_all`` stops once it has found ``branches`` answers, inside the
@@ -311,16 +324,7 @@ def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
     seeds."""
     robot, solver = pose_ik_512("puma560")
     _, target = _random_poses(robot, 100, seed=63)
-    settings = solver.settings
-    try:
-        solver.settings = settings.replace(branches=0)
-        capped = solver.solve_all(target, max_solutions=8)
-        solver.settings = settings.replace(branches=1000)
-        every = solver.solve_all(target, max_solutions=8)
-        solver.settings = settings.replace(branches=2)
-        two = solver.solve_all(target, max_solutions=8)
-    finally:
-        solver.settings = settings
+    capped, every, two = _solve_all_with(solver, target, 8, dict(branches=0), dict(branches=1000), dict(branches=2))
     # the wrist flip of a solution reaches the same pose: 8 answers at most, so the cap misses nothing
     theta = every.theta[every.converged]
     flip = theta + torch.tensor([0.0, 0.0, 0.0, math.pi, 0.0, math.pi], dtype=theta.dtype)
@@ -333,7 +337,7 @@ def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
         assert int(two.converged[i].sum()) <= 2  # two answers found, inside the limits or not
     assert (capped.seeds <= every.seeds).all() and (capped.seeds < every.seeds).sum() >= 30
     with pytest.raises(ValueError, match="branches"):
-        settings.replace(branches=-1)
+        solver.settings.replace(branches=-1)
 
 
 def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
@@ -343,14 +347,7 @@ def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
     of 1, every search that ends with an odd count ran to its last seed: it returns what the unbounded one does."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 150, seed=64)
-    settings = solver.settings
-    try:
-        solver.settings = settings.replace(fail_streak=0)
-        every = solver.solve_all(target, max_solutions=16)
-        solver.settings = settings.replace(fail_streak=1)
-        short = solver.solve_all(target, max_solutions=16)
-    finally:
-        solver.settings = settings
+    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0), dict(fail_streak=1))
     count = short.converged.sum(-1)
     odd = count % 2 == 1
     assert (short.seeds[:, 0] < every.seeds[:, 0]).sum() >= 20  # the streak ends many searches
@@ -366,14 +363,7 @@ def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     that many failures in a row and keeps what it found; with 0 it tries every source."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 120, seed=62)
-    settings = solver.settings
-    try:
-        solver.settings = settings.replace(fail_streak=0)
-        every = solver.solve_all(target, max_solutions=8)
-        solver.settings = settings.replace(fail_streak=8)
-        short = solver.solve_all(target, max_solutions=8)
-    finally:
-        solver.settings = settings
+    every, short = _solve_all_with(solver, target, 8, dict(fail_streak=0), dict(fail_streak=8))
     assert (short.seeds <= every.seeds).all()
     saved = every.seeds[:, 0] - short.seeds[:, 0]
     assert (saved > 0).sum() >= 10 and saved.sum() >= 100  # the barren searches end early (22 and 416 measured)
@@ -383,4 +373,4 @@ def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
         assert torch.equal(short.theta[i, :count], every.theta[i, :count])
     assert short.converged.sum() >= 0.98 * every.converged.sum()  # 817 of 823 measured
     with pytest.raises(ValueError, match="fail_streak"):
-        settings.replace(fail_streak=-1)
+        solver.settings.replace(fail_streak=-1)

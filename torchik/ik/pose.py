@@ -544,15 +544,10 @@ class PoseIK(nn.Module):
         masks, partials = self._full_masks(n)
         theta, ok, steps, pe, re, used, _, d2 = c.solve_all(g, masks, partials, *rec[:3], self.settings.skip_radius,
                                                             self.settings.separation, slots)
-        pad = slots - ok.shape[1]  # more slots than seeds
-        if pad:
-            theta = np.concatenate([theta, np.full((n, pad, dof), np.nan)], 1)
-            ok = np.concatenate([ok, np.zeros((n, pad), dtype=np.bool_)], 1)
-            steps = np.concatenate([steps, np.zeros((n, pad), dtype=np.int64)], 1)
-            pe, re = (np.concatenate([e, np.full((n, pad), np.nan)], 1) for e in (pe, re))
+        theta, ok, steps, pe, re = _pad_slots(slots, *map(torch.from_numpy, (theta, ok, steps, pe, re)))
         inside = np.repeat((d2 <= rec.radius2)[:, None], slots, 1)
         t = torch.from_numpy
-        sol = IKSolution(t(theta), t(ok), t(inside), t(pe), t(re), t(steps), t(np.repeat(used[:, None], slots, 1)))
+        sol = IKSolution(theta, ok, t(inside), pe, re, steps, t(np.repeat(used[:, None], slots, 1)))
         return sol.reshape((*lead, slots))
 
     def _full_masks(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -794,13 +789,7 @@ class PoseIK(nn.Module):
         picked, kept, iters, pos_err, rot_err, used, _, d2 = (
             chunks[0] if len(chunks) == 1 else (torch.cat(x) for x in zip(*chunks))
         )
-        if picked.shape[1] < s:  # more slots than seeds
-            pad = s - picked.shape[1]
-            picked = torch.cat([picked, picked.new_full((picked.shape[0], pad, dof), float("nan"))], 1)
-            kept = torch.cat([kept, kept.new_zeros(kept.shape[0], pad)], 1)
-            iters = torch.cat([iters, iters.new_zeros(iters.shape[0], pad)], 1)
-            pos_err = torch.cat([pos_err, pos_err.new_full((pos_err.shape[0], pad), float("nan"))], 1)
-            rot_err = torch.cat([rot_err, rot_err.new_full((rot_err.shape[0], pad), float("nan"))], 1)
+        picked, kept, iters, pos_err, rot_err = _pad_slots(s, picked, kept, iters, pos_err, rot_err)
         cast = goal.dtype
         picked, pos_err, rot_err = picked.to(cast), pos_err.to(cast), rot_err.to(cast)
         inside = (d2 <= self._radius2(full).to(d2))[:, None].expand(-1, s)
@@ -964,6 +953,19 @@ class PoseIK(nn.Module):
                      backend=backend, settings=settings)
         solver._set_tables(t)
         return solver.to(robot.device)
+
+
+def _pad_slots(slots: int, *fields: Tensor) -> tuple[Tensor, ...]:
+    """``solve_all``'s fields ``[B, S', ...]`` widened to ``slots`` where the backend had fewer seeds than slots: NaN in
+    the new slots of floating fields, False or 0 in the others."""
+    out = []
+    for x in fields:
+        pad = slots - x.shape[1]
+        if pad > 0:
+            fill = float("nan") if x.is_floating_point() else 0
+            x = torch.cat([x, x.new_full((x.shape[0], pad, *x.shape[2:]), fill)], 1)
+        out.append(x)
+    return tuple(out)
 
 
 def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
