@@ -2,8 +2,8 @@
 
 Issue #12's target: K-means with Q = 1000 on 200,000 samples at least as fast as scikit-learn's. Cases:
 
-* ``ur5-200k-q1000`` (the target): UR5 end-effector positions (3-D, the data of ``scripts/bench_scale.py``),
-  N = 200,000, Q = 1000;
+* ``ur5-200k-q1000`` (the target): UR5 end-effector positions (3-D, ``scripts/_bench_data.py``, the data of
+  ``scripts/bench_scale.py``), N = 200,000, Q = 1000;
 * ``ur5-1m-q1000``: the same data at N = 1,000,000;
 * ``ur5-200k-q50``: few centres (one group of centres: the bounds prune least);
 * ``uniform7-200k-q1000``: uniform samples in [0, 1]^7, where distance bounds prune least.
@@ -51,7 +51,7 @@ def data(kind: str, n: int):
 
     if kind == "ur5":
         sys.path.insert(0, str(Path(__file__).parent))
-        from bench_scale import ur5_data
+        from _bench_data import ur5_data
 
         return ur5_data(n, seed=1)[0]
     g = torch.Generator().manual_seed(0)

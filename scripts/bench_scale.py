@@ -1,9 +1,9 @@
 """Benchmark: how fit time, predict time per query and peak memory of every model and quantizer grow with N.
 
-Data: UR5 joint-space samples (one IK branch, wrist held fixed, as in the README's "Any URDF" example), N =
-1e3 .. 1e6 training samples and 10,000 queries. Each (model, N) cell runs in a fresh subprocess after a warm-up
-fit on 2,000 samples (which compiles the SOM loop); the memory reported is the peak resident memory of the
-timed fit and prediction minus the resident memory before it (Linux ``VmHWM``, reset through
+Data: UR5 joint-space samples (``_bench_data.ur5_data``: one IK branch, wrist held fixed, as in the README's "Any
+URDF" example), N = 1e3 .. 1e6 training samples and 10,000 queries. Each (model, N) cell runs in a fresh subprocess
+after a warm-up fit on 2,000 samples (which compiles the SOM loop); the memory reported is the peak resident memory
+of the timed fit and prediction minus the resident memory before it (Linux ``VmHWM``, reset through
 ``/proc/self/clear_refs``), so it is what the model needs above the data. The growth exponent of each curve
 is the least-squares slope of log(cost) against log(N) over the measured sizes, and the slope between the two
 largest sizes ("last", where fixed overheads no longer hide the growth); the table compares them with the
@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import torch
+from _bench_data import ur5_data
 
 # name -> (constructor source, order of the fit in N, order of a query in N).
 MODELS = {
@@ -66,17 +67,6 @@ LWR_CUTOFF = 1e-4
 def lwr_factor(n: int) -> float:
     """The bandwidth factor LWR is benchmarked with at N = n training samples (see LWR_CUTOFF)."""
     return 0.25 * (n / 1000) ** (-1 / 7)
-
-
-def ur5_data(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    from torchik.data import make_dataset
-    from torchik.robots import load_robot
-
-    ranges = torch.tensor(
-        [[-0.8, 0.8], [-1.3, -0.3], [0.5, 2.0], [-math.pi / 2] * 2, [math.pi / 2] * 2, [0.0, 0.0]], dtype=torch.float64
-    )
-    data = make_dataset(load_robot("urdf/ur5.urdf"), sampling="joint", n=n, seed=seed, joint_ranges=ranges)
-    return data.x, data.theta
 
 
 def _status_bytes(field: str) -> int:

@@ -297,3 +297,142 @@ def test_cli_calibrate(puma_case, tmp_path, capsys):
     assert float((cal.fk(test) - real.fk(test)).norm(dim=-1).max()) < 1e-7
     code = main(["calibrate", "--robot", "puma560", "--data", str(tmp_path / "m.csv"), "--out", str(tmp_path / "c.pt")])
     assert code == 2 and "exists" in capsys.readouterr().err
+
+
+def test_every_zero_offset_is_identified():
+    """Readings off by a constant per joint (the arm is at θ + δ where it reads θ). On a chain that ends at its last
+    joint, nothing after that joint can absorb its offset (a turn about its own axis after its motion), so the fit
+    is exact only if the identification carries the zero offsets."""
+    nominal = load_robot("puma560", end_link="link6")
+    assert nominal.step_names[-1] == "joint6"  # no tool step after the last joint
+    delta = torch.tensor([0.01, -0.02, 0.015, 0.01, -0.012, 0.02], dtype=F64)
+    theta = uniform(nominal, 300, 80)
+    cal = calibrate(nominal, theta, nominal.fk_pose(theta + delta), residual=None)
+    report = cal.report
+    offsets = {n: u for n, u in zip(report.names, report.units) if n.endswith(".offset")}
+    assert offsets == {f"{j}.offset": "rad" for j in nominal.joint_names}
+    ident = dict(zip(report.names, report.identifiability))
+    value = dict(zip(report.names, report.values))
+    # each offset moves the arm (it is seen by the data), and the last one alone explains a turn after the last
+    # joint: it is determined by itself and equals that joint's δ
+    assert min(ident[n] for n in offsets) > 0.1
+    assert ident["joint6.offset"] == pytest.approx(1.0, abs=1e-9)
+    assert value["joint6.offset"] == pytest.approx(float(delta[5]), abs=1e-9)
+    assert max(abs(v) for v in report.values) < 0.05  # small corrections: no frame flipped by π to mimic an offset
+    test = uniform(nominal, 100, 81)
+    truth = nominal.fk_pose(test + delta)
+    before = (nominal.fk_pose(test) - truth)[:, :3].abs().amax()
+    after = (cal.fk_pose(test) - truth)[:, :3].abs().amax()
+    assert float(before) > 1e-3 and float(after) < 1e-9
+
+
+def _force_scores(monkeypatch, gains):
+    """Make the validation error of the i-th residual candidate ``gains[i]`` times that of no residual."""
+    from torchik.calibration import residual_fit
+
+    original = residual_fit.JointFit.left
+    calls = iter(gains)
+
+    def left(self, phi, idx, dz, w):
+        base = original(self, None, idx, None, None)
+        return base if dz is None else base * next(calls)
+
+    monkeypatch.setattr(residual_fit.JointFit, "left", left)
+
+
+@pytest.mark.parametrize("gains", [(0.95, 0.92, 0.97, 0.93, 0.99), (0.99, 0.85, 0.80, 0.70, 0.65)])
+def test_auto_residual_needs_ten_percent_less_validation_error(puma_case, monkeypatch, gains):
+    """``residual="auto"`` keeps a candidate only if it lowers the validation error by at least 10 % against no
+    residual and then against the best candidate so far (the rule is written here from the documentation)."""
+    nominal, real, _ = puma_case
+    theta = uniform(nominal, 1000, 90)
+    _force_scores(monkeypatch, gains)
+    cal = calibrate(nominal, theta, real.fk_pose(theta))
+    scores = dict(cal.report.residual["validation_median_m"])
+    none = scores.pop("none")
+    assert list(scores.values()) == pytest.approx([g * none for g in gains], rel=1e-12)
+    best, expected = none, None
+    for name, score in scores.items():
+        if score < 0.9 * best:
+            best, expected = score, name
+    if expected is None:
+        assert cal.residual is None and cal.report.residual["model"] is None
+        return
+    options = cal.report.residual["options"]
+    assert cal.residual is not None
+    assert f"LMN({options['n_centers']}, width_factor={options['width_factor']:g})" == expected
+
+
+def _moved(robot, tmp_path: Path, joint: str, dx: float):
+    """The robot with ``joint``'s origin moved by ``dx`` (m) along its x axis (a link that grew)."""
+    root = etree.fromstring(Path(robot.urdf_path).read_bytes())
+    origin = next(j for j in root.iter("joint") if j.get("name") == joint).find("origin")
+    xyz = [float(v) for v in origin.get("xyz").split()]
+    origin.set("xyz", " ".join(repr(v + d) for v, d in zip(xyz, (dx, 0.0, 0.0))))
+    path = tmp_path / "moved.urdf"
+    path.write_bytes(etree.tostring(root))
+    return load_robot(path)
+
+
+def test_update_reaches_the_fit_of_all_samples(puma_case, tmp_path):
+    """``update`` minimises the same least-squares cost over the old and the new samples as a fresh ``calibrate`` over
+    both (from the old optimum): the new arm (a link 1 mm longer) pulls the fit to the same compromise, and the error
+    on the new samples falls."""
+    nominal, real, _ = puma_case
+    old_theta, new_theta = uniform(nominal, 300, 100), uniform(nominal, 300, 101)
+    moved = _moved(real, tmp_path, "joint3", 1e-3)
+    old_poses, new_poses = real.fk_pose(old_theta), moved.fk_pose(new_theta)
+    old = calibrate(nominal, old_theta, old_poses, residual=None)
+    more = update(old, new_theta, new_poses)
+    fresh = calibrate(nominal, torch.cat([old_theta, new_theta]), torch.cat([old_poses, new_poses]), residual=None)
+    test = uniform(nominal, 200, 102)
+    assert float((old.fk_pose(test) - fresh.fk_pose(test))[:, :3].abs().max()) > 1e-4
+    assert float((more.fk_pose(test) - fresh.fk_pose(test))[:, :3].abs().max()) < 1e-9
+
+    def error(robot):
+        return float((robot.fk_pose(new_theta)[:, :3, 3] - new_poses[:, :3, 3]).norm(dim=-1).mean())
+
+    assert error(more) < 0.75 * error(old)
+
+
+def _writers(cal, nominal, theta, poses):
+    return {
+        "export_urdf": ("cal.urdf", lambda p: cal.export_urdf(p, overwrite=True)),
+        "save": ("cal.pt", lambda p: cal.save(p, overwrite=True)),
+        "measurements.csv": ("m.csv", lambda p: write_measurements(p, nominal, theta, poses)),
+        "measurements.npz": ("m.npz", lambda p: write_measurements(p, nominal, theta, poses)),
+        "figure": ("errors.png", lambda p: cal.report.figure(p)),
+    }
+
+
+@pytest.mark.parametrize("writer", ["export_urdf", "save", "measurements.csv", "measurements.npz", "figure"])
+def test_files_are_written_atomically(puma_case, tmp_path, monkeypatch, writer):
+    """Every calibration file appears in one step: a failure before the rename leaves the old file whole and no
+    temporary file behind, and a file that happens to have a temporary-looking name beside the target is not used."""
+    import os
+
+    nominal, real, cal = puma_case
+    theta = uniform(nominal, 10, 110)
+    name, write = _writers(cal, nominal, theta, real.fk_pose(theta))[writer]
+    target = tmp_path / name
+    target.write_bytes(b"old content")
+    bystander = tmp_path / (name + ".tmp")
+    bystander.write_bytes(b"not ours")
+    before = sorted(p.name for p in tmp_path.iterdir())
+
+    def fail(src, dst):
+        raise OSError(28, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "replace", fail)
+        with pytest.raises((ValueError, OSError), match="No space left"):
+            write(target)
+    assert target.read_bytes() == b"old content" and bystander.read_bytes() == b"not ours"
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    write(target)
+    assert target.read_bytes() != b"old content" and bystander.read_bytes() == b"not ours"
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    if writer == "figure":
+        import matplotlib.pyplot as plt
+
+        plt.close("all")

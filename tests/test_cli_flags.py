@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-import torchik.study as study
-from torchik._flags import flag_message
-from torchik.cli import main
+from torchik.cli import main, study
+from torchik.cli.common import flag_message
 
 # Two arms on one base: the URDF has two leaf links, so the end link must be named.
 TWO_LEAVES = """<robot name="fork">

@@ -1,4 +1,4 @@
-"""``torchik --help``, ``torchik study --help`` and ``torchik ik --help`` print their help without importing
+"""``torchik --help`` and the help of ``study``, ``ik``, ``calibrate`` and ``data`` print without importing
 Lightning or torch (checked in a fresh interpreter's ``sys.modules``, not by timing), and the torch-free
 spellings of the study's options agree with the modules that own them."""
 
@@ -35,6 +35,8 @@ def _probe(argv: list[str], env: dict | None = None) -> dict:
     (["--help"], ["study", "ik", "fit", "validate", "test", "predict", "data", "figures"]),
     (["study", "--help"], ["--robot", "planar2r", "--models", "RBFN,LMN,LWR,LLM,CP,KSOM", "--backend"]),
     (["ik", "--help"], ["fit"]),
+    (["calibrate", "--help"], ["--robot", "--holdout", "--residual"]),
+    (["data", "--help"], ["--seed"]),
 ])
 def test_help_imports_neither_lightning_nor_torch(argv, shown):
     got = _probe(argv)
@@ -64,8 +66,8 @@ def test_lightning_help_is_generated_once_then_read_without_lightning(tmp_path):
 
 
 def test_torch_free_spellings_agree_with_their_owners():
-    from torchik.lightning.cli import SUBCOMMANDS as LIGHTNING_SUBCOMMANDS
-    from torchik.lightning.commands import SUBCOMMANDS
+    from torchik.cli.lightning import SUBCOMMANDS
+    from torchik.lightning.cli import TorchikCLI
     from torchik.robots import BUILTIN_ROBOTS
     from torchik.study import options, reference
     from torchik.study.backends import BACKENDS, CONNECT_TIMEOUT
@@ -75,7 +77,7 @@ def test_torch_free_spellings_agree_with_their_owners():
     assert options.BACKENDS == BACKENDS
     assert options.CONNECT_TIMEOUT == CONNECT_TIMEOUT
     assert reference.MODELS == MODEL_NAMES
-    assert SUBCOMMANDS == LIGHTNING_SUBCOMMANDS == ("fit", "validate", "test", "predict")
+    assert set(SUBCOMMANDS) == set(TorchikCLI.subcommands()) == {"fit", "validate", "test", "predict"}
 
 
 def test_lightning_package_names_load_on_first_use():

@@ -1,4 +1,4 @@
-"""``torchik fit | test | predict`` end to end through :func:`torchik.lightning.cli.main`, and its errors."""
+"""``torchik fit | test | predict`` end to end through :func:`torchik.cli.lightning.main`, and its errors."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from torchik.lightning.cli import main
+from torchik.cli.lightning import main
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -81,7 +81,7 @@ def test_validate_without_checkpoint_says_not_fitted(tmp_path, monkeypatch, caps
 
 
 def test_error_from_a_subprocess_has_no_traceback():
-    code = "import sys; from torchik.lightning.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from torchik.cli.lightning import main; sys.exit(main(sys.argv[1:]))"
     out = subprocess.run(
         [sys.executable, "-c", code, "fit", "--config", str(CONFIGS / "hp6" / "cp.yaml"), "--data.robot", "nope"],
         capture_output=True,

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from torchik.cli.lightning import main
 from torchik.lightning import IKDataModule, LocalModelTask
-from torchik.lightning.cli import TorchikCLI, main
+from torchik.lightning.cli import TorchikCLI
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ROBOTS = ("planar2r", "puma560", "hp6")

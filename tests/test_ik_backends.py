@@ -6,11 +6,15 @@ axial vector of dR/dθ Rᵀ), and forward kinematics deciding whether an answer 
 and rotation angle). Each solver test runs on both backends; parity tests compare their answers.
 """
 
+import atexit
 import math
 import os
 import shutil
+import stat
 import subprocess
 import sys
+import sysconfig
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -102,7 +106,7 @@ def backend(request):
 @pytest.mark.parametrize("name", ["ur5", "iiwa14", "stanford"])
 def test_compiled_kinematics_match_pytorch_kinematics(stanford, name):
     from torchik.ik import _compiled
-    from torchik.ik.pose import compiled_arm
+    from torchik.ik.backends import compiled_arm
 
     robot = _robots(stanford)[name]
     g = torch.Generator().manual_seed(3)
@@ -268,21 +272,92 @@ def test_solve_all_on_both_backends(solvers, backend):
         assert (diff + 10 * torch.eye(len(mine), dtype=diff.dtype) > 1e-3).all()
 
 
-@needs_numba
-def test_solve_all_backends_agree(solvers):
+def _solve_all_with(solver, target, slots, *changes):
+    """``solve_all`` once under each of ``changes`` (dicts of settings), the solver's settings restored after."""
+    settings = solver.settings
+    try:
+        out = []
+        for change in changes:
+            solver.settings = settings.replace(**change)
+            out.append(solver.solve_all(target, max_solutions=slots))
+        return out
+    finally:
+        solver.settings = settings
+
+
+def test_solve_all_branch_cap_ends_the_search(solvers, backend):
+    """``branches``: a full pose's search stops once that many answers are found. The UR5's limits (±2π) exclude no
+    answer, so with a cap of 2 (and no failure streak) each target keeps the first min(2, all) of the uncapped
+    search's solutions, found from fewer seeds wherever there are more than 2."""
     robot, solver = solvers["ur5"]
-    target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=30, seed=42).theta)
-    out = {}
-    for backend in BACKENDS:
-        solver.backend = backend
-        out[backend] = solver.solve_all(target, max_solutions=8)
-    a, b = out["compiled"], out["torch"]
-    assert (a.converged == b.converged).all(-1).float().mean() >= 0.95
-    both = a.converged & b.converged
-    assert ((a.theta - b.theta).abs().amax(-1)[both] <= 1e-5).float().mean() >= 0.99
-    # the same search: the same seeds refined (matching, skips and stops alike) and the same steps
-    assert (a.seeds[:, 0] == b.seeds[:, 0]).float().mean() >= 0.95
-    assert (a.iterations[both] == b.iterations[both]).float().mean() >= 0.95
+    solver.backend = backend
+    target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=24, seed=45).theta)
+    every, two = _solve_all_with(solver, target, 8, dict(branches=1000, fail_streak=0), dict(branches=2, fail_streak=0))
+    count = every.converged.sum(-1)
+    assert (count > 2).sum() >= 12
+    assert torch.equal(two.converged.sum(-1), count.clamp(max=2))
+    for i in range(24):
+        k = int(two.converged[i].sum())
+        assert torch.allclose(two.theta[i, :k], every.theta[i, :k], rtol=0, atol=1e-12)
+    more = count > 2
+    assert (two.seeds[more, 0] < every.seeds[more, 0]).all() and (two.seeds[:, 0] <= every.seeds[:, 0]).all()
+
+
+def test_solve_all_fail_streak_ends_only_an_even_count(solvers, backend):
+    """A failure streak ends a search only while the answers found are even in number (a generic 6R pose has an even
+    number of solutions; the UR5's limits exclude none, so answers and solutions agree). With a streak of 1 and no
+    other stop (no cap, room for 16), a search that ends before the full one's end holds an even count; one that
+    ends odd ran to its last seed and found what the full one finds."""
+    robot, solver = solvers["ur5"]
+    solver.backend = backend
+    target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=60, seed=64).theta)
+    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, branches=1000),
+                                   dict(fail_streak=1, branches=1000))
+    count = short.converged.sum(-1)
+    early = short.seeds[:, 0] < every.seeds[:, 0]
+    assert early.sum() >= 10  # the streak ends many searches
+    assert (count[early] % 2 == 0).all()
+    odd = count % 2 == 1
+    assert odd.sum() >= 1
+    assert torch.equal(short.seeds[odd], every.seeds[odd]) and torch.equal(short.converged[odd], every.converged[odd])
+
+
+def test_solve_all_skip_radius_skips_seeds_near_an_answer(solvers, backend):
+    """``skip_radius``: a seed that starts within it of an answer found (every joint, modulo 2π) is not refined. At
+    π or more every seed after the first answer starts within it (a wrapped difference is at most π): one solution,
+    from the seeds up to the first converged one, whereas at 0 every seed is refined."""
+    robot, solver = solvers["ur5"]
+    solver.backend = backend
+    target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=12, seed=46).theta)
+    none, every = _solve_all_with(solver, target, 8, dict(skip_radius=0.0, fail_streak=0),
+                                  dict(skip_radius=4.0, fail_streak=0))
+    assert (every.converged.sum(-1) == 1).all() and (none.converged.sum(-1) > 1).all()
+    assert (every.seeds[:, 0] < none.seeds[:, 0]).all()
+    assert torch.allclose(every.theta[:, 0], none.theta[:, 0], rtol=0, atol=1e-12)  # the first answer is the same
+
+
+def test_sibling_margin_keeps_siblings_just_beyond_the_limits():
+    """``sibling_margin``: a sibling, moved by 2π into the limits where that lands inside, is kept when no joint lies
+    more than the margin beyond its limits (PUMA 560, whose limits cut branches off). Every kept sibling reaches its
+    prototype's pose."""
+    from torchik.geometry import pose_feature
+    from torchik.ik import tables
+
+    robot = load_robot("puma560")
+    g = torch.Generator().manual_seed(47)
+    lo, hi = robot.joint_limits.unbind(-1)
+    theta = lo + (hi - lo) * torch.rand(48, robot.dof, generator=g, dtype=torch.float64)
+    feature = pose_feature(robot.fk_pose(theta), robot.reach)
+    beyond = {}
+    for margin in (0.0, 0.5):
+        s = IKSettings(sibling_margin=margin, sibling_neighbours=0)
+        t = tables.with_siblings(robot, tables.seed_tables(robot, feature, theta, theta[:0], s, 0), s)
+        sib, ok = t.sibling[t.sibling_ok], t.sibling_ok
+        pose = robot.fk_pose(t.theta)[:, None].expand(-1, ok.shape[1], 4, 4)[ok]
+        assert torch.allclose(robot.fk_pose(sib), pose, atol=1e-6)
+        beyond[margin] = torch.maximum(lo - sib, sib - hi).clamp_min(0.0).amax(-1)
+    assert (beyond[0.0] == 0).all()
+    assert (beyond[0.5] <= 0.5).all() and (beyond[0.5] > 0).sum() >= 5
 
 
 def test_far_and_unreachable_targets(solvers, backend):
@@ -318,7 +393,7 @@ def test_non_rigid_targets_are_refused(solvers, backend):
 
 
 def test_orthonormalize_repairs_rounded_poses(solvers):
-    from torchik.robots import orthonormalize
+    from torchik.geometry import orthonormalize
 
     robot, solver = solvers["ur5"]
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=5, seed=43).theta)
@@ -438,24 +513,95 @@ def test_library_works_without_numba():
     assert rate >= 0.9 and err <= 1e-5
 
 
+def _readable_by_others(path):
+    """Whether a user outside the owner's group can read ``path`` (and enter every folder above it)."""
+    path = Path(path).resolve()
+    folders_open = all(p.stat().st_mode & stat.S_IXOTH for p in [path, *path.parents])
+    return folders_open and bool(path.stat().st_mode & stat.S_IROTH)
+
+
+def _link_file(src, dst):
+    # A hard link needs no folder above the file to be open to others, only the file itself; a copy where it
+    # is not (or across file systems), made readable.
+    if os.stat(src).st_mode & stat.S_IROTH:
+        try:
+            os.link(src, dst)
+            return
+        except OSError:
+            pass
+    shutil.copy2(src, dst)
+    os.chmod(dst, 0o555 if os.stat(src).st_mode & stat.S_IXUSR else 0o444)
+
+
+def _link_tree(src, dst, skip=()):
+    for folder, dirs, files in os.walk(src):
+        rel = Path(folder).relative_to(src)
+        dirs[:] = [d for d in dirs if d not in skip]
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        for name in files:
+            _link_file(os.path.join(folder, name), dst / rel / name)
+
+
+def _python_copy(dst):
+    """This interpreter (its executable, shared library, standard library and site-packages) under ``dst``, in a
+    form the user 'nobody' can run: the interpreter's own folder may be closed to it (a pyenv under /root)."""
+    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    (dst / "bin").mkdir(parents=True)
+    _link_file(Path(sys.base_prefix, "bin", version), dst / "bin" / version)
+    if sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        (dst / "lib").mkdir()
+        name = sysconfig.get_config_var("INSTSONAME")
+        _link_file(Path(sysconfig.get_config_var("LIBDIR"), name), dst / "lib" / name)
+    stdlib = Path(sysconfig.get_path("stdlib"))
+    _link_tree(stdlib, dst / stdlib.relative_to(sys.base_prefix), skip=("site-packages", "test"))
+    site = Path(sysconfig.get_path("purelib"))
+    target = dst / stdlib.relative_to(sys.base_prefix) / "site-packages"
+    if _readable_by_others(site):
+        target.symlink_to(site, target_is_directory=True)
+    else:
+        _link_tree(site, target)
+    for folder, dirs, _ in os.walk(dst, topdown=False):
+        for d in dirs:
+            if not os.path.islink(os.path.join(folder, d)):
+                os.chmod(os.path.join(folder, d), 0o555)
+    return dst / "bin" / version
+
+
 def _read_only_copy(tmp_path):
-    """A copy of the package in a tree the unprivileged user 'nobody' can read but not write."""
-    tree = tmp_path / "ro"
+    """A copy of the package, and of this interpreter, in a tree the unprivileged user 'nobody' can read but not
+    write.
+
+    The tree lives in the system's temporary folder, not in ``tmp_path``: pytest keeps its temporary folders
+    closed to other users. It is removed when the test session ends.
+    """
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and setpriv to run as an unprivileged user (root can write anywhere)")
+    if not _readable_by_others(tempfile.gettempdir()):
+        pytest.skip(f"the temporary folder {tempfile.gettempdir()} is closed to other users")
+    tree = Path(tempfile.mkdtemp(prefix="torchik-read-only-"))
+    atexit.register(shutil.rmtree, tree, ignore_errors=True)
     shutil.copytree(ROOT / "torchik", tree / "torchik", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(URDF, tree / "urdf")
-    for path in [tree, *tree.rglob("*")]:
+    for path in [*(tree / "torchik").rglob("*"), *(tree / "urdf").rglob("*")]:
         path.chmod(0o555 if path.is_dir() else 0o444)
-    tmp_path.chmod(0o755)
+    python = _python_copy(tree / "python")
+    for path in (tree, tree / "torchik", tree / "urdf"):
+        path.chmod(0o555)
+    # The copy is what 'nobody' runs: this Python (not a system one found instead) and this tree's torchik.
+    probe = "import importlib.util, sys; print(sys.version); print(importlib.util.find_spec('torchik').origin)"
+    out = _run_as_nobody(tree, probe, {})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == [sys.version, str(tree / "torchik" / "__init__.py")], (python, out.stdout)
     return tree
 
 
 def _run_as_nobody(tree, code, env):
-    if os.geteuid() != 0 or shutil.which("setpriv") is None:
-        pytest.skip("needs root and setpriv to run as an unprivileged user (root can write anywhere)")
-    cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-c", code]
-    base = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
+    python = tree / "python" / "bin" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", str(python), "-c", code]
+    base = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH", "PYTHONHOME")}
     return subprocess.run(cmd, capture_output=True, text=True, cwd=tree, timeout=300,
-                          env={**base, "HOME": str(tree), "PYTHONPATH": str(tree), **env})
+                          env={**base, "HOME": str(tree), "PYTHONPATH": str(tree),
+                               "LD_LIBRARY_PATH": str(tree / "python" / "lib"), **env})
 
 
 def test_read_only_install_with_numba_off_never_imports_numba(tmp_path):
@@ -481,7 +627,7 @@ def test_read_only_install_compiles_in_memory(tmp_path):
         "import warnings, torch\n"
         "warnings.simplefilter('always')\n"
         "from torchik.ik import IKSettings, _compiled\n"
-        "from torchik.ik.pose import compiled_arm\n"
+        "from torchik.ik.backends import compiled_arm\n"
         "from torchik.robots import load_robot\n"
         "robot = load_robot('urdf/ur5.urdf')\n"
         "pose, _ = _compiled.fk_jacobian(torch.zeros(2, 6, dtype=torch.float64).numpy(), compiled_arm(robot, IKSettings())[0])\n"

@@ -115,9 +115,23 @@ def test_path_is_recovered_on_a_6r_arm(ur5, backend):
     assert sol.theta.shape == (40, 6) and sol.jump.shape == (40,)
     assert sol.converged.all() and not sol.jump.any()
     assert (sol.theta - path).abs().max() <= 1e-3
-    # batched paths: [2, N]
-    both = solver.solve_path(robot.fk_pose(torch.stack([path, path.flip(0)])), torch.stack([start, path[-1]]))
-    assert both.theta.shape == (2, 40, 6) and both.converged.all()
+    # batched paths: [2, N], each continuous and each answer on its pose
+    paths = torch.stack([path, path.flip(0)])
+    targets = robot.fk_pose(paths)
+    both = solver.solve_path(targets, torch.stack([start, path[-1]]))
+    assert both.theta.shape == (2, 40, 6) and both.converged.all() and not both.jump.any()
+    _assert_reaches(robot, both.theta, targets)
+    own = (paths[:, 1:] - paths[:, :-1]).abs().max()
+    assert (both.theta[:, 1:] - both.theta[:, :-1]).abs().max() <= 2 * own
+    assert (both.theta[:, 0] - paths[:, 0]).abs().max() <= 1e-3
+
+
+def _assert_reaches(robot, theta, target, tol=1e-6):
+    """Forward kinematics of ``theta`` reaches ``target``: position within ``tol`` and rotation within ``tol``."""
+    pose = robot.fk_pose(theta)
+    dp, w = _in_frame(target, pose)
+    assert dp.norm(dim=-1).max() <= tol
+    assert w.norm(dim=-1).max() <= tol
 
 
 def test_redundant_path_is_continuous(iiwa, backend):
@@ -126,22 +140,38 @@ def test_redundant_path_is_continuous(iiwa, backend):
     start = torch.tensor([0.2, 0.5, -0.3, -1.2, 0.4, 0.8, -0.5], dtype=torch.float64)
     t = torch.linspace(0, 1, 40, dtype=torch.float64)[:, None]
     path = start + t * torch.tensor([0.5, -0.3, 0.4, 0.4, -0.3, 0.2, 0.6], dtype=torch.float64)
-    sol = solver.solve_path(robot.fk_pose(path), start)
+    target = robot.fk_pose(path)
+    sol = solver.solve_path(target, start)
     assert sol.converged.all() and not sol.jump.any()
     own = (path[1:] - path[:-1]).abs().max()
     steps = (sol.theta[1:] - sol.theta[:-1]).abs().amax(-1)
     assert steps.max() <= 3 * own
+    assert (sol.theta[0] - start).abs().max() <= 3 * own
+    _assert_reaches(robot, sol.theta, target)
 
 
-def test_a_forced_jump_is_flagged(ur5):
-    """A pose whose only in-limit solutions are far from the previous answer: flagged, not silently flipped."""
+def test_a_forced_jump_is_flagged(ur5, backend):
+    """A pose none of whose solutions lies within ``jump`` of the previous answer: the path goes there (converged, on
+    the pose) and flags that step, and only that one."""
     robot, solver = ur5
+    solver.backend = backend
     a = torch.tensor([0.3, -1.2, 1.5, -0.4, 1.1, 0.2], dtype=torch.float64)
     far = make_dataset(robot, sampling="joint", n=1, seed=54).theta[0]
-    sol = solver.solve_path(robot.fk_pose(torch.stack([a, far])), a)
+    b = a + 0.01
+    target = robot.fk_pose(torch.stack([a, b, far]))
+    every = solver.solve_all(target[2], max_solutions=16)
+    assert every.converged.any()
+    sol = solver.solve_path(target, a)
     assert sol.converged.all()
-    moved = (sol.theta[1] - sol.theta[0]).abs().max()
-    assert bool(sol.jump[1]) == bool(moved > solver.settings.jump)
+    _assert_reaches(robot, sol.theta, target)
+    # every solution of the far pose (and each 2π copy of a joint) is farther than ``jump`` from the answer before
+    gap = sol.theta[1] - every.theta[every.converged]
+    gap = torch.remainder(gap + math.pi, 2 * math.pi) - math.pi
+    assert gap.abs().amax(-1).min() > solver.settings.jump
+    assert sol.jump.tolist() == [False, False, True]
+    # the same path with a ``jump`` larger than that move flags nothing
+    with _with_settings(solver, jump=10.0):
+        assert not solver.solve_path(target, a).jump.any()
 
 
 def _in_frame(target, pose):
@@ -194,8 +224,16 @@ def test_masks_work_with_solve_all_path_and_near(ur5):
     assert every.converged[:, 0].all()
     near = solver.solve(target, mask=mask, near=theta)
     assert near.converged.all() and (near.theta - theta).abs().max() <= 1e-3
-    path = solver.solve_path(target[None], theta[0], mask=mask)
-    assert path.theta.shape == (1, 5, 6)
+    # a path along the joint line between the first two samples, with the spin about the tool z left free
+    line = theta[0] + torch.linspace(0, 1, 12, dtype=torch.float64)[:, None] * 0.2 * (theta[1] - theta[0])
+    goals = robot.fk_pose(line)
+    path = solver.solve_path(goals[None], line[0], mask=mask)
+    assert path.theta.shape == (1, 12, 6) and path.converged.all() and not path.jump.any()
+    pose = robot.fk_pose(path.theta[0])
+    dp, w = _in_frame(goals, pose)
+    assert dp.norm(dim=-1).max() <= 1e-6 and w[:, :2].abs().max() <= 1e-6
+    own = (line[1:] - line[:-1]).abs().max()
+    assert (path.theta[0, 1:] - path.theta[0, :-1]).abs().max() <= 3 * own
 
 
 def test_forward_with_near_and_mask_keeps_the_gradient(ur5):
@@ -248,3 +286,117 @@ def test_five_joint_arm_with_free_spin(tmp_path):
     pose = robot.fk_pose(sol.theta[sol.converged])
     assert (pose[:, :3, 3] - target[sol.converged, :3, 3]).norm(dim=-1).max() <= 1e-6
     assert (pose[:, :3, 2] - target[sol.converged, :3, 2]).norm(dim=-1).max() <= 1e-5
+
+
+def _frame_jacobian(robot, theta, target, mask):
+    """The constrained rows of the geometric Jacobian in the target frame: ``mask · [R*ᵀ J_v; R*ᵀ J_ω]``."""
+    jac = robot.jacobian(theta)
+    rt = target[..., :3, :3].transpose(-1, -2)
+    return torch.cat([rt @ jac[..., :3, :], rt @ jac[..., 3:, :]], dim=-2) * mask[..., :, None]
+
+
+def _frame_error(robot, theta, target, mask):
+    """The constrained error components in the target frame: ``mask · [R*ᵀ (p* − p); −vee(R*ᵀ R)]`` (vee of the skew
+    part: the rotation from the target to the pose, to first order)."""
+    pose = robot.fk_pose(theta)
+    dp, w = _in_frame(target, pose)
+    return torch.cat([dp, -w], -1) * mask
+
+
+def _project_onto(robot, theta, target, mask, steps=30):
+    """Gauss-Newton on the masked target-frame error, ``θ ← θ + J⁺ e``: the point of the solution set reached from
+    ``theta``, and whether it gets there (residual below 1e-10)."""
+    for _ in range(steps):
+        err = _frame_error(robot, theta, target, mask)
+        theta = theta + (torch.linalg.pinv(_frame_jacobian(robot, theta, target, mask)) @ err[..., None])[..., 0]
+    return theta, _frame_error(robot, theta, target, mask).norm(dim=-1) <= 1e-10
+
+
+def _posture_reference(robot, theta, q, target, mask, steps):
+    """The posture descent written from its definition: ``steps`` times, ``θ + (I − J⁺J)(q − θ)`` clipped to the limits,
+    taken back onto the target and kept where that lands nearer to ``q``."""
+    lo, hi = robot.joint_limits.unbind(-1)
+    eye = torch.eye(theta.shape[-1], dtype=theta.dtype)
+    for _ in range(steps):
+        jac = _frame_jacobian(robot, theta, target, mask)
+        null = eye - torch.linalg.pinv(jac) @ jac
+        trial = torch.clamp(theta + (null @ (q - theta)[..., None])[..., 0], lo, hi)
+        back, ok = _project_onto(robot, trial, target, mask)
+        closer = ok & ((back - q).norm(dim=-1) < (theta - q).norm(dim=-1))
+        theta = torch.where(closer[:, None], back, theta)
+    return theta
+
+
+def _with_settings(solver, **changes):
+    class Restore:
+        def __enter__(self):
+            self.saved = solver.settings
+            solver.settings = solver.settings.replace(**changes)
+
+        def __exit__(self, *exc):
+            solver.settings = self.saved
+
+    return Restore()
+
+
+def test_partial_mask_posture_follows_the_null_space_descent(iiwa):
+    """7 joints, free spin about the tool z (5 constrained rows in the target frame): the posture steps of ``near``
+    land where the descent written here from the definition lands, from the answer without posture steps."""
+    robot, solver = iiwa
+    theta = make_dataset(robot, sampling="joint", n=30, seed=80).theta
+    target = robot.fk_pose(theta)
+    mask = torch.tensor([1, 1, 1, 1, 1, 0], dtype=torch.float64).expand(30, 6)
+    q = theta + 0.3 * _unit(30, 7, 81)
+    with _with_settings(solver, posture_steps=0):
+        plain = solver.solve(target, mask=mask[0], near=q)
+    sol = solver.solve(target, mask=mask[0], near=q)
+    ok = plain.converged & sol.converged
+    assert ok.float().mean() >= 0.9
+    steps = solver.settings.posture_steps
+    assert steps > 0
+    ref = _posture_reference(robot, plain.theta[ok], q[ok], target[ok], mask[ok], steps)
+    moved = (ref - plain.theta[ok]).abs().amax(-1)
+    assert (moved > 1e-2).float().mean() >= 0.5  # the posture does move these answers
+    gap = (sol.theta[ok] - ref).abs().amax(-1)
+    assert (gap <= 1e-3).float().mean() >= 0.9
+    # the answers still reach the target: position, and the tool z axis
+    pose = robot.fk_pose(sol.theta[ok])
+    assert (pose[:, :3, 3] - target[ok, :3, 3]).norm(dim=-1).max() <= 1e-6
+    assert (pose[:, :3, 2] - target[ok, :3, 2]).norm(dim=-1).max() <= 1e-5
+
+
+def test_posture_steps_move_a_redundant_answer_towards_q(iiwa):
+    """7 joints, free spin about the tool z: one posture step brings answers nearer to ``q`` (never farther) than
+    none; the default steps never end farther than one."""
+    robot, solver = iiwa
+    theta = make_dataset(robot, sampling="joint", n=30, seed=82).theta
+    target = robot.fk_pose(theta)
+    q = theta + 0.3 * _unit(30, 7, 83)
+    mask = [1, 1, 1, 1, 1, 0]
+    dist = {}
+    for steps in (0, 1, solver.settings.posture_steps):
+        with _with_settings(solver, posture_steps=steps):
+            sol = solver.solve(target, mask=mask, near=q)
+        assert sol.converged.all()
+        dist[steps] = (sol.theta - q).norm(dim=-1)
+    default = solver.settings.posture_steps
+    assert (dist[1] <= dist[0] + 1e-9).all() and (dist[default] <= dist[1] + 1e-9).all()
+    assert (dist[1] < dist[0] - 1e-3).float().mean() >= 0.2
+
+
+def test_near_accept_takes_the_answer_from_q_without_a_search(ur5, backend):
+    """From ``q`` 0.05 rad from a solution, the answer refined from ``q`` lies within ``near_accept`` (0.1) of it and is
+    taken as it is, from one seed; ``near_accept=0`` searches every branch (more seeds) and finds the same answer."""
+    robot, solver = ur5
+    solver.backend = backend
+    theta = make_dataset(robot, sampling="joint", n=20, seed=84).theta
+    q = theta + 0.05 * _unit(20, 6, 85)
+    target = robot.fk_pose(theta)
+    assert solver.settings.near_accept >= 0.1
+    quick = solver.solve(target, near=q)
+    assert quick.converged.all() and (quick.seeds == 1).all()
+    with _with_settings(solver, near_accept=0.0):
+        searched = solver.solve(target, near=q)
+    assert searched.converged.all() and (searched.seeds > 1).all()
+    assert (searched.theta - quick.theta).abs().max() <= 1e-4
+    assert (quick.theta - theta).abs().amax(-1).max() <= 1e-3

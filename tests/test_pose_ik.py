@@ -299,7 +299,7 @@ def test_solve_all_fewer_slots_give_the_first_solutions_with_fewer_seeds(pose_ik
         assert torch.equal(narrow.theta[i, :count], wide.theta[i, :count])
     assert (narrow.seeds[:, 0] <= wide.seeds[:, 0]).all() and (narrow.seeds[:, 0] < wide.seeds[:, 0]).any()
     # a later source refines only its siblings not matched to a branch already solved: far fewer than it holds
-    held = solver.settings.sibling_sources * solver.sibling_ok_.sum(-1).double().mean()
+    held = solver.settings.sibling_sources * solver._siblings[1].sum(-1).double().mean()
     assert wide.seeds[:, 0].double().mean() <= 0.5 * held
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchik import _numba
 from torchik.data import make_dataset
 from torchik.ik import PoseIK
 from torchik.robots import load_robot
@@ -74,15 +75,131 @@ def test_corrupted_files_are_refused(saved, tmp_path, damage):
         match = "invalid settings"
     else:
         state["format"] = "torchik.PoseIK/1"
-        match = "format"
+        match = "format 'torchik.PoseIK/1'.*Fit the solver again"
     bad = tmp_path / f"{damage}.pt"
     torch.save(state, bad)
     with pytest.raises(ValueError, match=match):
         PoseIK.load(bad, robot)
 
 
+@pytest.mark.parametrize("edit", ["origins", "base_link", "joint_names"])
+def test_an_edited_chain_description_is_refused(saved, tmp_path, edit):
+    """The chain part of the digest: an edit that the comparison with the robot cannot see (an origin moved by far
+    less than its 1e-12 threshold, an end link removed) or that would name another arm is refused as corruption."""
+    robot, _, path = saved
+    state = _state(path)
+    chain = state["chain"]
+    if edit == "origins":
+        chain["origins"] = chain["origins"] + 1e-14
+    elif edit == "base_link":
+        chain["base_link"] = None
+    else:
+        chain["joint_names"] = list(reversed(chain["joint_names"]))
+    bad = tmp_path / f"{edit}.pt"
+    torch.save(state, bad)
+    with pytest.raises(ValueError, match="corrupted: its digest"):
+        PoseIK.load(bad, robot)
+
+
+def _format_2(state, sibling, sibling_ok):
+    """``state`` (a /3 file) as ``torchik.PoseIK/2`` wrote it: the sibling table and its seed maps among the tensors."""
+    from torchik.ik.files import digest
+
+    q, s, dof = sibling.shape
+    state["format"] = "torchik.PoseIK/2"
+    state["tensors"].update(sibling=sibling, sibling_ok=sibling_ok,
+                            sibling_map=torch.ones(q, s, dof, 6, dtype=torch.float64))
+    state["tensor_digest"] = digest(state["tensors"])
+    return state
+
+
+def test_a_format_2_file_loads_without_its_dead_field(saved, tmp_path):
+    """A /2 file (sibling table and ``sibling_map`` saved) loads: the same answers as the solver it was saved from,
+    its sibling table kept; saved again it is a /3 file without the sibling fields."""
+    robot, _, path = saved
+    solver = PoseIK.load(path, robot)
+    _, target = _poses(robot, 6, seed=70)
+    every = solver.solve_all(target, max_solutions=8)
+    sibling, sibling_ok = solver._siblings
+    assert sibling.shape[1] > 0
+    old = tmp_path / "v2.pt"
+    torch.save(_format_2(_state(path), sibling, sibling_ok), old)
+    loaded = PoseIK.load(old, robot)
+    assert torch.equal(loaded._siblings[0], sibling) and torch.equal(loaded._siblings[1], sibling_ok)
+    again = loaded.solve_all(target, max_solutions=8)
+    assert torch.equal(again.converged, every.converged)
+    assert torch.equal(again.theta.nan_to_num(), every.theta.nan_to_num())
+    assert torch.equal(loaded.solve(target).theta, solver.solve(target).theta)
+    loaded.save(tmp_path / "v3.pt")
+    state = _state(tmp_path / "v3.pt")
+    assert state["format"] == "torchik.PoseIK/3"
+    assert not {"sibling", "sibling_ok", "sibling_map"} & set(state["tensors"])
+    # a /2 file whose sibling table was never built loads too, and builds it on first use
+    empty = _format_2(_state(path), sibling[:, :0], sibling_ok[:, :0])
+    torch.save(empty, tmp_path / "v2_empty.pt")
+    fresh = PoseIK.load(tmp_path / "v2_empty.pt", robot)
+    assert torch.equal(fresh.solve_all(target, max_solutions=8).converged, every.converged)
+    # a /2 file whose sibling table does not fit its prototypes is refused
+    broken = _format_2(_state(path), sibling[1:], sibling_ok[1:])
+    torch.save(broken, tmp_path / "v2_broken.pt")
+    with pytest.raises(ValueError, match="sibling table"):
+        PoseIK.load(tmp_path / "v2_broken.pt", robot)
+
+
+def _poses(robot, n, seed):
+    theta = make_dataset(robot, sampling="joint", n=n, seed=seed).theta
+    return theta, robot.fk_pose(theta)
+
+
+def test_queries_never_change_what_save_writes(saved, tmp_path):
+    """``save`` writes the same bytes, and ``state_dict`` holds the same tensors, before and after every kind of
+    query on every backend (the sibling table that ``solve_all`` and ``near`` build lives beside the state)."""
+    robot, _, path = saved
+    solver = PoseIK.load(path, robot)
+    solver.save(tmp_path / "before.pt")
+    state = {k: v.clone() for k, v in solver.state_dict().items()}
+    theta, target = _poses(robot, 4, seed=71)
+    for backend in ("compiled", "torch") if _numba.ENV_ENABLED else ("torch",):
+        solver.backend = backend
+        solver.solve(target)
+        solver.solve(target[:, :3, 3])
+        solver.solve_all(target, max_solutions=4)
+        solver.solve(target, near=theta + 0.3)
+        solver.solve(target, mask=[1, 1, 1, 1, 1, 0], near=theta)
+        solver.solve_path(target, theta[0])
+    solver(target.clone().requires_grad_(True)).sum().backward()
+    solver.save(tmp_path / "after.pt")
+    assert (tmp_path / "after.pt").read_bytes() == (tmp_path / "before.pt").read_bytes()
+    after = solver.state_dict()
+    assert after.keys() == state.keys() and all(torch.equal(after[k], state[k]) for k in state)
+
+
+@pytest.mark.skipif(not _numba.ENV_ENABLED, reason="numba is not installed (the 'fast' extra)")
+def test_the_compiled_record_survives_other_queries(saved):
+    """One cache per job: ``near`` (which also converts the tables for the torch side) and torch-backend queries keep
+    the compiled backend's record; a change of the settings replaces it."""
+    robot, _, path = saved
+    solver = PoseIK.load(path, robot, backend="compiled")
+    theta, target = _poses(robot, 4, seed=72)
+    solver.solve_all(target, max_solutions=4)  # builds the sibling table: the record of the full tables
+    record = solver._caches.compiled[1]
+    solver.solve(target, near=theta + 0.01)  # answers accepted from q: their domain check reads the torch tables
+    solver.solve(target, near=theta + 0.3)
+    solver.solve(target, mask=[1, 1, 1, 0, 0, 0])
+    assert solver._caches.compiled[1] is record
+    solver.backend = "torch"
+    solver.solve(target)
+    solver.solve_all(target, max_solutions=4)
+    solver.backend = "compiled"
+    solver.solve(target)
+    assert solver._caches.compiled[1] is record
+    solver.settings = solver.settings.replace(max_iter=20)
+    solver.solve(target)
+    assert solver._caches.compiled[1] is not record
+
+
 def test_a_non_finite_table_is_refused_even_with_a_matching_digest(saved, tmp_path):
-    from torchik.ik.pose import _digest
+    from torchik.ik.files import digest as _digest
 
     robot, _, path = saved
     state = _state(path)

@@ -205,3 +205,50 @@ def test_wrong_theta_width(method):
 def test_wrong_x_width_for_ik():
     with pytest.raises(ValueError, match=r"\[\.\.\., 2\].*\(3,\)"):
         load_robot("planar2r").ik(torch.zeros(3, dtype=torch.float64))
+
+
+def test_serial_chain_export_names_its_steps():
+    """The chain export that the compiled kernels and calibration read: one step per URDF joint from the base link to
+    the end link, named, actuated steps pointing at their joint's index, and its product is the robot's pose."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    robot = load_robot("puma560")
+    origins, joint, axis, prismatic = robot.serial_chain_arrays()
+    assert robot.step_names == (*robot.joint_names, "tool0_joint")
+    assert joint.tolist() == [0, 1, 2, 3, 4, 5, -1] and not prismatic.any()
+    theta = torch.linspace(-1.0, 1.0, robot.dof, dtype=torch.float64)
+    pose = np.eye(4)
+    for s in range(len(robot.step_names)):
+        pose = pose @ origins[s]
+        if joint[s] >= 0:
+            motion = np.eye(4)
+            motion[:3, :3] = Rotation.from_rotvec(axis[joint[s]] * float(theta[joint[s]])).as_matrix()
+            pose = pose @ motion
+    torch.testing.assert_close(robot.fk_pose(theta), torch.from_numpy(pose), rtol=0, atol=1e-12)
+    wrist = load_robot("puma560", end_link="link6")
+    assert wrist.step_names == tuple(robot.joint_names)
+
+
+def test_fk_pose_with_other_origins():
+    """Variants of the chain with other step origins (a calibration's corrected chains): the export's own origins
+    give the robot's poses bit for bit, a tool origin moved by d in its own frame moves the end by R d, and the
+    poses are differentiable with respect to the origins."""
+    robot = load_robot("puma560")
+    origins = torch.from_numpy(robot.serial_chain_arrays()[0].copy())
+    d = torch.tensor([0.01, -0.02, 0.03], dtype=torch.float64)
+    moved = origins.clone()
+    moved[-1, :3, 3] += moved[-1, :3, :3] @ d
+    variants = torch.stack([origins, moved]).requires_grad_(True)
+    for n in (3, 300):  # both sides of the kernel's batch switch
+        theta = torch.rand(n, robot.dof, generator=torch.Generator().manual_seed(n), dtype=torch.float64)
+        pose = robot.fk_pose_with_origins(theta, variants)
+        assert pose.shape == (2, n, 4, 4)
+        assert torch.equal(pose[0], robot.fk_pose(theta))
+        end = robot.fk_pose(theta)
+        expected = end[:, :3, 3] + (end[:, :3, :3] @ d)
+        torch.testing.assert_close(pose[1, :, :3, 3], expected, rtol=0, atol=1e-14)
+    (grad,) = torch.autograd.grad(pose[1, :, 0, 3].sum(), variants)
+    assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0
+    with pytest.raises(ValueError, match="origins"):
+        robot.fk_pose_with_origins(theta, origins)

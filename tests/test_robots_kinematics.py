@@ -139,7 +139,7 @@ def test_compiled_kernel_equals_the_urdf_equations(tree, batch):
     if not _numba.ENV_ENABLED:
         pytest.skip("numba is not installed (the 'fast' extra)")
     from torchik.ik import IKSettings, _compiled
-    from torchik.ik.pose import compiled_arm
+    from torchik.ik.backends import compiled_arm
 
     theta = random_joints(tree, batch, seed=3)
     theta[:, 0] = torch.linspace(-7, 7, batch, dtype=torch.float64)
@@ -215,12 +215,12 @@ def test_float32_follows_input_and_keeps_float64_exact(tree):
 
 
 def test_batched_equals_per_sample_and_chunks(tree):
-    from torchik import robots
+    from torchik.robots import kinematics
 
-    theta = random_joints(tree, 2 * robots._CHUNK + 7, seed=6).reshape(-1, 1, tree.dof)
+    theta = random_joints(tree, 2 * kinematics.CHUNK + 7, seed=6).reshape(-1, 1, tree.dof)
     pose, jac = tree.pose_and_jacobian(theta)
     assert pose.shape == (theta.shape[0], 1, 4, 4) and jac.shape == (theta.shape[0], 1, 6, 4)
-    for i in (0, robots._CHUNK - 1, robots._CHUNK, theta.shape[0] - 1):
+    for i in (0, kinematics.CHUNK - 1, kinematics.CHUNK, theta.shape[0] - 1):
         single, single_jac = tree.pose_and_jacobian(theta[i, 0])
         torch.testing.assert_close(pose[i, 0], single, rtol=0, atol=1e-15)
         torch.testing.assert_close(jac[i, 0], single_jac, rtol=0, atol=1e-15)
@@ -284,9 +284,9 @@ def test_device_follows_input(device, tree):
 
 @pytest.mark.parametrize("batch", [7, 250])
 def test_gradients_of_both_paths_equal_the_jacobian(tree, batch):
-    from torchik import robots
+    from torchik.robots import kinematics
 
-    assert (batch > robots._WIDE) == (batch == 250)
+    assert (batch > kinematics.WIDE) == (batch == 250)
     theta = random_joints(tree, batch, seed=9).requires_grad_(True)
     pose, jac = tree.pose_and_jacobian(theta)
     pose[:, :3, 3].sum().backward()

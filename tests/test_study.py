@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import torchik.study as study
+from torchik.cli import study
 from dataclasses import replace
 
 from torchik.study import config, registry, runner, splits

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-import torchik.study as study
 from torchik.cli import main as torchik_main
+from torchik.cli import study
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANAR = (ROOT / "urdf" / "planar2r.urdf").read_text()

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import torchik.study as study
+from torchik.cli import study
 from torchik.study import config, registry, runner
 from torchik.study.outputs import slug
 from study_helpers import strip_timings

@@ -1,6 +1,7 @@
 """Layout checks over every module of ``torchik/``: no import cycle (imports inside functions and under
-``TYPE_CHECKING`` included), no import of another module's private names, and the study's model names
-written only in its registry and its reference data."""
+``TYPE_CHECKING`` included), no import of another module's private names, the study's model names
+written only in its registry and its reference data, and every file written through ``torchik._io``; and no
+import circle among ``scripts/``."""
 
 from __future__ import annotations
 
@@ -84,7 +85,7 @@ def test_the_checker_sees_lazy_imports_and_finds_cycles():
     # The checker itself: a cycle hidden inside a function is found.
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
     assert _cycles(graph) == [["a", "b", "c", "a"]]
-    assert "torchik.study.runner" in _graph()["torchik.study"]  # imported inside main() only
+    assert "torchik.study.runner" in _graph()["torchik.cli.study"]  # imported inside a function only
 
 
 def test_no_import_cycle():
@@ -118,3 +119,57 @@ def test_model_names_live_in_the_registry_and_the_reference_data():
                 holders.setdefault(name, set()).add(rel)
     for name in MODEL_NAMES:
         assert holders.get(name, set()) <= {"study/registry.py", "study/reference.py"}, name
+
+
+def _calls(tree: ast.AST):
+    """``(call, inside a lambda)`` for every call in ``tree``."""
+    def walk(node, in_lambda):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.Call):
+                yield child, in_lambda
+            yield from walk(child, in_lambda or isinstance(child, ast.Lambda))
+    yield from walk(tree, False)
+
+
+def _dotted(func: ast.AST) -> str:
+    parts = []
+    while isinstance(func, ast.Attribute):
+        parts.append(func.attr)
+        func = func.value
+    if isinstance(func, ast.Name):
+        parts.append(func.id)
+    return ".".join(reversed(parts))
+
+
+def test_every_file_is_written_through_the_one_writer():
+    # torchik._io writes every file atomically (unique temporary name, fsync, rename, clean-up); a module that
+    # renames, saves or opens for writing itself is a second writer. A figure is drawn into the file object that
+    # atomic_write hands to its lambda.
+    banned = {"os.replace", "os.rename", "torch.save", "tempfile.mkstemp", "tempfile.NamedTemporaryFile"}
+    writers = []
+    for module, path in MODULES.items():
+        if module == "torchik._io":
+            continue
+        for call, in_lambda in _calls(ast.parse(path.read_text(), str(path))):
+            name = _dotted(call.func)
+            mode = call.args[1] if name == "open" and len(call.args) > 1 else None
+            if (name in banned or name.endswith((".write_text", ".write_bytes"))
+                    or (isinstance(mode, ast.Constant) and set(str(mode.value)) & set("wax+"))
+                    or (name.endswith(".savefig") and not in_lambda)):
+                writers.append(f"{module}:{call.lineno} {name}")
+    assert writers == []
+
+
+def test_scripts_import_each_other_without_a_circle():
+    scripts = {p.stem: p for p in (ROOT / "scripts").glob("*.py")}
+    graph = {}
+    for name, path in scripts.items():
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names.add(node.module or "")
+        graph[name] = (names & set(scripts)) - {name}
+    assert _cycles(graph) == []
+    assert graph["bench_kmeans"] == {"_bench_data"}  # the checker sees an import inside a function

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import torchik.study as study
+from torchik.cli import study
 from torchik.study import backends, config, runner
 from study_helpers import strip_timings
 

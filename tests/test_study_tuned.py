@@ -10,7 +10,7 @@ import math
 import pytest
 import torch
 
-import torchik.study as study
+from torchik.cli import study
 from torchik.study import compare, config, figures, registry, report, runner, tuned
 from torchik.study.backends import CellTask, fit_task
 from torchik.study.grids import FitPoint

@@ -20,7 +20,9 @@ from pathlib import Path
 
 import torch
 
+from torchik import geometry
 from torchik._checks import check_float_dtype, check_int, check_number, check_seed, resolve_device
+from torchik._io import atomic_write
 from torchik.robots import BUILTIN_ROBOTS, Robot, load_robot
 
 __all__ = [
@@ -98,9 +100,7 @@ def pose_feature(pose: torch.Tensor, length: float) -> torch.Tensor:
         raise TypeError(f"pose_feature: pose must be a floating-point tensor, got {_describe(pose)}")
     if pose.ndim < 2 or tuple(pose.shape[-2:]) != (4, 4):
         raise ValueError(f"pose_feature: pose must have shape [..., 4, 4], got {tuple(pose.shape)}")
-    length = check_number("pose_feature", "length", length)
-    rows = pose[..., :3, :]
-    return torch.cat((rows[..., 3], rows[..., 0] * length, rows[..., 1] * length), dim=-1)
+    return geometry.pose_feature(pose, check_number("pose_feature", "length", length))
 
 
 def _describe(value) -> str:
@@ -554,7 +554,7 @@ def plot_datasets(out_dir: str | Path, *, robots: tuple[str, ...] = BUILTIN_ROBO
         ax.set_title(f"{name}: data set and trajectories")
         ax.legend(loc="upper left", fontsize=8)
         path = out / f"dataset_{name}.png"
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        atomic_write(path, lambda f, fig=fig: fig.savefig(f, format="png", dpi=120, bbox_inches="tight"))
         plt.close(fig)
         paths.append(path)
     return paths

@@ -13,6 +13,7 @@ Two formats, one sample (joint readings and the measured end-link pose in the ba
 from __future__ import annotations
 
 import csv
+import io
 import os
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchik._io import atomic_write, write_text
 from torchik.robots import Robot
 
 __all__ = ["read_measurements", "write_measurements"]
@@ -133,14 +135,20 @@ def _read_csv(p: Path, robot: Robot) -> tuple[Tensor, Tensor]:
 
 
 def write_measurements(path: str | os.PathLike, robot: Robot, theta: Tensor, poses: Tensor) -> Path:
-    """Write measurements in the format :func:`read_measurements` reads (by the extension, ``.csv`` or ``.npz``)."""
+    """Write measurements in the format :func:`read_measurements` reads (by the extension, ``.csv`` or ``.npz``),
+    atomically (a temporary file beside ``path``, then renamed over it).
+
+    Raises:
+        ValueError: If ``path`` ends in neither ``.csv`` nor ``.npz``, or the file cannot be written.
+    """
+    owner = "write_measurements"
     p = Path(os.fspath(path))
     theta_np = theta.detach().cpu().double().numpy()
     target = poses.detach().cpu().double().numpy()
     if p.suffix.lower() == ".npz":
         key = "poses" if target.ndim == 3 else "positions"
-        np.savez(p, theta=theta_np, **{key: target}, joint_names=np.array(robot.joint_names))
-        return p
+        arrays = {"theta": theta_np, key: target, "joint_names": np.array(robot.joint_names)}
+        return atomic_write(p, lambda f: np.savez(f, **arrays), owner=owner)
     if p.suffix.lower() != ".csv":
         raise ValueError(f"write_measurements: {str(p)!r} must end in .csv or .npz")
     header = [*robot.joint_names, *_POSE_COLUMNS]
@@ -149,8 +157,8 @@ def write_measurements(path: str | os.PathLike, robot: Robot, theta: Tensor, pos
         cols = np.concatenate([theta_np, target[:, :3, 3], _matrix_to_quat(target[:, :3, :3])], 1)
     else:
         cols = np.concatenate([theta_np, target], 1)
-    with open(p, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows([[repr(float(v)) for v in row] for row in cols])
-    return p
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(header)
+    w.writerows([[repr(float(v)) for v in row] for row in cols])
+    return write_text(p, text.getvalue(), owner=owner)

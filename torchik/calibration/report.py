@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchik._io import atomic_write
+
 __all__ = ["CalibrationReport"]
 
 _ARRAYS = ("values", "identifiability")
@@ -123,7 +125,8 @@ class CalibrationReport:
         axes[2].legend()
         fig.tight_layout()
         if path is not None:
-            fig.savefig(path, dpi=110)
+            fmt = Path(path).suffix.lstrip(".").lower() or None
+            atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=110), owner="CalibrationReport.figure")
         return fig
 
     # ------------------------------------------------------------------ files

@@ -14,9 +14,10 @@ from __future__ import annotations
 import warnings
 
 from torchik.ik.hybrid import HybridIK
-from torchik.ik.pose import BACKENDS, PathSolution, PoseIK
+from torchik.ik.backends import BACKENDS
+from torchik.ik.pose import PoseIK
 from torchik.ik.refine import refine, refine_pose
-from torchik.ik.solution import IKSolution
+from torchik.ik.solution import IKSolution, PathSolution
 from torchik.ik.spec import IKSettings, default_prototypes
 
 __all__ = ["BACKENDS", "HybridIK", "IKSettings", "IKSolution", "LearnedIK", "PathSolution", "PoseIK", "default_prototypes",

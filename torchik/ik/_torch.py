@@ -1,6 +1,5 @@
 """The torch backend of the pose solver: :mod:`torchik.ik.spec` in batched tensor operations (CPU and CUDA,
-float32 and float64), and the pieces both backends share: the seed tables, the joint bounds and the selection of
-distinct solutions.
+float32 and float64), reading the tables of :mod:`torchik.ik.tables` and the geometry of :mod:`torchik.geometry`.
 
 A target's seeds are refined in windows (several at once at small batches, where a step costs the same for 8 rows
 as for 1); inside a window a seed stops as soon as a seed earlier in the order has converged, and the answer is the
@@ -16,9 +15,10 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from torchik import geometry
+from torchik.geometry import TWO_PI, joint_difference, pose_error, to_target_frame
 from torchik.ik.spec import IKSettings
 
-TWO_PI = 2 * math.pi
 CHUNK = 4096
 """Targets per chunk of a torch-backend call: bounds its memory (the seed search keeps ``[CHUNK, Q]`` scores, the
 LM ``[CHUNK · window, 6, 6]`` systems), whatever the batch."""
@@ -30,7 +30,8 @@ class Bounds(NamedTuple):
     Attributes:
         lower, upper: Limits ``[dof]``.
         wrap: Continuous joints ``[dof]`` (wrapped into ``(upper − 2π, upper]``).
-        angular: Revolute and continuous joints ``[dof]`` (compared modulo 2π by :func:`distinct`).
+        angular: Revolute and continuous joints ``[dof]`` (compared modulo 2π,
+            :func:`torchik.geometry.joint_difference`).
         colscale: ``L`` for prismatic joints, 1 otherwise ``[dof]``.
         any_wrap: Whether any joint is continuous.
         length: ``L``, the arm's reach.
@@ -56,10 +57,9 @@ def bounds(robot, dtype: torch.dtype, device: torch.device) -> Bounds:
 
 
 def project(theta: Tensor, b: Bounds) -> Tensor:
-    """Wrap continuous joints into ``(upper − 2π, upper]`` and clip every joint to its limits. ``[..., dof]``."""
-    if b.any_wrap:
-        theta = torch.where(b.wrap, b.upper - torch.remainder(b.upper - theta, TWO_PI), theta)
-    return torch.clamp(theta, b.lower, b.upper)
+    """:func:`torchik.geometry.project` onto ``b``'s limits (continuous joints wrapped, then every joint clipped).
+    ``[..., dof]``."""
+    return geometry.project(theta, b.lower, b.upper, b.wrap if b.any_wrap else None)
 
 
 def lifted(b: Bounds) -> Bounds:
@@ -83,36 +83,6 @@ def into_limits(theta: Tensor, b: Bounds) -> Tensor:
     return torch.where(rev, moved, theta)
 
 
-_AXIAL_ROW, _AXIAL_COL = (2, 0, 1), (1, 2, 0)
-
-
-def rotation_log(rot: Tensor) -> Tensor:
-    """Rotation vector (axis times angle in [0, π]) of rotation matrices ``[B, 3, 3] -> [B, 3]``.
-
-    From the skew part of ``R``, whose axial vector is ``2 sin φ · axis``, and the trace ``1 + 2 cos φ``. Exact except
-    at φ = π, where the skew part vanishes: a seed upside down from its target fails and the next one is tried.
-    """
-    v = (rot - rot.transpose(-1, -2))[:, _AXIAL_ROW, _AXIAL_COL]
-    sin2 = v.norm(dim=-1, keepdim=True)
-    cos2 = rot.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1.0
-    return v * (torch.atan2(sin2, cos2) / sin2.clamp_min(torch.finfo(rot.dtype).tiny))
-
-
-def pose_error(rot: Tensor, pos: Tensor, goal: Tensor) -> Tensor:
-    """Unscaled base-frame error ``[p* − p; log(R* Rᵀ)]`` of poses ``(rot [B, 3, 3], pos [B, 3])``. ``[B, 6]``."""
-    return torch.cat([goal[:, :3, 3] - pos, rotation_log(goal[:, :3, :3] @ rot.transpose(-1, -2))], dim=-1)
-
-
-def to_target_frame(goal: Tensor, mask: Tensor, vec: Tensor) -> Tensor:
-    """Rows of ``vec [B, 6, ...]`` rotated into the target frame by ``R*ᵀ`` and masked (``mask [B, 6]``)."""
-    rt = goal[:, :3, :3].transpose(-1, -2)
-    extra = vec.ndim - 2
-    r = rt.reshape(*rt.shape, *([1] * extra))
-    top = (r * vec[:, None, :3]).sum(2)
-    bottom = (r * vec[:, None, 3:]).sum(2)
-    return torch.cat([top, bottom], dim=1) * mask.reshape(*mask.shape, *([1] * extra))
-
-
 def scaled_error(rot, pos, goal, mask, partial, b: Bounds, any_partial: bool) -> Tensor:
     """The specification's error: positions over ``L``, the target frame and the mask where ``partial``. ``[B, 6]``."""
     err = pose_error(rot, pos, goal)
@@ -125,6 +95,41 @@ def scaled_error(rot, pos, goal, mask, partial, b: Bounds, any_partial: bool) ->
 def _squares(err: Tensor, length: float) -> tuple[Tensor, Tensor]:
     sq = err * err
     return sq[:, :3].sum(-1) * (length * length), sq[:, 3:].sum(-1)
+
+
+class Tables(NamedTuple):
+    """The solver's seed tables as this backend reads them, prototypes in group order (built in float64 on the CPU by
+    :func:`torchik.ik.tables.seed_tables` and :func:`torchik.ik.tables.with_siblings`).
+
+    Attributes:
+        feature: Prototype features ``[Q, 9]`` (:func:`torchik.geometry.pose_feature`).
+        theta: Prototype joints ``[Q, dof]``.
+        pose: Prototype poses ``[Q, 3, 4]``.
+        rank_map: The pseudo-inverses that order the candidates ``[Q, dof, 6]``.
+        seed_map: The pseudo-inverses that correct the seeds ``[Q, dof, 6]``.
+        centres: Group centres ``[G, 9]``.
+        radius: Group radii ``[G]``.
+        start: First prototype of each group, then ``Q`` ``[G + 1]``.
+        restarts: Uniform joint vectors ``[R, dof]``.
+        sibling: The other solutions of each prototype's own pose ``[Q, S, dof]`` (``S = 0`` until built).
+        sibling_ok: Which sibling slots hold one ``[Q, S]``.
+    """
+
+    feature: Tensor
+    theta: Tensor
+    pose: Tensor
+    rank_map: Tensor
+    seed_map: Tensor
+    centres: Tensor
+    radius: Tensor
+    start: Tensor
+    restarts: Tensor
+    sibling: Tensor
+    sibling_ok: Tensor
+
+    def to(self, dtype: torch.dtype, device: torch.device) -> "Tables":
+        """The tables in ``dtype`` (floating-point ones) on ``device``."""
+        return Tables(*(t.to(device=device, dtype=dtype if t.is_floating_point() else t.dtype) for t in self))
 
 
 class Rows(NamedTuple):
@@ -228,161 +233,19 @@ def lm_rows(
     return Rows(out, converged, steps, pos_err, rot_err)
 
 
-class Tables(NamedTuple):
-    """The solver's seed tables (float64 CPU tensors), prototypes in group order; see :func:`seed_tables`."""
-
-    feature: Tensor  # [Q, 9]
-    theta: Tensor  # [Q, dof]
-    pose: Tensor  # [Q, 3, 4]
-    rank_map: Tensor  # [Q, dof, 6]
-    seed_map: Tensor  # [Q, dof, 6]
-    centres: Tensor  # [G, 9]
-    radius: Tensor  # [G]
-    start: Tensor  # [G + 1]
-    restarts: Tensor  # [R, dof]
-    sibling: Tensor  # [Q, S, dof]
-    sibling_ok: Tensor  # [Q, S]
-    sibling_map: Tensor  # [Q, S, dof, 6]
-
-    def to(self, dtype: torch.dtype, device: torch.device) -> "Tables":
-        return Tables(*(t.to(device=device, dtype=dtype if t.is_floating_point() else t.dtype) for t in self))
-
-
-GROUP_SIZE = 16
-"""Prototypes per group of the compiled nearest-prototype search (UR5, 2048 prototypes: about 320 of them and the
-128 group centres are scanned per query instead of all 2048)."""
-
-
-def seed_tables(robot, feature: Tensor, theta: Tensor, restarts: Tensor, s: IKSettings, seed: int) -> Tables:
-    """The tables both backends read, from prototype features ``[Q, 9]`` and joints ``[Q, dof]`` (float64 CPU).
-
-    Each prototype keeps its θ, its pose and two damped pseudo-inverses of its scaled Jacobian (the local linear model
-    ``θ ≈ θ_k + J_k⁺ e`` of the inverse map around it), with λ = ``rank_damping`` and ``seed_damping``: the first
-    orders the candidates (in scaled joint units), the second corrects the seed. For the compiled search the
-    prototypes are grouped by K-means (Q / :data:`GROUP_SIZE` groups, seeded by ``seed``) and stored group by group.
-    """
-    from torchik.quantizers import KMeans
-
-    q = feature.shape[0]
-    groups = max(1, q // GROUP_SIZE)
-    if groups > 1:
-        labels = KMeans(groups, max_iter=20, seed=seed).fit(feature).labels_.cpu()
-    else:
-        labels = torch.zeros(q, dtype=torch.long)
-    perm = torch.sort(labels, stable=True).indices
-    labels, feature, theta = labels[perm], feature[perm].contiguous(), theta[perm].contiguous()
-    start = torch.searchsorted(labels, torch.arange(groups + 1))
-    centres = torch.zeros(groups, feature.shape[1], dtype=feature.dtype)
-    radius = torch.zeros(groups, dtype=feature.dtype)
-    for k in range(groups):
-        member = feature[start[k] : start[k + 1]]
-        if len(member):
-            centres[k] = member.mean(0)
-            radius[k] = (member - centres[k]).norm(dim=-1).max()
-    radius = radius * (1 + 1e-12) + 1e-300  # a strict upper bound despite rounding
-    b = bounds(robot, torch.float64, torch.device("cpu"))
-    pose, jac = robot.to(dtype=torch.float64, device="cpu").pose_and_jacobian(theta, check_finite=False)
-    jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * b.colscale
-    jt = jac.transpose(-1, -2)
-    gram = jac @ jt
-    eye = torch.eye(6, dtype=torch.float64)
-    rank_map = jt @ torch.linalg.inv(gram + s.rank_damping * eye)
-    seed_map = _seed_maps(robot, theta, b, s)
-    q, dof = theta.shape
-    empty = Tables(
-        feature, theta, pose[:, :3].contiguous(), rank_map, seed_map, centres, radius, start, restarts,
-        theta.new_zeros(q, 0, dof), torch.zeros(q, 0, dtype=torch.bool), theta.new_zeros(q, 0, dof, 6),
-    )
-    return empty
-
-
-def with_siblings(robot, t: Tables, s: IKSettings) -> Tables:
-    """``t`` with its sibling table (:func:`sibling_table`) and the siblings' seed maps (float64 CPU)."""
-    b = bounds(robot, torch.float64, torch.device("cpu"))
-    q, dof = t.theta.shape
-    sibling, ok = sibling_table(robot, t, b, s)
-    smap = _seed_maps(robot, sibling.reshape(-1, dof), b, s).reshape(q, -1, dof, 6)
-    return t._replace(sibling=sibling, sibling_ok=ok, sibling_map=smap)
-
-
-def _seed_maps(robot, theta: Tensor, b: Bounds, s: IKSettings) -> Tensor:
-    """``S Jᵀ (J Jᵀ + seed_damping I)⁻¹`` of the scaled Jacobian at each row of ``theta [N, dof]``. ``[N, dof, 6]``."""
-    _, jac = robot.to(dtype=torch.float64, device="cpu").pose_and_jacobian(theta, check_finite=False)
-    jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * b.colscale
-    jt = jac.transpose(-1, -2)
-    eye = torch.eye(6, dtype=theta.dtype)
-    return b.colscale[:, None] * (jt @ torch.linalg.inv(jac @ jt + s.seed_damping * eye))
-
-
-def sibling_table(robot, t: Tables, b: Bounds, s: IKSettings) -> tuple[Tensor, Tensor]:
-    """The other solutions of each prototype's own pose: ``(sibling [Q, S, dof], ok [Q, S])``, own θ first.
-
-    Built on the torch backend in float64 (the same table whatever is installed), with the revolute joints' limits
-    lifted (:func:`lifted`): the prototype's θ and its first ``max(all_seeds, 32)`` ordinary seeds refined towards its
-    pose; then, twice, the siblings of its ``sibling_neighbours`` nearest prototypes refined towards its pose too;
-    distinct modulo 2π, at most ``siblings``. Then moved :func:`into_limits`, and kept where no joint lies more than
-    ``sibling_margin`` beyond its limits.
-    """
-    limits, b = b, lifted(b)
-    q, dof = t.theta.shape
-    goal = torch.zeros(q, 4, 4, dtype=t.theta.dtype)
-    goal[:, :3] = t.pose
-    goal[:, 3, 3] = 1.0
-    mask = torch.ones(q, 6, dtype=t.theta.dtype)
-    partial = torch.zeros(q, dtype=torch.bool)
-    slots = s.siblings
-
-    def collect(seeds, known=None, known_ok=None):
-        out_t, out_ok = [], []
-        for lo in range(0, q, 1024):
-            hi = min(q, lo + 1024)
-            r = refine(robot, seeds[lo:hi], goal[lo:hi], mask[lo:hi], partial[lo:hi], b, s, stall=True)
-            theta, ok = r.theta, r.converged
-            if known is not None:
-                theta = torch.cat([known[lo:hi], theta], 1)
-                ok = torch.cat([known_ok[lo:hi], ok], 1)
-            idx, kept = distinct(theta, ok, b.angular, s.separation, slots)
-            out_t.append(theta.gather(1, idx[..., None].expand(-1, -1, dof)))
-            out_ok.append(kept)
-        return torch.cat(out_t), torch.cat(out_ok)
-
-    rows = torch.arange(q)
-    count = max(s.all_seeds, 32)
-    c = candidates(goal, mask, partial, t, b, s)
-    first = torch.cat([t.theta[:, None], seeds_at(c, rows, 0, count, goal, mask, partial, t, limits, s, {})], 1)
-    sibling, ok = collect(first)
-    if s.sibling_neighbours and q > 1:
-        k = min(s.sibling_neighbours, q - 1)
-        near, _ = nearest(t.feature, t.feature, k + 1, torch.ones(q, dtype=torch.bool))
-        near = near[:, 1:]  # itself first (distance 0)
-        for _ in range(2):  # two passes: a branch found anywhere spreads to the neighbours' neighbours
-            borrowed = sibling[near].reshape(q, k * slots, dof)
-            borrowed_ok = ok[near].reshape(q, k * slots)
-            # only the converged siblings travel; the others are refined from the prototype's own θ (a no-op)
-            borrowed = torch.where(borrowed_ok[..., None], borrowed, t.theta[:, None])
-            sibling, ok = collect(borrowed, sibling, ok)
-    sibling = into_limits(sibling, limits)
-    beyond = torch.maximum(limits.lower - sibling, sibling - limits.upper).clamp_min(0.0).amax(-1)
-    ok = ok & (beyond <= s.sibling_margin)
-    return torch.where(ok[..., None], sibling, t.theta[:, None]).contiguous(), ok
-
-
-def features(goal: Tensor, length: float) -> Tensor:
-    """:func:`torchik.data.pose_feature` of flat poses ``[B, 4, 4] -> [B, 9]`` (unchecked)."""
-    return torch.cat([goal[:, :3, 3], length * goal[:, :3, 0], length * goal[:, :3, 1]], dim=-1)
-
-
 def nearest(feat: Tensor, proto: Tensor, k: int, full: Tensor) -> tuple[Tensor, Tensor]:
     """The ``k`` nearest prototypes of each row (exact squared distance, ties to the lower index), nearest first.
 
     Rows with ``full`` False compare the position part alone. A matrix product ranks all prototypes; the best
-    ``k + 8`` are then re-scored exactly, so rounding in ``|c|² − 2 x·c`` cannot reorder them.
+    ``k + 8`` are then re-scored exactly, so rounding in ``|c|² − 2 x·c`` cannot reorder them. Rows go in chunks of
+    at most :data:`CHUNK` and ``2²⁰ / (k + 8)`` (the exact scores hold ``[rows, k + 8, 9]``).
     """
     q = proto.shape[0]
     pick = min(q, k + 8)
+    rows = max(1, min(CHUNK, (1 << 20) // pick))
     out_i, out_d = [], []
-    for lo in range(0, feat.shape[0], CHUNK):
-        x, f = feat[lo : lo + CHUNK], full[lo : lo + CHUNK]
+    for lo in range(0, feat.shape[0], rows):
+        x, f = feat[lo : lo + rows], full[lo : lo + rows]
         mask = torch.where(f[:, None], 1.0, torch.tensor([1.0] * 3 + [0.0] * 6, dtype=x.dtype, device=x.device))
         xm = x * mask
         score = (proto * proto) @ mask.t()  # [Q, b]: |c|² over each row's features
@@ -397,17 +260,6 @@ def nearest(feat: Tensor, proto: Tensor, k: int, full: Tensor) -> tuple[Tensor, 
     return torch.cat(out_i), torch.cat(out_d)
 
 
-def ranked(feat: Tensor, proto: Tensor, full: Tensor) -> Tensor:
-    """Every prototype in distance order (stable: ties to the lower index). ``[B, Q]``."""
-    out = []
-    for lo in range(0, feat.shape[0], 64):
-        x, f = feat[lo : lo + 64], full[lo : lo + 64]
-        d = (x[:, None] - proto) ** 2
-        d = torch.where(f[:, None, None], d, torch.cat([d[..., :3], torch.zeros_like(d[..., 3:])], -1)).sum(-1)
-        out.append(torch.sort(d, dim=-1, stable=True).indices)
-    return torch.cat(out)
-
-
 def proto_error(goal: Tensor, t: Tables, k: Tensor, mask: Tensor, partial: Tensor, b: Bounds) -> Tensor:
     """Scaled, masked errors from prototypes ``k [B, M]`` to their targets, in the base frame. ``[B, M, 6]``."""
     bsz, m = k.shape
@@ -417,10 +269,8 @@ def proto_error(goal: Tensor, t: Tables, k: Tensor, mask: Tensor, partial: Tenso
     err = torch.cat([err[:, :3] / b.length, err[:, 3:]], dim=1)
     part = partial.repeat_interleave(m)
     if bool(partial.any()):
-        framed = to_target_frame(g, mask.repeat_interleave(m, dim=0), err)
-        rot = g[:, :3, :3]
-        back = torch.cat([(rot @ framed[:, :3, None])[..., 0], (rot @ framed[:, 3:, None])[..., 0]], dim=1)
-        err = torch.where(part[:, None], back, err)
+        mk = mask.repeat_interleave(m, dim=0)
+        err = torch.where(part[:, None], geometry.from_target_frame(g, mk, to_target_frame(g, mk, err)), err)
     return err.reshape(bsz, m, 6)
 
 
@@ -442,7 +292,7 @@ class Candidates(NamedTuple):
 
 def candidates(goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds, s: IKSettings) -> Candidates:
     """Step 1 of the seed order: the ``top_seeds`` nearest prototypes, ordered by their correction's length."""
-    feat = features(goal, b.length)
+    feat = geometry.pose_feature(goal, b.length)
     full = (mask[:, 3:] != 0).all(-1)
     top = min(s.top_seeds, t.feature.shape[0])
     near, dist = nearest(feat, t.feature, top, full)
@@ -455,39 +305,11 @@ def candidates(goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds
     return Candidates(by_distance, near, err, dist[:, 0], feat, full)
 
 
-def interpolate(goal: Tensor, pose: Tensor, t: float) -> Tensor:
-    """Poses a fraction ``t`` of the way from ``pose [B, 3, 4]`` to ``goal [B, 4, 4]`` (position linearly, rotation
-    ``exp(t log(R* Rᵀ)) R``). ``[B, 4, 4]``."""
-    v = pose_error(pose[:, :, :3], pose[:, :, 3], goal)
-    w = t * v[:, 3:]
-    angle = w.norm(dim=-1, keepdim=True)
-    z = torch.tensor([0.0, 0.0, 1.0], dtype=w.dtype, device=w.device)
-    k = torch.where(angle > 0, w / angle.clamp_min(torch.finfo(w.dtype).tiny), z)
-    c, sn = torch.cos(angle)[..., None], torch.sin(angle)[..., None]
-    kx, ky, kz = k.unbind(-1)
-    zero = torch.zeros_like(kx)
-    skew = torch.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], -1).reshape(-1, 3, 3)
-    rot = c * torch.eye(3, dtype=w.dtype, device=w.device) + sn * skew + (1 - c) * k[:, :, None] * k[:, None, :]
-    out = torch.zeros(goal.shape[0], 4, 4, dtype=goal.dtype, device=goal.device)
-    out[:, :3, :3] = rot @ pose[:, :, :3]
-    out[:, :3, 3] = pose[:, :, 3] + t * v[:, :3]
-    out[:, 3, 3] = 1.0
-    return out
-
-
-def branch_count(sibling_ok: Tensor, s: IKSettings) -> int:
-    """``solve_all``'s cap on the answers of a full pose: ``branches``, or where that is 0 the most siblings that at
-    least 1 % of the prototypes hold (0, no cap, without a sibling table)."""
-    if s.branches or sibling_ok.numel() == 0:
-        return s.branches
-    counts = torch.sort(sibling_ok.sum(-1), descending=True).values
-    return int(counts[math.ceil(0.01 * counts.numel()) - 1])
-
-
-def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int) -> tuple:
-    """``solve_all`` (the spec's Siblings): the first ``limit`` solutions (at most the number of seeds) in the order
+def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int, cap: int) -> tuple:
+    """``solve_all`` (the spec's solve_all): the first ``limit`` solutions (at most the number of seeds) in the order
     found, ``(theta [B, S, dof] (NaN past the solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined
-    [B], LM steps spent [B], nearest squared feature distance [B])``."""
+    [B], LM steps spent [B], nearest squared feature distance [B])``. ``cap``: the answers that end a full pose's
+    search (:func:`torchik.ik.tables.branch_count`; 0: no cap)."""
     c = candidates(goal, mask, partial, t, b, s)
     bsz, dof = goal.shape[0], t.theta.shape[1]
     n = min(s.sibling_sources, c.by_distance.shape[1])
@@ -502,7 +324,6 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     kept = torch.zeros(bsz, dtype=torch.long, device=dev)
     failed = torch.zeros(bsz, dtype=torch.long, device=dev)  # consecutive failures of the seeds after the first source
     answers = torch.zeros(bsz, dtype=torch.long, device=dev)  # distinct answers found, inside the limits or not
-    cap = branch_count(t.sibling_ok, s)
     reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
     free = lifted(b)
     first = slots if n else 0  # the first source's slots
@@ -515,7 +336,7 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         if s.fail_streak:  # an odd number of answers is not all of them
             run = run & ((failed < s.fail_streak) | (answers % 2 == 1))
         if m:
-            gap = angular_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
+            gap = joint_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
             run = run & ~((gap <= s.skip_radius) & new[:, :m]).any(-1)
         if not bool(run.any()):
             return
@@ -525,7 +346,7 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         good = r.converged & ((x >= b.lower) & (x <= b.upper)).all(-1)
         fresh = r.converged
         if m:
-            gap = angular_difference(x[:, None], theta[run, :m], b.angular).abs().amax(-1)
+            gap = joint_difference(x[:, None], theta[run, :m], b.angular).abs().amax(-1)
             fresh = fresh & ~((gap <= s.separation) & new[run, :m]).any(-1)
         theta[run, m], ok[run, m], steps[run, m], new[run, m] = x, good, r.steps, fresh
         kept[run] += (fresh & good).long()
@@ -541,14 +362,6 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         if ci:
             run = run & ~match(theta[:, :m0], new[:, :m0], sib, run, b)
         theta[:, m0 : m0 + slots] = sib
-        rows, cols = run.nonzero(as_tuple=True)
-        if s.stages and rows.numel():
-            x, pose = sib[rows, cols], t.pose[k[rows]]
-            for h in range(s.stages):  # continuation: each branch followed from the prototype's pose to the target
-                mid = interpolate(goal[rows], pose, (h + 1.0) / (s.stages + 1.0))
-                x = lm_rows(robot, x, mid, mask[rows], partial[rows], free, s, stall=False, max_iter=s.stage_iter,
-                            tol2=-1.0, rot_tol2=-1.0).theta
-            theta[rows, m0 + cols] = x
         for j in range(slots):
             refine_slot(m0 + j, run[:, j])
     if s.all_seeds:
@@ -578,7 +391,7 @@ def match(found_theta: Tensor, found: Tensor, sibling: Tensor, valid: Tensor, b:
     closest (answer, sibling) pair first (squared joint distance, modulo 2π for angular joints, prismatic ones in
     reaches), then the closest of the rest, each answer and each valid sibling once. ``[B, S]`` bool."""
     bsz, slots = valid.shape
-    d = angular_difference(found_theta[:, :, None], sibling[:, None], b.angular) / b.colscale
+    d = joint_difference(found_theta[:, :, None], sibling[:, None], b.angular) / b.colscale
     gap = torch.where(found[:, :, None] & valid[:, None], (d * d).sum(-1), math.inf)
     claimed = torch.zeros_like(valid)
     rows = torch.arange(bsz, device=valid.device)
@@ -608,7 +421,7 @@ def seeds_at(c: Candidates, rows: Tensor, lo: int, hi: int, goal, mask, partial,
         need = [int(r) for r in rows.tolist() if int(r) not in cache]
         if need:
             idx = torch.tensor(need, device=rows.device)
-            rank = ranked(c.feat[idx], t.feature, c.full[idx])[:, :count]
+            rank = nearest(c.feat[idx], t.feature, count, c.full[idx])[0]
             for r, line in zip(need, rank):
                 cache[r] = line
         k = torch.stack([cache[int(r)][a:z] for r in rows.tolist()])
@@ -709,43 +522,3 @@ def refine(robot, seeds: Tensor, goal, mask, partial, b: Bounds, s: IKSettings, 
     shape = (bsz, m)
     return Rows(theta.reshape(bsz, m, dof), ok.reshape(shape), steps.reshape(shape), pos_err.reshape(shape),
                 rot_err.reshape(shape))
-
-
-def angular_difference(a: Tensor, b: Tensor, angular: Tensor) -> Tensor:
-    """``a − b`` with revolute and continuous joints taken modulo 2π into ``[−π, π)``. Broadcasts."""
-    diff = a - b
-    return torch.where(angular, torch.remainder(diff + math.pi, TWO_PI) - math.pi, diff)
-
-
-def distinct(theta: Tensor, valid: Tensor, angular: Tensor, separation: float, max_solutions: int) -> tuple[Tensor, Tensor]:
-    """The valid candidates, in candidate order, that differ from every answer kept before them by more than
-    ``separation``, at most ``max_solutions`` (S) of them.
-
-    Two candidates are one solution when every joint differs by at most ``separation`` (modulo 2π for angular
-    joints: the same arm configuration). Converged answers of one branch agree far below the separation, so comparing
-    with the kept answers alone gives what comparing with every earlier valid candidate would, in ``M·S`` comparisons
-    instead of ``M²``. Returns ``(index [B, S], kept [B, S])`` into the candidate axis (invalid slots index 0).
-    """
-    b, m, dof = theta.shape
-    s = max_solutions
-    index = torch.zeros(b, s, dtype=torch.long, device=theta.device)
-    kept = torch.zeros(b, s, dtype=torch.bool, device=theta.device)
-    if b == 0 or m == 0:
-        return index, kept
-    # Only the valid candidates can be kept: compact them to the front (stable), then take them in order.
-    front = torch.sort((~valid).to(torch.uint8), dim=1, stable=True).indices
-    width = int(valid.sum(-1).max())
-    answers = torch.zeros(b, s, dof, dtype=theta.dtype, device=theta.device)
-    filled = torch.zeros(b, dtype=torch.long, device=theta.device)
-    rows = torch.arange(b, device=theta.device)
-    for j in range(width):
-        col = front[:, j]
-        cand = theta[rows, col]  # [B, dof]
-        gap = angular_difference(cand[:, None, :], answers, angular).abs().amax(dim=-1)  # [B, S]
-        new = valid[rows, col] & ~((gap <= separation) & kept).any(dim=-1) & (filled < s)
-        slot = filled.clamp(max=s - 1)
-        index[rows, slot] = torch.where(new, col, index[rows, slot])
-        answers[rows, slot] = torch.where(new[:, None], cand, answers[rows, slot])
-        kept[rows, slot] = kept[rows, slot] | new
-        filled = filled + new.long()
-    return index, kept

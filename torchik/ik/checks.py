@@ -3,19 +3,20 @@ that names the function and the argument."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["RIGID_TOL", "check_mask", "check_pose_targets", "check_theta", "position_targets"]
+from torchik import _numba
+from torchik.geometry import RIGID_TOL, rigid_deviation
 
-RIGID_TOL = 1e-6
-"""Largest deviation from orthonormality (``|RᵀR − I|``) and from the last row ``0 0 0 1`` a target may have (float64;
-``100 ε`` of lower precisions when that is larger). :func:`torchik.robots.orthonormalize` repairs a rounded pose."""
+__all__ = ["RIGID_TOL", "check_mask", "check_pose_targets", "check_theta", "position_targets"]
 
 POSITION_MASK = (1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 
 
 def _rigid_tol(dtype: torch.dtype) -> float:
+    """:data:`RIGID_TOL` (float64), or ``100 ε`` of a lower precision when that is larger."""
     return max(RIGID_TOL, 100 * torch.finfo(dtype).eps)
 
 
@@ -33,48 +34,23 @@ def check_pose_targets(target: object, owner: str) -> None:
         raise ValueError(f"{owner}: target poses must have shape [..., 4, 4] (or positions [..., 3]), got {tuple(target.shape)}")
     if target.numel() == 0:
         return
-    if target.device.type == "cpu" and target.numel() <= 16 * 4096:
-        # The same tests in NumPy: a handful of torch calls on a 4x4 cost ~0.2 ms at batch 1, NumPy's a tenth.
-        _check_rigid_numpy(target.detach().numpy().reshape(-1, 4, 4), _rigid_tol(target.dtype), owner)
-        return
+    tol = _rigid_tol(target.dtype)
+    if target.device.type == "cpu" and _numba.ENV_ENABLED:
+        # The compiled check: a handful of torch calls on a 4x4 cost ~0.2 ms at batch 1, the kernel microseconds.
+        # Only a failure goes on to the torch check below, which names it.
+        from torchik.geometry import _kernels
+
+        flat = np.ascontiguousarray(target.detach().reshape(-1, 4, 4).numpy(), dtype=np.float64)
+        if _kernels.all_rigid(flat, tol):
+            return
     if not bool(torch.isfinite(target).all()):
         raise ValueError(f"{owner}: target contains NaN or inf; expected finite poses")
-    tol = _rigid_tol(target.dtype)
-    rot = target[..., :3, :3]
-    eye = torch.eye(3, dtype=target.dtype, device=target.device)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=target.dtype, device=target.device)
-    dev = (rot.transpose(-1, -2) @ rot - eye).abs().amax(dim=(-2, -1))
-    right_handed = (torch.cross(rot[..., 0], rot[..., 1], dim=-1) * rot[..., 2]).sum(-1) > 0
-    last = (target[..., 3, :] - bottom).abs().amax(dim=-1)
-    bad = (dev > tol) | ~right_handed | (last > tol)
-    if bool(bad.any()):
-        worst = float(torch.maximum(dev, last).max())
+    dev, right_handed = rigid_deviation(target)
+    if bool(((dev > tol) | ~right_handed).any()):
         raise ValueError(
             f"{owner}: target poses must be rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1) "
-            f"within {tol:g}; the worst deviates by {worst:.3g}. A rounded pose can be repaired with "
-            "torchik.robots.orthonormalize(target)"
-        )
-
-
-def _check_rigid_numpy(t, tol: float, owner: str) -> None:
-    import numpy as np
-
-    if not np.isfinite(t).all():
-        raise ValueError(f"{owner}: target contains NaN or inf; expected finite poses")
-    rot = t[:, :3, :3]
-    dev = np.abs(np.einsum("bki,bkj->bij", rot, rot) - np.eye(3)).max(axis=(1, 2))
-    a, c = rot[:, :, 0], rot[:, :, 1]
-    cross = np.stack([a[:, 1] * c[:, 2] - a[:, 2] * c[:, 1], a[:, 2] * c[:, 0] - a[:, 0] * c[:, 2],
-                      a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0]], axis=1)
-    det = np.einsum("bi,bi->b", cross, rot[:, :, 2])
-    last = np.abs(t[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
-    bad = (dev > tol) | ~(det > 0) | (last > tol)
-    if bad.any():
-        worst = float(np.maximum(dev, last).max())
-        raise ValueError(
-            f"{owner}: target poses must be rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1) "
-            f"within {tol:g}; the worst deviates by {worst:.3g}. A rounded pose can be repaired with "
-            "torchik.robots.orthonormalize(target)"
+            f"within {tol:g}; the worst deviates by {float(dev.max()):.3g}. A rounded pose can be repaired with "
+            "torchik.geometry.orthonormalize(target)"
         )
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchik.geometry import rotation_log
 from torchik.ik import _torch
 from torchik.ik.checks import check_mask, check_pose_targets, check_theta
 from torchik.ik.solution import IKSolution
@@ -44,7 +45,7 @@ def refine_pose(
         theta0: Initial joint values, broadcast against the targets. Shape ``[..., dof]``.
         target: Target poses in the base frame. Shape ``[..., 4, 4]``.
         mask: Constrained components, as in :meth:`PoseIK.solve`.
-        backend: ``"auto"``, ``"compiled"`` or ``"torch"`` (see :data:`torchik.ik.pose.BACKENDS`).
+        backend: ``"auto"``, ``"compiled"`` or ``"torch"`` (see :data:`torchik.ik.backends.BACKENDS`).
         settings: An :class:`IKSettings` (default its defaults: 12 steps, 1e-6 m, 1e-6 rad).
         **options: Settings overriding ``settings`` (``max_iter``, ``tol``, ``rot_tol``, ``damping``, ...).
 
@@ -54,7 +55,7 @@ def refine_pose(
     Raises:
         TypeError, ValueError: For bad inputs or settings (naming ``refine_pose`` and the argument).
     """
-    from torchik.ik.pose import BACKENDS, compiled_arm
+    from torchik.ik.backends import BACKENDS, compiled_arm
     from torchik import _numba
 
     owner = "refine_pose"
@@ -246,5 +247,5 @@ def _position_error(robot: Robot, theta: Tensor, goal: Tensor, orientation: Tens
     err = goal - pose[:, : robot.task_dim, 3]
     if orientation is None:
         return err, jac
-    rot = _torch.rotation_log(orientation.expand(pose.shape[0], 3, 3) @ pose[:, :3, :3].transpose(-1, -2))
+    rot = rotation_log(orientation.expand(pose.shape[0], 3, 3) @ pose[:, :3, :3].transpose(-1, -2))
     return torch.cat([err, rot], dim=-1), jac

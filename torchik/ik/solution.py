@@ -1,4 +1,4 @@
-"""``IKSolution``: what every solver of :mod:`torchik.ik` returns, every field batched."""
+"""``IKSolution``: what every solver of :mod:`torchik.ik` returns, every field batched; ``PathSolution`` for paths."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["IKSolution"]
+__all__ = ["IKSolution", "PathSolution"]
 
 
 class IKSolution(NamedTuple):
@@ -49,3 +49,7 @@ class IKSolution(NamedTuple):
         count = torch.zeros(lead, dtype=torch.long, device=like.device)
         err = like.new_zeros(lead)
         return IKSolution(like.new_zeros(*lead, dof), flag, flag, err, err, count, count)
+
+
+PathSolution = NamedTuple("PathSolution", [*IKSolution.__annotations__.items(), ("jump", Tensor)])
+PathSolution.__doc__ = """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]`` and ``jump [..., N]``."""

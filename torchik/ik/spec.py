@@ -5,27 +5,29 @@
 same steps as the same arm in metres. Tolerances are absolute (metres and radians) unless the solver is built with
 ``relative=True``, which multiplies ``tol`` by ``L``.
 
-**Error.** For a current pose ``(R, p)`` and a target ``(R*, p*)`` the error is ``e = [(p* − p) / L; log(R* Rᵀ)]``
-(base frame, rotation vector of angle in [0, π], :func:`rotation_log`). With a partial ``mask`` ``m`` (six 0/1
-entries over ``(x, y, z, rx, ry, rz)`` of the target frame) both halves are rotated into the target frame by
-``R*ᵀ`` and the free components are set to zero, in the error and in the Jacobian's rows alike; a full mask skips
-the rotation. A target is reached when the constrained position components are within ``tol`` (their norm, in
-metres) and the constrained rotation components within ``rot_tol`` (radians).
+**Error.** For a current pose ``(R, p)`` and a target ``(R*, p*)`` the error is ``e = [(p* − p) / L; log(R* Rᵀ)]`` (base
+frame, rotation vector of angle in [0, π], :func:`torchik.geometry.pose_error`). With a partial ``mask`` ``m`` (six 0/1
+entries over ``(x, y, z, rx, ry, rz)`` of the target frame) both halves are rotated into the target frame by ``R*ᵀ`` and
+the free components are set to zero, in the error and in the Jacobian's rows alike; a full mask skips the rotation. A
+target is reached when the constrained position components are within ``tol`` (their norm, in metres) and the
+constrained rotation components within ``rot_tol`` (radians).
 
 **Step** (Levenberg-Marquardt with Sugihara's damping, T. Sugihara, IEEE T-RO 27(5), 2011). With ``J`` the
 geometric Jacobian in the same scaled units (rows as the error, prismatic columns times ``L``),
 ``λ = error_damping · |e|² + damping`` and ``Δ = S Jᵀ (J Jᵀ + λ I)⁻¹ e`` (``S`` the prismatic column scale), solved
-by Cholesky of the 6×6 matrix. Then :func:`project`: continuous joints are wrapped into ``(upper − 2π, upper]``
-(``(−π, π]`` for the usual window, :meth:`torchik.robots.Robot.wrap`'s convention) and every joint is clipped to its
-limits. A Cholesky failure or a non-finite step ends the seed as failed.
+by Cholesky of the 6×6 matrix. Then :func:`torchik.geometry.project`: continuous joints are wrapped into
+``(upper − 2π, upper]`` (:func:`torchik.geometry.wrap`; ``(−π, π]`` for the usual window, the convention of
+:meth:`torchik.robots.Robot.wrap` and of every joint difference) and every joint is clipped to its limits. A
+Cholesky failure or a non-finite step ends the seed as failed.
 
 **Give-up rule** (``stall=True`` in :meth:`PoseIK.solve`, off in :func:`refine_pose`): after step ``k``
 (``k > stall_window``), with ``s_i`` the squared scaled errors, a seed is given up when
 ``min(s_{k−W+1..k}) > stall_factor · min(s_{0..k−W})``. A seed also ends after ``max_iter`` steps.
 
-**Seed order** of a target ``T``, from the solver's tables (:func:`seed_tables`), one list for every backend:
+**Seed order** of a target ``T``, from the solver's tables (:func:`torchik.ik.tables.seed_tables`), one list for
+every backend:
 
-1. The ``top_seeds`` prototypes nearest to ``T``'s feature (:func:`torchik.data.pose_feature` with ``L``; the
+1. The ``top_seeds`` prototypes nearest to ``T``'s feature (:func:`torchik.geometry.pose_feature` with ``L``; the
    position part alone for a target with a free rotation component), exact squared Euclidean distance, ties to the
    lower index. Each candidate ``k`` becomes ``θ_k + seed_map_k e_k`` (its local linear model's correction, with
    ``e_k`` the error from its stored pose to ``T``, masked as above), and the candidates are ordered by the length
@@ -33,36 +35,34 @@ limits. A Cholesky failure or a non-finite step ends the seed as failed.
 2. The further prototypes in distance order, corrected the same way, up to ``max_seeds`` in all.
 3. The ``restarts`` joint vectors drawn uniformly within the limits (a fixed draw of the solver's seed).
 
-**Siblings.** Each prototype also stores the other solutions of its own pose (up to ``siblings``, one per branch),
-built on the first ``solve_all`` call, on the torch backend in float64 whatever is installed: its own θ first, then its
-ordinary seeds and its ``sibling_neighbours`` nearest prototypes' siblings refined towards its pose, distinct modulo
-2π, all with the revolute joints' limits *lifted* (each wrapped into (−π, π] like a continuous joint). Each sibling
-is then moved *into the limits*: a revolute joint outside its limits moves by −2π, else +2π, where that lands inside.
-It is kept when no joint then lies more than ``sibling_margin`` beyond its limits, with its own ``seed_map``.
+**Siblings.** Each prototype also has the other solutions of its own pose (up to ``siblings``, one per branch;
+:func:`torchik.ik.tables.sibling_table`), built on first use, on the torch backend in float64 whatever is installed:
+its own θ and its first ``max(all_seeds, 32)`` ordinary seeds refined towards its pose, then twice its
+``sibling_neighbours`` nearest prototypes' siblings refined towards its pose too, distinct modulo 2π
+(``separation``), all with the revolute joints' limits *lifted* (each wrapped into (−π, π] like a continuous joint).
+Each sibling is then moved *into the limits*: a revolute joint outside its limits moves by −2π, else +2π, where that
+lands inside. It is kept when no joint then lies more than ``sibling_margin`` beyond its limits.
 
-**solve_all** takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the
-other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct
-answers found so far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints,
-prismatic joints in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once;
-only the unmatched siblings are refined (the others lie on branches already solved). Then come the first
-``all_seeds`` seeds of the ordinary order, projected. A sibling refined is first continued along the way from its
-prototype's pose to the target with the limits lifted (``stages`` intermediate poses at ``h / (stages + 1)``,
-position linear and rotation about one axis, ``stage_iter`` plain LM steps at each). Every seed, in this order, is
-skipped when it starts within ``skip_radius`` of an answer found; otherwise it is refined with the limits lifted and
-moved into the limits. A converged answer distinct from those found (``separation``) is added to them, inside the
-limits or not (a branch that leaves the limits at the target is solved too: later sources need not try it again);
-it is a solution when it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or,
-for a full-pose target, once ``branches`` answers are found (inside the limits or not: a pose has no more), or once
-``fail_streak`` seeds after the first source's have failed to converge in a row while the answers found are even
-in number (an odd count is not all of them).
-Continuation (off by default) follows a branch where one step from a prototype 0.3 m away would jump to another; the
-lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
+**solve_all** takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the other.
+The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
+far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints, prismatic joints
+in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once; only the unmatched
+siblings are refined (the others lie on branches already solved). Then come the first ``all_seeds`` seeds of the
+ordinary order, projected. Every seed, in this order, is skipped when it starts within ``skip_radius`` of an answer
+found (every joint, modulo 2π for angular joints); otherwise it is refined with the limits lifted and moved into the
+limits. A converged answer distinct from those found (``separation``) is added to them, inside the limits or not (a
+branch that leaves the limits at the target is solved too: later sources need not try it again); it is a solution when
+it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or, for a full-pose target, once
+``branches`` answers are found (inside the limits or not: a pose has no more), or once ``fail_streak`` seeds after the
+first source's have failed to converge in a row while the answers found are even in number (an odd count is not all of
+them). The lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
 
-Every seed is projected first. :meth:`PoseIK.solve` answers with the first seed, in this order, that converges;
-when none does, with the first seed's last iterate. Targets farther from the base than ``L`` cannot be reached:
-they answer with the projected first seed, unrefined. :meth:`PoseIK.solve_all` returns the distinct solutions in
-the order found (:func:`torchik.ik._torch.distinct`). A backend may refine several seeds of
-a target at once, as long as its answer is the one of this order.
+Every seed of the ordinary order is projected first (a sibling starts as stored). :meth:`PoseIK.solve` answers with the
+first seed, in this order, that converges; when none does, with the first seed's last iterate. Targets farther from the
+base than ``L`` cannot be reached: they answer with the projected first seed, unrefined (``solve_all``: with none).
+:meth:`PoseIK.solve_all` returns the solutions in the order found, each distinct from the answers found before it by the
+``separation`` rule above. A backend may refine several seeds of a target at once, as long as its answer is the one of
+this order.
 """
 
 from __future__ import annotations
@@ -82,8 +82,7 @@ def default_prototypes(dof: int) -> int:
 
 
 _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "restarts": 0, "all_seeds": 0, "siblings": 1,
-         "sibling_sources": 0, "sibling_neighbours": 0, "stages": 0, "stage_iter": 1, "fail_streak": 0, "branches": 0,
-         "posture_steps": 0}
+         "sibling_sources": 0, "sibling_neighbours": 0, "fail_streak": 0, "branches": 0, "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
                  "sibling_margin")
@@ -111,8 +110,8 @@ class IKSettings:
             PUMA pose with θ1 9 mrad from its limit: 1 in 1000).
         all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings (UR5 / PUMA, 300 poses:
             recall 99.1 / 98.0 % with none, 99.3 / 98.2 % with 4).
-        siblings: S, the sibling slots stored per prototype: the other solutions of the prototype's own pose
-            (:func:`torchik.ik._torch.sibling_table`), one per branch.
+        siblings: S, the sibling slots per prototype: the other solutions of the prototype's own pose
+            (:func:`torchik.ik.tables.sibling_table`), one per branch.
         sibling_sources: The nearest prototypes whose siblings seed ``solve_all``, at most ``top_seeds`` (UR5 / PUMA,
             300 poses, recall: 97.1 / 98.0 % with 4, 99.3 / 98.2 % with 8; each later source refines only the
             siblings left unmatched, 1-2 on average).
@@ -121,10 +120,6 @@ class IKSettings:
             moved by 2π into the limits where that lands inside, no joint lies more than this (rad or m) beyond its
             limits. Near a limit the target's branch can be one that the prototype has just beyond it (PUMA,
             ``solve_all`` recall: 95 % within the limits alone, 98 % with 0.5).
-        stages: Intermediate poses between a source prototype's pose and the target along which each sibling is
-            continued (``solve_all``). 0: each sibling is refined towards the target directly (UR5 / PUMA, 300 poses,
-            recall 99.0 / 98.2 % at 0, 99.3 / 98.2 % at 1, which costs 15 / 10 % more time).
-        stage_iter: LM steps per intermediate pose.
         fail_streak: ``solve_all`` stops once this many seeds after the first source fail to converge in a row
             while the answers found (inside the limits or not) are even in number (0: never; full-pose targets
             only: a partial one has a continuum of solutions, not branches). A generic pose of a 6R arm has an even
@@ -170,8 +165,6 @@ class IKSettings:
     sibling_sources: int = 8
     sibling_neighbours: int = 8
     sibling_margin: float = 0.5
-    stages: int = 0
-    stage_iter: int = 2
     fail_streak: int = 6
     branches: int = 0
     skip_radius: float = 0.2

@@ -1,8 +1,7 @@
-"""The Lightning layer: data module, task, callbacks and CLI around torchik's pure-torch local models.
+"""The Lightning layer: data module, task, callbacks and the LightningCLI around torchik's pure-torch local models.
 
 Nothing below ``torchik.lightning`` imports it; ``import torchik.models`` stays free of Lightning. The names
-below are loaded on first use (PEP 562), so that importing a light submodule such as
-:mod:`torchik.lightning.commands` (``torchik --help``) does not import Lightning.
+below are loaded on first use (PEP 562), so that ``import torchik.lightning`` does not import Lightning.
 """
 
 from __future__ import annotations

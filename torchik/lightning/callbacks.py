@@ -14,6 +14,8 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor
 
+from torchik._io import atomic_write
+
 __all__ = ["MSECurveCallback", "FigureCallback", "TimingCallback"]
 
 
@@ -116,7 +118,7 @@ class FigureCallback(pl.Callback):
         if not logged and trainer.log_dir is not None:
             self.path = Path(trainer.log_dir) / (self.tag.replace("/", "_") + ".png")
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            figure.savefig(self.path, dpi=100)
+            atomic_write(self.path, lambda f: figure.savefig(f, format="png", dpi=100))
 
 
 def _scatter_figure(theta, pred):

@@ -1,5 +1,5 @@
-"""``torchik fit | validate | test | predict``: the LightningCLI over :class:`LocalModelTask` and
-:class:`IKDataModule`.
+"""The LightningCLI over :class:`LocalModelTask` and :class:`IKDataModule`, which ``torchik fit | validate | test |
+predict`` runs (:mod:`torchik.cli.lightning`).
 
 The hyper-parameters live in YAML (``configs/<robot>/<model>.yaml``)::
 
@@ -21,23 +21,19 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
-from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.cli import LightningCLI
 
 from torchik.lightning.callbacks import FigureCallback, MSECurveCallback, TimingCallback
-from torchik.lightning.commands import SUBCOMMANDS
 from torchik.lightning.datamodule import IKDataModule
 from torchik.lightning.task import LocalModelTask
 
-__all__ = ["TorchikCLI", "main", "SUBCOMMANDS"]
-
+__all__ = ["TorchikCLI", "check_checkpoint", "quiet_framework", "trainer_defaults"]
 
 
 def trainer_defaults() -> dict[str, Any]:
@@ -142,36 +138,3 @@ def quiet_framework() -> Iterator[None]:
         finally:
             for logger, level in zip(loggers, levels):
                 logger.setLevel(level)
-
-
-def main(argv: list[str]) -> int:
-    """Run ``fit``, ``validate``, ``test`` or ``predict`` with the LightningCLI.
-
-    Args:
-        argv: Command-line arguments starting with the subcommand, e.g.
-            ``["fit", "--config", "configs/planar2r/rbfn.yaml"]``.
-
-    Returns:
-        The exit status: 0 on success, 2 on a bad argument or value (one ``torchik: error: ...`` line on
-        stderr, no traceback; jsonargparse's own errors print the usage first).
-    """
-    try:
-        with quiet_framework():
-            TorchikCLI(list(argv))
-    except SystemExit as exc:
-        if exc.code is None or isinstance(exc.code, int):
-            return int(exc.code or 0)
-        print(exc.code, file=sys.stderr)
-        return 1
-    except (ValueError, TypeError, MisconfigurationException) as exc:
-        # torchik raises ValueError/TypeError only for user mistakes (unknown robot, bad hyper-parameter,
-        # bad checkpoint path); Lightning raises MisconfigurationException for impossible trainer settings
-        # (negative max_epochs, an accelerator the machine lacks).
-        message = " ".join(str(exc).split()) or type(exc).__name__
-        print(f"torchik: error: {message}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -1,39 +1,32 @@
 """The study's cache of fitted fit points: one file ``cache/<model>/<key>.pt`` per fit point, written
-atomically (:func:`atomic_save`), read back only when its key (:func:`cell_meta`: cache version, seed, runs,
-hyper-parameters, variants, split sizes and, for a sampled data set, its fingerprint) matches the current
-run (:func:`load_cell`), so a killed study resumes where it stopped.
+atomically (:func:`torchik._io.write_torch`), read back only when its key (:func:`cell_meta`: cache version,
+seed, runs, hyper-parameters, variants, split sizes and, for a sampled data set, its fingerprint) matches the
+current run (:func:`load_cell`), so a killed study resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import fields
 from pathlib import Path
 
 import torch
 
+from torchik._io import write_torch
 from torchik.study.config import StudyConfig
 from torchik.study.grids import FitPoint
 from torchik.study.records import CellResult, Splits
 
-__all__ = ["CACHE_VERSION", "atomic_save", "save_cell", "load_cell", "cell_meta"]
+__all__ = ["CACHE_VERSION", "save_cell", "load_cell", "cell_meta"]
 
 #: Bump when the cache layout or the meaning of a cached number changes.
 CACHE_VERSION = 2
 
 
-def atomic_save(obj, path: Path) -> None:
-    """``torch.save(obj, path)`` through a temporary file and a rename, so ``path`` is never half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def save_cell(cell: CellResult, meta: dict, path: Path) -> None:
-    """Write one fitted fit point and its cache key ``meta`` to ``path``."""
-    atomic_save({**{f.name: getattr(cell, f.name) for f in fields(cell)}, "meta": meta}, path)
+    """Write one fitted fit point and its cache key ``meta`` to ``path`` (atomically; its folder is created)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_torch(path, {**{f.name: getattr(cell, f.name) for f in fields(cell)}, "meta": meta})
 
 
 _FIELDS = frozenset(f.name for f in fields(CellResult)) | {"meta"}

@@ -16,7 +16,7 @@ __all__ = ["StudyConfig", "derive_seed", "MAX_SEED"]
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Settings of one study run (see :func:`torchik.study.main` for the command line).
+    """Settings of one study run (see :mod:`torchik.cli.study` for the command line).
 
     ``robot`` is a built-in name or a URDF path. A robot without the study's grid data set (any URDF, or a
     built-in with another ``end_link``) gets ``samples`` joint vectors drawn uniformly in ``joint_ranges``

@@ -12,11 +12,11 @@ matplotlib is imported lazily, with the Agg backend, so importing this module do
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import torch
 
+from torchik._io import atomic_write
 from torchik.study import reference
 from torchik.study.grid_figures import plot_grid
 from torchik.study.records import StudyResult
@@ -48,10 +48,7 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
         # and a tight bounding box at save so that no label is clipped.
         fig.subplots_adjust(**{"left": 0.12, "right": 0.97, "bottom": 0.12, "top": 0.9, "wspace": 0.35,
                                "hspace": 0.35, **spacing})
-        path = figdir / f"{name}.png"
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-        fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
-        os.replace(tmp, path)
+        atomic_write(figdir / f"{name}.png", lambda f: fig.savefig(f, format="png", dpi=DPI, bbox_inches="tight"))
         figs[name] = fig
 
     for name, sel in {**selections, **result.tuned_selections}.items():

@@ -1,8 +1,8 @@
 """The values ``torchik study``'s command line offers, importable without torch, so that ``torchik study
 --help`` lists them in a fraction of a second.
 
-Each duplicates the source it names (a test checks that they agree): the heavy modules own the values, this
-one only spells them for the parser.
+Each but :data:`MAX_SEED` duplicates the source it names (a test checks that they agree): the heavy modules own
+the values, this one only spells them for the parser. :data:`MAX_SEED` lives here.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ BUILTIN_ROBOTS: tuple[str, ...] = ("planar2r", "puma560", "hp6")
 #: :data:`torchik.study.backends.BACKENDS`.
 BACKENDS: tuple[str, ...] = ("local", "ray")
 
-#: Largest study seed (torch generators take 64-bit seeds; the study keeps them non-negative).
+#: Largest seed of the study and of every command's ``--seed`` (:func:`torchik.cli.common.seed`): torch generators
+#: take 64-bit seeds; torchik keeps them non-negative.
 MAX_SEED = 2**63 - 1
 
 #: :data:`torchik.study.backends.CONNECT_TIMEOUT`: seconds a Ray cluster named by ``--address`` has to answer.

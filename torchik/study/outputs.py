@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 import shutil
 import tempfile
 from pathlib import Path
 
+from torchik._io import write_json
 from torchik.study.cache import CACHE_VERSION
 from torchik.study.config import StudyConfig
 
@@ -133,9 +133,7 @@ def claim(root: Path, settings: dict, *, overwrite: bool = False) -> None:
                 elif target.exists() or target.is_symlink():
                     target.unlink()
     root.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(settings, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_json(path, settings)
 
 
 def writable_dir(path, option: str = "--out") -> Path:

@@ -8,37 +8,23 @@ what the bandwidth costs the LWR, and the study's known issues where they concer
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from torchik._io import write_json, write_text
 from torchik.study import reference, registry
 from torchik.study.compare import KINDS, measured_rows
 from torchik.study.diagnostics import format_e as _e
 from torchik.study.figures import write_figures, write_tensorboard
 from torchik.study.records import StudyResult
 
-__all__ = ["write_outputs", "write_json", "render_markdown", "verdict", "REPRODUCED_BAND"]
+__all__ = ["write_outputs", "render_markdown", "verdict", "REPRODUCED_BAND"]
 
 #: The band of ours / the study's test MS inside which a model's published figure counts as reproduced: a factor
 #: of 10 either way (the report discusses every gap outside it).
 REPRODUCED_BAND = (0.1, 10.0)
-
-
-def write_json(obj, path: Path) -> None:
-    """Write JSON atomically (tmp file + rename)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-
-
-def _write_text(text: str, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------------------------------ markdown
@@ -577,8 +563,8 @@ def write_outputs(root: Path, result: StudyResult, *, status: Callable[[str], No
     """Write ``results.json``, ``report.md`` and, as ``result`` asks, the figures and TensorBoard event files
     under ``root``; ``status`` (if given) is called with one line before and after the figures and the events."""
     say = status or (lambda line: None)
-    write_json(result.summary, root / "results.json")
-    _write_text(render_markdown(result.summary), root / "report.md")
+    write_json(root / "results.json", result.summary)
+    write_text(root / "report.md", render_markdown(result.summary))
     figs = {}
     if result.figures:
         say(f"writing the figures to {root / 'figures'}")

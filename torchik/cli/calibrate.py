@@ -9,32 +9,26 @@ The measurement file holds one sample per row: joint readings and the measured e
 :mod:`torchik.calibration.io`). A seeded ``--holdout`` fraction is kept out of the fit and reported. The summary
 fits on one screen: errors of the nominal URDF, the geometric identification and the full calibration, the
 residual model, the largest corrections. Every argument or value error ends in one ``torchik: error: ...`` line on
-stderr and exit status 2.
+stderr and exit status 2, Ctrl-C in one ``torchik: interrupted`` line and exit status 130.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-from torchik._flags import flag_message
+from torchik.cli.common import Parser, run, seed
 
+__all__ = ["build_parser", "main"]
+
+#: Flags that pass a library argument of the same name (``--end-link``: ``end_link``), named so in errors.
 _LIBRARY_FLAGS = ("--base-link", "--end-link")
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        raise _UsageError(f"{self.prog}: {message}")
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> Parser:
     """The ``torchik calibrate`` argument parser."""
-    p = _Parser(prog="torchik calibrate", description="Identify the arm as it is from measured poses "
+    p = Parser(prog="torchik calibrate", description="Identify the arm as it is from measured poses "
                 "(geometric corrections and a learned residual) and save the calibrated robot.")
     p.add_argument("--robot", required=True, help="nominal URDF file or built-in robot name")
     p.add_argument("--data", required=True, help="measurements, .csv or .npz (see torchik.calibration.io)")
@@ -44,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--holdout", type=float, default=0.2, help="fraction held out and reported (default 0.2)")
     p.add_argument("--residual", choices=("auto", "none"), default="auto",
                    help="learned residual: auto (chosen on a validation split, kept if it helps) or none")
-    p.add_argument("--seed", type=int, default=0, help="seed of the splits and the residual (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the splits and the residual (default 0)")
     p.add_argument("--urdf", default=None, help="also write the corrected URDF (the geometric part) here")
     p.add_argument("--figure", default=None, help="also write the error-over-workspace figure (PNG) here")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
@@ -52,14 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from torchik._io import check_output_path
     from torchik.calibration import calibrate, read_measurements
-    from torchik.ik.pose import check_output_path
     from torchik.robots import load_robot
 
     if not 0.0 <= args.holdout < 1.0:
         raise ValueError(f"--holdout must be in [0, 1), got {args.holdout}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
     outputs = [check_output_path(args.out, args.overwrite, "torchik calibrate --out")]
     for flag, value in (("--urdf", args.urdf), ("--figure", args.figure)):
         if value is not None:
@@ -80,13 +72,14 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``torchik calibrate`` (arguments after ``calibrate``)."""
-    try:
-        args = build_parser().parse_args(sys.argv[2:] if argv is None else list(argv))
-        return _run(args)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    except (_UsageError, ValueError, TypeError, OSError) as exc:
-        print(f"torchik: error: {flag_message(exc, _LIBRARY_FLAGS)}", file=sys.stderr)
-        return 2
+def main(argv: Sequence[str]) -> int:
+    """Entry point of ``torchik calibrate``.
+
+    Args:
+        argv: The arguments after ``calibrate``.
+
+    Returns:
+        0 on success, 2 on an argument or value error (one ``torchik: error: ...`` line on stderr), 130 after
+        Ctrl-C.
+    """
+    return run(lambda: _run(build_parser().parse_args(list(argv))), _LIBRARY_FLAGS)

@@ -8,38 +8,29 @@ Example::
 It prints the held-out success rate (poses from uniform joint samples the fit never saw, counted as solved
 when forward kinematics of the answer is within the tolerances and the answer within the joint limits),
 the tolerances and the timings. Every argument or value error ends in one ``torchik: error: ...`` line on
-stderr and exit status 2.
+stderr and exit status 2, Ctrl-C in one ``torchik: interrupted`` line and exit status 130 (nothing is saved).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
 import time
-from pathlib import Path
+from collections.abc import Sequence
 
-from torchik._flags import flag_message
+from torchik.cli.common import MAX_SEED, Parser, UsageError, run, seed
 
-_MAX_SEED = 2**63 - 1
+__all__ = ["build_parser", "main"]
+
 #: Flags that pass a library argument of the same name (``--end-link``: ``end_link``), named so in errors.
 _LIBRARY_FLAGS = ("--base-link", "--end-link")
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse would print the usage and exit; one line is the promise
-        raise _UsageError(f"{self.prog}: {message}")
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> Parser:
     """The ``torchik ik`` argument parser."""
-    parser = _Parser(prog="torchik ik", description="Pose inverse kinematics for serial arms.")
-    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=_Parser)
+    parser = Parser(prog="torchik ik", description="Pose inverse kinematics for serial arms.")
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     fit = sub.add_parser("fit", help="fit a PoseIK solver, report its held-out success and save it",
         description="Fit a PoseIK solver for a URDF or built-in robot, report its held-out success and warm timings, "
         "and save it (PoseIK.load reads the file).")
@@ -48,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--end-link", default=None, help="end-effector link (default: the chain's only leaf)")
     fit.add_argument("--task", choices=("pose", "position"), default="pose", help="target kind (default pose)")
     fit.add_argument("--samples", type=int, default=None, help="joint samples for the seed model (default: auto)")
-    fit.add_argument("--seed", type=int, default=0, help="seed of the samples and the seed model (default 0)")
+    fit.add_argument("--seed", type=seed, default=0, help="seed of the samples and the seed model (default 0)")
     fit.add_argument("--test", type=int, default=1000, help="held-out poses to test on (default 1000)")
     fit.add_argument("--out", required=True, help="file to save the solver to (PoseIK.load reads it)")
     fit.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
@@ -59,16 +50,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check_args(args: argparse.Namespace) -> None:
     if args.samples is not None and args.samples < 1:
-        raise _UsageError(f"--samples: must be >= 1, got {args.samples}")
-    if not 0 <= args.seed <= _MAX_SEED:
-        raise _UsageError(f"--seed: must be in [0, 2**63 - 1], got {args.seed}")
+        raise UsageError(f"--samples: must be >= 1, got {args.samples}")
     if not 1 <= args.test <= 1_000_000:
-        raise _UsageError(f"--test: must be in [1, 1000000], got {args.test}")
+        raise UsageError(f"--test: must be in [1, 1000000], got {args.test}")
 
 
 def _reached(robot, theta, target, tol: float, rot_tol: float):
     """Independent check of an answer: forward kinematics within the tolerances and joints within limits."""
-    from torchik.ik._torch import rotation_log
+    from torchik.geometry import rotation_log
 
     pose = robot.fk_pose(theta)
     if target.shape[-1] == 4:
@@ -84,15 +73,12 @@ def _reached(robot, theta, target, tol: float, rot_tol: float):
 def _run_fit(args: argparse.Namespace) -> int:
     import torch
 
+    from torchik._io import check_output_path
     from torchik.data import make_dataset
     from torchik.ik import PoseIK
-    from torchik.ik.pose import check_output_path
     from torchik.robots import load_robot
 
-    try:
-        out = check_output_path(args.out, args.overwrite, "--out")
-    except ValueError as err:
-        raise _UsageError(str(err)) from None
+    out = check_output_path(args.out, args.overwrite, "--out")
     robot = load_robot(args.robot, base_link=args.base_link, end_link=args.end_link)
     # IK steps are a few dozen operations on tiny tensors: a second intra-op thread only adds synchronisation
     # (measured on a loaded 2-core machine: a batch-1 iiwa solve took 150 ms with two threads, 7 ms with one).
@@ -100,7 +86,7 @@ def _run_fit(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     solver = PoseIK(robot, samples=args.samples, seed=args.seed, backend=args.backend).fit()
     fit_s = time.perf_counter() - start
-    theta = make_dataset(robot, sampling="joint", n=args.test, seed=(args.seed + 1) % (_MAX_SEED + 1)).theta
+    theta = make_dataset(robot, sampling="joint", n=args.test, seed=(args.seed + 1) % (MAX_SEED + 1)).theta
     target = robot.fk_pose(theta) if args.task == "pose" else robot.fk(theta)
     print("compiling or loading the IK kernels (the first run on a machine compiles them: about a minute) ...",
           file=sys.stderr, flush=True)
@@ -123,7 +109,8 @@ def _run_fit(args: argparse.Namespace) -> int:
     print(f"robot {robot.name} ({robot.dof} joints, end link {robot.end_link}), task {args.task}")
     print(f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s; backend {args.backend}")
     tolerances = f"{tol:g} m" + (f", {s.rot_tol:g} rad" if args.task == "pose" else "")
-    print(f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, within limits)")
+    print(f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, "
+          "within limits)")
     print(
         f"solve (warm, one thread): {batch_us:.0f} us/query at batch {args.test}, "
         f"{statistics.median(single) * 1e6:.0f} us median at batch 1 (warm-up and compilation: {warm_s:.1f} s)"
@@ -132,22 +119,20 @@ def _run_fit(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: Sequence[str]) -> int:
     """Entry point of ``torchik ik``.
 
     Args:
-        argv: Arguments after ``ik`` (``["fit", "--robot", ...]``); None reads ``sys.argv[2:]``.
+        argv: The arguments after ``ik`` (``["fit", "--robot", ...]``).
 
     Returns:
-        0 on success, 2 on an argument or value error (one ``torchik: error: ...`` line on stderr).
+        0 on success, 2 on an argument or value error (one ``torchik: error: ...`` line on stderr), 130 after
+        Ctrl-C.
     """
-    try:
-        args = build_parser().parse_args(sys.argv[2:] if argv is None else list(argv))
-        _check_args(args)
-        return _run_fit(args)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    except (_UsageError, ValueError, TypeError, OSError) as exc:
-        # torchik raises ValueError/TypeError only for user mistakes (a bad URDF, end link or sample count).
-        print(f"torchik: error: {flag_message(exc, _LIBRARY_FLAGS)}", file=sys.stderr)
-        return 2
+    return run(lambda: _main(list(argv)), _LIBRARY_FLAGS)
+
+
+def _main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    _check_args(args)
+    return _run_fit(args)

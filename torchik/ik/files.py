@@ -1,0 +1,194 @@
+"""Solver files of :class:`~torchik.ik.PoseIK`: the format, the chain a solver was fitted for, digests, save and load.
+
+A file (``torch.save`` of a dict, read back with ``weights_only=True``) holds the format name (:data:`FORMAT`), the
+robot's name, the chain description (:func:`chain_description`) and the seed tables (:data:`TABLES`), each with a
+SHA-256 digest, and the settings, seed, prototypes and samples of the solver. :func:`load` checks every part and
+refuses a file fitted for another chain, naming what differs.
+
+Formats: ``torchik.PoseIK/3`` (written) holds the tables that ``fit`` builds. ``torchik.PoseIK/2`` (read) also held the
+sibling table, built by the first ``solve_all`` or ``near`` call, and its seed maps (``sibling_map``, never read): its
+digests are checked over everything it holds, ``sibling_map`` is then dropped and the sibling table kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchik._io import check_output_path, write_torch
+from torchik.ik.spec import IKSettings
+from torchik.robots import Robot
+
+__all__ = ["FORMAT", "TABLES", "Saved", "chain_description", "chain_difference", "digest", "load", "save"]
+
+FORMAT = "torchik.PoseIK/3"
+"""The format :func:`save` writes."""
+TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts")
+"""The seed tables a file holds (the fields of :class:`torchik.ik._torch.Tables` that ``fit`` builds)."""
+
+_FORMAT_2 = "torchik.PoseIK/2"
+_SIBLINGS_2 = ("sibling", "sibling_ok", "sibling_map")
+
+
+class Saved(NamedTuple):
+    """What a solver file holds besides its chain: the solver's state.
+
+    Attributes:
+        tables: :data:`TABLES` by name (float64 or int64 CPU tensors).
+        settings: The solver's settings.
+        seed: The solver's seed.
+        prototypes: The ``prototypes`` argument (None: the default).
+        samples: The ``samples`` argument (None: the default).
+        siblings: The sibling table ``(sibling [Q, S, dof], sibling_ok [Q, S])`` of a ``/2`` file that had one built,
+            else None.
+    """
+
+    tables: dict
+    settings: IKSettings
+    seed: int
+    prototypes: int | None
+    samples: int | None
+    siblings: tuple[Tensor, Tensor] | None = None
+
+
+def chain_description(robot: Robot) -> dict:
+    """What a saved solver must match: joint types, names, axes, origins, limits and the end links."""
+    origins, joint, axis, prismatic = robot.serial_chain_arrays()
+    return {
+        "joint_names": list(robot.joint_names),
+        "joint_types": list(robot.joint_types),
+        "origins": torch.from_numpy(np.array(origins)),
+        "steps": torch.from_numpy(np.array(joint)),
+        "axes": torch.from_numpy(np.array(axis)),
+        "limits": robot.joint_limits.detach().to(device="cpu", dtype=torch.float64).clone(),
+        "base_link": getattr(robot, "base_link", None),
+        "end_link": getattr(robot, "end_link", None),
+    }
+
+
+def digest(items: dict) -> str:
+    """SHA-256 of a dict of tensors and plain values, in key order (dtype, shape and bytes of each tensor)."""
+    h = hashlib.sha256()
+    for key in sorted(items):
+        value = items[key]
+        h.update(key.encode())
+        if isinstance(value, Tensor):
+            h.update(str(value.dtype).encode() + str(tuple(value.shape)).encode())
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+        else:
+            h.update(repr(value).encode())
+    return h.hexdigest()
+
+
+def chain_difference(saved: dict, robot: Robot) -> str | None:
+    """What differs between a saved chain description and ``robot`` (None when they match)."""
+    now = chain_description(robot)
+    if saved["joint_types"] != now["joint_types"]:
+        return f"joint types {saved['joint_types']} != {now['joint_types']}"
+    if saved["joint_names"] != now["joint_names"]:
+        return f"joint names {saved['joint_names']} != {now['joint_names']}"
+    for key, what in (("steps", "chain structure (fixed and moving joints)"), ("axes", "joint axes"),
+                      ("origins", "joint origins"), ("limits", "joint limits")):
+        a, b = saved[key], now[key]
+        if a.shape != b.shape:
+            return f"{what}: shape {tuple(a.shape)} != {tuple(b.shape)}"
+        gap = float((a.double() - b.double()).abs().max()) if a.numel() else 0.0
+        if gap > 1e-12:
+            return f"{what} differ by up to {gap:.3g}"
+    for key in ("base_link", "end_link"):
+        if saved.get(key) is not None and now.get(key) is not None and saved[key] != now[key]:
+            return f"{key} {saved[key]!r} != {now[key]!r}"
+    return None
+
+
+def save(path: str | os.PathLike, robot: Robot, state: Saved, *, overwrite: bool, owner: str = "PoseIK.save") -> None:
+    """Write ``state`` of a solver fitted for ``robot`` (the geometric chain) to ``path`` atomically.
+
+    Raises:
+        ValueError: For a directory, a missing folder, an existing file without ``overwrite``, or an unwritable
+            location.
+    """
+    target = check_output_path(path, overwrite, owner)
+    tensors = {n: state.tables[n].detach().cpu() for n in TABLES}
+    chain = chain_description(robot)
+    write_torch(target, {
+        "format": FORMAT,
+        "robot": robot.name,
+        "chain": chain,
+        "chain_digest": digest(chain),
+        "tensors": tensors,
+        "tensor_digest": digest(tensors),
+        "settings": state.settings.to_dict(),
+        "seed": state.seed,
+        "prototypes": state.prototypes,
+        "samples": state.samples,
+    }, owner=owner)
+
+
+def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> Saved:
+    """Read and check a solver file written for ``robot`` (the geometric chain); see the module's formats.
+
+    Raises:
+        ValueError: If the file is unreadable, not a saved solver, of an unknown format, corrupted (digest mismatch,
+            missing or malformed fields, non-finite tensors, inconsistent shapes) or fitted for another chain (the
+            message names what differs).
+    """
+    where = str(path)
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # missing file, not a torch file, a pickle that needs code, a truncated file
+        raise ValueError(f"{owner}: cannot read a saved solver from {where!r}: {err}") from err
+    if not isinstance(state, dict) or not str(state.get("format", "")).startswith("torchik."):
+        raise ValueError(f"{owner}: {where!r} is not a solver written by PoseIK.save")
+    if state["format"] not in (FORMAT, _FORMAT_2):
+        raise ValueError(
+            f"{owner}: {where!r} has format {state['format']!r}; this torchik reads {FORMAT!r} and {_FORMAT_2!r}. "
+            "Fit the solver again (PoseIK(robot).fit().save(path) or torchik ik fit)"
+        )
+    for key, kind in (("chain", dict), ("tensors", dict), ("settings", dict), ("chain_digest", str),
+                      ("tensor_digest", str), ("seed", int)):
+        if not isinstance(state.get(key), kind):
+            raise ValueError(f"{owner}: {where!r} is corrupted: field {key!r} is missing or not a {kind.__name__}")
+    chain, tensors = state["chain"], state["tensors"]
+    if digest(chain) != state["chain_digest"] or digest(tensors) != state["tensor_digest"]:
+        raise ValueError(f"{owner}: {where!r} is corrupted: its digest does not match its contents")
+    names = TABLES + (_SIBLINGS_2 if state["format"] == _FORMAT_2 else ())
+    missing = [n for n in names if not isinstance(tensors.get(n), Tensor)]
+    if missing:
+        raise ValueError(f"{owner}: {where!r} is corrupted: tensors {missing} are missing")
+    for n in names:
+        if tensors[n].is_floating_point() and not bool(torch.isfinite(tensors[n]).all()):
+            raise ValueError(f"{owner}: {where!r} is corrupted: tensor {n!r} has NaN or inf")
+    diff = chain_difference(chain, robot)
+    if diff is not None:
+        raise ValueError(f"{owner}: {where!r} was fitted for another arm ({state.get('robot')!r}) than {robot.name!r}: {diff}")
+    try:
+        settings = IKSettings(**state["settings"])
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{owner}: {where!r} has invalid settings: {err}") from err
+    if not _shapes_ok(tensors, robot.dof):
+        raise ValueError(f"{owner}: {where!r} is corrupted: its tables have inconsistent shapes")
+    siblings = None
+    if state["format"] == _FORMAT_2:
+        sibling, ok = tensors["sibling"], tensors["sibling_ok"]
+        q = tensors["theta"].shape[0]
+        if not (sibling.ndim == 3 and sibling.shape[::2] == (q, robot.dof) and ok.shape == sibling.shape[:2]
+                and ok.dtype == torch.bool):
+            raise ValueError(f"{owner}: {where!r} is corrupted: its sibling table has inconsistent shapes")
+        siblings = (sibling, ok) if sibling.shape[1] else None
+    return Saved({n: tensors[n] for n in TABLES}, settings, state["seed"], state.get("prototypes"),
+                 state.get("samples"), siblings)
+
+
+def _shapes_ok(t: dict, dof: int) -> bool:
+    q = t["feature"].shape[0]
+    return (
+        t["feature"].shape == (q, 9) and t["theta"].shape == (q, dof) and t["pose"].shape == (q, 3, 4)
+        and t["rank_map"].shape == (q, dof, 6) and t["seed_map"].shape == (q, dof, 6) and t["restarts"].ndim == 2
+        and t["restarts"].shape[1] == dof and t["start"].ndim == 1 and t["centres"].shape == (t["start"].shape[0] - 1, 9)
+    )
