@@ -71,6 +71,7 @@ nav:
       - Robots and data sets: guides/robots.md
       - Pose IK: guides/pose-ik.md
       - IK in motion: guides/ik-in-motion.md
+      - Collision-aware IK: guides/collision.md
       - Calibration: guides/calibration.md
       - The study on Ray: guides/ray.md
       - Benchmarks: guides/benchmarks.md

@@ -2,7 +2,8 @@
 
 An API page of a module that this checkout does not have (``torchik.calibration`` before it lands) is dropped
 from the files and from the navigation, so the strict build neither fails on it nor references a module that
-does not exist. After the build, the docstrings' Sphinx roles become links into the API reference.
+does not exist. After the build, the docstrings' Sphinx roles become links into the API reference (plain code in
+the search index).
 """
 
 from __future__ import annotations
@@ -91,3 +92,15 @@ def on_post_build(config):
         new = _ROLE.sub(link, html)
         if new != html:
             page.write_text(new, encoding="utf-8")
+    # The search index holds the pages' text too (its previews show it): the roles become plain code there.
+    index = site / "search" / "search_index.json"
+    if index.is_file():
+        text = index.read_text(encoding="utf-8")
+
+        def code(m: re.Match) -> str:
+            tilde, name, call = m.groups()
+            return f"<code>{(name.rsplit('.', 1)[-1] if tilde else name) + (call or '')}</code>"
+
+        new = _ROLE.sub(code, text)
+        if new != text:
+            index.write_text(new, encoding="utf-8")

@@ -8,9 +8,13 @@ below the base and two boxes, on random configurations within the limits:
   against a Python loop of ``coal.collide`` calls; the ratio is coal's time per configuration over torchik's;
 * sound: no configuration that coal finds in collision is called free (Pinocchio places the meshes with its own
   kinematics, an independent check of the link frames too);
-* tight: the share of the configurations that coal finds free with a 2 cm security margin that torchik calls free.
+* tight: the share of the configurations that coal finds free with a 2 cm security margin that torchik calls free;
+* collision-free IK: on the Panda with the floor and ten boxes (:data:`BOXES_10`), ``PoseIK(robot, collision=model)``
+  ``.solve(T, scene=scene)`` at batch 1000 on one thread beside plain ``solve`` in the same run (fastest of
+  :data:`PASSES` alternating passes), on targets made from configurations that coal finds free; the answers are
+  checked with coal (reach the target and free), and the plain answers that coal finds in collision are counted.
 
-Usage: ``python scripts/bench_collision.py [--configs 10000] [--out benchmarks/bench_collision.json]``
+Usage: ``python scripts/bench_collision.py [--configs 10000] [--ik-targets 1000] [--out benchmarks/bench_collision.json]``
 (needs ``pip install coal pin``; Pinocchio is optional, the coal loop always runs).
 """
 
@@ -45,6 +49,14 @@ BOXES = [
     (np.array([0.3, 0.3, 0.4]), _pose(np.eye(3), [0.5, 0.2, 0.2])),
     (np.array([0.2, 0.6, 0.1]), _pose(np.array([[0.8, -0.6, 0], [0.6, 0.8, 0], [0, 0, 1]]), [-0.3, -0.4, 0.5])),
 ]
+
+
+BOXES_10 = [(np.array([0.12, 0.12, 0.12]), _pose(np.eye(3), p)) for p in (
+    [0.45, 0.3, 0.3], [0.45, -0.3, 0.5], [-0.4, 0.35, 0.4], [-0.35, -0.35, 0.25], [0.0, 0.5, 0.7],
+    [0.0, -0.5, 0.15], [0.6, 0.0, 0.8], [-0.6, 0.0, 0.6], [0.3, 0.45, 0.9], [-0.3, -0.45, 0.85])]
+"""Ten 12 cm boxes around the Panda (the IK benchmark's scene, with the floor)."""
+PASSES = 3
+IK_ROBOT = "panda"
 
 
 def _configs(robot, n, seed):
@@ -155,9 +167,59 @@ def run(name, configs, seed):
     return row
 
 
+def ik_run(name, targets, seed):
+    """Collision-free IK against plain ``solve`` on ``name`` with the floor and :data:`BOXES_10` (see the module)."""
+    import coal
+
+    from tests.test_collision_coal import CoalWorld
+    from torchik.collision import CollisionModel, Scene
+    from torchik.ik import PoseIK
+    from torchik.robots import load_robot
+
+    urdf, srdf, end = ROBOTS[name]
+    robot = load_robot(DATA / urdf, end_link=end)
+    model = CollisionModel.from_urdf(robot, DATA / urdf, package_dirs=[DATA], srdf=DATA / srdf)
+    scene = Scene().add_halfspace([0.0, 0.0, 1.0], FLOOR)
+    for size, pose in BOXES_10:
+        scene.add_box(size, torch.as_tensor(pose))
+    world = CoalWorld(robot, model, DATA / urdf)
+    world.obstacles = [(coal.Halfspace(np.array([0.0, 0.0, 1.0]), FLOOR), np.eye(4))]
+    world.obstacles += [(coal.Box(*size), pose) for size, pose in BOXES_10]
+    theta = _configs(robot, 4 * (targets + 200), seed + 1)
+    theta = theta[torch.from_numpy(~world.collide(theta, 0.0))][: targets + 200]
+    warm, goal = robot.fk_pose(theta[:200]), robot.fk_pose(theta[200:])
+    start = time.perf_counter()
+    plain = PoseIK(robot, seed=0).fit()
+    solver = PoseIK(robot, seed=0, collision=model).fit()
+    solver._ensure_siblings()  # the sibling table (built on first use of solve_all / near / a scene)
+    setup_s = time.perf_counter() - start
+    plain.solve(warm)
+    solver.solve(warm, scene=scene)
+    best = {"plain": np.inf, "scene": np.inf}
+    for _ in range(PASSES):
+        for key, call in (("plain", lambda g: plain.solve(g)), ("scene", lambda g: solver.solve(g, scene=scene))):
+            start = time.perf_counter()
+            answers = [call(chunk) for chunk in goal.split(BATCH)]
+            best[key] = min(best[key], (time.perf_counter() - start) / len(goal) * 1e6)
+            if key == "plain":
+                before = answers
+            else:
+                after = answers
+    t_plain = torch.cat([a.theta for a in before])
+    sol_theta = torch.cat([a.theta for a in after])
+    reached = torch.cat([(a.pos_err <= solver.settings.tol) & (a.rot_err <= solver.settings.rot_tol) for a in after])
+    coal_free = reached.numpy() & ~world.collide(sol_theta, 0.0)
+    return {"robot": name, "boxes": len(BOXES_10), "targets": len(goal), "batch": BATCH, "setup_s": round(setup_s, 1),
+            "plain_us": best["plain"], "collision_free_us": best["scene"],
+            "coal_free_share": float(coal_free.mean()),
+            "called_free_share": float(torch.cat([a.converged for a in after]).double().mean()),
+            "plain_colliding": int(world.collide(t_plain, 0.0).sum()), "target_us": 300.0, "goal_us": 143.0}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", type=int, default=10000)
+    parser.add_argument("--ik-targets", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "bench_collision.json"))
     args = parser.parse_args()
@@ -175,8 +237,14 @@ def main() -> None:
               f"{r.get('speedup_vs_pinocchio', float('nan')):6.1f} {r['coal_loop_us']:12.2f} "
               f"{r['speedup_vs_coal_loop']:6.1f} {r['coal_collisions']:9d} {r['missed']:6d} {r['free_2cm']:8d} "
               f"{r['free_2cm_called_free']:11.4f}")
+    ik = ik_run(IK_ROBOT, args.ik_targets, args.seed)
+    print(f"\ncollision-free IK, {ik['robot']}, floor + {ik['boxes']} boxes, batch {BATCH}, one thread, "
+          f"{ik['targets']} targets from coal-free configurations:")
+    print(f"{'plain us':>9} {'scene us':>9} {'coal-free':>9} {'called free':>11} {'plain colliding':>15}")
+    print(f"{ik['plain_us']:9.1f} {ik['collision_free_us']:9.1f} {ik['coal_free_share']:9.4f} "
+          f"{ik['called_free_share']:11.4f} {ik['plain_colliding']:>10d}/{ik['targets']}")
     write_json(args.out, {"torch": torch.__version__, "threads": 1, "batch": BATCH, "floor": FLOOR,
-                          "target_speedup": 20.0, "rows": rows})
+                          "target_speedup": 20.0, "rows": rows, "ik": ik})
     print(f"wrote {args.out}")
 
 

@@ -399,8 +399,8 @@ def _writers(cal, nominal, theta, poses):
     return {
         "export_urdf": ("cal.urdf", lambda p: cal.export_urdf(p, overwrite=True)),
         "save": ("cal.pt", lambda p: cal.save(p, overwrite=True)),
-        "measurements.csv": ("m.csv", lambda p: write_measurements(p, nominal, theta, poses)),
-        "measurements.npz": ("m.npz", lambda p: write_measurements(p, nominal, theta, poses)),
+        "measurements.csv": ("m.csv", lambda p: write_measurements(p, nominal, theta, poses, overwrite=True)),
+        "measurements.npz": ("m.npz", lambda p: write_measurements(p, nominal, theta, poses, overwrite=True)),
         "figure": ("errors.png", lambda p: cal.report.figure(p)),
     }
 

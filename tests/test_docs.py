@@ -1,4 +1,5 @@
-"""The documentation site builds with ``mkdocs build --strict`` (any warning fails) and documents every public name.
+"""The documentation site builds with ``mkdocs build --strict`` (any warning fails) and documents every public name,
+and every ``python`` block of the guides runs as written.
 
 The build runs the venv's MkDocs (the ``docs`` extra) in a subprocess on a temporary output folder, so the
 work tree is left alone; mkdocstrings reads torchik's docstrings from this checkout.
@@ -18,9 +19,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-pytest.importorskip("mkdocs", reason="needs the docs extra: pip install -e '.[docs]'")
-pytest.importorskip("material", reason="needs the docs extra: pip install -e '.[docs]'")
-pytest.importorskip("mkdocstrings_handlers.python", reason="needs the docs extra: pip install -e '.[docs]'")
 
 #: Modules whose ``__all__`` the API reference documents, and the page that does.
 API_PAGES = {
@@ -46,6 +44,8 @@ DIARY = ("an hour earlier", "lead's measurement", "last session", "earlier round
 
 
 def build(out: Path) -> Path:
+    for module in ("mkdocs", "material", "mkdocstrings_handlers.python"):
+        pytest.importorskip(module, reason="needs the docs extra: pip install -e '.[docs]'")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1", "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file",
                            str(ROOT / "mkdocs.yml"), "--site-dir", str(out)],
@@ -122,3 +122,60 @@ def test_sphinx_roles_become_links(site):
     leftovers = [p.name for p in site.rglob("*.html") if re.search(r":(class|func|meth|mod):<code>", p.read_text("utf-8"))]
     assert not leftovers, leftovers
     assert re.search(r'<a href="[^"]*#torchik\.[\w.]+"><code>', html)
+    index = (site / "search" / "search_index.json").read_text(encoding="utf-8")
+    assert not re.search(r":(class|func|meth|mod|data|attr|obj|exc):<code>", index)   # the search previews too
+
+
+# ------------------------------------------------------------------------------------------ the guides' code blocks
+GUIDES = ROOT / "docs" / "guides"
+#: Pages whose blocks another test runs (tests/test_examples.py runs models.md as one session), or that another
+#: helper is writing.
+RUN_ELSEWHERE = {"models.md", "collision.md"}
+#: Each page's blocks run at small sizes, like the README's (tests/test_examples.py): a 256-prototype seed model
+#: (the default 2048 makes the first ``solve_all`` or ``near`` build a sibling table for 20 s) and studies without
+#: figures and TensorBoard (the study's tests check those). Every other line runs as written.
+SMALL = {
+    "pose-ik.md": {"PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)"},
+    "ik-in-motion.md": {"PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)"},
+    "calibration.md": {"PoseIK(cal)": "PoseIK(cal, prototypes=256)"},
+    "study.md": {"quick=True,": "quick=True, figures=False, tensorboard=False,"},
+    "ray.md": {"quick=True)": "quick=True, figures=False, tensorboard=False)"},
+}
+
+
+def python_blocks(page: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", page.read_text(encoding="utf-8"), re.S)
+
+
+def guide_pages() -> list[str]:
+    return sorted(p.name for p in GUIDES.glob("*.md") if python_blocks(p) and p.name not in RUN_ELSEWHERE)
+
+
+def test_small_sizes_apply_once():
+    for page, swaps in SMALL.items():
+        code = "\n".join(python_blocks(GUIDES / page))
+        for text in swaps:
+            assert code.count(text) == 1, (page, text)
+
+
+def test_every_guide_with_code_is_run():
+    assert {"pose-ik.md", "ik-in-motion.md", "robots.md", "calibration.md", "study.md", "ray.md"} <= set(guide_pages())
+
+
+@pytest.mark.parametrize("page", [pytest.param(p, marks=pytest.mark.xdist_group("ray")) if p == "ray.md" else p
+                                  for p in guide_pages()])   # with the other Ray tests: one Ray instance at a time
+def test_guide_blocks_run_as_written(page, tmp_path):
+    """A page's blocks, in order, in one interpreter (one namespace: a block may use what an earlier one made), from
+    an empty working directory (the examples name the shipped arms, never a path into the repository)."""
+    if page == "ray.md":
+        if importlib.util.find_spec("ray") is None:  # never import ray here: it reads the loopback switch once
+            pytest.skip("needs the ray extra")
+    code = "\n".join(python_blocks(GUIDES / page))
+    for text, small in SMALL.get(page, {}).items():
+        code = code.replace(text, small)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"docs/guides/{page}'s python blocks failed:\n{log}"
+    assert "Warning" not in log, f"docs/guides/{page}'s python blocks warn:\n{log}"

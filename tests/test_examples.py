@@ -46,8 +46,14 @@ def run_example(name: str, *args: str, timeout: float = 300) -> str:
 
 def test_every_example_has_a_test():
     tested = {"model_in_torch_module.py", "sweep.py", "study_on_ray.py", "pose_ik_urdf.py", "ik_path.py",
-              "hybrid_ik.py", "calibration.py"}
+              "hybrid_ik.py", "calibration.py", "collision_ik.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_collision_ik_example():
+    out = run_example("collision_ik.py", "--targets", "40", "--prototypes", "512")
+    found = re.search(r"solve\(T, scene=scene\):\s+(\d+)/40 reach the target collision-free", out)
+    assert found and int(found.group(1)) >= 39, out
 
 
 def test_calibration_example():

@@ -177,11 +177,11 @@ def test_solver_follows_input_device(device):
     _, target = _random_poses(robot, 5, seed=17)
     for dtype in (torch.float32, torch.float64):
         sol = solver.solve(target.to(device, dtype))
-        assert all(f.device.type == device.type for f in sol)
+        assert all(f.device.type == device.type for f in sol if f is not None)  # clearance: None
         assert sol.theta.dtype == dtype and sol.pos_err.dtype == dtype
         assert sol.converged.float().mean() >= 0.8
         all_ = solver.solve_all(target.to(device, dtype), max_solutions=4)
-        assert all(f.device.type == device.type for f in all_)
+        assert all(f.device.type == device.type for f in all_ if f is not None)
 
 
 def _ur5_with_continuous_joints(tmp_path):

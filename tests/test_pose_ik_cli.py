@@ -30,7 +30,7 @@ def test_ik_fit_prints_success_tolerances_timings_and_saves(tmp_path, capsys):
 @pytest.mark.parametrize(
     "args, match",
     [
-        (["fit", "--robot", "nowhere.urdf", "--out", "{tmp}/a.pt"], "neither a built-in"),
+        (["fit", "--robot", "nowhere.urdf", "--out", "{tmp}/a.pt"], "neither a shipped robot"),
         (["fit", "--robot", UR5, "--samples", "0", "--out", "{tmp}/a.pt"], "--samples"),
         (["fit", "--robot", UR5, "--samples", "ten", "--out", "{tmp}/a.pt"], "invalid int"),
         (["fit", "--robot", UR5, "--seed", str(2**70), "--out", "{tmp}/a.pt"], "--seed"),

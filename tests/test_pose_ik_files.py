@@ -10,6 +10,7 @@ import torch
 from torchik import _numba
 from torchik.data import make_dataset
 from torchik.ik import PoseIK
+from torchik.ik.files import _state_digest
 from torchik.robots import load_robot
 
 URDF = Path(__file__).resolve().parents[1] / "urdf"
@@ -67,11 +68,13 @@ def test_corrupted_files_are_refused(saved, tmp_path, damage):
     elif damage == "list":
         state["tensors"] = [1, 2, 3]
         match = "'tensors' is missing or not a dict"
-    elif damage == "extra_setting":
+    elif damage == "extra_setting":  # digested again: the settings are checked on their own too
         state["settings"]["warp_speed"] = 9
+        state["state_digest"] = _state_digest(state)
         match = "invalid settings"
     elif damage == "bad_setting":
         state["settings"]["max_iter"] = -3
+        state["state_digest"] = _state_digest(state)
         match = "invalid settings"
     else:
         state["format"] = "torchik.PoseIK/1"
@@ -115,7 +118,7 @@ def _format_2(state, sibling, sibling_ok):
 
 def test_a_format_2_file_loads_without_its_dead_field(saved, tmp_path):
     """A /2 file (sibling table and ``sibling_map`` saved) loads: the same answers as the solver it was saved from,
-    its sibling table kept; saved again it is a /3 file without the sibling fields."""
+    its sibling table kept; saved again it is a /4 file without the sibling fields."""
     robot, _, path = saved
     solver = PoseIK.load(path, robot)
     _, target = _poses(robot, 6, seed=70)
@@ -132,7 +135,7 @@ def test_a_format_2_file_loads_without_its_dead_field(saved, tmp_path):
     assert torch.equal(loaded.solve(target).theta, solver.solve(target).theta)
     loaded.save(tmp_path / "v3.pt")
     state = _state(tmp_path / "v3.pt")
-    assert state["format"] == "torchik.PoseIK/3"
+    assert state["format"] == "torchik.PoseIK/4"
     assert not {"sibling", "sibling_ok", "sibling_map"} & set(state["tensors"])
     # a /2 file whose sibling table was never built loads too, and builds it on first use
     empty = _format_2(_state(path), sibling[:, :0], sibling_ok[:, :0])

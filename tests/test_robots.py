@@ -179,8 +179,8 @@ def test_load_from_path_and_end_link(tmp_path):
 
 
 def test_unknown_robot_lists_builtins():
-    with pytest.raises(ValueError, match="planar2r.*puma560.*hp6"):
-        load_robot("ur5")
+    with pytest.raises(ValueError, match="planar2r.*puma560.*hp6.*ur5.*iiwa14"):
+        load_robot("ur10")
 
 
 def test_malformed_urdf_names_file(tmp_path):

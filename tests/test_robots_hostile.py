@@ -126,7 +126,7 @@ def test_load_robot_bad_arguments(kwargs, error, message):
 def test_load_robot_bad_name_type():
     with pytest.raises(TypeError, match="name_or_path"):
         load_robot(3)
-    with pytest.raises(ValueError, match="neither a built-in"):
+    with pytest.raises(ValueError, match="neither a shipped robot"):
         load_robot("no/such/file.urdf")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from torch import Tensor
 
 from torchik._io import check_output_path, write_bytes, write_torch
 from torchik.calibration.chain import ChainModel
-from torchik.calibration.files import FORMAT, VERSION, read_state, residual_from_state, residual_state
+from torchik.calibration.files import FORMAT, VERSION, digest, read_state, residual_from_state, residual_state
 from torchik.calibration.identify import fit_geometric, Problem, structure
 from torchik.calibration.report import CalibrationReport
 from torchik.calibration.residual import JointResidual
@@ -29,7 +30,12 @@ from torchik.models.base import LocalModel
 from torchik.robots import Robot, robot_from_urdf_text
 from torchik.robots.urdf import set_joint_origins
 
-__all__ = ["CalibratedRobot", "calibrate", "load_calibration", "update"]
+__all__ = ["CalibratedRobot", "PLAUSIBLE_POSITION", "PLAUSIBLE_ROTATION", "calibrate", "load_calibration", "update"]
+
+PLAUSIBLE_POSITION = 1e-3
+"""Median position residual (m) after identification above which the poses cannot come from the arm calibrated."""
+PLAUSIBLE_ROTATION = math.radians(1.0)
+"""Median rotation residual (rad) after identification above which the poses cannot come from the arm."""
 
 
 class CalibratedRobot(Robot):
@@ -133,17 +139,24 @@ class CalibratedRobot(Robot):
             ValueError: If ``path`` exists and ``overwrite`` is False, its folder does not exist, or the file cannot
                 be written.
         """
+        from torchik.ik.files import chain_description
+
         owner = "CalibratedRobot.save"
         target = check_output_path(path, overwrite, owner)
         residual = None if self.residual is None else residual_state(self.residual, self._state["residual_options"])
+        nominal = robot_from_urdf_text(self.nominal_urdf, self.urdf_path, base_link=self.base_link,
+                                       end_link=self.end_link, task_dim=self.task_dim)
         state = {
             "format": FORMAT, "version": VERSION, "name": self.name, "label": str(self.urdf_path),
             "base_link": self.base_link, "end_link": self.end_link, "task_dim": self.task_dim,
             "nominal_urdf": self.nominal_urdf.decode("utf-8"), "urdf": self.urdf_text.decode("utf-8"),
+            "nominal_chain": chain_description(nominal),
             "residual": residual,
             "state": {k: v for k, v in self._state.items() if k != "residual_options"},
             "report": None if self.report is None else self.report.to_dict(),
         }
+        state = _compact(state)
+        state["digest"] = digest(state)
         return write_torch(target, state, owner=owner)
 
     # ------------------------------------------------------------------ updates
@@ -152,27 +165,104 @@ class CalibratedRobot(Robot):
         return update(self, theta, poses, **options)
 
 
+def _compact(value):
+    """``value`` with every tensor a contiguous CPU copy of its own (``torch.save`` writes a view's whole storage)."""
+    if isinstance(value, dict):
+        return {k: _compact(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_compact(v) for v in value)
+    if isinstance(value, Tensor):
+        return value.detach().cpu().contiguous().clone()
+    return value
+
+
 def load_calibration(path: str | os.PathLike, *, dtype: torch.dtype = torch.float64,
                      device: torch.device | str = "cpu") -> CalibratedRobot:
     """Read a calibration written by :meth:`CalibratedRobot.save` (``torch.load(weights_only=True)``: no code runs).
 
+    Every part is checked (:mod:`torchik.calibration.files`): the format, version, fields and digest; that the nominal
+    URDF is the chain recorded; that the corrected URDF reproduces the identified parameters; and that the loaded
+    robot reproduces the stored errors on the stored measurements. A file loads as it was saved or not at all.
+
     Raises:
-        ValueError: If the file is missing, not a torchik calibration, or of a newer format.
+        ValueError: If the file is missing, not a torchik calibration, of another format version, corrupted or
+            edited (the message says what does not match).
     """
-    state = read_state(path)
+    where = os.fspath(path)
+    state = read_state(where)
     label = Path(state["label"])
-    urdf = state["urdf"].encode("utf-8")
-    geometric = robot_from_urdf_text(urdf, label, base_link=state["base_link"], end_link=state["end_link"],
-                                     task_dim=state["task_dim"], dtype=dtype, device=device)
-    geometric.name = state["name"]
     inner = dict(state["state"])
+    try:
+        nominal_text, urdf = state["nominal_urdf"].encode("utf-8"), state["urdf"].encode("utf-8")
+        nominal = robot_from_urdf_text(nominal_text, label, base_link=state["base_link"], end_link=state["end_link"],
+                                       task_dim=state["task_dim"])
+        geometric = robot_from_urdf_text(urdf, label, base_link=state["base_link"], end_link=state["end_link"],
+                                         task_dim=state["task_dim"])
+    except (ValueError, TypeError, UnicodeError) as err:
+        raise ValueError(f"load_calibration: {where!r} is corrupted: its URDF text does not load: {err}") from None
+    _check_loaded(where, state, nominal, geometric, inner)
+    geometric.name = nominal.name = state["name"]
     residual = None
     if state["residual"] is not None:
-        residual = residual_from_state(state["residual"], geometric.joint_types)
+        residual = residual_from_state(state["residual"], geometric.joint_types, where)
         inner["residual_options"] = state["residual"]["options"]
-    report = None if state["report"] is None else CalibrationReport.from_dict(state["report"])
-    return CalibratedRobot(geometric, residual=residual, nominal_urdf=state["nominal_urdf"].encode("utf-8"),
-                           urdf_text=urdf, state=inner, report=report)
+    try:
+        report = None if state["report"] is None else CalibrationReport.from_dict(state["report"])
+    except (TypeError, KeyError, AttributeError) as err:
+        raise ValueError(f"load_calibration: {where!r} is corrupted: its report does not load: {err}") from None
+    out = CalibratedRobot(geometric, residual=residual, nominal_urdf=nominal_text, urdf_text=urdf, state=inner,
+                          report=report)
+    if report is not None and "train/calibrated" in report.errors:
+        pos, rot = _errors(out, inner["theta"], inner["poses"], inner["full"])
+        kept_pos, kept_rot = (np.asarray(a) for a in report.errors["train/calibrated"])
+        same = pos.shape == kept_pos.shape and np.allclose(pos, kept_pos, rtol=1e-6, atol=1e-12)
+        same = same and (not inner["full"] or np.allclose(rot, kept_rot, rtol=1e-6, atol=1e-12))
+        if not same:
+            raise ValueError(f"load_calibration: {where!r} is corrupted or was edited: the loaded robot does not "
+                             "reproduce the errors it recorded on its stored measurements")
+    if dtype != torch.float64 or torch.device(device) != torch.device("cpu"):
+        out = CalibratedRobot(geometric.to(dtype=dtype, device=device), residual=residual, nominal_urdf=nominal_text,
+                              urdf_text=urdf, state=inner, report=report)
+    return out
+
+
+def _check_loaded(where: str, state: dict, nominal: Robot, geometric: Robot, inner: dict) -> None:
+    """The nominal chain, the corrected URDF and the fit's state of a file agree with one another."""
+    from torchik.ik.files import chain_difference
+
+    try:
+        diff = chain_difference(state["nominal_chain"], nominal)
+    except (KeyError, TypeError, RuntimeError) as err:
+        diff = f"its nominal chain record is malformed ({err})"
+    if diff is not None:
+        raise ValueError(f"load_calibration: {where!r} is corrupted or was edited: its nominal URDF is not the chain "
+                         f"it records ({diff})")
+    if geometric.joint_names != nominal.joint_names or geometric.joint_types != nominal.joint_types:
+        raise ValueError(f"load_calibration: {where!r} is corrupted or was edited: its corrected URDF has joints "
+                         f"{geometric.joint_names}, its nominal URDF {nominal.joint_names}")
+    model = ChainModel(nominal)
+    n, dof = inner["theta"].shape[0] if inner["theta"].ndim == 2 else -1, nominal.dof
+    shapes = {
+        "p": (inner["p"], (model.n_params,)), "values": (inner["values"], (model.n_params,)),
+        "identifiability": (inner["identifiability"], (model.n_params,)), "theta": (inner["theta"], (n, dof)),
+        "poses": (inner["poses"], (n, 4, 4)),
+    }
+    wrong = [k for k, (t, shape) in shapes.items() if tuple(t.shape) != shape or t.dtype != torch.float64]
+    basis = inner["basis"]
+    if basis.ndim != 2 or basis.shape[0] != model.n_params or basis.dtype != torch.float64:
+        wrong.append("basis")
+    if len(inner["names"]) != model.n_params:
+        wrong.append("names")
+    if wrong or n < 1:
+        raise ValueError(f"load_calibration: {where!r} is corrupted: fields {wrong or ['theta']} of its state do not "
+                         f"fit its nominal chain ({model.n_params} parameters, {dof} joints)")
+    if not all(bool(torch.isfinite(t).all()) for t, _ in shapes.values()):
+        raise ValueError(f"load_calibration: {where!r} is corrupted: its state holds NaN or inf")
+    th = inner["theta"][:64]
+    gap = float((geometric.fk_pose(th) - model.forward(th, inner["p"][None])[0])[:, :3].abs().max())
+    if not gap <= 1e-9 * max(1.0, float(nominal.reach)):
+        raise ValueError(f"load_calibration: {where!r} is corrupted or was edited: its corrected URDF does not "
+                         f"reproduce the identified parameters (poses differ by {gap:.3g} m)")
 
 
 # ---------------------------------------------------------------------------------------------------- validation
@@ -195,8 +285,15 @@ def _check_data(robot: Robot, theta: object, poses: object, owner: str) -> tuple
             raise TypeError(f"{owner}: {name} must be a torch.Tensor, got {type(value).__name__}")
         if not value.is_floating_point():
             raise TypeError(f"{owner}: {name} must be a floating-point tensor, got {value.dtype}")
-    theta = theta.detach().to(dtype=torch.float64, device="cpu")
-    poses = poses.detach().to(dtype=torch.float64, device="cpu")
+        if value.device.type == "meta":
+            raise ValueError(f"{owner}: {name} is on the 'meta' device, which holds shapes but no values; pass the "
+                             "measured values (a CPU or CUDA tensor)")
+    try:
+        theta = theta.detach().to(dtype=torch.float64, device="cpu")
+        poses = poses.detach().to(dtype=torch.float64, device="cpu")
+    except (RuntimeError, NotImplementedError) as err:
+        raise ValueError(f"{owner}: theta and poses must be readable on the CPU (calibration runs there): "
+                         f"{' '.join(str(err).split())}") from None
     if theta.ndim != 2 or theta.shape[1] != robot.dof:
         raise ValueError(f"{owner}: theta must have shape [N, {robot.dof}] (joint readings), got {tuple(theta.shape)}")
     full = poses.ndim == 3 and poses.shape[1:] == (4, 4)
@@ -209,11 +306,14 @@ def _check_data(robot: Robot, theta: object, poses: object, owner: str) -> tuple
         raise ValueError(
             f"{owner}: theta has {theta.shape[0]} samples but poses has {poses.shape[0]}; one pose per reading"
         )
+    if theta.shape[0] == 0:
+        raise ValueError(f"{owner}: theta and poses hold no samples (0 rows); pass at least one measurement")
     for name, value in (("theta", theta), ("poses", poses)):
         bad = ~torch.isfinite(value.reshape(value.shape[0], -1)).all(-1)
         if bool(bad.any()):
             rows = torch.nonzero(bad)[:5, 0].tolist()
             raise ValueError(f"{owner}: {name} contains NaN or inf (samples {rows}...); remove those samples")
+    _check_scale(robot, poses[:, :3, 3] if full else poses, owner)
     if full:
         bad = ~is_rigid(poses)
         if bool(bad.any()):
@@ -237,6 +337,30 @@ def _check_data(robot: Robot, theta: object, poses: object, owner: str) -> tuple
     if not full:
         poses = _embed(poses)
     return theta, poses, full
+
+
+def _check_scale(robot: Robot, positions: Tensor, owner: str) -> None:
+    """Refuse positions ``[N, 3]`` farther from the base than the arm reaches (1.5 times the sum of its link
+    lengths, plus 0.1 m for a tool), naming the unit they look like: the first of centimetres and millimetres that
+    brings all within reach and their median above a fifth of the reach."""
+    reach = float(robot.reach)
+    limit = 1.5 * reach + 0.1
+    dist = positions.norm(dim=-1)
+    far = dist > limit
+    if not bool(far.any()):
+        return
+    top, median = float(dist.max()), float(dist.median())
+    for unit, scale in (("centimetres", 1e2), ("millimetres", 1e3)):
+        if top / scale <= limit and median / scale >= 0.2 * reach:
+            hint = f"they look like {unit} (divided by {scale:g} they lie within reach); convert them to metres"
+            break
+    else:
+        hint = "measurements must be metres in the robot's base frame"
+    raise ValueError(
+        f"{owner}: {int(far.sum())} of {positions.shape[0]} measured positions lie farther from the base than the "
+        f"arm {robot.name!r} can reach ({limit:.3g} m: 1.5 x its {reach:.3g} m of links + 0.1 m; up to {top:.4g} "
+        f"found, median {median:.4g}): {hint}"
+    )
 
 
 def _embed(positions: Tensor) -> Tensor:
@@ -280,6 +404,8 @@ def calibrate(
     rotation_weight: float | None = None,
     max_iter: int = 50,
     seed: int = 0,
+    force: bool = False,
+    progress: bool = False,
 ) -> CalibratedRobot:
     """Identify the arm from measured joint readings and end-effector poses.
 
@@ -296,14 +422,22 @@ def calibrate(
             the measured orientations).
         max_iter: Most Levenberg-Marquardt iterations.
         seed: Seed of the held-out draw, the validation split and the residual model.
+        force: Keep a calibration whose median residual on the fitted samples stays above
+            :data:`PLAUSIBLE_POSITION` (1 mm) or :data:`PLAUSIBLE_ROTATION` (1 deg), poses that cannot come from
+            this arm: with a ``RuntimeWarning`` and the report's ``warning`` (and its summary) saying so. Without
+            it such a fit is refused.
+        progress: Show the Levenberg-Marquardt iterations and the residual model search on stderr
+            (:class:`torchik._progress.Progress`: a bar on a terminal, plain lines otherwise).
 
     Returns:
         The :class:`CalibratedRobot`, with its :class:`CalibrationReport` as ``.report``.
 
     Raises:
         TypeError: For arguments of the wrong type.
-        ValueError: On NaN or inf, non-rigid poses, mismatched counts, readings outside the limits, fewer samples
-            than the identifiable parameters need, or configurations too much alike to identify them.
+        ValueError: On NaN or inf, no samples, tensors on the ``meta`` device, positions beyond the arm's reach (the
+            message names the unit they look like, e.g. millimetres), non-rigid poses, mismatched counts, readings
+            outside the limits, fewer samples than the identifiable parameters need, configurations too much alike
+            to identify them, or (without ``force``) a median residual after identification above 1 mm or 1 deg.
     """
     owner = "calibrate"
     start = time.perf_counter()
@@ -315,6 +449,9 @@ def calibrate(
         raise ValueError(f"{owner}: max_iter must be an int >= 1, got {max_iter!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"{owner}: seed must be an int >= 0, got {seed!r}")
+    for name, flag in (("force", force), ("progress", progress)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"{owner}: {name} must be a bool, got {type(flag).__name__}")
     from torchik.models import LMN
 
     if isinstance(residual, LocalModel) and not (isinstance(residual, LMN) and residual.bias):
@@ -341,7 +478,7 @@ def calibrate(
             f"{v.shape[1]} identifiable parameters; at least {need} samples are needed (twice as many equations "
             "as parameters), more for accuracy (hundreds)"
         )
-    state = fit_geometric(model, v, theta[train], poses[train], full, weight, max_iter, None, owner)
+    state = fit_geometric(model, v, theta[train], poses[train], full, weight, max_iter, None, owner, progress)
     # A direction the nominal arm hides can show on the identified one (a tool point moved off the last axis makes
     # that joint's offset visible in positions): the subspace is taken again there, and the fit continues in it.
     for _ in range(2):
@@ -349,12 +486,64 @@ def calibrate(
         if v_new.shape[1] <= v.shape[1]:
             break
         v = v_new
-        more = fit_geometric(model, v, theta[train], poses[train], full, weight, max_iter, state["p"], owner)
+        more = fit_geometric(model, v, theta[train], poses[train], full, weight, max_iter, state["p"], owner,
+                             progress)
         more["iterations"] += state["iterations"]
         more["cost"] = state["cost"] + more["cost"][1:]
         state = more
-    return _finish(nominal, text, model, v, state, theta, poses, full, weight, train, hold, residual, seed, start,
-                   owner)
+    out = _finish(nominal, text, model, v, state, theta, poses, full, weight, train, hold, residual, seed, start,
+                  owner, progress=progress)
+    return _refuse_or_warn(out, _implausible(out.report, weight), force, owner)
+
+
+def _implausible(report: CalibrationReport, weight: float) -> str | None:
+    """What makes a fit's residual on its own samples too large for the poses to come from the arm, or None."""
+    s = report.stats("train/calibrated")
+    parts = []
+    if s["median"] > PLAUSIBLE_POSITION:
+        parts.append(f"{1e3 * s['median']:.4g} mm in position")
+    if report.full_pose and weight > 0 and s["rot_median"] > PLAUSIBLE_ROTATION:
+        parts.append(f"{math.degrees(s['rot_median']):.4g} deg in rotation")
+    if not parts:
+        return None
+    return (
+        f"after identification the median residual on the {report.n_train} samples fitted is {' and '.join(parts)}, "
+        f"far above measurement noise (a calibration of the arm measured leaves less than "
+        f"{1e3 * PLAUSIBLE_POSITION:g} mm and {math.degrees(PLAUSIBLE_ROTATION):g} deg): the poses do not come from "
+        f"the arm {report.robot!r}, or its readings, units, base frame or end link are not the ones measured"
+    )
+
+
+def _worsened(before: tuple, after: tuple, n: int, full: bool, weight: float) -> str | None:
+    """What an update worsens on the stored samples beyond their noise (3 times the error before, at least the
+    plausible residual), or None."""
+    parts = []
+    checks = [("position", 0, PLAUSIBLE_POSITION, 1e3, "mm")]
+    if full and weight > 0:
+        checks.append(("rotation", 1, PLAUSIBLE_ROTATION, 180 / math.pi, "deg"))
+    for what, k, floor, scale, unit in checks:
+        b, a = float(np.median(before[k])), float(np.median(after[k]))
+        if not a <= b + max(3 * b, floor):
+            parts.append(f"{what} {scale * b:.4g} -> {scale * a:.4g} {unit}")
+    if not parts:
+        return None
+    return (
+        f"the new samples would worsen the median error on the {n} stored samples ({', '.join(parts)}), beyond what "
+        f"their noise allows (3 x the error before, and at least {1e3 * PLAUSIBLE_POSITION:g} mm or "
+        f"{math.degrees(PLAUSIBLE_ROTATION):g} deg): they do not come from the arm calibrated, or the arm changed "
+        "(then calibrate it again from new measurements)"
+    )
+
+
+def _refuse_or_warn(out: CalibratedRobot, message: str | None, force: bool, owner: str) -> CalibratedRobot:
+    if message is None:
+        return out
+    if not force:
+        raise ValueError(f"{owner}: {message}. Nothing was changed; check the data, or pass force=True "
+                         "(torchik calibrate --force) to keep the result anyway")
+    warnings.warn(f"{owner}: {message}; kept because force=True", RuntimeWarning, stacklevel=3)
+    out.report.warning = message
+    return out
 
 
 def _rotation_weight(value, nominal: Robot, owner: str) -> float:
@@ -366,7 +555,7 @@ def _rotation_weight(value, nominal: Robot, owner: str) -> float:
 
 
 def _finish(nominal, text, model, v, geo, theta, poses, full, weight, train, hold, residual, seed, start, owner,
-            previous=None) -> CalibratedRobot:
+            previous=None, progress=False) -> CalibratedRobot:
     p = geo["p"]
     th, ps = theta[train], poses[train]
     geometric, urdf = _geometric_robot(nominal, text, model, p)
@@ -377,7 +566,7 @@ def _finish(nominal, text, model, v, geo, theta, poses, full, weight, train, hol
         residual = getattr(models, previous["model"])(**previous["options"])
     if residual is not None:
         joint = JointFit(Problem(model, th, ps, full, weight), v, p, geometric)
-        res, dz, info = fit_residual(residual, joint, th, geometric.joint_types, lower, upper, seed)
+        res, dz, info = fit_residual(residual, joint, th, geometric.joint_types, lower, upper, seed, progress)
         if previous is not None and res is not None:
             info["reason"] = "refitted with the same hyper-parameters (update)"
         if dz is not None:
@@ -417,7 +606,8 @@ def _finish(nominal, text, model, v, geo, theta, poses, full, weight, train, hol
     return out
 
 
-def update(robot: CalibratedRobot, theta: Tensor, poses: Tensor, *, max_iter: int = 10) -> CalibratedRobot:
+def update(robot: CalibratedRobot, theta: Tensor, poses: Tensor, *, max_iter: int = 10,
+           force: bool = False, progress: bool = False) -> CalibratedRobot:
     """Refine a calibration with new measurements, without starting over.
 
     The new samples join the ones the calibration was fitted on (stored in it); Levenberg-Marquardt starts from
@@ -431,14 +621,29 @@ def update(robot: CalibratedRobot, theta: Tensor, poses: Tensor, *, max_iter: in
         theta: New joint readings ``[M, dof]``.
         poses: Their measured poses ``[M, 4, 4]`` (or positions ``[M, 3]``, as the calibration was fitted).
         max_iter: Most Levenberg-Marquardt iterations.
+        force: Keep an update that worsens the median error on the stored samples beyond their noise (more than 3
+            times the error before and more than 1 mm or 1 deg), or whose residual is implausible (as
+            :func:`calibrate`'s ``force``), with a ``RuntimeWarning`` and the report's ``warning``. Without it
+            such an update is refused and nothing changes.
+        progress: Show the Levenberg-Marquardt iterations on stderr (as :func:`calibrate`'s).
 
     Returns:
         A new :class:`CalibratedRobot`; ``robot`` is unchanged.
+
+    Raises:
+        TypeError: For arguments of the wrong type.
+        ValueError: For no new samples, or the new samples' faults that :func:`calibrate` refuses; for new samples
+            that worsen the fit of the stored ones beyond their noise (unless ``force``).
     """
     owner = "update"
     start = time.perf_counter()
     if not isinstance(robot, CalibratedRobot):
         raise TypeError(f"{owner}: robot must be a CalibratedRobot (from calibrate), got {type(robot).__name__}")
+    for name, flag in (("force", force), ("progress", progress)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"{owner}: {name} must be a bool, got {type(flag).__name__}")
+    if robot.dtype != torch.float64 or robot.device != torch.device("cpu"):
+        robot = robot.to(dtype=torch.float64, device="cpu")
     st = robot._state
     nominal_text = robot.nominal_urdf
     nominal = robot_from_urdf_text(nominal_text, robot.urdf_path, base_link=robot.base_link,
@@ -455,7 +660,7 @@ def update(robot: CalibratedRobot, theta: Tensor, poses: Tensor, *, max_iter: in
     all_theta = torch.cat([st["theta"], theta])
     all_poses = torch.cat([st["poses"], poses])
     v = st["basis"]
-    geo = fit_geometric(model, v, all_theta, all_poses, full, st["weight"], max_iter, st["p"], owner)
+    geo = fit_geometric(model, v, all_theta, all_poses, full, st["weight"], max_iter, st["p"], owner, progress)
     train = torch.arange(all_theta.shape[0])
     previous = None
     if robot.residual is not None:
@@ -469,4 +674,7 @@ def update(robot: CalibratedRobot, theta: Tensor, poses: Tensor, *, max_iter: in
     out.report.positions["holdout"] = poses[:, :3, 3].numpy()
     out.report.n_holdout = int(theta.shape[0])
     out.report.held_out_label = "new samples, before the update"
-    return out
+    stored = st["theta"].shape[0]
+    worse = _worsened(_errors(robot, st["theta"], st["poses"], full), _errors(out, st["theta"], st["poses"], full),
+                      stored, full, st["weight"])
+    return _refuse_or_warn(out, worse or _implausible(out.report, st["weight"]), force, owner)

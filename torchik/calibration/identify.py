@@ -16,6 +16,7 @@ import math
 import torch
 from torch import Tensor
 
+from torchik._progress import Progress
 from torchik.calibration.chain import ChainModel
 from torchik.geometry import rotation_log
 from torchik.robots import Robot
@@ -84,8 +85,10 @@ def _least_determined(model: ChainModel, v: Tensor, jac: Tensor) -> str:
     return ", ".join(model.names[i] for i in top)
 
 
-def _levenberg_marquardt(problem: Problem, v: Tensor, p0: Tensor, max_iter: int) -> tuple[Tensor, int, list[float]]:
-    """Minimise ``|r(p0 + V z)|²`` over z; returns the parameters, the iterations and the cost history."""
+def _levenberg_marquardt(problem: Problem, v: Tensor, p0: Tensor, max_iter: int,
+                         bar: Progress) -> tuple[Tensor, int, list[float]]:
+    """Minimise ``|r(p0 + V z)|²`` over z; returns the parameters, the iterations and the cost history (each
+    iteration reported to ``bar``)."""
     z = torch.zeros(v.shape[1], dtype=torch.float64)
     p = p0.clone()
     r = problem.residuals(p[None])[0]
@@ -94,6 +97,7 @@ def _levenberg_marquardt(problem: Problem, v: Tensor, p0: Tensor, max_iter: int)
     lam = 1e-6
     it = 0
     for it in range(1, max_iter + 1):
+        bar.update(1, f"cost {cost:.3g}")
         jz = problem.jacobian(p) @ v
         a = jz.T @ jz
         g = jz.T @ r
@@ -120,9 +124,10 @@ def _levenberg_marquardt(problem: Problem, v: Tensor, p0: Tensor, max_iter: int)
 
 
 def fit_geometric(model: ChainModel, v: Tensor, theta: Tensor, poses: Tensor, full: bool, weight: float,
-                   max_iter: int, p0: Tensor | None, owner: str) -> dict:
+                   max_iter: int, p0: Tensor | None, owner: str, progress: bool = False) -> dict:
     """Levenberg-Marquardt from ``p0`` (default: the nominal arm) in the subspace ``v``, after refusing data whose
-    condition number on it exceeds :data:`_MAX_CONDITION`: ``{"p", "iterations", "cost", "condition"}``."""
+    condition number on it exceeds :data:`_MAX_CONDITION`: ``{"p", "iterations", "cost", "condition"}``; its
+    iterations shown when ``progress`` (:class:`torchik._progress.Progress`)."""
     problem = Problem(model, theta, poses, full, weight)
     p_start = torch.zeros(model.n_params, dtype=torch.float64) if p0 is None else p0
     jac = problem.jacobian(p_start)
@@ -135,5 +140,6 @@ def fit_geometric(model: ChainModel, v: Tensor, theta: Tensor, poses: Tensor, fu
             f"{_MAX_CONDITION:g}); least determined: {_least_determined(model, v, jac)}. Measure configurations "
             "spread over each joint's range"
         )
-    p, iterations, history = _levenberg_marquardt(problem, v, p_start, max_iter)
+    with Progress(max_iter, f"{owner}: geometric identification", enabled=progress, unit="iteration") as bar:
+        p, iterations, history = _levenberg_marquardt(problem, v, p_start, max_iter, bar)
     return {"p": p, "iterations": iterations, "cost": history, "condition": condition}

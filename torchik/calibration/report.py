@@ -35,6 +35,8 @@ class CalibrationReport:
             [rad], NaN for positions-only data), one per sample.
         positions: Measured positions ``{"train": [N, 3], "holdout": [M, 3]}`` (for the figure).
         seconds: Wall time of the fit.
+        warning: Why the result is implausible (the poses cannot come from the arm, or an update worsened the
+            stored samples' fit), when it was kept with ``force=True``; else None.
     """
 
     robot: str
@@ -54,6 +56,7 @@ class CalibrationReport:
     positions: dict
     seconds: float
     held_out_label: str = "held-out samples"
+    warning: str | None = None
     extra: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------------ numbers
@@ -77,6 +80,8 @@ class CalibrationReport:
             f"  residual: {self.residual.get('model') or 'none'} ({self.residual.get('reason', '')})",
             "  position error [mm]        median      p95      max   | rotation median [deg]",
         ]
+        if self.warning is not None:
+            lines.insert(1, f"  WARNING, kept with force=True: {self.warning}")
         for split in ("train", "holdout"):
             for name in ("nominal", "geometric", "calibrated"):
                 s = self.stats(f"{split}/{name}")

@@ -16,6 +16,7 @@ import warnings
 import torch
 from torch import Tensor
 
+from torchik._progress import Progress
 from torchik.calibration.identify import Problem
 from torchik.calibration.residual import JointResidual, lmn_basis
 from torchik.models.base import LocalModel
@@ -98,8 +99,9 @@ def _prepared(model, theta: Tensor, joint_types, lower, upper) -> tuple[JointRes
     return res, lmn_basis(model, feats)
 
 
-def fit_residual(residual, joint: JointFit, theta, joint_types, lower, upper, seed: int):
-    """``(JointResidual or None, geometric increment Δz or None, info)``."""
+def fit_residual(residual, joint: JointFit, theta, joint_types, lower, upper, seed: int, progress: bool = False):
+    """``(JointResidual or None, geometric increment Δz or None, info)``; the ``"auto"`` search's candidates shown
+    when ``progress`` (:class:`torchik._progress.Progress`)."""
     from torchik.models import LMN
 
     n = theta.shape[0]
@@ -117,16 +119,18 @@ def fit_residual(residual, joint: JointFit, theta, joint_types, lower, upper, se
     val, fit = order[:n_val], order[n_val:]
     scores = {"none": float(joint.left(None, val, None, None).median())}
     best, best_score = None, scores["none"]
-    for q, factor in _AUTO_GRID:
-        if 2 * q * (1 + width) * len(joint_types) > fit.numel() * joint.res0.shape[1]:
-            continue
-        cand = LMN(q, width_factor=factor, seed=seed)
-        res, phi = _prepared(cand, theta[fit], joint_types, lower, upper)
-        dz, w = joint.solve(lmn_basis(cand, res.features(theta)), fit, _RIDGE)
-        score = float(joint.left(lmn_basis(cand, res.features(theta)), val, dz, w).median())
-        scores[f"LMN({q}, width_factor={factor:g})"] = score
-        if score < _MIN_GAIN * best_score:
-            best, best_score = (q, factor), score
+    with Progress(len(_AUTO_GRID), "calibrate: residual model search", enabled=progress, unit="candidate") as bar:
+        for q, factor in _AUTO_GRID:
+            bar.update(1, f"LMN({q}, width_factor={factor:g})")
+            if 2 * q * (1 + width) * len(joint_types) > fit.numel() * joint.res0.shape[1]:
+                continue
+            cand = LMN(q, width_factor=factor, seed=seed)
+            res, phi = _prepared(cand, theta[fit], joint_types, lower, upper)
+            dz, w = joint.solve(lmn_basis(cand, res.features(theta)), fit, _RIDGE)
+            score = float(joint.left(lmn_basis(cand, res.features(theta)), val, dz, w).median())
+            scores[f"LMN({q}, width_factor={factor:g})"] = score
+            if score < _MIN_GAIN * best_score:
+                best, best_score = (q, factor), score
     info = {"validation_median_m": scores}
     if best is None:
         reason = "no residual model lowered the validation error" if len(scores) > 1 else (

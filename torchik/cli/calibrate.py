@@ -8,8 +8,11 @@ Example::
 The measurement file holds one sample per row: joint readings and the measured end-link pose (file formats:
 :mod:`torchik.calibration.io`). A seeded ``--holdout`` fraction is kept out of the fit and reported. The summary
 fits on one screen: errors of the nominal URDF, the geometric identification and the full calibration, the
-residual model, the largest corrections. Every argument or value error ends in one ``torchik: error: ...`` line on
-stderr and exit status 2, Ctrl-C in one ``torchik: interrupted`` line and exit status 130.
+residual model, the largest corrections. Measurements that cannot come from the arm (positions beyond its reach, in
+millimetres for instance, or a median residual above 1 mm or 1 deg after identification) are an error; ``--force``
+keeps an implausible fit, with a warning in the summary. Every argument or value error ends in one
+``torchik: error: ...`` line on stderr and exit status 2, Ctrl-C in one ``torchik: interrupted`` line and exit status
+130; output files are written atomically, so an interrupted run leaves none half-written.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from torchik.cli.common import Parser, run, seed
+from torchik.cli.common import Parser, check_interrupt, run, seed
 
 __all__ = ["build_parser", "main"]
 
@@ -42,6 +45,10 @@ def build_parser() -> Parser:
     p.add_argument("--urdf", default=None, help="also write the corrected URDF (the geometric part) here")
     p.add_argument("--figure", default=None, help="also write the error-over-workspace figure (PNG) here")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--quiet", action="store_true", help="no progress display on stderr")
+    p.add_argument("--force", action="store_true",
+                   help="keep a calibration whose median residual stays above 1 mm or 1 deg (poses that cannot come "
+                        "from this arm), with a warning in the summary; without it such a fit is an error")
     return p
 
 
@@ -59,7 +66,8 @@ def _run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, base_link=args.base_link, end_link=args.end_link)
     theta, poses = read_measurements(args.data, robot)
     cal = calibrate(robot, theta, poses, holdout=args.holdout, residual=None if args.residual == "none" else "auto",
-                    seed=args.seed)
+                    seed=args.seed, force=args.force, progress=not args.quiet)
+    check_interrupt()
     print(cal.report.summary())
     cal.save(args.out, overwrite=args.overwrite)
     print(f"saved to {Path(args.out)}")

@@ -8,7 +8,9 @@ Every command runs its body through :func:`run`, which turns every way a command
   raises those only for the user's input (a bad URDF, an existing output file, a full disk); the library's
   argument names in the message are written as the command's flags (:func:`flag_message`);
 * 130 and one ``torchik: interrupted`` line after Ctrl-C; a command that keeps something says what in the
-  ``KeyboardInterrupt`` it raises (``torchik study``: the finished cells).
+  ``KeyboardInterrupt`` it raises (``torchik study``: the finished cells). Whatever error follows a Ctrl-C is its
+  consequence and ends the same way: an interrupt that lands inside a third-party import (numpy, scipy) can leave
+  that module half-initialised, and the next use then fails with an unrelated ``RecursionError`` or ``ImportError``.
 
 This module imports only the standard library and the torch-free :mod:`torchik.study.options`, so that
 ``torchik --help`` and every command's ``--help`` answer without importing torch.
@@ -18,12 +20,14 @@ from __future__ import annotations
 
 import argparse
 import re
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable
 
 from torchik.study.options import MAX_SEED
 
-__all__ = ["MAX_SEED", "Parser", "UsageError", "flag_message", "run", "seed"]
+__all__ = ["MAX_SEED", "Parser", "UsageError", "check_interrupt", "flag_message", "run", "seed"]
 
 
 class UsageError(Exception):
@@ -37,8 +41,34 @@ class Parser(argparse.ArgumentParser):
     name the error line already starts with. Its sub-parsers are of this class too (argparse's default).
     """
 
+    def __init__(self, *args, **kwargs):
+        # No abbreviated flags: a misspelt flag is reported as unknown, never taken for another one.
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):
         raise UsageError(message if self.prog == "torchik" else f"{self.prog}: {message}")
+
+    def parse_known_args(self, args=None, namespace=None):
+        """argparse's, except that an unknown flag is reported first: argparse checks the required flags before it
+        looks at the unknown ones, so ``--output x`` for ``--out x`` said that ``--out`` is required."""
+        tokens = sys.argv[1:] if args is None else list(args)
+        unknown = self._unknown_flags(tokens)
+        if unknown:
+            self.error(f"unrecognized arguments: {' '.join(unknown)}")
+        return super().parse_known_args(tokens, namespace)
+
+    def _unknown_flags(self, tokens: list[str]) -> list[str]:
+        """The flags among ``tokens`` (up to ``--`` or this parser's sub-command) that no action of it takes."""
+        commands = {c for a in self._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices}
+        unknown = []
+        for token in tokens:
+            if token == "--" or token in commands:
+                break
+            if (token.startswith("-") and token != "-" and not self._negative_number_matcher.match(token)
+                    and token.split("=", 1)[0] not in self._option_string_actions):
+                unknown.append(token)
+        return unknown
 
 
 def seed(text: str) -> int:
@@ -79,6 +109,17 @@ def flag_message(exc: BaseException, flags: Iterable[str]) -> str:
     return text
 
 
+_INTERRUPTED: list[int] = []
+"""The Ctrl-C signals :func:`run`'s handler received during the command now running."""
+
+
+def check_interrupt() -> None:
+    """Raise ``KeyboardInterrupt`` if Ctrl-C came during this command, even where a third-party module swallowed it
+    (a bare ``except:`` around an import): a command calls it before it writes its outputs."""
+    if _INTERRUPTED:
+        raise KeyboardInterrupt
+
+
 def run(body: Callable[[], int], flags: Iterable[str] = ()) -> int:
     """Run a command's ``body`` and return its exit status (see the module's docstring).
 
@@ -90,8 +131,20 @@ def run(body: Callable[[], int], flags: Iterable[str] = ()) -> int:
         ``body()``'s status; 0 or argparse's status for ``--help``; 1 (the message printed) for a ``SystemExit``
         with a message; 2 for a usage or value error; 130 after Ctrl-C.
     """
+    interrupted = _INTERRUPTED
+    interrupted.clear()
+
+    def on_interrupt(signum: int, frame: object) -> None:
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_interrupt) if main else None
     try:
-        return body()
+        status = body()
+        if interrupted:  # swallowed on the way (a bare ``except:`` in a third-party import)
+            raise KeyboardInterrupt
+        return status
     except SystemExit as exc:
         if exc.code is None or isinstance(exc.code, int):
             return int(exc.code or 0)
@@ -101,5 +154,16 @@ def run(body: Callable[[], int], flags: Iterable[str] = ()) -> int:
         print("torchik: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
         return 130
     except (UsageError, ValueError, TypeError, OSError) as exc:
+        if interrupted:
+            print("torchik: interrupted", file=sys.stderr)
+            return 130
         print(f"torchik: error: {flag_message(exc, flags)}", file=sys.stderr)
         return 2
+    except Exception:
+        if interrupted:
+            print("torchik: interrupted", file=sys.stderr)
+            return 130
+        raise
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)

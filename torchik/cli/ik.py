@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from torchik.cli.common import MAX_SEED, Parser, UsageError, run, seed
+from torchik.cli.common import MAX_SEED, Parser, UsageError, check_interrupt, run, seed
 
 __all__ = ["build_parser", "main"]
 
@@ -34,7 +34,7 @@ def build_parser() -> Parser:
     fit = sub.add_parser("fit", help="fit a PoseIK solver, report its held-out success and save it",
         description="Fit a PoseIK solver for a URDF or built-in robot, report its held-out success and warm timings, "
         "and save it (PoseIK.load reads the file).")
-    fit.add_argument("--robot", required=True, help="URDF file or built-in robot name (planar2r, puma560, hp6)")
+    fit.add_argument("--robot", required=True, help="URDF file or shipped robot name (planar2r, puma560, hp6, ur5, iiwa14)")
     fit.add_argument("--base-link", default=None, help="first link of the chain (default: the URDF's root)")
     fit.add_argument("--end-link", default=None, help="end-effector link (default: the chain's only leaf)")
     fit.add_argument("--task", choices=("pose", "position"), default="pose", help="target kind (default pose)")
@@ -43,6 +43,7 @@ def build_parser() -> Parser:
     fit.add_argument("--test", type=int, default=1000, help="held-out poses to test on (default 1000)")
     fit.add_argument("--out", required=True, help="file to save the solver to (PoseIK.load reads it)")
     fit.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    fit.add_argument("--quiet", action="store_true", help="no progress display on stderr")
     fit.add_argument("--backend", choices=("auto", "compiled", "torch"), default="auto",
                      help="solver backend (default auto: compiled when numba is installed)")
     return parser
@@ -84,12 +85,13 @@ def _run_fit(args: argparse.Namespace) -> int:
     # (measured on a loaded 2-core machine: a batch-1 iiwa solve took 150 ms with two threads, 7 ms with one).
     torch.set_num_threads(1)
     start = time.perf_counter()
-    solver = PoseIK(robot, samples=args.samples, seed=args.seed, backend=args.backend).fit()
+    solver = PoseIK(robot, samples=args.samples, seed=args.seed, backend=args.backend).fit(progress=not args.quiet)
     fit_s = time.perf_counter() - start
     theta = make_dataset(robot, sampling="joint", n=args.test, seed=(args.seed + 1) % (MAX_SEED + 1)).theta
     target = robot.fk_pose(theta) if args.task == "pose" else robot.fk(theta)
-    print("compiling or loading the IK kernels (the first run on a machine compiles them: about a minute) ...",
-          file=sys.stderr, flush=True)
+    if not args.quiet:
+        print("compiling or loading the IK kernels (the first run on a machine compiles them: about a minute) ...",
+              file=sys.stderr, flush=True)
     start = time.perf_counter()
     solver.solve(target[:1])
     solver.solve(target[: min(args.test, 16)])
@@ -105,17 +107,19 @@ def _run_fit(args: argparse.Namespace) -> int:
     s = solver.settings
     tol = s.position_tol(robot.reach)
     ok = _reached(robot, sol.theta, target, tol, s.rot_tol) & sol.converged
-    solver.save(out, overwrite=args.overwrite)
-    print(f"robot {robot.name} ({robot.dof} joints, end link {robot.end_link}), task {args.task}")
-    print(f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s; backend {args.backend}")
     tolerances = f"{tol:g} m" + (f", {s.rot_tol:g} rad" if args.task == "pose" else "")
-    print(f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, "
-          "within limits)")
-    print(
+    report = [
+        f"robot {robot.name} ({robot.dof} joints, end link {robot.end_link}), task {args.task}",
+        f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s; backend {args.backend}",
+        f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, "
+        "within limits)",
         f"solve (warm, one thread): {batch_us:.0f} us/query at batch {args.test}, "
-        f"{statistics.median(single) * 1e6:.0f} us median at batch 1 (warm-up and compilation: {warm_s:.1f} s)"
-    )
-    print(f"saved to {out}")
+        f"{statistics.median(single) * 1e6:.0f} us median at batch 1 (warm-up and compilation: {warm_s:.1f} s)",
+        f"saved to {out}",
+    ]
+    check_interrupt()
+    solver.save(out, overwrite=args.overwrite)  # the report only once the file is saved
+    print("\n".join(report), flush=True)
     return 0
 
 

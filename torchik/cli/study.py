@@ -62,7 +62,8 @@ def _parser() -> Parser:
                    "HEAD:6379 (default: start a Ray instance on this machine, on 127.0.0.1 only)")
     p.add_argument("--ray-timeout", type=float, default=CONNECT_TIMEOUT, help="--address: seconds the Ray cluster "
                    f"has to answer (default {CONNECT_TIMEOUT:g})")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress display (bar or lines)")
+    p.add_argument("--quiet", action="store_true", help="no progress display and no status lines")
     p.add_argument("--no-baselines", action="store_true", help="do not fit the GP and MLP baselines")
     p.add_argument("--no-tuned", action="store_true", help="do not run the tuned variants of the models (extended "
                    "grids, 3 runs per column; tiny grids with --quick)")
@@ -236,7 +237,7 @@ def _run(args, robots, models, runs, noise, jobs, backend) -> int:
     with backend:  # one backend (one Ray instance) for every robot
         for robot in robots:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
-                              input_noise=noise, progress=not args.no_progress, status=True, jobs=jobs,
+                              input_noise=noise, progress=not (args.no_progress or args.quiet), status=not args.quiet, jobs=jobs,
                               samples=args.samples, baselines=not args.no_baselines, tuned=not args.no_tuned,
                               joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
                               address=args.address, overwrite=args.overwrite)

@@ -141,24 +141,9 @@ def _one(theta, m, ob, collide, margin):
     for link in range(links):
         _to_world(rot, pos, m.link_frame[link], m.bound[link, 0], m.bound[link, 1], m.bound[link, 2], bc, link)
     best, best_a, best_o = np.inf, -1, -1
-    for p in range(m.pairs.shape[0]):
-        a, b = m.pairs[p, 0], m.pairs[p, 1]
-        bound = _norm3(bc[a, 0] - bc[b, 0], bc[a, 1] - bc[b, 1], bc[a, 2] - bc[b, 2]) - m.bound[a, 3] - m.bound[b, 3]
-        if (bound > margin) if collide else (bound >= best):
-            continue
-        for i in range(m.start[a], m.start[a + 1]):
-            # the same test for sphere i against link b's bounding sphere
-            near = _norm3(c[i, 0] - bc[b, 0], c[i, 1] - bc[b, 1], c[i, 2] - bc[b, 2]) - m.local[i, 3] - m.bound[b, 3]
-            if (near > margin) if collide else (near >= best):
-                continue
-            for j in range(m.start[b], m.start[b + 1]):
-                d = _norm3(c[i, 0] - c[j, 0], c[i, 1] - c[j, 1], c[i, 2] - c[j, 2]) - m.local[i, 3] - m.local[j, 3]
-                if d < best:
-                    best, best_a, best_o = d, a, b
-                    if collide and best <= margin:
-                        return best, best_a, best_o
+    # the obstacles first, then the pairs: the minimum is the same, found sooner
     counts = (ob.spheres.shape[0], ob.capsules.shape[0], ob.box_pos.shape[0], ob.halfspaces.shape[0])
-    for kind in range(4):
+    for kind in (3, 2, 0, 1):  # half-spaces first: a floor under the base sets a small bound at once
         for k in range(counts[kind]):
             if kind == 0:
                 owner = ob.sphere_owner[k]
@@ -178,6 +163,22 @@ def _one(theta, m, ob, collide, margin):
                         best, best_a, best_o = d, a, links + owner
                         if collide and best <= margin:
                             return best, best_a, best_o
+    for p in range(m.pairs.shape[0]):
+        a, b = m.pairs[p, 0], m.pairs[p, 1]
+        bound = _norm3(bc[a, 0] - bc[b, 0], bc[a, 1] - bc[b, 1], bc[a, 2] - bc[b, 2]) - m.bound[a, 3] - m.bound[b, 3]
+        if (bound > margin) if collide else (bound >= best):
+            continue
+        for i in range(m.start[a], m.start[a + 1]):
+            # the same test for sphere i against link b's bounding sphere
+            near = _norm3(c[i, 0] - bc[b, 0], c[i, 1] - bc[b, 1], c[i, 2] - bc[b, 2]) - m.local[i, 3] - m.bound[b, 3]
+            if (near > margin) if collide else (near >= best):
+                continue
+            for j in range(m.start[b], m.start[b + 1]):
+                d = _norm3(c[i, 0] - c[j, 0], c[i, 1] - c[j, 1], c[i, 2] - c[j, 2]) - m.local[i, 3] - m.local[j, 3]
+                if d < best:
+                    best, best_a, best_o = d, a, b
+                    if collide and best <= margin:
+                        return best, best_a, best_o
     return best, best_a, best_o
 
 

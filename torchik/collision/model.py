@@ -355,12 +355,13 @@ class CollisionModel:
         grad = torch.is_grad_enabled() and theta.requires_grad
         return _numba.ENV_ENABLED and theta.dtype == torch.float64 and theta.device.type == "cpu" and not grad
 
-    def _run(self, theta: Tensor, scene: Scene | None, collide: bool, margin: float):
-        """(distance, link, other) of ``theta [..., dof]``, each ``[...]``."""
+    def _run(self, theta: Tensor, scene: Scene | None, collide: bool, margin: float, compiled: bool | None = None):
+        """(distance, link, other) of ``theta [..., dof]``, each ``[...]``; ``compiled=False`` forces the torch
+        backend (autograd)."""
         lead = theta.shape[:-1]
         flat = theta.reshape(-1, self.robot.dof)
         links = len(self.link_names_)
-        if self._use_compiled(theta):
+        if self._use_compiled(theta) if compiled is None else compiled:
             from torchik.collision import _compiled
 
             ob = _obstacles(scene)
@@ -409,6 +410,25 @@ class CollisionModel:
         """
         self._check("distance", theta, scene)
         return self._run(theta, scene, False, 0.0)[0]
+
+    def clearance_gradient(self, theta: Tensor, scene: Scene | None = None) -> tuple[Tensor, Tensor]:
+        """The clearance and its gradient with respect to ``theta``, on the torch backend whatever ``backend`` is.
+
+        Returns:
+            ``(distance [...], gradient [..., dof])``; the gradient is 0 where nothing is checked.
+
+        Raises:
+            TypeError, ValueError: As :meth:`distance`.
+        """
+        self._check("clearance_gradient", theta, scene)
+        with torch.enable_grad():
+            x = theta.detach().clone().requires_grad_(True)
+            d = self._run(x, scene, False, 0.0, compiled=False)[0]
+            finite = torch.isfinite(d)
+            if not bool(finite.any()):
+                return d.detach(), torch.zeros_like(x)
+            (grad,) = torch.autograd.grad(torch.where(finite, d, 0.0).sum(), x)
+        return d.detach(), grad
 
     def in_collision(self, theta: Tensor, scene: Scene | None = None, margin: float = 0.0) -> Tensor:
         """Whether the clearance is at most ``margin`` (m): ``distance(theta, scene) <= margin``.

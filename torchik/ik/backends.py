@@ -100,11 +100,12 @@ class CompiledRecord(NamedTuple):
 
 
 def compiled_record(robot: Robot, t: _torch.Tables, settings: IKSettings, radius2: float) -> CompiledRecord:
-    """The compiled backend's record of the tables ``t`` (any device), ``robot``'s chain and ``settings``."""
+    """The compiled backend's record of the tables ``t`` (any device), ``robot``'s chain and ``settings``; its arrays
+    are copies, never views of the tensors' storage (see :class:`Caches`)."""
     c = compiled_kernels()
 
     def arr(x, dtype=np.float64):
-        return np.ascontiguousarray(x.detach().cpu().numpy(), dtype=dtype)
+        return np.array(x.detach().cpu().numpy(), dtype=dtype, order="C", copy=True)
 
     records = c.Tables(
         arr(t.feature.t()), arr(t.theta), arr(t.pose), arr(t.rank_map), arr(t.seed_map), arr(t.centres.t()),
@@ -144,7 +145,9 @@ class Caches:
         torch: ``(dtype, device) -> (key, tables, bounds)``: the tables converted for the torch backend; ``key`` is
             the storage and version of every table and the settings they were converted under.
         compiled: ``(key, CompiledRecord)`` or None; ``key`` is the settings, the table tensors themselves and their
-            versions (identity is checked first: this runs on every batch-1 call).
+            versions (identity is checked first: this runs on every batch-1 call). The record holds copies of the
+            tables, not views: ``share_memory_()`` (which sending a solver to another process calls) moves a
+            tensor's storage without changing its identity or version.
         exact_bounds: ``(settings, (lower, upper, gap))`` or None: the calibrated edge's NumPy check.
         full_masks: ``(masks [n, 6], partial [n])`` or None: all-ones masks for the compiled full-pose path (no key:
             they depend on nothing).
@@ -155,6 +158,14 @@ class Caches:
         self.compiled: tuple | None = None
         self.exact_bounds: tuple | None = None
         self.full_masks: tuple | None = None
+
+    def __getstate__(self) -> dict:
+        # A copy of a solver (pickle, a process pool, deepcopy) rebuilds what it needs: the compiled record holds
+        # numba entry points, which do not pickle, and every cache is cheap to build again.
+        return {}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__()
 
     def torch_tables(self, tensors: tuple[Tensor, ...], robot: Robot, settings: IKSettings, dtype: torch.dtype,
                      device: torch.device) -> tuple[_torch.Tables, _torch.Bounds]:

@@ -10,7 +10,7 @@ from torch import Tensor
 from torchik import _numba
 from torchik.geometry import RIGID_TOL, rigid_deviation
 
-__all__ = ["RIGID_TOL", "check_mask", "check_pose_targets", "check_theta", "position_targets"]
+__all__ = ["RIGID_TOL", "check_device", "check_mask", "check_pose_targets", "check_theta", "position_targets"]
 
 POSITION_MASK = (1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 
@@ -20,10 +20,22 @@ def _rigid_tol(dtype: torch.dtype) -> float:
     return max(RIGID_TOL, 100 * torch.finfo(dtype).eps)
 
 
+def check_device(x: Tensor, owner: str, name: str, device: torch.device | None = None) -> None:
+    """Raise unless ``x`` holds values (not a ``meta`` tensor) and, when ``device`` is given, lies on it."""
+    if x.device.type == "meta":
+        raise ValueError(f"{owner}: {name} is a 'meta' tensor, which holds no values; expected a CPU or CUDA tensor")
+    if device is not None and x.device != device:
+        raise ValueError(
+            f"{owner}: {name} is on {x.device} but the targets are on {device}; move it with "
+            f"{name}.to(target.device)"
+        )
+
+
 def check_pose_targets(target: object, owner: str) -> None:
     """Raise unless ``target`` is a finite floating-point ``[..., 4, 4]`` rigid transform (float32 or float64)."""
     if not isinstance(target, Tensor):
         raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
+    check_device(target, owner, "target")
     if not target.is_floating_point():
         raise TypeError(f"{owner}: target must be a floating-point tensor, got {target.dtype}")
     if target.dtype not in (torch.float32, torch.float64):
@@ -66,6 +78,7 @@ def position_targets(target: Tensor) -> Tensor:
 def check_position_targets(target: object, owner: str) -> None:
     if not isinstance(target, Tensor):
         raise TypeError(f"{owner}: target must be a torch.Tensor, got {type(target).__name__}")
+    check_device(target, owner, "target")
     if not target.is_floating_point() or target.dtype not in (torch.float32, torch.float64):
         raise TypeError(f"{owner}: target must be a float32 or float64 tensor, got {target.dtype}")
     if not bool(torch.isfinite(target).all()):
@@ -95,11 +108,13 @@ def check_mask(mask: object, lead: tuple[int, ...], like: Tensor, owner: str) ->
     return mask
 
 
-def check_theta(theta: object, dof: int, lead: tuple[int, ...], owner: str, name: str = "theta0") -> Tensor:
-    """Joint values ``[*lead, dof]`` (broadcast), finite floating point."""
+def check_theta(theta: object, dof: int, lead: tuple[int, ...], owner: str, name: str = "theta0",
+                device: torch.device | None = None) -> Tensor:
+    """Joint values ``[*lead, dof]`` (broadcast), finite floating point, on ``device`` when given (the targets')."""
     if not isinstance(theta, Tensor) or not theta.is_floating_point():
         kind = theta.dtype if isinstance(theta, Tensor) else type(theta).__name__
         raise TypeError(f"{owner}: {name} must be a floating-point tensor, got {kind}")
+    check_device(theta, owner, name, device)
     if theta.ndim == 0 or theta.shape[-1] != dof:
         raise ValueError(f"{owner}: {name} must have shape [..., {dof}], got {tuple(theta.shape)}")
     try:

@@ -2,10 +2,13 @@
 
 A file (``torch.save`` of a dict, read back with ``weights_only=True``) holds the format name (:data:`FORMAT`), the
 robot's name, the chain description (:func:`chain_description`) and the seed tables (:data:`TABLES`), each with a
-SHA-256 digest, and the settings, seed, prototypes and samples of the solver. :func:`load` checks every part and
-refuses a file fitted for another chain, naming what differs.
+SHA-256 digest, and the settings, seed, prototypes and samples of the solver; a solver with a collision model also
+holds it (``collision``, :meth:`torchik.collision.CollisionModel.to_dict`) and its digest (``collision_digest``).
+:func:`load` checks every part and refuses a file fitted for another chain, naming what differs.
 
-Formats: ``torchik.PoseIK/3`` (written) holds the tables that ``fit`` builds. ``torchik.PoseIK/2`` (read) also held the
+Formats: ``torchik.PoseIK/4`` (written) adds ``state_digest``, a digest of everything else that changes an answer (the
+settings, the seed, prototypes, samples, the robot's name and the collision digest), so an edited setting is refused.
+``torchik.PoseIK/3`` (read) holds the tables that ``fit`` builds. ``torchik.PoseIK/2`` (read) also held the
 sibling table, built by the first ``solve_all`` or ``near`` call, and its seed maps (``sibling_map``, never read): its
 digests are checked over everything it holds, ``sibling_map`` is then dropped and the sibling table kept.
 """
@@ -26,12 +29,14 @@ from torchik.robots import Robot
 
 __all__ = ["FORMAT", "TABLES", "Saved", "chain_description", "chain_difference", "digest", "load", "save"]
 
-FORMAT = "torchik.PoseIK/3"
+FORMAT = "torchik.PoseIK/4"
 """The format :func:`save` writes."""
 TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts")
 """The seed tables a file holds (the fields of :class:`torchik.ik._torch.Tables` that ``fit`` builds)."""
 
+_FORMAT_3 = "torchik.PoseIK/3"
 _FORMAT_2 = "torchik.PoseIK/2"
+_READ = (FORMAT, _FORMAT_3, _FORMAT_2)
 _SIBLINGS_2 = ("sibling", "sibling_ok", "sibling_map")
 
 
@@ -46,6 +51,7 @@ class Saved(NamedTuple):
         samples: The ``samples`` argument (None: the default).
         siblings: The sibling table ``(sibling [Q, S, dof], sibling_ok [Q, S])`` of a ``/2`` file that had one built,
             else None.
+        collision: The solver's collision model (:meth:`torchik.collision.CollisionModel.to_dict`), else None.
     """
 
     tables: dict
@@ -54,6 +60,7 @@ class Saved(NamedTuple):
     prototypes: int | None
     samples: int | None
     siblings: tuple[Tensor, Tensor] | None = None
+    collision: dict | None = None
 
 
 def chain_description(robot: Robot) -> dict:
@@ -116,7 +123,7 @@ def save(path: str | os.PathLike, robot: Robot, state: Saved, *, overwrite: bool
     target = check_output_path(path, overwrite, owner)
     tensors = {n: state.tables[n].detach().cpu() for n in TABLES}
     chain = chain_description(robot)
-    write_torch(target, {
+    contents = {
         "format": FORMAT,
         "robot": robot.name,
         "chain": chain,
@@ -127,7 +134,11 @@ def save(path: str | os.PathLike, robot: Robot, state: Saved, *, overwrite: bool
         "seed": state.seed,
         "prototypes": state.prototypes,
         "samples": state.samples,
-    }, owner=owner)
+        **({} if state.collision is None else {"collision": state.collision,
+                                               "collision_digest": digest({"collision": state.collision})}),
+    }
+    contents["state_digest"] = _state_digest(contents)
+    write_torch(target, contents, owner=owner)
 
 
 def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> Saved:
@@ -145,9 +156,9 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
         raise ValueError(f"{owner}: cannot read a saved solver from {where!r}: {err}") from err
     if not isinstance(state, dict) or not str(state.get("format", "")).startswith("torchik."):
         raise ValueError(f"{owner}: {where!r} is not a solver written by PoseIK.save")
-    if state["format"] not in (FORMAT, _FORMAT_2):
+    if state["format"] not in _READ:
         raise ValueError(
-            f"{owner}: {where!r} has format {state['format']!r}; this torchik reads {FORMAT!r} and {_FORMAT_2!r}. "
+            f"{owner}: {where!r} has format {state['format']!r}; this torchik reads {', '.join(map(repr, _READ))}. "
             "Fit the solver again (PoseIK(robot).fit().save(path) or torchik ik fit)"
         )
     for key, kind in (("chain", dict), ("tensors", dict), ("settings", dict), ("chain_digest", str),
@@ -157,6 +168,16 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
     chain, tensors = state["chain"], state["tensors"]
     if digest(chain) != state["chain_digest"] or digest(tensors) != state["tensor_digest"]:
         raise ValueError(f"{owner}: {where!r} is corrupted: its digest does not match its contents")
+    if state["format"] == FORMAT and state.get("state_digest") != _state_digest(state):
+        raise ValueError(
+            f"{owner}: {where!r} is corrupted: its settings, seed, prototypes, samples or robot name do not match "
+            "its state digest (was the file edited? fit and save the solver again)"
+        )
+    collision = state.get("collision")
+    if ("collision" in state or "collision_digest" in state) and (
+        not isinstance(collision, dict) or state.get("collision_digest") != digest({"collision": collision})
+    ):
+        raise ValueError(f"{owner}: {where!r} is corrupted: its collision model does not match its digest")
     names = TABLES + (_SIBLINGS_2 if state["format"] == _FORMAT_2 else ())
     missing = [n for n in names if not isinstance(tensors.get(n), Tensor)]
     if missing:
@@ -182,7 +203,16 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
             raise ValueError(f"{owner}: {where!r} is corrupted: its sibling table has inconsistent shapes")
         siblings = (sibling, ok) if sibling.shape[1] else None
     return Saved({n: tensors[n] for n in TABLES}, settings, state["seed"], state.get("prototypes"),
-                 state.get("samples"), siblings)
+                 state.get("samples"), siblings, collision)
+
+
+def _state_digest(state: dict) -> str:
+    """The digest of a file's fields besides the chain and the tables that change an answer."""
+    settings = state.get("settings")
+    items = {f"settings.{k}": v for k, v in settings.items()} if isinstance(settings, dict) else {"settings": settings}
+    for key in ("robot", "seed", "prototypes", "samples", "collision_digest"):
+        items[key] = state.get(key)
+    return digest(items)
 
 
 def _shapes_ok(t: dict, dof: int) -> bool:

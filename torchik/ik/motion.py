@@ -100,7 +100,7 @@ def solve_near(ik, target, mask, near, owner: str) -> IKSolution:
     goal, m, lead = ik._prepare(target, mask, owner)
     robot, s = ik._kin, ik.settings
     dof = robot.dof
-    q = check_theta(near, dof, lead, owner, "near").to(goal.dtype).reshape(-1, dof)
+    q = check_theta(near, dof, lead, owner, "near", goal.device).to(goal.dtype).reshape(-1, dof)
     flat, m = goal.reshape(-1, 4, 4), m.reshape(-1, 6)
     n = flat.shape[0]
     if n == 0:
@@ -145,27 +145,42 @@ def solve_near(ik, target, mask, near, owner: str) -> IKSolution:
     return sol.to(flat.device).reshape(lead)
 
 
-def solve_path(ik, target: Tensor, q0: Tensor, mask: Tensor | None) -> PathSolution:
+def solve_path(ik, target: Tensor, q0: Tensor, mask: Tensor | None, scene=None, margin: float = 0.0,
+               free=None) -> PathSolution:
     """:meth:`PoseIK.solve_path` on the chain: each pose solved near the previous converged answer (the first near
-    ``q0``), polished (:func:`polish`), and flagged where some joint moved by more than the ``jump`` setting."""
+    ``q0``), polished (:func:`polish`), and flagged where some joint moved by more than the ``jump`` setting. With a
+    collision model (``ik.collision``) each answer is the free one nearest the previous answer where there is one
+    (``free``: :func:`torchik.collision.ik.solve`, passed in by the facade so that this module never imports
+    the collision package), and ``collision`` flags the poses where there is none."""
     owner = "PoseIK.solve_path"
     goal, m, lead = ik._prepare(target, mask, owner)
     if len(lead) == 0:
         raise ValueError(f"{owner}: target must have a path axis, shape [..., N, 4, 4] or [..., N, 3]")
     robot = ik._kin
-    q = check_theta(q0, robot.dof, lead[:-1], owner, "q0").to(goal.dtype)
+    q = check_theta(q0, robot.dof, lead[:-1], owner, "q0", goal.device).to(goal.dtype)
+    if 0 in lead:  # an empty path (or batch): empty fields, nothing to solve
+        e = IKSolution.empty(tuple(lead), robot.dof, goal)
+        jump = torch.zeros(lead, dtype=torch.bool, device=goal.device)
+        return PathSolution(*e[:7], jump, *((None, None) if ik.collision is None else (e.pos_err, jump)))
     steps = []
     prev = q
     jumps = []
     for i in range(lead[-1]):
         pose = goal[..., i, :, :]
-        sol = _polished(ik, solve_near(ik, pose, m[..., i, :], prev, owner), pose, m[..., i, :])
+        sol = solve_near(ik, pose, m[..., i, :], prev, owner)
+        if ik.collision is not None:
+            sol = free(ik, sol, pose, m[..., i, :], prev, scene, margin, owner)
+        sol = _polished(ik, sol, pose, m[..., i, :])
         step = wrapped_difference(robot, sol.theta, prev).abs().amax(-1)
         jumps.append(step > ik.settings.jump)
         prev = torch.where(sol.converged[..., None], sol.theta, prev)
         steps.append(sol)
-    fields = [torch.stack([getattr(s, f) for s in steps], dim=len(lead) - 1) for f in IKSolution._fields]
-    return PathSolution(*fields, torch.stack(jumps, dim=len(lead) - 1))
+    fields = [torch.stack([getattr(s, f) for s in steps], dim=len(lead) - 1) for f in IKSolution._fields[:7]]
+    if ik.collision is None:
+        return PathSolution(*fields, torch.stack(jumps, dim=len(lead) - 1))
+    clear = ik.collision.distance(fields[0], scene)  # after the polish
+    return PathSolution(*fields[:1], fields[1] & (clear > margin), *fields[2:], torch.stack(jumps, dim=len(lead) - 1),
+                        clear, ~(clear > margin))
 
 
 def _polished(ik, sol: IKSolution, goal: Tensor, mask: Tensor) -> IKSolution:

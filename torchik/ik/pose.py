@@ -20,6 +20,7 @@ import os
 import torch
 from torch import Tensor, nn
 
+from torchik._progress import Progress
 from torchik.exceptions import NotFittedError
 from torchik.geometry import pose_feature
 from torchik.ik import _torch, backends, calibrated, files, implicit, motion, tables
@@ -58,6 +59,9 @@ class PoseIK(nn.Module):
         seed: Seed of the samples, the quantizer and the restart draw.
         backend: One of :data:`~torchik.ik.backends.BACKENDS`; may be changed after ``fit`` (``solver.backend = "torch"``).
         settings: An :class:`~torchik.ik.spec.IKSettings` record (default: its defaults).
+        collision: A :class:`~torchik.collision.CollisionModel` of ``robot`` (None: no collision checks). With it,
+            every answer is checked against the arm itself, and against the ``scene`` a query passes
+            (:mod:`torchik.collision.ik`); the answers gain ``clearance``. It is saved with the solver.
         **options: Individual settings overriding ``settings`` (``tol``, ``rot_tol``, ``max_iter``, ...: the fields
             of :class:`~torchik.ik.spec.IKSettings`).
 
@@ -79,6 +83,7 @@ class PoseIK(nn.Module):
         seed: int = 0,
         backend: str = "auto",
         settings: IKSettings | None = None,
+        collision=None,
         **options,
     ) -> None:
         super().__init__()
@@ -101,6 +106,7 @@ class PoseIK(nn.Module):
         if options:
             settings = settings.replace("PoseIK", **options)
         self.robot = robot
+        self.collision = None if collision is None else _collision().check_collision(robot, collision)
         # The engine works on the chain; a calibrated robot's learned joint correction is applied at the edges
         # (readings in, readings out; see _readings). Kept out of nn.Module's registry: not part of the state.
         self.__dict__["_kin"] = robot.geometric
@@ -137,7 +143,7 @@ class PoseIK(nn.Module):
             raise NotFittedError(f"{owner}: the solver is not fitted; call fit() first")
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, theta: Tensor | None = None) -> "PoseIK":
+    def fit(self, theta: Tensor | None = None, *, progress: bool = False) -> "PoseIK":
         """Fit the seed model on joint samples and build the seed tables.
 
         The quantizer is fitted on ``[feature; θ · L / 2π]``, so that a joint distance of 2π weighs like a feature
@@ -147,6 +153,8 @@ class PoseIK(nn.Module):
         Args:
             theta: Joint samples to fit on, e.g. configurations the robot uses. Default: ``samples`` uniform within
                 the limits. Shape ``[N, dof]``.
+            progress: Show the stages on stderr (:class:`torchik._progress.Progress`: a bar on a terminal, plain
+                lines otherwise); quiet by default, ``torchik ik fit`` shows them unless ``--quiet``.
 
         Returns:
             self.
@@ -185,12 +193,15 @@ class PoseIK(nn.Module):
         length = self.length
         scale = length / (2 * math.pi)
         x = torch.cat([pose_feature(robot.fk_pose(theta, check_finite=False), length), scale * theta], dim=-1)
-        km = KMeans(units, max_iter=FIT_ITERATIONS, seed=self.seed).fit(x)
-        proto = _torch.project(km.prototypes.detach()[:, 9:] / scale, b)
-        feature = pose_feature(robot.fk_pose(proto, check_finite=False), length)
-        g = torch.Generator().manual_seed(self.seed + 1 if self.seed < 2**63 - 1 else 0)
-        restarts = lo + (hi - lo) * torch.rand(self.settings.restarts, dof, generator=g, dtype=torch.float64)
-        self._set_tables(tables.seed_tables(robot, feature, proto, restarts, self.settings, self.seed))
+        with Progress(2, f"PoseIK.fit {robot.name}", enabled=progress, unit="stage") as bar:
+            km = KMeans(units, max_iter=FIT_ITERATIONS, seed=self.seed).fit(x)
+            bar.update(1, f"seed model: {units} prototypes")
+            proto = _torch.project(km.prototypes.detach()[:, 9:] / scale, b)
+            feature = pose_feature(robot.fk_pose(proto, check_finite=False), length)
+            g = torch.Generator().manual_seed(self.seed + 1 if self.seed < 2**63 - 1 else 0)
+            restarts = lo + (hi - lo) * torch.rand(self.settings.restarts, dof, generator=g, dtype=torch.float64)
+            self._set_tables(tables.seed_tables(robot, feature, proto, restarts, self.settings, self.seed))
+            bar.update(1, "seed tables")
         return self
 
     def _set_tables(self, t: _torch.Tables) -> None:
@@ -256,7 +267,8 @@ class PoseIK(nn.Module):
         return target.detach(), m, lead
 
     # ------------------------------------------------------------------ queries
-    def solve(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None) -> IKSolution:
+    def solve(self, target: Tensor, *, mask: Tensor | None = None, near: Tensor | None = None, scene=None,
+              margin: float = 0.0) -> IKSolution:
         """Solve pose (or position) IK.
 
         Args:
@@ -266,14 +278,25 @@ class PoseIK(nn.Module):
                 tool's z axis. Default: all constrained.
             near: Current joints ``[..., dof]`` (broadcast against the targets): the answer is the converged in-limit
                 solution nearest to them (:meth:`solve_near`).
+            scene: Obstacles (:class:`~torchik.collision.Scene`, the target's dtype and device) the answer must
+                clear; needs ``collision``. Self-collision is checked whenever the solver has a collision model.
+            margin: Least clearance (m, >= 0) of a free answer; needs ``collision``.
 
         Returns:
             :class:`IKSolution` with every field ``[...]`` (``theta [..., dof]``): ``theta`` always finite and within
-            the limits, ``pos_err``/``rot_err`` of the returned ``theta`` (constrained components, m and rad).
+            the limits, ``pos_err``/``rot_err`` of the returned ``theta`` (constrained components, m and rad). With a
+            collision model, a free answer where the seeds, the branches or (on redundant targets) the null space
+            hold one (:mod:`torchik.collision.ik`); ``converged`` then also requires ``clearance > margin``.
 
         Raises:
-            TypeError, ValueError: For bad targets or masks; NotFittedError before :meth:`fit`.
+            TypeError, ValueError: For bad targets, masks, scenes or margins (a scene or margin without a collision
+                model); NotFittedError before :meth:`fit`.
         """
+        if self.collision is not None or scene is not None or margin != 0:
+            margin = _collision().check_query(self, target, scene, margin, "PoseIK.solve")
+            with torch.no_grad():
+                plain = self._solve_chain(target, mask, near)
+                return _collision().solve(self, plain, target, mask, near, scene, margin, "PoseIK.solve")
         if self._map is None and near is None and self._full_compiled(target, mask):
             return backends.solve_full(self, target)  # the batch-1 path: no torch call before the kernel
         with torch.no_grad():
@@ -299,7 +322,8 @@ class PoseIK(nn.Module):
         return sol.to(flat.device).reshape(lead)
 
     @torch.no_grad()
-    def solve_path(self, target: Tensor, q0: Tensor, *, mask: Tensor | None = None) -> "PathSolution":
+    def solve_path(self, target: Tensor, q0: Tensor, *, mask: Tensor | None = None, scene=None,
+                   margin: float = 0.0) -> "PathSolution":
         """Follow a path of targets: each pose solved near the previous answer (the first near ``q0``).
 
         A smooth joint-space path mapped through forward kinematics is recovered as it is on 6-joint arms and
@@ -310,18 +334,25 @@ class PoseIK(nn.Module):
             target: Poses ``[..., N, 4, 4]`` (or positions ``[..., N, 3]``), N along the path.
             q0: The joints before the first pose ``[..., dof]``.
             mask: As in :meth:`solve` (``[6]``, or broadcast against ``[..., N, 6]``).
+            scene, margin: As in :meth:`solve`: with a collision model each pose takes the free answer nearest to the
+                previous one where there is one (:mod:`torchik.collision.ik`).
 
         Returns:
-            :class:`PathSolution`: the fields of :class:`IKSolution` ``[..., N]`` and ``jump [..., N]``.
+            :class:`PathSolution`: the fields of :class:`IKSolution` ``[..., N]`` and ``jump [..., N]``; with a
+            collision model ``clearance [..., N]`` and ``collision [..., N]`` (no free answer found for the pose).
         """
+        if self.collision is not None or scene is not None or margin != 0:
+            margin = _collision().check_query(self, target, scene, margin, "PoseIK.solve_path")
+            return motion.solve_path(self, target, q0, mask, scene=scene, margin=margin, free=_collision().solve)
         if self._map is None:
             return motion.solve_path(self, target, q0, mask)
         path = motion.solve_path(self, target, calibrated.chain_joints(self, q0), mask)
-        sol = calibrated.readings(self, IKSolution(*path[:-1]), target, mask, "PoseIK.solve_path")
-        return PathSolution(*sol, path.jump)
+        sol = calibrated.readings(self, IKSolution(*path[:7]), target, mask, "PoseIK.solve_path")
+        return PathSolution(*sol[:7], path.jump)
 
     @torch.no_grad()
-    def solve_all(self, target: Tensor, *, max_solutions: int = 8, mask: Tensor | None = None) -> IKSolution:
+    def solve_all(self, target: Tensor, *, max_solutions: int = 8, mask: Tensor | None = None, scene=None,
+                  margin: float = 0.0) -> IKSolution:
         """Distinct solutions of every target, from its seed list (:mod:`torchik.ik.spec`, Siblings) refined seed by seed.
 
         Two solutions are distinct when some joint differs by more than ``separation`` (modulo 2π for revolute and
@@ -331,12 +362,19 @@ class PoseIK(nn.Module):
             target: Poses ``[..., 4, 4]`` or positions ``[..., 3]``.
             max_solutions: S, the number of solution slots.
             mask: As in :meth:`solve`.
+            scene, margin: As in :meth:`solve`: with a collision model every solution gets its ``clearance`` and only
+                the free ones (``clearance > margin``) count as ``converged``.
 
         Returns:
             :class:`IKSolution` with a solutions axis: ``theta [..., S, dof]`` (invalid slots NaN), ``converged [..., S]``
-            (the valid mask; valid solutions first, in seed order), ``pos_err``/``rot_err``/``iterations [..., S]``,
-            ``in_domain [..., S]`` (the target's), ``seeds [..., S]`` (seeds refined for the target).
+            (the valid mask; valid solutions first, in seed order; with a collision model the colliding ones stay in
+            their slots with ``converged`` False), ``pos_err``/``rot_err``/``iterations [..., S]``,
+            ``in_domain [..., S]`` (the target's), ``seeds [..., S]`` (seeds refined for the target), ``clearance
+            [..., S]`` with a collision model (NaN in the empty slots).
         """
+        if self.collision is not None or scene is not None or margin != 0:
+            margin = _collision().check_query(self, target, scene, margin, "PoseIK.solve_all")
+            return _collision().solve_all(self, self._solve_all_chain(target, max_solutions, mask), scene, margin)
         sol = self._solve_all_chain(target, max_solutions, mask)
         if self._map is None:
             return sol
@@ -394,7 +432,8 @@ class PoseIK(nn.Module):
         """
         self._check_fitted("PoseIK.save")
         state = files.Saved({n: getattr(self, n + "_") for n in files.TABLES}, self.settings, self.seed,
-                            self.prototypes, self.samples)
+                            self.prototypes, self.samples,
+                            collision=None if self.collision is None else self.collision.to_dict())
         files.save(path, self._kin, state, overwrite=overwrite)
 
     @classmethod
@@ -410,13 +449,28 @@ class PoseIK(nn.Module):
         if not isinstance(robot, Robot):
             raise TypeError(f"PoseIK.load: robot must be a torchik Robot, got {type(robot).__name__}")
         saved = files.load(path, robot)
+        collision = None
+        if saved.collision is not None:
+            from torchik.collision import CollisionModel
+
+            try:
+                collision = CollisionModel.from_dict(robot, saved.collision)
+            except (KeyError, TypeError, ValueError) as err:
+                raise ValueError(f"PoseIK.load: {str(path)!r} holds an unreadable collision model: {err}") from err
         solver = cls(robot, prototypes=saved.prototypes, samples=saved.samples, seed=saved.seed, backend=backend,
-                     settings=saved.settings)
+                     settings=saved.settings, collision=collision)
         theta = saved.tables["theta"]
         q, dof = theta.shape
         siblings = saved.siblings or (theta.new_zeros(q, 0, dof), torch.zeros(q, 0, dtype=torch.bool))
         solver._set_tables(_torch.Tables(*(saved.tables[n] for n in files.TABLES), *siblings))
         return solver.to(robot.device)
+
+
+def _collision():
+    """:mod:`torchik.collision.ik`, imported on first use (a solver without a collision model never needs it)."""
+    from torchik.collision import ik
+
+    return ik
 
 
 BYTES_PER_SAMPLE = 64 * 8

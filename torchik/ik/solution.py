@@ -23,6 +23,9 @@ class IKSolution(NamedTuple):
         rot_err: Rotation error of ``theta`` (rad; 0 for position targets) ``[...]``.
         iterations: Solver steps taken, over every seed tried ``[...]`` (int64).
         seeds: Seeds tried ``[...]`` (int64; 0 for a target beyond the reach).
+        clearance: With a collision model (:class:`PoseIK` ``collision=``), the signed clearance of ``theta``
+            (m; negative: penetration; NaN in the empty slots of ``solve_all``) against itself and the scene
+            ``[...]``; ``converged`` then also requires ``clearance > margin``. None without a collision model.
     """
 
     theta: Tensor
@@ -32,15 +35,16 @@ class IKSolution(NamedTuple):
     rot_err: Tensor
     iterations: Tensor
     seeds: Tensor
+    clearance: Tensor | None = None
 
     def reshape(self, lead: tuple[int, ...]) -> "IKSolution":
         """Every field reshaped to the leading shape ``lead`` (``theta`` keeps its last dimension)."""
         dof = self.theta.shape[-1]
-        return IKSolution(self.theta.reshape(*lead, dof), *(f.reshape(lead) for f in self[1:]))
+        return IKSolution(self.theta.reshape(*lead, dof), *(None if f is None else f.reshape(lead) for f in self[1:]))
 
     def to(self, device: torch.device | str) -> "IKSolution":
         """Every field on ``device``."""
-        return IKSolution(*(f.to(device) for f in self))
+        return IKSolution(*(None if f is None else f.to(device) for f in self))
 
     @staticmethod
     def empty(lead: tuple[int, ...], dof: int, like: Tensor) -> "IKSolution":
@@ -51,5 +55,18 @@ class IKSolution(NamedTuple):
         return IKSolution(like.new_zeros(*lead, dof), flag, flag, err, err, count, count)
 
 
-PathSolution = NamedTuple("PathSolution", [*IKSolution.__annotations__.items(), ("jump", Tensor)])
-PathSolution.__doc__ = """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]`` and ``jump [..., N]``."""
+class PathSolution(NamedTuple):
+    """Answer of :meth:`PoseIK.solve_path`: :class:`IKSolution`'s fields ``[..., N]``, ``jump [..., N]``, and with a
+    collision model ``clearance [..., N]`` and ``collision [..., N]`` (the answer's clearance is at most the margin:
+    no collision-free answer was found near the previous one); both None without a collision model."""
+
+    theta: Tensor
+    converged: Tensor
+    in_domain: Tensor
+    pos_err: Tensor
+    rot_err: Tensor
+    iterations: Tensor
+    seeds: Tensor
+    jump: Tensor
+    clearance: Tensor | None = None
+    collision: Tensor | None = None

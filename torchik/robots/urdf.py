@@ -32,27 +32,31 @@ if TYPE_CHECKING:
     import yourdfpy
 
 __all__ = [
-    "JOINT_TYPES", "builtin_urdf_path", "load_robot", "parse_urdf_xml", "robot_from_urdf_text", "set_joint_origins",
+    "JOINT_TYPES", "SHIPPED_ROBOTS", "builtin_urdf_path", "load_robot", "parse_urdf_xml", "robot_from_urdf_text", "set_joint_origins",
 ]
+
+SHIPPED_ROBOTS: tuple[str, ...] = (*BUILTIN_ROBOTS, "ur5", "iiwa14")
+"""The arms whose URDF ships in ``torchik/urdf``, loadable by name from any working directory: the built-ins of the
+study (:data:`BUILTIN_ROBOTS`, with closed-form IK) and two industrial arms (Universal Robots UR5, KUKA LBR iiwa 14)."""
 
 JOINT_TYPES: tuple[str, ...] = ("revolute", "continuous", "prismatic")
 """The actuated joint types :func:`load_robot` supports (fixed joints are supported too; they are not actuated)."""
 
 
 def builtin_urdf_path(name: str) -> Path:
-    """Path of the URDF file shipped for a built-in robot.
+    """Path of the URDF file shipped for a robot of :data:`SHIPPED_ROBOTS`.
 
     Args:
-        name: One of :data:`BUILTIN_ROBOTS`.
+        name: One of :data:`SHIPPED_ROBOTS`.
 
     Returns:
         The file path inside the installed package.
 
     Raises:
-        ValueError: If ``name`` is not a built-in robot.
+        ValueError: If ``name`` is not a shipped robot.
     """
-    if name not in BUILTIN_ROBOTS:
-        raise ValueError(f"builtin_urdf_path: unknown robot {name!r}; expected one of {list(BUILTIN_ROBOTS)}")
+    if name not in SHIPPED_ROBOTS:
+        raise ValueError(f"builtin_urdf_path: unknown robot {name!r}; expected one of {list(SHIPPED_ROBOTS)}")
     return Path(str(importlib.resources.files("torchik") / "urdf" / f"{name}.urdf"))
 
 
@@ -316,7 +320,8 @@ def load_robot(
     The URDF's ``<robot name>`` becomes :attr:`Robot.name` as written; it is a label, never a path.
 
     Args:
-        name_or_path: ``"planar2r"``, ``"puma560"``, ``"hp6"`` or the path of a URDF file.
+        name_or_path: The name of a shipped arm (:data:`SHIPPED_ROBOTS`: ``"planar2r"``, ``"puma560"``, ``"hp6"``,
+            ``"ur5"``, ``"iiwa14"``; a name wins over a file of that name) or the path of a URDF file.
         base_link: The link whose frame the kinematics is expressed in; the joints between it and
             ``end_link`` make the chain (e.g. one arm of a dual-arm torso, or the arm of a mobile
             manipulator without its base). Default: the root of the tree that holds ``end_link``.
@@ -335,7 +340,7 @@ def load_robot(
 
     Raises:
         TypeError: For arguments of the wrong type.
-        ValueError: If the name is neither a built-in nor an existing file, the file is not valid XML or
+        ValueError: If the name is neither a shipped robot nor an existing file, the file is not valid XML or
             declares XML entities, the URDF is malformed (a joint with a zero or non-finite axis, a non-finite
             origin, non-finite limits or lower > upper, a mimic or unsupported joint on the chain), the end
             or base link is missing, ``base_link`` is not above ``end_link`` in one tree, no single leaf can
@@ -357,14 +362,14 @@ def load_robot(
     device = resolve_device("load_robot", "device", device)
     name_str = os.fspath(name_or_path)
     builtin = name_str in BUILTIN_ROBOTS
-    if builtin:
+    if name_str in SHIPPED_ROBOTS:
         path = builtin_urdf_path(name_str)
-        end_link = END_LINK if end_link is None else end_link
+        end_link = END_LINK if end_link is None and builtin else end_link
     else:
         path = Path(name_str)
         if not path.is_file():
             raise ValueError(
-                f"load_robot: {name_str!r} is neither a built-in robot {list(BUILTIN_ROBOTS)} nor a URDF file"
+                f"load_robot: {name_str!r} is neither a shipped robot {list(SHIPPED_ROBOTS)} nor a URDF file"
             )
     return _robot_from_urdf(
         _read_urdf(path), path, builtin_name=name_str if builtin else None, base_link=base_link, end_link=end_link,

@@ -34,6 +34,7 @@ from pathlib import Path
 import torch
 
 from torchik import metrics
+from torchik._progress import Progress
 from torchik.robots import load_robot
 from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
@@ -68,27 +69,6 @@ ACF_MAX_LAG = 20
 #: Shift (metres, along the first task axis) of the trajectories used to check the out-of-domain flag: every
 #: shifted point lies far outside the training region and should be flagged.
 FAR_SHIFT_M = 1.0
-
-
-class _Progress:
-    def __init__(self, total: int, enabled: bool, desc: str) -> None:
-        self._bar = None
-        if enabled:
-            try:
-                from tqdm.auto import tqdm
-
-                self._bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr, leave=False)
-            except ImportError:
-                self._bar = None
-
-    def update(self, n: int, postfix: str = "") -> None:
-        if self._bar is not None:
-            self._bar.set_postfix_str(postfix, refresh=False)
-            self._bar.update(n)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
 
 
 def _status(cfg: StudyConfig, robot: str):
@@ -140,7 +120,7 @@ def _load_valid(name: str, point: FitPoint, path: Path, meta: dict, cfg: StudyCo
 
 
 def _prefit(backend: Backend, cfg: StudyConfig, splits: Splits, root: Path,
-            bar: _Progress) -> dict[tuple[str, str], CellResult]:
+            bar: Progress) -> dict[tuple[str, str], CellResult]:
     """Fit every uncached fit point of every model on ``backend`` at once; this process writes each cache
     entry as its cell comes back (a failed cell is returned, never cached).
 
@@ -169,7 +149,7 @@ def _prefit(backend: Backend, cfg: StudyConfig, splits: Splits, root: Path,
 
 
 def _model_cells(name: str, points: list[FitPoint], splits: Splits, cfg: StudyConfig, stats: StudyStats,
-                 bar: _Progress, root: Path, prefitted: dict[tuple[str, str], CellResult]) -> list[CellResult]:
+                 bar: Progress, root: Path, prefitted: dict[tuple[str, str], CellResult]) -> list[CellResult]:
     cells = []
     for point in points:
         path = _cell_path(root, name, point)
@@ -484,7 +464,7 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
     task_dim = splits.test_x.shape[-1]
     tuned_names = _tuned_names(cfg)
     total = sum(len(_points(n, cfg, task_dim)) * _runs(n, cfg) for n in (*cfg.models, *tuned_names))
-    bar = _Progress(total, cfg.progress, robot.name)
+    bar = Progress(total, robot.name, enabled=cfg.progress, unit="run", every_s=30.0)
     selections, tests, tuned_sel, tuned_tests = {}, {}, {}, {}
     owned = backend is None
     if owned:
