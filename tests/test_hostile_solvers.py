@@ -168,6 +168,22 @@ def test_a_meta_tensor_is_one_clear_error(tiny, call):
         meta()
 
 
+@pytest.mark.parametrize("call", ["refine theta0", "refine target", "refine_pose theta0", "refine_pose target"])
+def test_the_refinements_refuse_a_meta_tensor(call):
+    from torchik.ik import refine, refine_pose
+
+    robot = load_robot("puma560")
+    theta = torch.zeros(2, 6, dtype=torch.float64)
+    pose = robot.fk_pose(theta)
+    x = pose[..., :3, 3]
+    meta = {"refine theta0": lambda: refine(robot, theta.to("meta"), x),
+            "refine target": lambda: refine(robot, theta, x.to("meta")),
+            "refine_pose theta0": lambda: refine_pose(robot, theta.to("meta"), pose),
+            "refine_pose target": lambda: refine_pose(robot, theta, pose.to("meta"))}[call]
+    with pytest.raises(ValueError, match="'meta' tensor, which holds no values"):
+        meta()
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a second device (CUDA)")
 def test_near_on_another_device_than_the_targets_is_one_clear_error(tiny):
     robot, solver, target = tiny
@@ -241,10 +257,7 @@ def test_ctrl_c_during_ik_fit_is_one_line_and_130_with_nothing_written(tmp_path,
     out, err = proc.communicate(timeout=120)
     if proc.returncode == -signal.SIGINT and "Traceback" in err and "runpy" in err:
         pytest.skip("the signal came before Python had imported torchik.cli (Python's own startup)")
-    # 130, or killed by SIGINT after the one line (an interrupt that landed inside a C extension's import leaves
-    # CPython's "unhandled KeyboardInterrupt" flag set, and CPython then re-raises the signal at exit): a shell
-    # reports both as exit status 130.
-    assert proc.returncode in (130, -signal.SIGINT), err
+    assert proc.returncode == 130, err
     assert err.splitlines()[-1] == "torchik: interrupted" and "Traceback" not in err
     assert out == "" and not any(tmp_path.iterdir())
 

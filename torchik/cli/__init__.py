@@ -4,6 +4,7 @@ Commands:
     study     The reference study's whole comparative protocol, report and figures (:mod:`torchik.cli.study`).
     ik        Pose IK for serial arms: ``torchik ik fit`` (:mod:`torchik.cli.ik`).
     calibrate Identify an arm from measured poses and save the calibrated robot (:mod:`torchik.cli.calibrate`).
+    view      The arm in a browser: target, branches, paths, scene, calibration (:mod:`torchik.cli.view`).
     fit, validate, test, predict
               One model on one robot from a YAML config, through the LightningCLI (:mod:`torchik.cli.lightning`).
     data      Summary table of the study's three data sets (:mod:`torchik.cli.data`).
@@ -21,6 +22,7 @@ only: ``torchik --help`` and every command's ``--help`` import neither torch nor
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -35,6 +37,7 @@ _DELEGATED: dict[str, tuple[str, str]] = {
     "study": ("study", "the reference study's protocol, report and figures (torchik study -h)"),
     "ik": ("ik", "fit and test a pose IK solver for a URDF (torchik ik fit -h)"),
     "calibrate": ("calibrate", "identify the arm from measured poses (torchik calibrate -h)"),
+    "view": ("view", "show the arm in a browser, solved live (torchik view -h)"),
     **{name: ("lightning", f"LightningCLI {name} from a YAML config (torchik {name} -h)") for name in SUBCOMMANDS},
 }
 
@@ -60,12 +63,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         The exit status: 0 on success, 2 with one ``torchik: error: ...`` line on stderr for an argument or value
         error, 130 with one ``torchik: interrupted`` line after Ctrl-C.
     """
+    script = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in _DELEGATED:
         module = importlib.import_module(f"torchik.cli.{_DELEGATED[argv[0]][0]}")
         # The LightningCLI takes its subcommand as the first argument; the other commands take what follows it.
-        return module.main(argv if argv[0] in SUBCOMMANDS else argv[1:])
-    return run(lambda: _own(argv))
+        status = module.main(argv if argv[0] in SUBCOMMANDS else argv[1:])
+    else:
+        status = run(lambda: _own(argv))
+    if script and status == 130:
+        _exit_interrupted()
+    return status
+
+
+def _exit_interrupted() -> None:
+    """End the process with status 130 after Ctrl-C. A Ctrl-C that landed inside a C extension's import leaves
+    CPython's "unhandled KeyboardInterrupt" flag set, and CPython would then end by raising SIGINT on itself
+    (status -2 to the parent) however the interrupt was handled; the outputs are flushed and the process ends
+    here instead. Only the console script does this: ``main([...])`` called from Python returns 130."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(130)
 
 
 def _own(argv: list[str]) -> int:

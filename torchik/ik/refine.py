@@ -12,7 +12,7 @@ from torch import Tensor
 
 from torchik.geometry import rotation_log
 from torchik.ik import _torch
-from torchik.ik.checks import check_mask, check_pose_targets, check_theta
+from torchik.ik.checks import check_device, check_mask, check_pose_targets, check_theta
 from torchik.ik.solution import IKSolution
 from torchik.ik.spec import IKSettings
 from torchik.linalg import damped_least_squares
@@ -118,6 +118,7 @@ def check_targets(robot: Robot, x: Tensor, owner: str) -> None:
         )
     if not x.is_floating_point():
         raise TypeError(f"{owner}: targets must be a floating-point tensor, got {x.dtype}")
+    check_device(x, owner, "target")
     if not bool(torch.isfinite(x).all()):
         raise ValueError(f"{owner}: targets contain NaN or inf; expected finite positions")
 
@@ -172,6 +173,7 @@ def refine(
     if not isinstance(theta0, Tensor) or theta0.shape[-1:] != (robot.dof,):
         shape = tuple(theta0.shape) if isinstance(theta0, Tensor) else type(theta0).__name__
         raise ValueError(f"refine: theta0 must have shape [..., {robot.dof}] for {robot.name!r}, got {shape}")
+    check_device(theta0, "refine", "theta0", target.device)
     if theta0.shape[:-1] != target.shape[:-1]:
         raise ValueError(
             f"refine: theta0 {tuple(theta0.shape)} and target {tuple(target.shape)} must share leading dimensions"
