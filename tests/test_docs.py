@@ -128,9 +128,10 @@ def test_sphinx_roles_become_links(site):
 
 # ------------------------------------------------------------------------------------------ the guides' code blocks
 GUIDES = ROOT / "docs" / "guides"
-#: Pages whose blocks another test runs (tests/test_examples.py runs models.md as one session), or that another
-#: helper is writing.
-RUN_ELSEWHERE = {"models.md", "collision.md"}
+#: Pages whose blocks another test runs (tests/test_examples.py runs models.md as one session).
+RUN_ELSEWHERE = {"models.md"}
+#: Pages whose blocks read test data: they run in that folder (collision.md reads example-robot-data's Panda).
+WORKDIR = {"collision.md": Path(__file__).parent / "data" / "collision"}
 #: Each page's blocks run at small sizes, like the README's (tests/test_examples.py): a 256-prototype seed model
 #: (the default 2048 makes the first ``solve_all`` or ``near`` build a sibling table for 20 s) and studies without
 #: figures and TensorBoard (the study's tests check those). Every other line runs as written.
@@ -139,6 +140,8 @@ SMALL = {
     "ik-in-motion.md": {"PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)"},
     "calibration.md": {"PoseIK(cal)": "PoseIK(cal, prototypes=256)"},
     "study.md": {"quick=True,": "quick=True, figures=False, tensorboard=False,"},
+    "collision.md": {"PoseIK(robot, collision=model, seed=0)": "PoseIK(robot, collision=model, seed=0, prototypes=512, "
+                     "sibling_sources=0, all_seeds=64)"},
     "ray.md": {"quick=True)": "quick=True, figures=False, tensorboard=False)"},
 }
 
@@ -159,7 +162,8 @@ def test_small_sizes_apply_once():
 
 
 def test_every_guide_with_code_is_run():
-    assert {"pose-ik.md", "ik-in-motion.md", "robots.md", "calibration.md", "study.md", "ray.md"} <= set(guide_pages())
+    assert {"pose-ik.md", "ik-in-motion.md", "robots.md", "calibration.md", "study.md", "ray.md",
+            "collision.md"} <= set(guide_pages())
 
 
 @pytest.mark.parametrize("page", [pytest.param(p, marks=pytest.mark.xdist_group("ray")) if p == "ray.md" else p
@@ -174,8 +178,8 @@ def test_guide_blocks_run_as_written(page, tmp_path):
     for text, small in SMALL.get(page, {}).items():
         code = code.replace(text, small)
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=WORKDIR.get(page, tmp_path), env=env,
+                          capture_output=True, text=True, timeout=600)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, f"docs/guides/{page}'s python blocks failed:\n{log}"
     assert "Warning" not in log, f"docs/guides/{page}'s python blocks warn:\n{log}"
