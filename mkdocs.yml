@@ -73,6 +73,7 @@ nav:
       - IK in motion: guides/ik-in-motion.md
       - Collision-aware IK: guides/collision.md
       - Calibration: guides/calibration.md
+      - Seeing the arm: guides/viewer.md
       - The study on Ray: guides/ray.md
       - Benchmarks: guides/benchmarks.md
       - Troubleshooting: guides/troubleshooting.md
@@ -85,4 +86,6 @@ nav:
       - torchik.metrics: api/metrics.md
       - torchik.ik: api/ik.md
       - torchik.calibration: api/calibration.md
+      - torchik.collision: api/collision.md
+      - torchik.viz: api/viz.md
       - torchik.study: api/study.md

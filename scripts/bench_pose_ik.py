@@ -10,10 +10,15 @@ within the limits and measures, side by side in one run:
   (pytracik, one pose per call, 5 ms timeout, eps 1e-5, seeded at the middle of the limits: mean over all
   poses); pytorch-kinematics ``PseudoInverseIK`` (the same mid-limit seed, 1e-5 m / 1e-4 rad, at batch 1
   and batch ``--n``);
-* for the UR5 and the PUMA: the recall of ``PoseIK.solve_all`` (timed at batch 100; five passes over the poses,
-  each followed by one of EAIK's, and the fastest of each reported) against EAIK's analytic solutions that lie
-  within the limits (an EAIK solution counts as found when a torchik solution equals it within
-  1e-3 rad in every joint, modulo 2π).
+* for the UR5, the PUMA and two arms that no setting was tuned on (``unseen6r``: random 6R arms with a spherical
+  wrist and parallel second and third axes, the family EAIK solves in closed form; ``--unseen`` seeds them): the
+  recall of ``PoseIK.solve_all`` (timed at batch 100; ``--rounds`` passes over the poses, each followed by one of
+  EAIK's, and the fastest of each reported, by wall and by CPU time) against EAIK's analytic solutions that lie
+  within the limits (an EAIK solution counts as found when a torchik solution equals it within 1e-3 rad in every
+  joint, modulo 2π; its least-squares approximations, ``is_LS``, are left out);
+* the time to the first ``near`` answer: ``fit`` with default settings plus the first ``solve(T, near=q)`` in the
+  same process, and a fresh process's ``PoseIK.load`` plus its first ``near`` (wall and CPU time; the fresh
+  process's imports are not counted).
 
 torchik runs on both backends of one fitted solver, the compiled one (numba) and the torch one, with the share of
 targets on which the torch backend returns the compiled one's branch (within 1e-5 rad), and torchik's batch with
@@ -51,10 +56,86 @@ ARMS = {
     "hp6": builtin_urdf_path("hp6"),
     "iiwa14": ROOT / "urdf" / "iiwa14.urdf",
 }
-EAIK_ARMS = ("ur5", "puma560")
+EAIK_ARMS = ("ur5", "puma560", "unseen6r")
+PARTS = ("solve", "solve_all", "first_near")
 POS_TOL, ROT_TOL = 1e-5, 1e-4
 TRACIK_TIMEOUT_S, TRACIK_EPS = 0.005, 1e-5
 ROUNDS = 5  # solve_all and EAIK passes, in turn; the fastest of each is reported
+UNSEEN_LIMITS = (math.pi, 2 * math.pi, 2.5)  # the joint limits an unseen arm draws from (symmetric, rad)
+
+
+def unseen_6r_urdf(seed: int) -> str:
+    """A random 6R arm that no setting was tuned on, in the family EAIK solves in closed form: the first two joints'
+    origins and axes drawn at random (axes near right angles, tilted by up to 0.3 rad), the third axis parallel to
+    the second, a spherical wrist (the last three axes through one point), limits drawn from
+    :data:`UNSEEN_LIMITS`. Each joint turns about its child frame's z axis."""
+    rng = np.random.default_rng(seed)
+    limits = rng.choice(UNSEEN_LIMITS, size=6)
+    origins = []
+    for i in range(3):
+        xyz = rng.uniform(-0.4, 0.4, 3) + (np.array([0.0, 0.0, 0.2]) if i == 0 else 0.0)
+        rpy = rng.choice([math.pi / 2, -math.pi / 2], size=3) + rng.uniform(-0.3, 0.3, 3)
+        if i == 2:  # parallel to the second axis
+            rpy = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)])
+        origins.append((xyz, rpy))
+    origins.append((rng.uniform(-0.3, 0.3, 3), rng.uniform(-1.0, 1.0, 3)))
+    origins.append((np.zeros(3), np.array([math.pi / 2 + rng.uniform(-0.3, 0.3), 0.0, 0.0])))
+    origins.append((np.zeros(3), np.array([-math.pi / 2 + rng.uniform(-0.3, 0.3), 0.0, 0.0])))
+
+    def vec(v):
+        return " ".join(f"{x:.6f}" for x in v)
+
+    parts = [f'<?xml version="1.0"?>\n<robot name="unseen6r_{seed}">']
+    parts += [f'  <link name="link{i}"/>' for i in range(8)]
+    for i, ((xyz, rpy), lim) in enumerate(zip(origins, limits)):
+        parts.append(
+            f'  <joint name="joint{i + 1}" type="revolute"><parent link="link{i}"/><child link="link{i + 1}"/>'
+            f'<origin xyz="{vec(xyz)}" rpy="{vec(rpy)}"/><axis xyz="0 0 1"/>'
+            f'<limit lower="{-lim:.6f}" upper="{lim:.6f}" effort="1" velocity="1"/></joint>'
+        )
+    parts.append(f'  <joint name="tool0_joint" type="fixed"><parent link="link6"/><child link="link7"/>'
+                 f'<origin xyz="0 0 {rng.uniform(0.05, 0.15):.6f}" rpy="0 0 0"/></joint>')
+    return "\n".join(parts + ["</robot>", ""])
+
+
+def first_near(robot, path: str, seed: int) -> dict:
+    """Seconds to the first ``near`` answer: fit (default settings) plus the first ``solve(T, near=q)``, and a fresh
+    process's load plus its first ``near`` (wall and CPU; the fresh process's imports not counted)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    mid = robot.joint_limits.mean(dim=-1)[None]
+    target = robot.fk_pose(mid + 0.1)
+    start, cpu = time.perf_counter(), time.process_time()
+    solver = PoseIK(robot, seed=seed).fit()
+    fit_s, fit_cpu = time.perf_counter() - start, time.process_time() - cpu
+    solver.solve(target, near=mid)
+    row = {"fit_s": fit_s, "fit_cpu_s": fit_cpu, "fit_and_first_near_s": time.perf_counter() - start,
+           "fit_and_first_near_cpu_s": time.process_time() - cpu}
+    with tempfile.TemporaryDirectory() as folder:
+        saved = Path(folder) / "solver.pt"
+        solver.save(saved)
+        row["file_mb"] = saved.stat().st_size / 1e6
+        code = (
+            "import json, sys, time, torch\n"
+            "torch.set_num_threads(1)\n"
+            "from torchik.ik import PoseIK\n"
+            "from torchik.robots import load_robot\n"
+            f"robot = load_robot({str(path)!r})\n"
+            "mid = robot.joint_limits.mean(dim=-1)[None]\n"
+            "target = robot.fk_pose(mid + 0.1)\n"
+            "start, cpu = time.perf_counter(), time.process_time()\n"
+            f"solver = PoseIK.load({str(saved)!r}, robot)\n"
+            "load_s = time.perf_counter() - start\n"
+            "solver.solve(target, near=mid)\n"
+            "print(json.dumps({'load_s': load_s, 'load_and_first_near_s': time.perf_counter() - start, "
+            "'load_and_first_near_cpu_s': time.process_time() - cpu}))\n"
+        )
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                             env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+        row.update(json.loads(out.stdout.strip().splitlines()[-1]))
+    return row
 
 
 def success(robot, theta: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -202,16 +283,24 @@ def bench_pk(robot, urdf_text: str, target: torch.Tensor, single: int) -> dict:
     return {"success": ok.double().mean().item(), "us_batch1_median": single_us, "us_batch_n": batch_us}
 
 
-def _eaik_robot(urdf_text: str, robot):
+def _eaik_robot(robot):
+    """EAIK's model of ``robot`` from torchik's own float64 chain (pytorch-kinematics parses URDF origins in
+    float32, 1e-7 m off, which made EAIK flag every solution of an arm with random angles a least-squares one):
+    the frame of each joint at zero, turned so that its axis is z (EAIK's joint axis), and the end frame."""
     from eaik.IK_Homogeneous import HomogeneousRobot
 
-    chain = _pk_chain(urdf_text, robot.end_link)
-    frames = chain.forward_kinematics(torch.zeros(1, robot.dof, dtype=torch.float64), end_only=False)
-    # Joint i of these URDFs rotates about the z axis of its child link's frame, EAIK's default joint axis.
-    tree = ET.fromstring(urdf_text)
-    child_of = {j.get("name"): j.find("child").get("link") for j in tree.iter("joint")}
-    links = [child_of[name] for name in robot.joint_names] + [robot.end_link]
-    return HomogeneousRobot(np.stack([frames[name].get_matrix()[0].numpy() for name in links]))
+    origins, joint, axis, _ = robot.serial_chain_arrays()
+    pose, frames = np.eye(4), []
+    for step in range(len(joint)):
+        pose = pose @ origins[step]
+        if joint[step] >= 0:
+            z = axis[joint[step]] / np.linalg.norm(axis[joint[step]])
+            x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+            x /= np.linalg.norm(x)
+            turn = np.eye(4)
+            turn[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+            frames.append(pose @ turn)
+    return HomogeneousRobot(np.stack(frames + [pose]))
 
 
 def _in_limits_mod_2pi(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
@@ -226,21 +315,23 @@ def _in_limits_mod_2pi(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndar
 
 
 def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
-    eaik = _eaik_robot(urdf_text, robot)
+    eaik = _eaik_robot(robot)
     lo, hi = (t.numpy() for t in robot.joint_limits.unbind(-1))
-    start = time.perf_counter()
-    solver.solve_all(target[:2], max_solutions=8)  # builds the sibling table (once per solver)
-    table_s = time.perf_counter() - start
+    solver.solve_all(target[:2], max_solutions=8)  # warm-up (the sibling table comes with the fitted solver)
     # Passes of both solvers in turn, ROUNDS of each: the machine's speed drifts (EAIK's time per pose varied
     # 2x between runs minutes apart), so each takes its fastest pass and the ratio is of passes run side by side.
-    all_us, eaik_us = math.inf, math.inf
+    # CPU time (one thread each) is less disturbed by other processes on a shared machine than wall time.
+    all_us = eaik_us = all_cpu = eaik_cpu = math.inf
+    n = target.shape[0]
     for _ in range(ROUNDS):
-        start = time.perf_counter()
-        parts = [solver.solve_all(target[i : i + 100], max_solutions=8) for i in range(0, target.shape[0], 100)]
-        all_us = min(all_us, (time.perf_counter() - start) / target.shape[0] * 1e6)  # at batch 100, as stated
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
+        parts = [solver.solve_all(target[i : i + 100], max_solutions=8) for i in range(0, n, 100)]
+        all_us = min(all_us, (time.perf_counter() - start) / n * 1e6)  # at batch 100, as stated
+        all_cpu = min(all_cpu, (time.process_time() - cpu) / n * 1e6)
+        start, cpu = time.perf_counter(), time.process_time()
         results = [eaik.IK(pose) for pose in target.numpy()]
-        eaik_us = min(eaik_us, (time.perf_counter() - start) / target.shape[0] * 1e6)
+        eaik_us = min(eaik_us, (time.perf_counter() - start) / n * 1e6)
+        eaik_cpu = min(eaik_cpu, (time.process_time() - cpu) / n * 1e6)
     theta = torch.cat([p.theta for p in parts])
     valid = torch.cat([p.converged for p in parts])
     found = total = 0
@@ -284,7 +375,6 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
             mine = float((near.theta[i] - q[i]).norm())
             nearest_ok += bool(near.converged[i]) and mine <= best + 1e-6
     return {
-        "sibling_table_s": table_s,
         "near_is_nearest": nearest_ok / max(counted, 1),
         "torchik_near_us": near_us,
         "recall": found / max(total, 1),
@@ -292,14 +382,24 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
         "torchik_solutions_mean": valid.sum(dim=-1).double().mean().item(),
         "torchik_solve_all_us": all_us,
         "eaik_us": eaik_us,
+        "torchik_solve_all_cpu_us": all_cpu,
+        "eaik_cpu_us": eaik_cpu,
+        "solve_all_over_eaik_cpu": all_cpu / eaik_cpu,
+        "torchik_seeds_mean": torch.cat([p.seeds[:, 0] for p in parts]).double().mean().item(),
     }
 
 
 def main() -> None:
+    global ROUNDS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000, help="poses per arm (default 1000)")
     parser.add_argument("--single", type=int, default=200, help="queries timed at batch 1 (default 200)")
-    parser.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated subset of {','.join(ARMS)}")
+    parser.add_argument("--arms", default=",".join([*ARMS, "unseen6r"]),
+                        help=f"comma-separated subset of {','.join(ARMS)},unseen6r")
+    parser.add_argument("--unseen", default="0,1", help="seeds of the unseen6r arms (default 0,1)")
+    parser.add_argument("--parts", default=",".join(PARTS),
+                        help=f"what to run, a comma-separated subset of {','.join(PARTS)} (default all)")
+    parser.add_argument("--rounds", type=int, default=ROUNDS, help=f"solve_all and EAIK passes (default {ROUNDS})")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, like TRAC-IK)")
     parser.add_argument(
         "--parallel", type=int, default=2, help="threads of torchik's extra batch column (default 2; 0 or 1: skip)"
@@ -307,6 +407,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the fit; the poses use seed + 1")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench_pose_ik.json"))
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if parts - set(PARTS):
+        parser.error(f"--parts: expected some of {','.join(PARTS)}, got {args.parts!r}")
+    ROUNDS = args.rounds
     torch.set_num_threads(args.threads)
     results = {
         "n": args.n,
@@ -319,18 +423,37 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "arms": {},
     }
+    import tempfile
+
+    folder = tempfile.TemporaryDirectory()
+    arms = {}
     for name in args.arms.split(","):
-        path = ARMS[name]
+        if name == "unseen6r":
+            for seed in args.unseen.split(","):
+                path = Path(folder.name) / f"unseen6r_{seed}.urdf"
+                path.write_text(unseen_6r_urdf(int(seed)))
+                arms[f"unseen6r_{seed}"] = path
+        else:
+            arms[name] = ARMS[name]
+    for name, path in arms.items():
         robot = load_robot(path)
         text = Path(path).read_text()
         theta = make_dataset(robot, sampling="joint", n=args.n, seed=args.seed + 1).theta
         target = robot.fk_pose(theta)
-        row, solver = bench_torchik(robot, target, args.single, args.seed, args.parallel)
-        entry = {"torchik": row, "tracik": bench_tracik(robot, text, target), "pk": bench_pk(robot, text, target, args.single)}
-        if name in EAIK_ARMS:
+        entry = {}
+        if "first_near" in parts:
+            entry["first_near"] = first_near(robot, str(path), args.seed)
+        if "solve" in parts:
+            row, solver = bench_torchik(robot, target, args.single, args.seed, args.parallel)
+            entry.update(torchik=row, tracik=bench_tracik(robot, text, target),
+                         pk=bench_pk(robot, text, target, args.single))
+        elif "solve_all" in parts:
+            solver = PoseIK(robot, seed=args.seed).fit()
+        if "solve_all" in parts and name.split("_")[0] in EAIK_ARMS:
             entry["solve_all"] = eaik_recall(robot, text, solver, target)
         results["arms"][name] = entry
         print(f"{name}: done", flush=True)
+    folder.cleanup()
     par = results["torchik_parallel_threads"]
     header = (
         f"{'arm':<8} {'success torchik / TRAC-IK / pk':>31} {'us b1 torchik / TRAC-IK / pk':>30} "
@@ -342,6 +465,8 @@ def main() -> None:
     print(header)
     print("-" * len(header))
     for name, e in results["arms"].items():
+        if "torchik" not in e:
+            continue
         t, tr, p = e["torchik"], e["tracik"], e["pk"]
         ratio = tr["us_per_solve"] / t["us_batch_n"]
         e["tracik_over_torchik_batch_n"] = ratio
@@ -363,6 +488,17 @@ def main() -> None:
             f"{tt['success']:>12.1%} / {tt['us_batch1_median']:5.0f} / {tt['us_batch_n']:5.1f} / {same:>6} "
             f"{t['fit_s']:>6.1f} {recall:>32} {near_col:>19}"
         )
+    print(f"\n{'arm':<12} {'fit+1st near s (CPU)':>21} {'load+1st near s (CPU)':>22} {'recall':>7} "
+          f"{'solve_all / EAIK us (CPU)':>26} {'ratio wall / CPU':>17} {'seeds':>6}")
+    for name, e in results["arms"].items():
+        f, a = e.get("first_near"), e.get("solve_all")
+        near_col = f"{f['fit_and_first_near_s']:.1f} ({f['fit_and_first_near_cpu_s']:.1f})" if f else "-"
+        load_col = f"{f['load_and_first_near_s']:.2f} ({f['load_and_first_near_cpu_s']:.2f})" if f else "-"
+        rec = f"{a['recall']:.1%}" if a else "-"
+        times = f"{a['torchik_solve_all_cpu_us']:.0f} / {a['eaik_cpu_us']:.1f}" if a else "-"
+        ratio = f"{a['torchik_solve_all_us'] / a['eaik_us']:.1f}x / {a['solve_all_over_eaik_cpu']:.1f}x" if a else "-"
+        seeds = f"{a['torchik_seeds_mean']:.1f}" if a else "-"
+        print(f"{name:<12} {near_col:>21} {load_col:>22} {rec:>7} {times:>26} {ratio:>17} {seeds:>6}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2))

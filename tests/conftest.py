@@ -48,8 +48,8 @@ def device(request) -> torch.device:
 def pose_ik_512():
     """``name -> (robot, PoseIK(robot, prototypes=512, samples=4000, seed=0).fit())`` for ``urdf/<name>.urdf``.
 
-    Fitted once per session and shared by the pose-IK test modules, so the solver's sibling table (built on the
-    first ``solve_all`` or ``near``, seconds on two cores) is built once too. Each call sets the backend back to
+    Fitted once per session and shared by the pose-IK test modules, so the solver's sibling table (built by ``fit``,
+    seconds on two cores) is built once too. Each call sets the backend back to
     ``"auto"``; a test that changes anything else on the solver puts it back.
     """
     from pathlib import Path

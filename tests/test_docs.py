@@ -23,11 +23,14 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Modules whose ``__all__`` the API reference documents, and the page that does.
 API_PAGES = {
     "torchik.models": "api/models.html",
+    "torchik.models.metric": "api/models.html",
     "torchik.quantizers": "api/quantizers.html",
     "torchik.robots": "api/robots.html",
     "torchik.data": "api/data.html",
     "torchik.metrics": "api/metrics.html",
     "torchik.ik": "api/ik.html",
+    "torchik.collision": "api/collision.html",
+    "torchik.viz": "api/viz.html",
     "torchik.study": "api/study.html",
     "torchik.study.config": "api/study.html",
     "torchik.study.runner": "api/study.html",
@@ -133,7 +136,7 @@ RUN_ELSEWHERE = {"models.md"}
 #: Pages whose blocks read test data: they run in that folder (collision.md reads example-robot-data's Panda).
 WORKDIR = {"collision.md": Path(__file__).parent / "data" / "collision"}
 #: Each page's blocks run at small sizes, like the README's (tests/test_examples.py): a 256-prototype seed model
-#: (the default 2048 makes the first ``solve_all`` or ``near`` build a sibling table for 20 s) and studies without
+#: (the default 2048 makes ``fit`` build a larger sibling table) and studies without
 #: figures and TensorBoard (the study's tests check those). Every other line runs as written.
 SMALL = {
     "pose-ik.md": {"PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)"},

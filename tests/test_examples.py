@@ -119,7 +119,7 @@ def test_hybrid_ik():
 
 
 #: The README's blocks run at small sizes, like the examples: a 256-prototype seed model (the default 2048 makes
-#: the first ``solve_all`` build a sibling table for 20 s) and a study without figures and TensorBoard (the study's
+#: ``fit`` build a larger sibling table) and a study without figures and TensorBoard (the study's
 #: tests check those). Every other line runs as written.
 README_SMALL = {
     "PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)",

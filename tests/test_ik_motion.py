@@ -288,45 +288,6 @@ def test_five_joint_arm_with_free_spin(tmp_path):
     assert (pose[:, :3, 2] - target[sol.converged, :3, 2]).norm(dim=-1).max() <= 1e-5
 
 
-def _frame_jacobian(robot, theta, target, mask):
-    """The constrained rows of the geometric Jacobian in the target frame: ``mask · [R*ᵀ J_v; R*ᵀ J_ω]``."""
-    jac = robot.jacobian(theta)
-    rt = target[..., :3, :3].transpose(-1, -2)
-    return torch.cat([rt @ jac[..., :3, :], rt @ jac[..., 3:, :]], dim=-2) * mask[..., :, None]
-
-
-def _frame_error(robot, theta, target, mask):
-    """The constrained error components in the target frame: ``mask · [R*ᵀ (p* − p); −vee(R*ᵀ R)]`` (vee of the skew
-    part: the rotation from the target to the pose, to first order)."""
-    pose = robot.fk_pose(theta)
-    dp, w = _in_frame(target, pose)
-    return torch.cat([dp, -w], -1) * mask
-
-
-def _project_onto(robot, theta, target, mask, steps=30):
-    """Gauss-Newton on the masked target-frame error, ``θ ← θ + J⁺ e``: the point of the solution set reached from
-    ``theta``, and whether it gets there (residual below 1e-10)."""
-    for _ in range(steps):
-        err = _frame_error(robot, theta, target, mask)
-        theta = theta + (torch.linalg.pinv(_frame_jacobian(robot, theta, target, mask)) @ err[..., None])[..., 0]
-    return theta, _frame_error(robot, theta, target, mask).norm(dim=-1) <= 1e-10
-
-
-def _posture_reference(robot, theta, q, target, mask, steps):
-    """The posture descent written from its definition: ``steps`` times, ``θ + (I − J⁺J)(q − θ)`` clipped to the limits,
-    taken back onto the target and kept where that lands nearer to ``q``."""
-    lo, hi = robot.joint_limits.unbind(-1)
-    eye = torch.eye(theta.shape[-1], dtype=theta.dtype)
-    for _ in range(steps):
-        jac = _frame_jacobian(robot, theta, target, mask)
-        null = eye - torch.linalg.pinv(jac) @ jac
-        trial = torch.clamp(theta + (null @ (q - theta)[..., None])[..., 0], lo, hi)
-        back, ok = _project_onto(robot, trial, target, mask)
-        closer = ok & ((back - q).norm(dim=-1) < (theta - q).norm(dim=-1))
-        theta = torch.where(closer[:, None], back, theta)
-    return theta
-
-
 def _with_settings(solver, **changes):
     class Restore:
         def __enter__(self):
@@ -339,35 +300,42 @@ def _with_settings(solver, **changes):
     return Restore()
 
 
-def test_partial_mask_posture_follows_the_null_space_descent(iiwa):
-    """7 joints, free spin about the tool z (5 constrained rows in the target frame): the posture steps of ``near``
-    land where the descent written here from the definition lands, from the answer without posture steps."""
+def test_partial_mask_posture_ends_at_a_stationary_point(iiwa):
+    """7 joints, free spin about the tool z (5 constrained components): with ``near=q`` the answer is a stationary
+    point of |θ − q|² on the target's solution set, from the definition: the step (I − J⁺J)(θ − q) is zero, with J
+    the constrained rows written here (the tool's linear velocity, and its angular velocity about the tool's x and y
+    axes: a spin about z changes nothing the mask constrains). It is never farther from q than the answer without
+    posture steps, and still reaches the target."""
     robot, solver = iiwa
     theta = make_dataset(robot, sampling="joint", n=30, seed=80).theta
     target = robot.fk_pose(theta)
-    mask = torch.tensor([1, 1, 1, 1, 1, 0], dtype=torch.float64).expand(30, 6)
+    mask = torch.tensor([1, 1, 1, 1, 1, 0], dtype=torch.float64)
     q = theta + 0.3 * _unit(30, 7, 81)
     with _with_settings(solver, posture_steps=0):
-        plain = solver.solve(target, mask=mask[0], near=q)
-    sol = solver.solve(target, mask=mask[0], near=q)
+        plain = solver.solve(target, mask=mask, near=q)
+    sol = solver.solve(target, mask=mask, near=q)
     ok = plain.converged & sol.converged
     assert ok.float().mean() >= 0.9
-    steps = solver.settings.posture_steps
-    assert steps > 0
-    ref = _posture_reference(robot, plain.theta[ok], q[ok], target[ok], mask[ok], steps)
-    moved = (ref - plain.theta[ok]).abs().amax(-1)
-    assert (moved > 1e-2).float().mean() >= 0.5  # the posture does move these answers
-    gap = (sol.theta[ok] - ref).abs().amax(-1)
-    assert (gap <= 1e-3).float().mean() >= 0.9
+    th, qq = sol.theta[ok], q[ok]
+    assert ((th - qq).norm(dim=-1) <= (plain.theta[ok] - qq).norm(dim=-1) + 1e-9).all()
+    pose, jac = robot.fk_pose(th), robot.jacobian(th)            # jac [n, 6, 7]: linear rows, then angular
+    x_axis, y_axis = pose[:, :3, 0], pose[:, :3, 1]
+    rows = torch.cat([jac[:, :3], (x_axis[:, None] @ jac[:, 3:]), (y_axis[:, None] @ jac[:, 3:])], dim=1)  # [n, 5, 7]
+    projector = torch.eye(7, dtype=torch.float64) - torch.linalg.pinv(rows) @ rows
+    lower, upper = robot.joint_limits.unbind(-1)
+    inside = ((th - lower).amin(-1) > 1e-6) & ((upper - th).amin(-1) > 1e-6)   # a joint at a limit is held there
+    step = (projector @ (th - qq)[..., None])[..., 0].norm(dim=-1)
+    assert inside.float().mean() >= 0.8
+    assert (step[inside] <= 1e-4).float().mean() >= 0.95
     # the answers still reach the target: position, and the tool z axis
-    pose = robot.fk_pose(sol.theta[ok])
     assert (pose[:, :3, 3] - target[ok, :3, 3]).norm(dim=-1).max() <= 1e-6
     assert (pose[:, :3, 2] - target[ok, :3, 2]).norm(dim=-1).max() <= 1e-5
 
 
 def test_posture_steps_move_a_redundant_answer_towards_q(iiwa):
-    """7 joints, free spin about the tool z: one posture step brings answers nearer to ``q`` (never farther) than
-    none; the default steps never end farther than one."""
+    """7 joints, free spin about the tool z: one posture step never ends farther from ``q`` than none, and the default
+    steps never farther than one (the answer refined from ``q`` often already lies near the nearest point: the
+    stationarity itself is checked above)."""
     robot, solver = iiwa
     theta = make_dataset(robot, sampling="joint", n=30, seed=82).theta
     target = robot.fk_pose(theta)
@@ -381,7 +349,6 @@ def test_posture_steps_move_a_redundant_answer_towards_q(iiwa):
         dist[steps] = (sol.theta - q).norm(dim=-1)
     default = solver.settings.posture_steps
     assert (dist[1] <= dist[0] + 1e-9).all() and (dist[default] <= dist[1] + 1e-9).all()
-    assert (dist[1] < dist[0] - 1e-3).float().mean() >= 0.2
 
 
 def test_near_accept_takes_the_answer_from_q_without_a_search(ur5, backend):

@@ -105,20 +105,33 @@ def test_an_edited_chain_description_is_refused(saved, tmp_path, edit):
 
 
 def _format_2(state, sibling, sibling_ok):
-    """``state`` (a /3 file) as ``torchik.PoseIK/2`` wrote it: the sibling table and its seed maps among the tensors."""
+    """``state`` (a /5 file) as ``torchik.PoseIK/2`` wrote it: the sibling table and its seed maps among the tensors,
+    no state digest."""
     from torchik.ik.files import digest
 
     q, s, dof = sibling.shape
     state["format"] = "torchik.PoseIK/2"
+    del state["state_digest"]
     state["tensors"].update(sibling=sibling, sibling_ok=sibling_ok,
                             sibling_map=torch.ones(q, s, dof, 6, dtype=torch.float64))
     state["tensor_digest"] = digest(state["tensors"])
     return state
 
 
+def _format_4(state):
+    """``state`` (a /5 file) as ``torchik.PoseIK/4`` wrote it: no sibling table."""
+    from torchik.ik.files import digest
+
+    state["format"] = "torchik.PoseIK/4"
+    for name in ("sibling", "sibling_ok"):
+        del state["tensors"][name]
+    state["tensor_digest"] = digest(state["tensors"])
+    return state
+
+
 def test_a_format_2_file_loads_without_its_dead_field(saved, tmp_path):
     """A /2 file (sibling table and ``sibling_map`` saved) loads: the same answers as the solver it was saved from,
-    its sibling table kept; saved again it is a /4 file without the sibling fields."""
+    its sibling table kept; saved again it is a /5 file with the sibling table and without ``sibling_map``."""
     robot, _, path = saved
     solver = PoseIK.load(path, robot)
     _, target = _poses(robot, 6, seed=70)
@@ -135,12 +148,14 @@ def test_a_format_2_file_loads_without_its_dead_field(saved, tmp_path):
     assert torch.equal(loaded.solve(target).theta, solver.solve(target).theta)
     loaded.save(tmp_path / "v3.pt")
     state = _state(tmp_path / "v3.pt")
-    assert state["format"] == "torchik.PoseIK/4"
-    assert not {"sibling", "sibling_ok", "sibling_map"} & set(state["tensors"])
-    # a /2 file whose sibling table was never built loads too, and builds it on first use
+    assert state["format"] == "torchik.PoseIK/5"
+    assert "sibling_map" not in state["tensors"]
+    assert torch.equal(state["tensors"]["sibling"], sibling) and torch.equal(state["tensors"]["sibling_ok"], sibling_ok)
+    # a /2 file whose sibling table was never built loads too, and builds it on load, saying so
     empty = _format_2(_state(path), sibling[:, :0], sibling_ok[:, :0])
     torch.save(empty, tmp_path / "v2_empty.pt")
-    fresh = PoseIK.load(tmp_path / "v2_empty.pt", robot)
+    with pytest.warns(UserWarning, match="without the sibling table.*building it now"):
+        fresh = PoseIK.load(tmp_path / "v2_empty.pt", robot)
     assert torch.equal(fresh.solve_all(target, max_solutions=8).converged, every.converged)
     # a /2 file whose sibling table does not fit its prototypes is refused
     broken = _format_2(_state(path), sibling[1:], sibling_ok[1:])
@@ -288,3 +303,55 @@ def test_success_does_not_depend_on_the_length_unit(tmp_path, factor):
     assert a.converged.float().mean() >= 0.95
     same = (a.theta - b.theta).abs().amax(-1) <= 1e-4
     assert same.float().mean() >= 0.9
+
+
+def test_a_format_4_file_gets_its_sibling_table_built_on_load(saved, tmp_path):
+    """A /4 file (no sibling table, state digest) loads with a warning that names what is built; its table is the
+    one that ``fit`` saved in the /5 file (the same construction from the same tables and settings), and saved again
+    it is a /5 file."""
+    robot, solver, path = saved
+    old = tmp_path / "v4.pt"
+    torch.save(_format_4(_state(path)), old)
+    with pytest.warns(UserWarning, match="without the sibling table.*building it now"):
+        loaded = PoseIK.load(old, robot)
+    sibling, ok = solver._siblings
+    assert torch.equal(loaded._siblings[1], ok)
+    assert torch.allclose(loaded._siblings[0], sibling, rtol=0, atol=1e-8)
+    loaded.save(tmp_path / "v5.pt")
+    assert _state(tmp_path / "v5.pt")["format"] == "torchik.PoseIK/5"
+    # the /4 state digest is still checked
+    edited = _format_4(_state(path))
+    edited["seed"] = 5
+    torch.save(edited, tmp_path / "v4_edited.pt")
+    with pytest.raises(ValueError, match="state digest"):
+        PoseIK.load(tmp_path / "v4_edited.pt", robot)
+
+
+@pytest.mark.parametrize("damage", ["flip", "shape", "slots", "missing"])
+def test_a_damaged_sibling_table_is_refused(saved, tmp_path, damage):
+    """The sibling table is under the file's digest: a flipped bit is corruption; a table of the wrong shape, or one
+    with another slot count than the settings, is refused even with the digest recomputed."""
+    from torchik.ik.files import digest as _digest
+
+    robot, _, path = saved
+    state = _state(path)
+    t = state["tensors"]
+    if damage == "flip":
+        sib = t["sibling"].clone()
+        sib.view(torch.int64)[0, 0, 0] ^= 1 << 30
+        t["sibling"] = sib
+        match = "digest"
+    else:
+        if damage == "shape":
+            t["sibling"] = t["sibling"][1:]
+            match = "sibling table has inconsistent shapes"
+        elif damage == "slots":
+            t["sibling"], t["sibling_ok"] = t["sibling"][:, :3], t["sibling_ok"][:, :3]
+            match = "3 slots"
+        else:
+            del t["sibling_ok"]
+            match = "sibling_ok.*missing"
+        state["tensor_digest"] = _digest(t)
+    torch.save(state, tmp_path / f"{damage}.pt")
+    with pytest.raises(ValueError, match=match):
+        PoseIK.load(tmp_path / f"{damage}.pt", robot)

@@ -226,3 +226,9 @@ def test_property_wrap_lands_in_the_window_and_keeps_the_direction(spin, angle):
     assert math.cos(wrapped.item()) == pytest.approx(math.cos(angle), abs=1e-9)
     assert math.sin(wrapped.item()) == pytest.approx(math.sin(angle), abs=1e-9)
     assert robot.within_limits(theta).item()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_meta_theta_is_one_clear_error(puma, method):
+    with pytest.raises(ValueError, match=rf"Robot\.{method}: theta is a 'meta' tensor"):
+        getattr(puma, method)(torch.zeros(3, 6, dtype=torch.float64, device="meta"))

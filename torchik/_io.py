@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
@@ -68,6 +69,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], Any], *, o
         raise ValueError(f"{owner}: cannot write {str(target)!r}: {err}") from err
     try:
         with os.fdopen(fd, "wb") as f:
+            # mkstemp makes the file private (0600): give it the mode a plain open() would (the file it replaces
+            # keeps its own mode), so that a result is readable where the user's files are.
+            os.fchmod(f.fileno(), _mode_for(target))
             write(f)
             f.flush()
             os.fsync(f.fileno())
@@ -81,6 +85,27 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], Any], *, o
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def _mode_for(target: Path) -> int:
+    """The permission bits of a file written to ``target``: those of the file there, else ``0o666`` less the umask."""
+    try:
+        return stat.S_IMODE(target.stat().st_mode)
+    except OSError:
+        return 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the system says it (Linux), else by setting it back."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes(path: str | os.PathLike, data: bytes, *, owner: str | None = None) -> Path:

@@ -5,10 +5,12 @@ Example::
     torchik ik fit --robot urdf/ur5.urdf --out ur5_ik.pt
     torchik ik fit --robot puma560 --samples 20000 --seed 1 --out puma_ik.pt
 
-It prints the held-out success rate (poses from uniform joint samples the fit never saw, counted as solved
-when forward kinematics of the answer is within the tolerances and the answer within the joint limits),
-the tolerances and the timings. Every argument or value error ends in one ``torchik: error: ...`` line on
-stderr and exit status 2, Ctrl-C in one ``torchik: interrupted`` line and exit status 130 (nothing is saved).
+The fit shows its stages on stderr (the seed model, the seed tables and the sibling table that ``near``,
+``solve_path`` and ``solve_all`` read, saved with the solver) unless ``--quiet``. It prints the held-out success
+rate (poses from uniform joint samples the fit never saw, counted as solved when forward kinematics of the answer is
+within the tolerances and the answer within the joint limits), the tolerances and the timings. Every argument or
+value error ends in one ``torchik: error: ...`` line on stderr and exit status 2, Ctrl-C in one
+``torchik: interrupted`` line and exit status 130 (nothing is saved).
 """
 
 from __future__ import annotations
@@ -110,7 +112,8 @@ def _run_fit(args: argparse.Namespace) -> int:
     tolerances = f"{tol:g} m" + (f", {s.rot_tol:g} rad" if args.task == "pose" else "")
     report = [
         f"robot {robot.name} ({robot.dof} joints, end link {robot.end_link}), task {args.task}",
-        f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s; backend {args.backend}",
+        f"seed model: {solver.feature_.shape[0]} K-means prototypes; fit {fit_s:.1f} s (seed model, seed and sibling "
+        f"tables); backend {args.backend}",
         f"held-out success: {ok.double().mean().item():.2%} of {args.test} poses (tolerance {tolerances}, "
         "within limits)",
         f"solve (warm, one thread): {batch_us:.0f} us/query at batch {args.test}, "

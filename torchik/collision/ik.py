@@ -27,7 +27,7 @@ from torch import Tensor
 from torchik._checks import check_number
 from torchik.collision.model import CollisionModel
 from torchik.collision.scene import Scene
-from torchik.geometry import to_target_frame
+from torchik.geometry import partial_jacobian
 from torchik.ik import _torch, backends, motion
 from torchik.ik.solution import IKSolution
 
@@ -183,8 +183,8 @@ def _push(ik, theta: Tensor, goal: Tensor, mask: Tensor, d: Tensor, pe: Tensor, 
             break
         th, g, mk = theta[todo], goal[todo], mask[todo]
         dist, grad = model.clearance_gradient(th, scene)
-        jac = robot.jacobian(th)
-        jac = torch.where(partial[todo, None, None], to_target_frame(g, mk, jac), jac)
+        pose, jac = robot.pose_and_jacobian(th)
+        jac = torch.where(partial[todo, None, None], partial_jacobian(g, pose[:, :3, :3], mk, jac), jac)
         v = ((eye - torch.linalg.pinv(jac) @ jac) @ grad[..., None])[..., 0]
         # the linearised clearance gains α·(v·∇d) along α·v: α lifts it to margin + LIFT
         alpha = (margin + LIFT - dist).clamp_min(0) / (v * grad).sum(-1).clamp_min(1e-12)

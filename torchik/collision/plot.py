@@ -1,4 +1,8 @@
-"""A 3-D picture of a :class:`CollisionModel`'s sphere cover over the links' meshes, and a :class:`Scene` (matplotlib)."""
+"""A 3-D picture of a :class:`CollisionModel`'s sphere cover over the links' meshes, and a :class:`Scene` (matplotlib).
+
+The drawing helpers (:func:`draw_mesh`, :func:`draw_spheres`, :func:`draw_scene`, :func:`frame_box`) are shared with
+:func:`torchik.viz.plot_arm`.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ from torch import Tensor
 from torchik.collision.model import CollisionModel
 from torchik.collision.scene import Scene
 
-__all__ = ["plot_cover"]
+__all__ = ["draw_mesh", "draw_scene", "draw_spheres", "frame_box", "plot_cover"]
 
 
 def plot_cover(model: CollisionModel, theta: Tensor, scene: Scene | None = None, *, urdf: str | os.PathLike | None = None,
@@ -29,7 +33,6 @@ def plot_cover(model: CollisionModel, theta: Tensor, scene: Scene | None = None,
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from torchik.collision import _torch
 
@@ -49,8 +52,6 @@ def plot_cover(model: CollisionModel, theta: Tensor, scene: Scene | None = None,
         from torchik.collision.urdf import read_tree
 
         tree = read_tree(Path(urdf), tuple(Path(d) for d in package_dirs))
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 13), np.linspace(0, np.pi, 7))
-    unit = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
     colours = plt.get_cmap("tab10")
     points = []
     for k, link in enumerate(model.link_names_):
@@ -62,47 +63,80 @@ def plot_cover(model: CollisionModel, theta: Tensor, scene: Scene | None = None,
             for shape in tree.shapes.get(link, []):
                 if shape.kind == "mesh":
                     vert = shape.vertices @ world[:3, :3].T + world[:3, 3]
-                    ax.add_collection3d(Poly3DCollection(vert[shape.faces], facecolor="0.5", edgecolor="none",
-                                                         alpha=0.45))
+                    draw_mesh(ax, vert, shape.faces, "0.5", 0.45)
                     points.append(vert)
         s = model.spheres_[link]
         centres = s[:, :3] @ world[:3, :3].T + world[:3, 3]
-        for c, r in zip(centres, s[:, 3]):
-            x = c + r * unit
-            ax.plot_wireframe(x[..., 0], x[..., 1], x[..., 2], color=colours(k % 10), linewidth=0.4, alpha=0.5)
+        draw_spheres(ax, centres, s[:, 3], colours(k % 10))
         points.append(centres)
     if scene is not None:
-        _draw_scene(ax, scene, Poly3DCollection, unit)
-    allp = np.vstack(points)
-    centre, half = allp.mean(0), (allp.max(0) - allp.min(0)).max() / 2 + 0.1
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(max(centre[2] - half, -0.1), centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
+        draw_scene(ax, scene)
+    frame_box(ax, np.vstack(points))
     ax.set_title(title or f"{model.robot.name}: {sum(len(s) for s in model.spheres_.values())} spheres, "
                  f"budget {model.budget * 100:g} cm")
     return fig
 
 
-def _draw_scene(ax, scene: Scene, poly, unit: np.ndarray) -> None:
+def _unit_sphere(n: int = 13) -> np.ndarray:
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, (n + 1) // 2))
+    return np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
+
+
+def draw_mesh(ax, vertices: np.ndarray, faces: np.ndarray, colour, alpha: float = 1.0) -> None:
+    """Draw the triangles ``vertices [V, 3]``, ``faces [F, 3]`` on a 3-D axes."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    ax.add_collection3d(Poly3DCollection(vertices[faces], facecolor=colour, edgecolor="none", alpha=alpha))
+
+
+def draw_spheres(ax, centres: np.ndarray, radii: np.ndarray, colour, alpha: float = 0.5) -> None:
+    """Draw spheres (``centres [N, 3]``, ``radii [N]``) as wireframes on a 3-D axes."""
+    unit = _unit_sphere()
+    for c, r in zip(centres, radii):
+        x = c + r * unit
+        ax.plot_wireframe(x[..., 0], x[..., 1], x[..., 2], color=colour, linewidth=0.4, alpha=alpha)
+
+
+def frame_box(ax, points: np.ndarray, *, pad: float = 0.1, floor: float = -0.1) -> None:
+    """Fit a 3-D axes' equal-aspect cube around ``points [N, 3]`` (``pad`` m beyond them, not below ``floor``),
+    labelled in metres."""
+    low, high = points.min(0), points.max(0)
+    centre, half = (low + high) / 2, (high - low).max() / 2 + pad
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(max(centre[2] - half, floor), centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+
+
+def draw_scene(ax, scene: Scene) -> None:
+    """Draw a :class:`Scene` on a 3-D axes: boxes, spheres and capsules (red), point clouds (dots), and each floor or
+    ceiling half-space as a square patch under the arm."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection as poly
+
+    unit = _unit_sphere()
     signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=np.float64)
     faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
-    rot, pos, half = (scene.box_rot.detach().cpu().numpy(), scene.box_pos.detach().cpu().numpy(),
-                      scene.box_half.detach().cpu().numpy())
+    rot, pos, half = (scene.box_rot.detach().cpu().double().numpy(), scene.box_pos.detach().cpu().double().numpy(),
+                      scene.box_half.detach().cpu().double().numpy())
     for r, p, h in zip(rot, pos, half):
         corners = (signs * h) @ r.T + p
         ax.add_collection3d(poly([corners[f] for f in faces], facecolor="tab:red", edgecolor="darkred", alpha=0.3))
-    spheres = scene.spheres.detach().cpu().numpy()
+    spheres = scene.spheres.detach().cpu().double().numpy()
     if len(spheres) > 50:  # a point cloud: dots
         ax.scatter(spheres[:, 0], spheres[:, 1], spheres[:, 2], s=2, color="tab:red")
     else:
         for c in spheres:
             x = c[:3] + c[3] * unit
             ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:red", alpha=0.3)
-    for h in scene.halfspaces.detach().cpu().numpy():
+    for c in scene.capsules.detach().cpu().double().numpy():
+        a, b, r = c[:3], c[3:6], c[6]
+        for t in np.linspace(0.0, 1.0, 5):  # spheres along the segment: the capsule's outline
+            x = a + t * (b - a) + r * unit
+            ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:red", alpha=0.15)
+    for h in scene.halfspaces.detach().cpu().double().numpy():
         n, d = h[:3], h[3]
         if abs(n[2]) > 0.9:  # a floor or a ceiling (the plane n·x = d): a square under the arm
             e = 0.8

@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 import copy
+import json
+import os
+from pathlib import Path
 
 import torch
 from torch import Tensor
 
 from torchik._checks import check_float_dtype, resolve_device
+from torchik._io import check_output_path, write_json
 
-__all__ = ["Scene"]
+__all__ = ["SCENE_FORMAT", "Scene"]
+
+SCENE_FORMAT = "torchik.Scene/1"
+"""The ``format`` field of a scene file (:meth:`Scene.save`, :meth:`Scene.load`)."""
+
+_KEYS = {
+    "box": ("size", "pose"), "sphere": ("center", "radius"), "capsule": ("a", "b", "radius"),
+    "halfspace": ("normal", "offset"), "points": ("xyz", "radius"),
+}
+"""The fields of each kind of entry of :meth:`Scene.to_dict` (``pose`` optional)."""
 
 _FIELDS = ("spheres", "sphere_owner", "capsules", "capsule_owner", "box_rot", "box_pos", "box_half", "box_owner",
            "halfspaces", "halfspace_owner")
@@ -169,3 +182,91 @@ class Scene:
             t = getattr(self, name)
             setattr(new, name, t.to(device=new.device, dtype=new.dtype if t.is_floating_point() else t.dtype))
         return new
+
+    # ----------------------------------------------------------------- files
+    def to_dict(self) -> dict:
+        """The scene as plain Python: ``{"format": SCENE_FORMAT, "entries": [{"kind": "box", "size": [3], "pose":
+        [4][4]}, {"kind": "sphere", "center": [3], "radius": r}, {"kind": "capsule", "a", "b", "radius"},
+        {"kind": "halfspace", "normal": [3], "offset": d}, {"kind": "points", "xyz": [P][3], "radius": r}]}``, in
+        entry order (the half-space's normal as stored: unit length)."""
+        entries = []
+        for index, name in enumerate(self.names):
+            kind = name.rstrip("0123456789")
+            if kind == "box":
+                k = int((self.box_owner == index).nonzero()[0])
+                pose = torch.eye(4, dtype=torch.float64)
+                pose[:3, :3], pose[:3, 3] = self.box_rot[k].double().cpu(), self.box_pos[k].double().cpu()
+                entries.append({"kind": kind, "size": (2 * self.box_half[k]).tolist(), "pose": pose.tolist()})
+            elif kind in ("sphere", "points"):
+                rows = self.spheres[(self.sphere_owner == index).cpu()].double().cpu()
+                if kind == "sphere":
+                    entries.append({"kind": kind, "center": rows[0, :3].tolist(), "radius": float(rows[0, 3])})
+                else:
+                    radius = float(rows[0, 3]) if len(rows) else 0.0
+                    entries.append({"kind": kind, "xyz": rows[:, :3].tolist(), "radius": radius})
+            elif kind == "capsule":
+                row = self.capsules[(self.capsule_owner == index).cpu()][0].double().cpu()
+                entries.append({"kind": kind, "a": row[:3].tolist(), "b": row[3:6].tolist(), "radius": float(row[6])})
+            else:
+                row = self.halfspaces[(self.halfspace_owner == index).cpu()][0].double().cpu()
+                entries.append({"kind": kind, "normal": row[:3].tolist(), "offset": float(row[3])})
+        return {"format": SCENE_FORMAT, "entries": entries}
+
+    @classmethod
+    def from_dict(cls, state: dict, *, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
+                  where: str = "Scene.from_dict") -> Scene:
+        """The scene :meth:`to_dict` describes (each entry checked by its ``add_*``).
+
+        Raises:
+            ValueError: If ``state`` is not such a dict: another format, an unknown kind, a missing or unknown
+                field, or a value its ``add_*`` refuses; the message names the entry.
+        """
+        if not isinstance(state, dict) or state.get("format") != SCENE_FORMAT:
+            got = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"{where}: expected a scene of format {SCENE_FORMAT!r}, got {got!r}")
+        entries = state.get("entries")
+        if not isinstance(entries, list):
+            raise ValueError(f"{where}: 'entries' must be a list of obstacles, got {type(entries).__name__}")
+        scene = cls(dtype=dtype, device=device)
+        for i, entry in enumerate(entries):
+            kind = entry.get("kind") if isinstance(entry, dict) else None
+            if kind not in _KEYS:
+                raise ValueError(f"{where}: entry {i} must be a dict with 'kind' one of {list(_KEYS)}, got {entry!r}")
+            keys = set(entry) - {"kind"}
+            need = set(_KEYS[kind]) - ({"pose"} if kind == "box" else set())
+            if not need <= keys <= set(_KEYS[kind]):
+                raise ValueError(f"{where}: entry {i} ({kind}) must have the fields {sorted(need)}"
+                                 f"{' and optionally pose' if kind == 'box' else ''}, got {sorted(keys)}")
+            args = [entry.get(k) for k in _KEYS[kind]]
+            try:
+                getattr(scene, f"add_{kind}")(*args)
+            except (TypeError, ValueError, RuntimeError) as err:
+                raise ValueError(f"{where}: entry {i} ({kind}): {err}") from None
+        return scene
+
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """Write the scene as JSON (:meth:`to_dict`), atomically.
+
+        Raises:
+            ValueError: If ``path`` exists and ``overwrite`` is False, or its folder does not exist.
+        """
+        owner = "Scene.save"
+        return write_json(check_output_path(path, overwrite, owner), self.to_dict(), owner=owner)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, dtype: torch.dtype = torch.float64,
+             device: torch.device | str = "cpu") -> Scene:
+        """Read a scene file written by :meth:`save` (or by hand, in its format).
+
+        Raises:
+            ValueError: If the file is missing, not JSON, or not a valid scene (the message names the file and
+                the entry).
+        """
+        where = f"Scene.load: {os.fspath(path)!r}"
+        try:
+            state = json.loads(Path(path).read_text(encoding="utf-8"))
+        except OSError as err:
+            raise ValueError(f"{where}: cannot read it: {err.strerror}") from None
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ValueError(f"{where}: not a JSON scene file: {err}") from None
+        return cls.from_dict(state, dtype=dtype, device=device, where=where)

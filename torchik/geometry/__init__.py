@@ -9,6 +9,14 @@ Conventions:
     - A rotation vector is axis times angle, the angle in ``[0, π]``.
     - A pose error is ``[p* − p; log(R* Rᵀ)]``: the translation and rotation that take the pose to the target,
       in the base frame.
+    - A partial target's rotation error (the target frame of :func:`to_target_frame`, ``mask`` over
+      ``(x, y, z, rx, ry, rz)``) depends on how many rotation components the mask constrains
+      (:func:`rotation_mode`): all three or none, the masked components of ``R*ᵀ log(R* Rᵀ)``; two (axis ``k`` free),
+      the *swing* of the tool's axis ``k``, ``φ a`` with ``φ`` the angle between the current axis ``u = R*ᵀ R e_k``
+      and the target's ``e_k`` and ``a = (u × e_k) / |u × e_k|`` (zero exactly when the axes agree, whatever the
+      spin about them); one (axis ``k`` constrained), the *twist* about axis ``k``, ``ψ e_k`` with
+      ``ψ = atan2(E_ij − E_ji, E_ii + E_jj)``, ``E = R*ᵀ R``, ``(i, j, k)`` cyclic (the angle about the axis from the
+      current pose to the target's, in ``(−π, π]``).
     - Angles wrap into ``(upper − 2π, upper]``; with the default ``upper = π`` that is ``(−π, π]``, the range of
       :func:`wrap` and of :func:`joint_difference`.
 """
@@ -22,17 +30,22 @@ from torch import Tensor
 
 __all__ = [
     "RIGID_TOL",
+    "SWING",
+    "TWIST",
     "TWO_PI",
     "from_target_frame",
     "is_rigid",
     "joint_difference",
     "orthonormalize",
+    "partial_error",
+    "partial_jacobian",
     "pose_error",
     "pose_feature",
     "project",
     "rigid_deviation",
     "rotation_exp",
     "rotation_log",
+    "rotation_mode",
     "skew",
     "to_target_frame",
     "wrap",
@@ -43,6 +56,9 @@ RIGID_TOL = 1e-6
 """Largest deviation from a rigid transform that a pose target may have (orthonormality and the last row)."""
 
 _AXIAL_ROW, _AXIAL_COL = (2, 0, 1), (1, 2, 0)
+SWING, TWIST = 1, 2
+"""Codes of :func:`rotation_mode`: a partial target's rotation error is the swing of a tool axis, or the twist about
+one (0: the masked rotation log)."""
 
 
 def skew(w: Tensor) -> Tensor:
@@ -106,6 +122,94 @@ def from_target_frame(goal: Tensor, mask: Tensor, vec: Tensor) -> Tensor:
     into the base frame by ``R*``."""
     extra = vec.ndim - 2
     return _frame_rows(goal[:, :3, :3], vec * mask.reshape(*mask.shape, *([1] * extra)))
+
+
+def rotation_mode(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """How a partial target's rotation is compared: ``(mode [...], axis [...])`` of masks ``[..., 6]``.
+
+    Two constrained rotation components: :data:`SWING`, ``axis`` the free one (the direction of that tool axis is
+    constrained, the spin about it is free: ``[1, 1, 1, 1, 1, 0]`` is the tool z axis). One: :data:`TWIST`, ``axis``
+    the constrained one (``[1, 1, 1, 0, 0, 1]``: the rotation about the tool z axis). None or all three: 0, the masked
+    rotation log. ``axis`` is 0 where ``mode`` is 0.
+    """
+    r = mask[..., 3:] != 0
+    n = r.sum(-1)
+    swing, twist = n == 2, n == 1
+    mode = torch.where(swing, SWING, torch.where(twist, TWIST, 0))
+    axis = torch.where(swing, (~r).to(torch.uint8).argmax(-1), torch.where(twist, r.to(torch.uint8).argmax(-1), 0))
+    return mode, axis
+
+
+def _axes(goal: Tensor, rot: Tensor, axis: Tensor) -> tuple[Tensor, ...]:
+    """``E = R*ᵀ R [B, 3, 3]``, the current axis ``k`` in the target frame ``u [B, 3]``, ``e_k [B, 3]`` and the
+    cyclic ``i, j [B]`` of ``axis = k [B]``."""
+    e = goal[:, :3, :3].transpose(-1, -2) @ rot
+    ek = torch.nn.functional.one_hot(axis, 3).to(rot.dtype)
+    u = (e * ek[:, None, :]).sum(-1)
+    return e, u, ek, (axis + 1) % 3, (axis + 2) % 3
+
+
+def _axis_error(goal: Tensor, rot: Tensor, mode: Tensor, axis: Tensor) -> Tensor:
+    """The swing ``φ a`` or twist ``ψ e_k`` (module conventions) of poses ``rot [B, 3, 3]`` from targets, in the
+    target frame, per ``mode`` (0 where ``mode`` is 0). ``[B, 3]``."""
+    e, u, ek, i, j = _axes(goal, rot, axis)
+    c = torch.linalg.cross(u, ek, dim=-1)
+    sin = c.norm(dim=-1, keepdim=True)
+    cos = (u * ek).sum(-1, keepdim=True)
+    swing = c * (torch.atan2(sin, cos) / sin.clamp_min(torch.finfo(rot.dtype).tiny))
+    # axes exactly opposite: every perpendicular axis is a geodesic; take the target's next one (e_i)
+    opposite = (sin == 0) & (cos < 0)
+    swing = torch.where(opposite, math.pi * torch.nn.functional.one_hot(i, 3).to(rot.dtype), swing)
+    rows = torch.arange(rot.shape[0], device=rot.device)
+    psi = torch.atan2(e[rows, i, j] - e[rows, j, i], e[rows, i, i] + e[rows, j, j])
+    out = torch.where((mode == SWING)[:, None], swing, psi[:, None] * ek)
+    return torch.where((mode == 0)[:, None], 0.0, out)
+
+
+def partial_error(goal: Tensor, rot: Tensor, mask: Tensor, err: Tensor) -> Tensor:
+    """A partial target's error from the base-frame error ``err [B, 6]`` (:func:`pose_error`, positions scaled or
+    not) of poses ``rot [B, 3, 3]``: :func:`to_target_frame`, the rotation half replaced by the swing or twist where
+    :func:`rotation_mode` says so (module conventions), masked. ``[B, 6]``."""
+    out = to_target_frame(goal, mask, err)
+    mode, axis = rotation_mode(mask)
+    if not bool(mode.any()):
+        return out
+    rot_part = torch.where((mode == 0)[:, None], out[:, 3:], _axis_error(goal, rot, mode, axis) * mask[:, 3:])
+    return torch.cat([out[:, :3], rot_part], dim=1)
+
+
+def partial_jacobian(goal: Tensor, rot: Tensor, mask: Tensor, jac: Tensor) -> Tensor:
+    """The rows of :func:`partial_error` for a geometric Jacobian ``jac [B, 6, dof]`` (base frame, the linear
+    velocity's rows scaled or not) at poses ``rot [B, 3, 3]``, masked: the error's first-order change is ``−J dθ``.
+
+    The swing's rows are the angular rows ``Jω`` in the target frame projected off the current axis,
+    ``(I − u uᵀ) R*ᵀ Jω``: exact at zero swing (the rows that the masked log gives there); at any swing, the angular
+    velocity that these rows map onto the error turns the axis along the great circle onto the target's. The twist's
+    row is its exact derivative, ``−gᵀ R*ᵀ Jω`` with ``g = (d (y × e_i − x × e_j) − n (x × e_i + y × e_j)) /
+    (n² + d²)``, ``x, y`` the current axes ``i, j`` in the target frame, ``n, d`` the numerator and denominator of
+    ``ψ``. ``[B, 6, dof]``.
+    """
+    mode, axis = rotation_mode(mask)
+    if not bool(mode.any()):
+        return to_target_frame(goal, mask, jac)
+    ones = torch.cat([mask[:, :3], torch.ones_like(mask[:, 3:])], dim=1)
+    out = to_target_frame(goal, ones, jac)
+    jw = out[:, 3:]
+    e, u, ek, i, j = _axes(goal, rot, axis)
+    swing = jw - u[:, :, None] * (u[:, None, :] @ jw)
+    rows = torch.arange(rot.shape[0], device=rot.device)
+    x, y = e[rows, :, i], e[rows, :, j]
+    ei, ej = torch.nn.functional.one_hot(i, 3).to(rot.dtype), torch.nn.functional.one_hot(j, 3).to(rot.dtype)
+    n = e[rows, i, j] - e[rows, j, i]
+    d = e[rows, i, i] + e[rows, j, j]
+    cross = torch.linalg.cross
+    g = d[:, None] * (cross(y, ei, dim=-1) - cross(x, ej, dim=-1)) - n[:, None] * (
+        cross(x, ei, dim=-1) + cross(y, ej, dim=-1))
+    g = g / (n * n + d * d).clamp_min(torch.finfo(rot.dtype).tiny)[:, None]
+    twist = -ek[:, :, None] * (g[:, None, :] @ jw)
+    rot_rows = torch.where((mode == SWING)[:, None, None], swing, twist)
+    rot_rows = torch.where((mode == 0)[:, None, None], jw, rot_rows) * mask[:, 3:, None]
+    return torch.cat([out[:, :3], rot_rows], dim=1)
 
 
 def wrap(theta: Tensor, upper: Tensor | float = math.pi) -> Tensor:

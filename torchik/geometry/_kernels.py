@@ -1,7 +1,10 @@
 """The compiled (numba) counterparts of :mod:`torchik.geometry`: the same formulas, written as scalar loops.
 
-One function here for each torch function a compiled kernel needs, under the same name; each works on one pose (or one
-joint vector) in place or into a caller's buffer, so a kernel's hot loop allocates nothing. Unchecked and float64.
+One function here for each torch function a compiled kernel needs, under the same name (:func:`axis_error` and
+:func:`axis_rows` are the swing and twist halves of :func:`torchik.geometry.partial_error` and
+:func:`torchik.geometry.partial_jacobian`, which the kernels call after :func:`to_target_frame`); each works on one pose
+(or one joint vector) in place or into a caller's buffer, so a kernel's hot loop allocates nothing. Unchecked and
+float64.
 Nothing here is imported without numba (:mod:`torchik._numba`); nothing is compiled until the first call.
 
 Shapes, as in :mod:`torchik.geometry`: ``goal [4, 4]`` (or ``[3, 4]``) a target, ``rot [3, 3]`` and ``pos [3]`` a pose,
@@ -102,6 +105,101 @@ def from_target_frame(goal, mask, vec, tmp):
                 tmp[i] = goal[i, 0] * x + goal[i, 1] * y + goal[i, 2] * z
             for i in range(3):
                 vec[3 * h + i, c] = tmp[i]
+
+
+SWING, TWIST = 1, 2
+
+
+@njit(cache=True, nogil=True)
+def rotation_mode(mask):
+    """:func:`torchik.geometry.rotation_mode` of one ``mask [6]``: ``(mode, axis)``."""
+    n = 0
+    for i in range(3):
+        if mask[3 + i] != 0.0:
+            n += 1
+    if n == 2:
+        for i in range(3):
+            if mask[3 + i] == 0.0:
+                return SWING, i
+    if n == 1:
+        for i in range(3):
+            if mask[3 + i] != 0.0:
+                return TWIST, i
+    return 0, 0
+
+
+@njit(cache=True, nogil=True)
+def _e(goal, rot, a, c):
+    """``(R*ᵀ R)[a, c]``: the target's axis ``a`` dotted with the current axis ``c``."""
+    return goal[0, a] * rot[0, c] + goal[1, a] * rot[1, c] + goal[2, a] * rot[2, c]
+
+
+@njit(cache=True, nogil=True)
+def axis_error(goal, rot, mode, axis, mask, err):
+    """The swing or twist of :func:`torchik.geometry.partial_error` (``mode`` of :func:`rotation_mode`, not 0) into
+    ``err[3:6]``, target frame, masked."""
+    k, i, j = axis, (axis + 1) % 3, (axis + 2) % 3
+    if mode == SWING:
+        # u = R*ᵀ R e_k; u × e_k has components u_j (row i), −u_i (row j), 0 (row k)
+        ui, uj, uk = _e(goal, rot, i, k), _e(goal, rot, j, k), _e(goal, rot, k, k)
+        sin = math.sqrt(ui * ui + uj * uj)
+        if sin == 0.0 and uk < 0.0:
+            err[3 + i], err[3 + j] = math.pi, 0.0
+        else:
+            f = math.atan2(sin, uk) / max(sin, _TINY)
+            err[3 + i], err[3 + j] = uj * f, -ui * f
+        err[3 + k] = 0.0
+    else:
+        psi = math.atan2(_e(goal, rot, i, j) - _e(goal, rot, j, i), _e(goal, rot, i, i) + _e(goal, rot, j, j))
+        err[3 + i], err[3 + j], err[3 + k] = 0.0, 0.0, psi
+    for c in range(3):
+        err[3 + c] *= mask[3 + c]
+
+
+@njit(cache=True, nogil=True)
+def axis_rows(goal, rot, mode, axis, mask, vec):
+    """The rotation rows of :func:`torchik.geometry.partial_jacobian` in place: ``vec [6, n]``'s rows 3-5 hold the
+    angular rows in the target frame, unmasked (:func:`to_target_frame` with ones there); they become the swing's or
+    the twist's rows, masked."""
+    k, i, j = axis, (axis + 1) % 3, (axis + 2) % 3
+    n = vec.shape[1]
+    if mode == SWING:
+        u0, u1, u2 = _e(goal, rot, 0, k), _e(goal, rot, 1, k), _e(goal, rot, 2, k)
+        for c in range(n):
+            d = u0 * vec[3, c] + u1 * vec[4, c] + u2 * vec[5, c]
+            vec[3, c] = (vec[3, c] - u0 * d) * mask[3]
+            vec[4, c] = (vec[4, c] - u1 * d) * mask[4]
+            vec[5, c] = (vec[5, c] - u2 * d) * mask[5]
+        return
+    # x, y: the current axes i, j in the target frame; g as in partial_jacobian
+    x = (_e(goal, rot, 0, i), _e(goal, rot, 1, i), _e(goal, rot, 2, i))
+    y = (_e(goal, rot, 0, j), _e(goal, rot, 1, j), _e(goal, rot, 2, j))
+    num = y[i] - x[j]
+    den = x[i] + y[j]
+    scale = 1.0 / max(num * num + den * den, _TINY)
+    g0 = _twist_gradient(0, x, y, i, j, num, den) * scale
+    g1 = _twist_gradient(1, x, y, i, j, num, den) * scale
+    g2 = _twist_gradient(2, x, y, i, j, num, den) * scale
+    for c in range(n):
+        t = -(g0 * vec[3, c] + g1 * vec[4, c] + g2 * vec[5, c])
+        vec[3, c], vec[4, c], vec[5, c] = 0.0, 0.0, 0.0
+        vec[3 + k, c] = t * mask[3 + k]
+
+
+@njit(cache=True, nogil=True)
+def _cross_axis(v, a, r):
+    """``(v × e_a)_r``: ``−v_{r+2}`` if ``a = r + 1``, ``v_{r+1}`` if ``a = r + 2`` (indices mod 3), else 0."""
+    if a == (r + 1) % 3:
+        return -v[(r + 2) % 3]
+    if a == (r + 2) % 3:
+        return v[(r + 1) % 3]
+    return 0.0
+
+
+@njit(cache=True, nogil=True)
+def _twist_gradient(r, x, y, i, j, num, den):
+    """Component ``r`` of ``d (y × e_i − x × e_j) − n (x × e_i + y × e_j)`` (unnormalised ``g``)."""
+    return den * (_cross_axis(y, i, r) - _cross_axis(x, j, r)) - num * (_cross_axis(x, i, r) + _cross_axis(y, j, r))
 
 
 @njit(cache=True, nogil=True)

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from torchik import geometry
-from torchik.geometry import TWO_PI, joint_difference, pose_error, to_target_frame
+from torchik.geometry import TWO_PI, joint_difference, partial_error, partial_jacobian, pose_error
 from torchik.ik.spec import IKSettings
 
 CHUNK = 4096
@@ -84,11 +84,12 @@ def into_limits(theta: Tensor, b: Bounds) -> Tensor:
 
 
 def scaled_error(rot, pos, goal, mask, partial, b: Bounds, any_partial: bool) -> Tensor:
-    """The specification's error: positions over ``L``, the target frame and the mask where ``partial``. ``[B, 6]``."""
+    """The specification's error: positions over ``L``; where ``partial``, the target frame, the mask and the swing
+    or twist of :func:`torchik.geometry.partial_error`. ``[B, 6]``."""
     err = pose_error(rot, pos, goal)
     err = torch.cat([err[:, :3] / b.length, err[:, 3:]], dim=1)
     if any_partial:
-        err = torch.where(partial[:, None], to_target_frame(goal, mask, err), err)
+        err = torch.where(partial[:, None], partial_error(goal, rot, mask, err), err)
     return err
 
 
@@ -204,7 +205,7 @@ def lm_rows(
             scale = b.colscale
             jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * scale
             if any_partial:
-                jac = torch.where(p[:, None, None], to_target_frame(g, m, jac), jac)
+                jac = torch.where(p[:, None, None], partial_jacobian(g, pose[:, :3, :3], m, jac), jac)
             gram = jac @ jac.transpose(-1, -2) + lam[:, None, None] * eye
             chol, info = torch.linalg.cholesky_ex(gram)
             x = torch.cholesky_solve(err[..., None], chol)
@@ -233,20 +234,42 @@ def lm_rows(
     return Rows(out, converged, steps, pos_err, rot_err)
 
 
-def nearest(feat: Tensor, proto: Tensor, k: int, full: Tensor) -> tuple[Tensor, Tensor]:
+def features(goal: Tensor, mask: Tensor, t: Tables, length: float) -> tuple[Tensor, Tensor, Tensor]:
+    """What the seed order compares (the spec's Seed order, step 1): ``(feat [B, F], cols [B, F], proto [Q, F])``, the
+    targets' features, which of them each target constrains (1) and the prototypes' features.
+
+    A target with its whole rotation constrained, or the twist about one axis
+    (:func:`torchik.geometry.rotation_mode`), compares the 9-D pose feature; one with none of it the position; one
+    with a free spin about axis ``k`` (a swing) its position and that axis, ``length · r_k``. ``F`` is 9, or 12 when
+    a target swings (the tool z axis appended: ``length`` times the third column of the prototypes' stored poses).
+    """
+    feat = geometry.pose_feature(goal, length)
+    mode, axis = geometry.rotation_mode(mask)
+    nine = (mode == geometry.TWIST) | (mask[:, 3:] != 0).all(-1)
+    position = torch.tensor([1.0] * 3 + [0.0] * 6, dtype=feat.dtype, device=feat.device)
+    swing = mode == geometry.SWING
+    if not bool(swing.any()):
+        return feat, torch.where(nine[:, None], 1.0, position), t.feature
+    feat = torch.cat([feat, length * goal[:, :3, 2]], dim=1)
+    proto = torch.cat([t.feature, length * t.pose[:, :, 2]], dim=1)
+    block = torch.arange(12, device=feat.device) // 3  # 0 position, 1 r1, 2 r2, 3 r3
+    cols = (block == 0) | ((block < 3) & nine[:, None]) | (swing[:, None] & (block == axis[:, None] + 1))
+    return feat, cols.to(feat.dtype), proto
+
+
+def nearest(feat: Tensor, proto: Tensor, k: int, cols: Tensor) -> tuple[Tensor, Tensor]:
     """The ``k`` nearest prototypes of each row (exact squared distance, ties to the lower index), nearest first.
 
-    Rows with ``full`` False compare the position part alone. A matrix product ranks all prototypes; the best
-    ``k + 8`` are then re-scored exactly, so rounding in ``|c|² − 2 x·c`` cannot reorder them. Rows go in chunks of
-    at most :data:`CHUNK` and ``2²⁰ / (k + 8)`` (the exact scores hold ``[rows, k + 8, 9]``).
+    Row ``i`` compares the features where ``cols [B, F]`` is 1 (:func:`features`). A matrix product ranks all
+    prototypes; the best ``k + 8`` are then re-scored exactly, so rounding in ``|c|² − 2 x·c`` cannot reorder them.
+    Rows go in chunks of at most :data:`CHUNK` and ``2²⁰ / (k + 8)`` (the exact scores hold ``[rows, k + 8, F]``).
     """
     q = proto.shape[0]
     pick = min(q, k + 8)
     rows = max(1, min(CHUNK, (1 << 20) // pick))
     out_i, out_d = [], []
     for lo in range(0, feat.shape[0], rows):
-        x, f = feat[lo : lo + rows], full[lo : lo + rows]
-        mask = torch.where(f[:, None], 1.0, torch.tensor([1.0] * 3 + [0.0] * 6, dtype=x.dtype, device=x.device))
+        x, mask = feat[lo : lo + rows], cols[lo : lo + rows]
         xm = x * mask
         score = (proto * proto) @ mask.t()  # [Q, b]: |c|² over each row's features
         score = score.t() - 2.0 * xm @ proto.t()
@@ -270,7 +293,8 @@ def proto_error(goal: Tensor, t: Tables, k: Tensor, mask: Tensor, partial: Tenso
     part = partial.repeat_interleave(m)
     if bool(partial.any()):
         mk = mask.repeat_interleave(m, dim=0)
-        err = torch.where(part[:, None], geometry.from_target_frame(g, mk, to_target_frame(g, mk, err)), err)
+        err = torch.where(part[:, None], geometry.from_target_frame(g, mk, partial_error(g, pose[:, :, :3], mk, err)),
+                          err)
     return err.reshape(bsz, m, 6)
 
 
@@ -286,23 +310,23 @@ class Candidates(NamedTuple):
     near: Tensor  # [B, top]
     err: Tensor  # [B, top, 6]
     nearest_d2: Tensor  # [B]
-    feat: Tensor  # [B, 9]
-    full: Tensor  # [B]
+    feat: Tensor  # [B, F] (:func:`features`)
+    cols: Tensor  # [B, F]
+    proto: Tensor  # [Q, F]
 
 
 def candidates(goal: Tensor, mask: Tensor, partial: Tensor, t: Tables, b: Bounds, s: IKSettings) -> Candidates:
     """Step 1 of the seed order: the ``top_seeds`` nearest prototypes, ordered by their correction's length."""
-    feat = geometry.pose_feature(goal, b.length)
-    full = (mask[:, 3:] != 0).all(-1)
+    feat, cols, proto = features(goal, mask, t, b.length)
     top = min(s.top_seeds, t.feature.shape[0])
-    near, dist = nearest(feat, t.feature, top, full)
+    near, dist = nearest(feat, proto, top, cols)
     err = proto_error(goal, t, near, mask, partial, b)
     length2 = ((t.rank_map[near] @ err[..., None])[..., 0] ** 2).sum(-1)
     order = torch.sort(length2, dim=-1, stable=True).indices
     by_distance = near
     near = near.gather(1, order)
     err = err.gather(1, order[..., None].expand(-1, -1, 6))
-    return Candidates(by_distance, near, err, dist[:, 0], feat, full)
+    return Candidates(by_distance, near, err, dist[:, 0], feat, cols, proto)
 
 
 def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, limit: int, cap: int) -> tuple:
@@ -421,7 +445,7 @@ def seeds_at(c: Candidates, rows: Tensor, lo: int, hi: int, goal, mask, partial,
         need = [int(r) for r in rows.tolist() if int(r) not in cache]
         if need:
             idx = torch.tensor(need, device=rows.device)
-            rank = nearest(c.feat[idx], t.feature, count, c.full[idx])[0]
+            rank = nearest(c.feat[idx], c.proto, count, c.cols[idx])[0]
             for r, line in zip(need, rank):
                 cache[r] = line
         k = torch.stack([cache[int(r)][a:z] for r in rows.tolist()])

@@ -23,8 +23,8 @@ from torchik.ik.spec import IKSettings
 from torchik.robots import Robot
 
 __all__ = ["BACKENDS", "Caches", "CompiledRecord", "candidates", "check_backend", "compiled_arm", "compiled_kernels",
-           "compiled_record", "full_compiled", "pad_slots", "refine_from", "solve", "solve_all_full", "solve_full",
-           "use_compiled"]
+           "compiled_record", "full_compiled", "pad_slots", "refine_from", "sibling_tables", "solve", "solve_all_full",
+           "solve_full", "use_compiled", "wants_siblings"]
 
 BACKENDS = ("auto", "compiled", "torch")
 """``"compiled"``: numba kernels (float64, CPU); ``"torch"``: tensors (CPU or CUDA, float32/float64, autograd);
@@ -277,6 +277,38 @@ def solve_all_full(ik, target: Tensor, slots: int) -> IKSolution:
     t = torch.from_numpy
     sol = IKSolution(theta, ok, t(inside), pe, re, steps, t(np.repeat(used[:, None], slots, 1)))
     return sol.reshape((*lead, slots))
+
+
+def wants_siblings(s: IKSettings) -> bool:
+    """Whether settings ``s`` read a sibling table (``solve_all`` takes sources from it; ``near`` and
+    ``solve_path`` run ``solve_all``'s seed list)."""
+    return s.siblings > 0 and s.sibling_sources > 0
+
+
+def sibling_tables(robot: Robot, t: _torch.Tables, s: IKSettings, backend: str, step=None) -> _torch.Tables:
+    """``t`` (float64 CPU seed tables) with the sibling table of settings ``s``
+    (:func:`torchik.ik.tables.with_siblings`; an empty one where :func:`wants_siblings` is False).
+
+    Its LM runs on the compiled kernels unless ``backend`` is ``"torch"`` or numba is off: the same LM as the torch
+    backend's, in loops instead of batched tensor calls (UR5, 2048 prototypes, one thread: 3-4 s instead of 16-30 s;
+    the tables agree to rounding). ``step(text)`` is called after each of :data:`torchik.ik.tables.SIBLING_STEPS`
+    stages.
+    """
+    if not wants_siblings(s):
+        q, dof = t.theta.shape
+        return t._replace(sibling=t.theta.new_zeros(q, 0, dof), sibling_ok=torch.zeros(q, 0, dtype=torch.bool))
+    refine = None
+    if backend != "torch" and _numba.ENV_ENABLED:
+        c = compiled_kernels()
+        arm, params = compiled_arm(robot, s)
+        free = c.lifted(arm)
+
+        def refine(seeds, goal, mask, partial, use):
+            arrays = [np.ascontiguousarray(x.numpy(), dtype=np.float64) for x in (seeds, goal, mask)]
+            out = c.refine(*arrays, partial.numpy(), free, params, True, np.ascontiguousarray(use.numpy()))
+            return torch.from_numpy(out[0]), torch.from_numpy(out[1])
+
+    return tables.with_siblings(robot, t, s, refine=refine, step=step)
 
 
 def refine_from(ik, seeds: Tensor, goal: Tensor, mask: Tensor, use: Tensor | None, stall: bool) -> tuple[Tensor, ...]:

@@ -6,16 +6,21 @@ SHA-256 digest, and the settings, seed, prototypes and samples of the solver; a 
 holds it (``collision``, :meth:`torchik.collision.CollisionModel.to_dict`) and its digest (``collision_digest``).
 :func:`load` checks every part and refuses a file fitted for another chain, naming what differs.
 
-Formats: ``torchik.PoseIK/4`` (written) adds ``state_digest``, a digest of everything else that changes an answer (the
-settings, the seed, prototypes, samples, the robot's name and the collision digest), so an edited setting is refused.
-``torchik.PoseIK/3`` (read) holds the tables that ``fit`` builds. ``torchik.PoseIK/2`` (read) also held the
-sibling table, built by the first ``solve_all`` or ``near`` call, and its seed maps (``sibling_map``, never read): its
-digests are checked over everything it holds, ``sibling_map`` is then dropped and the sibling table kept.
+Formats: ``torchik.PoseIK/5`` (written) also holds the sibling table that ``fit`` builds (:data:`SIBLINGS`, what
+``near``, ``solve_path`` and ``solve_all`` read), among the tensors and so under ``tensor_digest``.
+``torchik.PoseIK/4`` (read) has no sibling table; it adds to ``/3`` ``state_digest``, a digest of everything else that
+changes an answer (the settings, the seed, prototypes, samples, the robot's name and the collision digest), so an
+edited setting is refused (in ``/5`` too). ``torchik.PoseIK/3`` (read) holds the tables that ``fit`` builds but the
+sibling table. ``torchik.PoseIK/2`` (read) held the sibling table where the first ``solve_all`` or ``near`` call had
+built it, and its seed maps (``sibling_map``, never read): its digests are checked over everything it holds,
+``sibling_map`` is then dropped and the sibling table kept. A file without a sibling table loads with
+``Saved.siblings`` None (:meth:`torchik.ik.PoseIK.load` then builds it, and says so).
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from typing import NamedTuple
 
@@ -27,16 +32,21 @@ from torchik._io import check_output_path, write_torch
 from torchik.ik.spec import IKSettings
 from torchik.robots import Robot
 
-__all__ = ["FORMAT", "TABLES", "Saved", "chain_description", "chain_difference", "digest", "load", "save"]
+__all__ = ["FORMAT", "SIBLINGS", "TABLES", "Saved", "chain_description", "chain_difference", "digest", "load", "save"]
 
-FORMAT = "torchik.PoseIK/4"
+FORMAT = "torchik.PoseIK/5"
 """The format :func:`save` writes."""
 TABLES = ("feature", "theta", "pose", "rank_map", "seed_map", "centres", "radius", "start", "restarts")
 """The seed tables a file holds (the fields of :class:`torchik.ik._torch.Tables` that ``fit`` builds)."""
+SIBLINGS = ("sibling", "sibling_ok")
+"""The sibling table a ``/5`` file holds (``[Q, S, dof]`` float64 and ``[Q, S]`` bool; S = 0 where the settings build
+none)."""
 
+_FORMAT_4 = "torchik.PoseIK/4"
 _FORMAT_3 = "torchik.PoseIK/3"
 _FORMAT_2 = "torchik.PoseIK/2"
-_READ = (FORMAT, _FORMAT_3, _FORMAT_2)
+_READ = (FORMAT, _FORMAT_4, _FORMAT_3, _FORMAT_2)
+_DIGESTED = (FORMAT, _FORMAT_4)  # the formats with a state digest
 _SIBLINGS_2 = ("sibling", "sibling_ok", "sibling_map")
 
 
@@ -49,8 +59,8 @@ class Saved(NamedTuple):
         seed: The solver's seed.
         prototypes: The ``prototypes`` argument (None: the default).
         samples: The ``samples`` argument (None: the default).
-        siblings: The sibling table ``(sibling [Q, S, dof], sibling_ok [Q, S])`` of a ``/2`` file that had one built,
-            else None.
+        siblings: The sibling table ``(sibling [Q, S, dof], sibling_ok [Q, S])`` (S may be 0: none wanted), or None
+            for a file that holds none (``/3``, ``/4``, a ``/2`` file saved before its table was built).
         collision: The solver's collision model (:meth:`torchik.collision.CollisionModel.to_dict`), else None.
     """
 
@@ -64,7 +74,23 @@ class Saved(NamedTuple):
 
 
 def chain_description(robot: Robot) -> dict:
-    """What a saved solver must match: joint types, names, axes, origins, limits and the end links."""
+    """What a saved solver must match: joint types, names, axes, origins, limits and the end links. A chain whose
+    mimic joints the chain arrays cannot express (:attr:`Robot.exports_serial_chain` False) is recorded by its
+    couplings and its poses at 16 fixed configurations instead of its origins and axes."""
+    if not robot.exports_serial_chain:
+        lower, upper = robot.joint_limits.detach().to(device="cpu", dtype=torch.float64).unbind(-1)
+        lower, upper = lower.clamp(min=-math.pi), upper.clamp(max=math.pi)
+        probe = lower + (upper - lower) * torch.rand(16, robot.dof, generator=torch.Generator().manual_seed(0),
+                                                     dtype=torch.float64)
+        return {
+            "joint_names": list(robot.joint_names),
+            "joint_types": list(robot.joint_types),
+            "mimic": [(m.name, m.leader, float(m.multiplier), float(m.offset)) for m in robot.mimic],
+            "probe_poses": robot.fk_pose(probe.to(robot.device)).detach().cpu().to(torch.float64),
+            "limits": robot.joint_limits.detach().to(device="cpu", dtype=torch.float64).clone(),
+            "base_link": getattr(robot, "base_link", None),
+            "end_link": getattr(robot, "end_link", None),
+        }
     origins, joint, axis, prismatic = robot.serial_chain_arrays()
     return {
         "joint_names": list(robot.joint_names),
@@ -99,8 +125,13 @@ def chain_difference(saved: dict, robot: Robot) -> str | None:
         return f"joint types {saved['joint_types']} != {now['joint_types']}"
     if saved["joint_names"] != now["joint_names"]:
         return f"joint names {saved['joint_names']} != {now['joint_names']}"
+    if ("mimic" in saved) != ("mimic" in now) or saved.get("mimic") != now.get("mimic"):
+        return f"mimic joints {saved.get('mimic', [])} != {now.get('mimic', [])}"
     for key, what in (("steps", "chain structure (fixed and moving joints)"), ("axes", "joint axes"),
-                      ("origins", "joint origins"), ("limits", "joint limits")):
+                      ("origins", "joint origins"), ("probe_poses", "poses at the recorded configurations"),
+                      ("limits", "joint limits")):
+        if key not in now:
+            continue
         a, b = saved[key], now[key]
         if a.shape != b.shape:
             return f"{what}: shape {tuple(a.shape)} != {tuple(b.shape)}"
@@ -121,7 +152,10 @@ def save(path: str | os.PathLike, robot: Robot, state: Saved, *, overwrite: bool
             location.
     """
     target = check_output_path(path, overwrite, owner)
+    if state.siblings is None:
+        raise ValueError(f"{owner}: the solver has no sibling table to save (fit it first)")
     tensors = {n: state.tables[n].detach().cpu() for n in TABLES}
+    tensors.update({n: t.detach().cpu().contiguous() for n, t in zip(SIBLINGS, state.siblings)})
     chain = chain_description(robot)
     contents = {
         "format": FORMAT,
@@ -168,7 +202,7 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
     chain, tensors = state["chain"], state["tensors"]
     if digest(chain) != state["chain_digest"] or digest(tensors) != state["tensor_digest"]:
         raise ValueError(f"{owner}: {where!r} is corrupted: its digest does not match its contents")
-    if state["format"] == FORMAT and state.get("state_digest") != _state_digest(state):
+    if state["format"] in _DIGESTED and state.get("state_digest") != _state_digest(state):
         raise ValueError(
             f"{owner}: {where!r} is corrupted: its settings, seed, prototypes, samples or robot name do not match "
             "its state digest (was the file edited? fit and save the solver again)"
@@ -178,7 +212,7 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
         not isinstance(collision, dict) or state.get("collision_digest") != digest({"collision": collision})
     ):
         raise ValueError(f"{owner}: {where!r} is corrupted: its collision model does not match its digest")
-    names = TABLES + (_SIBLINGS_2 if state["format"] == _FORMAT_2 else ())
+    names = TABLES + {FORMAT: SIBLINGS, _FORMAT_2: _SIBLINGS_2}.get(state["format"], ())
     missing = [n for n in names if not isinstance(tensors.get(n), Tensor)]
     if missing:
         raise ValueError(f"{owner}: {where!r} is corrupted: tensors {missing} are missing")
@@ -195,13 +229,17 @@ def load(path: str | os.PathLike, robot: Robot, owner: str = "PoseIK.load") -> S
     if not _shapes_ok(tensors, robot.dof):
         raise ValueError(f"{owner}: {where!r} is corrupted: its tables have inconsistent shapes")
     siblings = None
-    if state["format"] == _FORMAT_2:
+    if state["format"] in (FORMAT, _FORMAT_2):
         sibling, ok = tensors["sibling"], tensors["sibling_ok"]
         q = tensors["theta"].shape[0]
         if not (sibling.ndim == 3 and sibling.shape[::2] == (q, robot.dof) and ok.shape == sibling.shape[:2]
-                and ok.dtype == torch.bool):
+                and ok.dtype == torch.bool and sibling.dtype == torch.float64):
             raise ValueError(f"{owner}: {where!r} is corrupted: its sibling table has inconsistent shapes")
-        siblings = (sibling, ok) if sibling.shape[1] else None
+        if state["format"] == FORMAT and sibling.shape[1] not in (0, settings.siblings):
+            raise ValueError(f"{owner}: {where!r} is corrupted: its sibling table has {sibling.shape[1]} slots, its "
+                             f"settings {settings.siblings}")
+        # a /2 file saved before its first solve_all or near call holds an empty table: none built
+        siblings = (sibling, ok) if sibling.shape[1] or state["format"] == FORMAT else None
     return Saved({n: tensors[n] for n in TABLES}, settings, state["seed"], state.get("prototypes"),
                  state.get("samples"), siblings, collision)
 

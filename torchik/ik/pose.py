@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import warnings
 
 import torch
 from torch import Tensor, nn
@@ -122,12 +123,21 @@ class PoseIK(nn.Module):
     # ------------------------------------------------------------------ state
     @property
     def backend(self) -> str:
-        """The backend in use (see :data:`~torchik.ik.backends.BACKENDS`)."""
+        """The backend in use (see :data:`~torchik.ik.backends.BACKENDS`); ``"auto"`` reads ``"torch"`` for an arm whose
+        mimic joints the compiled kernels cannot express (:attr:`Robot.exports_serial_chain`)."""
         return self._backend
 
     @backend.setter
     def backend(self, value: str) -> None:
-        self._backend = backends.check_backend(value)
+        value = backends.check_backend(value)
+        if value != "torch" and not self._kin.exports_serial_chain:
+            # mimic joints that the compiled kernels' chain arrays cannot express (a leader moving two joints,
+            # a multiplier other than ±1): the torch backend runs any coupling
+            if value == "compiled":
+                raise ValueError(f"PoseIK: backend 'compiled' cannot run {self._kin.name!r}'s mimic joints "
+                                 "(see Robot.exports_serial_chain); use backend='torch' or 'auto'")
+            value = "torch"
+        self._backend = value
 
     @property
     def is_fitted(self) -> bool:
@@ -144,11 +154,15 @@ class PoseIK(nn.Module):
 
     # ------------------------------------------------------------------ fitting
     def fit(self, theta: Tensor | None = None, *, progress: bool = False) -> "PoseIK":
-        """Fit the seed model on joint samples and build the seed tables.
+        """Fit the seed model on joint samples and build the seed tables and the sibling table.
 
         The quantizer is fitted on ``[feature; θ · L / 2π]``, so that a joint distance of 2π weighs like a feature
         distance of the reach and prototypes of different branches stay apart. Each prototype's θ is projected onto
-        the limits and keyed by the pose it actually reaches (a cell mean is not a kinematic pair).
+        the limits and keyed by the pose it actually reaches (a cell mean is not a kinematic pair). The sibling
+        table (the other solutions of each prototype's pose, :func:`torchik.ik.tables.sibling_table`), which
+        :meth:`solve_all`, ``near`` and :meth:`solve_path` read, is built here and saved with the solver (seconds:
+        the whole fit took 4.8 s on the UR5 and 6.3 s on the iiwa 14 on one idle thread with the compiled
+        backend, 2026-12-22).
 
         Args:
             theta: Joint samples to fit on, e.g. configurations the robot uses. Default: ``samples`` uniform within
@@ -200,13 +214,18 @@ class PoseIK(nn.Module):
             feature = pose_feature(robot.fk_pose(proto, check_finite=False), length)
             g = torch.Generator().manual_seed(self.seed + 1 if self.seed < 2**63 - 1 else 0)
             restarts = lo + (hi - lo) * torch.rand(self.settings.restarts, dof, generator=g, dtype=torch.float64)
-            self._set_tables(tables.seed_tables(robot, feature, proto, restarts, self.settings, self.seed))
+            seeded = tables.seed_tables(robot, feature, proto, restarts, self.settings, self.seed)
             bar.update(1, "seed tables")
+            wanted = backends.wants_siblings(self.settings)
+            with Progress(tables.SIBLING_STEPS, f"PoseIK.fit {robot.name} sibling table", enabled=progress and wanted,
+                          unit="stage") as sib:
+                self._set_tables(backends.sibling_tables(robot, seeded, self.settings, self._backend,
+                                                         step=lambda what: sib.update(1, what)))
         return self
 
     def _set_tables(self, t: _torch.Tables) -> None:
-        """Register ``fit``'s tables as buffers (the saved state); the sibling fields of ``t`` (empty from ``fit``)
-        become the sibling table beside it."""
+        """Register ``fit``'s seed tables as buffers; the sibling fields of ``t`` become the sibling table beside
+        them (saved with them by :meth:`save`)."""
         for name in files.TABLES:
             self.register_buffer(name + "_", getattr(t, name).contiguous())
         self.register_buffer("domain_radius_", _domain_radius(t.feature))
@@ -219,13 +238,20 @@ class PoseIK(nn.Module):
         return _TABLE_BUFFERS(self._buffers) + self._siblings
 
     def _ensure_siblings(self) -> None:
-        """Build the sibling table on first use (seconds, which ``solve`` alone never needs). It is derived from
-        the saved tables and the settings and kept beside them: a query never changes what :meth:`save` writes."""
-        built = self._siblings[0].shape[1] > 0
-        if not built and self.settings.siblings > 0 and self.settings.sibling_sources > 0:
-            master = _torch.Tables(*(t.detach().cpu() for t in self._table_tensors()))
-            full = tables.with_siblings(self._kin, master, self.settings)
-            self._siblings = tuple(getattr(full, name).contiguous() for name in _SIBLINGS)
+        """Build the sibling table where the solver has none that its settings read: only after ``settings`` were
+        changed to read one (:meth:`fit` and :meth:`load` build it), with a warning, since it takes seconds."""
+        if self._siblings[0].shape[1] == 0 and backends.wants_siblings(self.settings):
+            warnings.warn(
+                "PoseIK: the solver's settings now read a sibling table, which it was fitted without; building it "
+                "(seconds). Fit the solver with these settings to build it once, in fit", stacklevel=3,
+            )
+            self._build_siblings()
+
+    def _build_siblings(self) -> None:
+        robot = self._kin.to(dtype=torch.float64, device="cpu")
+        master = _torch.Tables(*(t.detach().cpu() for t in self._table_tensors()))
+        full = backends.sibling_tables(robot, master, self.settings, self._backend)
+        self._siblings = tuple(getattr(full, name).contiguous() for name in _SIBLINGS)
 
     def _torch_tables(self, dtype: torch.dtype, device: torch.device) -> tuple[_torch.Tables, _torch.Bounds]:
         """The tables and bounds for the torch backend in ``dtype`` on ``device``."""
@@ -315,7 +341,7 @@ class PoseIK(nn.Module):
         if flat.shape[0] == 0:
             return IKSolution.empty(lead, self._kin.dof, goal)
         partial = (m == 0).any(-1)
-        full = (m[:, 3:] != 0).all(-1)
+        full = (m[:, 3:] != 0).any(-1)
         theta, ok, d2, iters, seeds, pe, re = backends.solve(self, flat, m, partial)
         inside = d2.to(flat.device) <= self._radius2(full).to(d2)
         sol = IKSolution(theta, ok, inside, pe, re, iters, seeds)
@@ -391,7 +417,7 @@ class PoseIK(nn.Module):
         if flat.shape[0] == 0:
             return IKSolution.empty((*lead, s), dof, goal)
         partial = (m == 0).any(-1)
-        full = (m[:, 3:] != 0).all(-1)
+        full = (m[:, 3:] != 0).any(-1)
         chunk = _torch.CHUNK
         chunks = [backends.candidates(self, flat[i : i + chunk], m[i : i + chunk], partial[i : i + chunk], s)
                   for i in range(0, flat.shape[0], chunk)]
@@ -421,7 +447,7 @@ class PoseIK(nn.Module):
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> None:
-        """Write the solver (tables, settings, seed and the identity of its chain) to ``path``, atomically.
+        """Write the solver (seed and sibling tables, settings, seed, its chain's identity) to ``path``, atomically.
 
         The file is written next to ``path`` and renamed into place, so an interrupted save leaves the old file or
         none. It carries a digest of the chain it was fitted for and of its tensors, which :meth:`load` checks.
@@ -432,13 +458,16 @@ class PoseIK(nn.Module):
         """
         self._check_fitted("PoseIK.save")
         state = files.Saved({n: getattr(self, n + "_") for n in files.TABLES}, self.settings, self.seed,
-                            self.prototypes, self.samples,
+                            self.prototypes, self.samples, siblings=self._siblings,
                             collision=None if self.collision is None else self.collision.to_dict())
         files.save(path, self._kin, state, overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike, robot: Robot, *, backend: str = "auto") -> "PoseIK":
         """Read a solver written by :meth:`save` for ``robot`` (``torch.load(weights_only=True)``: no code runs).
+
+        A file of an older format without the sibling table (:mod:`torchik.ik.files`) gets it built here, with a
+        warning (seconds; save the solver again to store it).
 
         Raises:
             TypeError: If ``robot`` is not a :class:`Robot`.
@@ -463,6 +492,13 @@ class PoseIK(nn.Module):
         q, dof = theta.shape
         siblings = saved.siblings or (theta.new_zeros(q, 0, dof), torch.zeros(q, 0, dtype=torch.bool))
         solver._set_tables(_torch.Tables(*(saved.tables[n] for n in files.TABLES), *siblings))
+        if saved.siblings is None and backends.wants_siblings(solver.settings):
+            warnings.warn(
+                f"PoseIK.load: {str(path)!r} was saved by an older torchik without the sibling table that near, "
+                "solve_path and solve_all read; building it now (seconds). Save the solver again to store it",
+                stacklevel=2,
+            )
+            solver._build_siblings()
         return solver.to(robot.device)
 
 

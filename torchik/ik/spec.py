@@ -8,9 +8,31 @@ same steps as the same arm in metres. Tolerances are absolute (metres and radian
 **Error.** For a current pose ``(R, p)`` and a target ``(R*, p*)`` the error is ``e = [(p* − p) / L; log(R* Rᵀ)]`` (base
 frame, rotation vector of angle in [0, π], :func:`torchik.geometry.pose_error`). With a partial ``mask`` ``m`` (six 0/1
 entries over ``(x, y, z, rx, ry, rz)`` of the target frame) both halves are rotated into the target frame by ``R*ᵀ`` and
-the free components are set to zero, in the error and in the Jacobian's rows alike; a full mask skips the rotation. A
-target is reached when the constrained position components are within ``tol`` (their norm, in metres) and the
-constrained rotation components within ``rot_tol`` (radians).
+the free components are set to zero, in the error and in the Jacobian's rows alike; a full mask skips the rotation.
+What the rotation half then measures depends on how many rotation components ``m`` constrains
+(:func:`torchik.geometry.rotation_mode`, :func:`torchik.geometry.partial_error`):
+
+- *two* (one axis ``k`` free; ``[1, 1, 1, 1, 1, 0]`` frees the spin about the tool z axis): the **swing** of the tool's
+  axis ``k``, ``φ a`` with ``u = R*ᵀ R e_k`` the current axis in the target frame, ``φ = atan2(|u × e_k|, u · e_k)``
+  the angle between the axes and ``a = (u × e_k) / |u × e_k|``: zero exactly when the axes agree, whatever the spin
+  about them (the components of ``log(R* Rᵀ)`` are not: for a large spin they are no tilt of the axis, and the
+  landscape has false minima). Its component ``k`` is zero. Exactly opposite axes take ``a = e_i``. Its Jacobian
+  rows are the angular rows projected off the current axis, ``(I − u uᵀ) R*ᵀ Jω``: exact at zero swing (where they
+  are the masked log's rows); at any swing, the angular velocity that these rows map onto the error turns the axis
+  along the great circle onto the target's.
+- *one* (axis ``k`` constrained; ``[1, 1, 1, 0, 0, 1]`` for a SCARA arm, whose tool axis is fixed): the **twist**
+  about axis ``k``, ``ψ e_k`` with ``E = R*ᵀ R``, ``(i, j, k)`` cyclic and ``ψ = atan2(E_ij − E_ji, E_ii + E_jj)`` in
+  (−π, π], the angle about the axis from the current pose to the target's (the twist of the swing-twist
+  decomposition); its Jacobian row is ψ's exact derivative (:func:`torchik.geometry.partial_jacobian`).
+- *none or all three*: the masked components of ``R*ᵀ log(R* Rᵀ)`` (position-only targets; a full rotation with some
+  position components free).
+
+A target is reached when the constrained position components are within ``tol`` (their norm, in metres) and the
+constrained rotation components within ``rot_tol`` (radians). ``pos_err`` reports that norm (m) and ``rot_err`` the
+norm of the rotation half (rad): the angle between the orientations for a full rotation, the swing angle ``φ`` for
+two constrained components, ``|ψ|`` for one. A mask that constrains more components than the arm has joints (a full
+pose on a 5-joint arm) is solved as far as the least-squares step takes it and answers ``converged=False`` with these
+errors where it cannot reach the target.
 
 **Step** (Levenberg-Marquardt with Sugihara's damping, T. Sugihara, IEEE T-RO 27(5), 2011). With ``J`` the
 geometric Jacobian in the same scaled units (rows as the error, prismatic columns times ``L``),
@@ -27,21 +49,26 @@ Cholesky failure or a non-finite step ends the seed as failed.
 **Seed order** of a target ``T``, from the solver's tables (:func:`torchik.ik.tables.seed_tables`), one list for
 every backend:
 
-1. The ``top_seeds`` prototypes nearest to ``T``'s feature (:func:`torchik.geometry.pose_feature` with ``L``; the
-   position part alone for a target with a free rotation component), exact squared Euclidean distance, ties to the
-   lower index. Each candidate ``k`` becomes ``θ_k + seed_map_k e_k`` (its local linear model's correction, with
+1. The ``top_seeds`` prototypes nearest to ``T``'s feature in what the mask constrains (``torchik.ik._torch.features``):
+   the 9-D :func:`torchik.geometry.pose_feature` with ``L`` for a full rotation or a twist; the position part alone
+   for a target with no rotation component constrained; for a swing about axis ``k``, the position and ``L · r_k``,
+   the direction of the free axis (for the tool z axis, ``r3`` of the prototypes' stored poses; ``r1`` and ``r2`` are
+   columns of their features). Exact squared Euclidean distance, ties to the lower index. Each candidate ``k`` becomes
+   ``θ_k + seed_map_k e_k`` (its local linear model's correction, with
    ``e_k`` the error from its stored pose to ``T``, masked as above), and the candidates are ordered by the length
    of ``rank_map_k e_k`` (stable).
 2. The further prototypes in distance order, corrected the same way, up to ``max_seeds`` in all.
 3. The ``restarts`` joint vectors drawn uniformly within the limits (a fixed draw of the solver's seed).
 
 **Siblings.** Each prototype also has the other solutions of its own pose (up to ``siblings``, one per branch;
-:func:`torchik.ik.tables.sibling_table`), built on first use, on the torch backend in float64 whatever is installed:
+:func:`torchik.ik.tables.sibling_table`), built by :meth:`PoseIK.fit` and saved in the solver file, in float64 on
+the compiled backend where numba is installed, else on the torch one (the same LM: the tables agree to rounding):
 its own θ and its first ``max(all_seeds, 32)`` ordinary seeds refined towards its pose, then twice its
 ``sibling_neighbours`` nearest prototypes' siblings refined towards its pose too, distinct modulo 2π
 (``separation``), all with the revolute joints' limits *lifted* (each wrapped into (−π, π] like a continuous joint).
 Each sibling is then moved *into the limits*: a revolute joint outside its limits moves by −2π, else +2π, where that
-lands inside. It is kept when no joint then lies more than ``sibling_margin`` beyond its limits.
+lands inside, else by the one of 0, −2π, +2π that lies the least beyond them. It is kept when no joint then lies
+more than ``sibling_margin`` beyond its limits.
 
 **solve_all** takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the other.
 The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
@@ -85,7 +112,7 @@ _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "rest
          "sibling_sources": 0, "sibling_neighbours": 0, "fail_streak": 0, "branches": 0, "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
-                 "sibling_margin")
+                 "sibling_margin", "posture_tol")
 
 
 @dataclass(frozen=True)
@@ -142,9 +169,12 @@ class IKSettings:
         near_accept: With ``near=q``, an answer refined from ``q`` itself within this joint distance of ``q`` is
             taken without searching the other branches (the control-loop case: a 0.05 rad step costs one LM run).
             0 always searches.
-        posture_steps: With ``near=q`` on a redundant target (more joints than constrained components), the
-            null-space steps ``θ + (I − J⁺J)(q − θ)`` (each refined back onto the target and kept where it lands
-            nearer to ``q``) that move the answer towards ``q``'s posture. The only secondary objective; weight 1.
+        posture_steps: With ``near=q`` on a redundant target (more joints than constrained components), the most
+            iterations of the projected descent of ½|θ − q|² on the target's solution set: null-space steps
+            ``θ + (I − J⁺J)(q − θ)``, each refined back onto the target and halved until it lands nearer to ``q``,
+            until ``posture_tol`` stops it. The only secondary objective; weight 1. 0: no posture.
+        posture_tol: With ``near=q`` on a redundant target, the posture descent stops once the null-space gradient
+            ``|(I − J⁺J)(θ − q)|`` (rad or m) is below this.
         jump: Largest joint step (rad or m) between consecutive poses of :meth:`PoseIK.solve_path` not flagged as a
             jump.
         relative: Whether ``tol`` is in reaches instead of metres.
@@ -172,7 +202,8 @@ class IKSettings:
     seed_damping: float = 1e-2
     separation: float = 1e-3
     near_accept: float = 0.1
-    posture_steps: int = 3
+    posture_steps: int = 64
+    posture_tol: float = 1e-5
     jump: float = 0.5
     relative: bool = False
 

@@ -19,11 +19,15 @@ from torchik.ik import _torch
 from torchik.ik._torch import Tables
 from torchik.ik.spec import IKSettings
 
-__all__ = ["GROUP_SIZE", "branch_count", "distinct", "seed_tables", "sibling_table", "with_siblings"]
+__all__ = ["GROUP_SIZE", "SIBLING_STEPS", "branch_count", "distinct", "seed_tables", "sibling_table", "with_siblings"]
 
 GROUP_SIZE = 16
 """Prototypes per group of the compiled nearest-prototype search (UR5, 2048 prototypes: about 320 of them and the
 128 group centres are scanned per query instead of all 2048)."""
+
+
+SIBLING_STEPS = 3
+"""Stages of :func:`sibling_table` that its ``step`` callback reports: the own seeds, then two neighbour passes."""
 
 
 def seed_tables(robot, feature: Tensor, theta: Tensor, restarts: Tensor, s: IKSettings, seed: int) -> Tables:
@@ -69,10 +73,10 @@ def seed_tables(robot, feature: Tensor, theta: Tensor, restarts: Tensor, s: IKSe
     )
 
 
-def with_siblings(robot, t: Tables, s: IKSettings) -> Tables:
-    """``t`` with its sibling table (:func:`sibling_table`, float64 CPU)."""
+def with_siblings(robot, t: Tables, s: IKSettings, *, refine=None, step=None) -> Tables:
+    """``t`` with its sibling table (:func:`sibling_table`, float64 CPU; ``refine`` and ``step`` as there)."""
     b = _torch.bounds(robot, torch.float64, torch.device("cpu"))
-    sibling, ok = sibling_table(robot, t, b, s)
+    sibling, ok = sibling_table(robot, t, b, s, refine=refine, step=step)
     return t._replace(sibling=sibling, sibling_ok=ok)
 
 
@@ -85,15 +89,24 @@ def _seed_maps(robot, theta: Tensor, b: _torch.Bounds, s: IKSettings) -> Tensor:
     return b.colscale[:, None] * (jt @ torch.linalg.inv(jac @ jt + s.seed_damping * eye))
 
 
-def sibling_table(robot, t: Tables, b: _torch.Bounds, s: IKSettings) -> tuple[Tensor, Tensor]:
+def sibling_table(robot, t: Tables, b: _torch.Bounds, s: IKSettings, *, refine=None,
+                  step=None) -> tuple[Tensor, Tensor]:
     """The other solutions of each prototype's own pose: ``(sibling [Q, S, dof], ok [Q, S])``, own θ first.
 
-    Built on the torch backend in float64 (the same table whatever is installed), with the revolute joints' limits
-    lifted (:func:`torchik.ik._torch.lifted`): the prototype's θ and its first ``max(all_seeds, 32)`` ordinary seeds
-    refined towards its pose; then, twice, the siblings of its ``sibling_neighbours`` nearest prototypes refined
-    towards its pose too; :func:`distinct` modulo 2π, at most ``siblings``. Then moved
-    :func:`torchik.ik._torch.into_limits`, and kept where no joint lies more than ``sibling_margin`` beyond its
-    limits. Empty slots hold the prototype's θ.
+    Built in float64 with the revolute joints' limits lifted (:func:`torchik.ik._torch.lifted`): the prototype's θ
+    and its first ``max(all_seeds, 32)`` ordinary seeds refined towards its pose; then, twice, the siblings of its
+    ``sibling_neighbours`` nearest prototypes refined towards its pose too; :func:`distinct` modulo 2π, at most
+    ``siblings``. Then moved :func:`torchik.ik._torch.into_limits` (where no move by 2π lands inside, by the one
+    that lies the least beyond the limits), and kept where no joint lies more than ``sibling_margin`` beyond them.
+    Empty slots hold the prototype's θ. A prototype whose S slots are full takes nothing from its neighbours
+    (:func:`distinct` keeps its own first), so it is not refined again.
+
+    Args:
+        refine: ``refine(seeds [B, M, dof], goal [B, 4, 4], mask [B, 6], partial [B], use [B, M]) -> (theta [B, M,
+            dof], converged [B, M])``: the specification's LM with the give-up rule and the limits lifted, a seed
+            with ``use`` False left unrefined and not converged. Default: the torch backend's
+            (:func:`torchik.ik._torch.refine`); the compiled backend's gives the same table to rounding.
+        step: Called with a short description after each of the :data:`SIBLING_STEPS` stages (progress), or None.
     """
     limits, b = b, _torch.lifted(b)
     q, dof = t.theta.shape
@@ -103,16 +116,20 @@ def sibling_table(robot, t: Tables, b: _torch.Bounds, s: IKSettings) -> tuple[Te
     mask = torch.ones(q, 6, dtype=t.theta.dtype)
     partial = torch.zeros(q, dtype=torch.bool)
     slots = s.siblings
+    if refine is None:
+        def refine(seeds, g, m, p, use):
+            r = _torch.refine(robot, seeds, g, m, p, b, s, stall=True, use=use)
+            return r.theta, r.converged
 
-    def collect(seeds, known=None, known_ok=None):
+    def collect(rows, seeds, use, known=None, known_ok=None):
         out_t, out_ok = [], []
-        for lo in range(0, q, 1024):
-            hi = min(q, lo + 1024)
-            r = _torch.refine(robot, seeds[lo:hi], goal[lo:hi], mask[lo:hi], partial[lo:hi], b, s, stall=True)
-            theta, ok = r.theta, r.converged
+        for lo in range(0, rows.numel(), 1024):
+            r = rows[lo : lo + 1024]
+            part = slice(lo, lo + 1024)
+            theta, ok = refine(seeds[part], goal[r], mask[r], partial[r], use[part])
             if known is not None:
-                theta = torch.cat([known[lo:hi], theta], 1)
-                ok = torch.cat([known_ok[lo:hi], ok], 1)
+                theta = torch.cat([known[part], theta], 1)
+                ok = torch.cat([known_ok[part], ok], 1)
             idx, kept = distinct(theta, ok, b.angular, s.separation, slots)
             out_t.append(theta.gather(1, idx[..., None].expand(-1, -1, dof)))
             out_ok.append(kept)
@@ -122,21 +139,39 @@ def sibling_table(robot, t: Tables, b: _torch.Bounds, s: IKSettings) -> tuple[Te
     count = max(s.all_seeds, 32)
     c = _torch.candidates(goal, mask, partial, t, b, s)
     first = torch.cat([t.theta[:, None], _torch.seeds_at(c, rows, 0, count, goal, mask, partial, t, limits, s, {})], 1)
-    sibling, ok = collect(first)
-    if s.sibling_neighbours and q > 1:
-        k = min(s.sibling_neighbours, q - 1)
-        near, _ = _torch.nearest(t.feature, t.feature, k + 1, torch.ones(q, dtype=torch.bool))
-        near = near[:, 1:]  # itself first (distance 0)
-        for _ in range(2):  # two passes: a branch found anywhere spreads to the neighbours' neighbours
-            borrowed = sibling[near].reshape(q, k * slots, dof)
-            borrowed_ok = ok[near].reshape(q, k * slots)
-            # only the converged siblings travel; the others are refined from the prototype's own θ (a no-op)
-            borrowed = torch.where(borrowed_ok[..., None], borrowed, t.theta[:, None])
-            sibling, ok = collect(borrowed, sibling, ok)
-    sibling = _torch.into_limits(sibling, limits)
+    sibling, ok = collect(rows, first, torch.ones(first.shape[:2], dtype=torch.bool))
+    if step is not None:
+        step("own seeds")
+    k = min(s.sibling_neighbours, q - 1)
+    every = torch.ones(q, t.feature.shape[1], dtype=t.feature.dtype)  # the full feature (itself nearest, dropped)
+    near = _torch.nearest(t.feature, t.feature, k + 1, every)[0][:, 1:] if k > 0 else None
+    for i in range(2):  # two passes: a branch found anywhere spreads to the neighbours' neighbours
+        open_rows = (ok.sum(-1) < slots).nonzero()[:, 0] if near is not None else rows[:0]
+        if open_rows.numel():
+            n = near[open_rows]
+            borrowed = sibling[n].reshape(-1, k * slots, dof)
+            # only the converged siblings travel
+            sib, sib_ok = collect(open_rows, borrowed, ok[n].reshape(-1, k * slots), sibling[open_rows],
+                                  ok[open_rows])
+            sibling, ok = sibling.clone(), ok.clone()
+            sibling[open_rows], ok[open_rows] = sib, sib_ok
+        if step is not None:
+            step(f"neighbours, pass {i + 1} of 2")
+    sibling = _nearest_to_limits(sibling, limits)
     beyond = torch.maximum(limits.lower - sibling, sibling - limits.upper).clamp_min(0.0).amax(-1)
     ok = ok & (beyond <= s.sibling_margin)
     return torch.where(ok[..., None], sibling, t.theta[:, None]).contiguous(), ok
+
+
+def _nearest_to_limits(theta: Tensor, b: _torch.Bounds) -> Tensor:
+    """Each revolute joint of ``theta [..., dof]`` moved by 0, −2π or +2π to lie inside its limits, in that order of
+    preference (:func:`torchik.ik._torch.into_limits`), or where none does, to lie the least beyond them: a sibling
+    whose joint is 0.3 rad above its upper limit is not dropped for being 6 rad below its lower one."""
+    rev = b.angular & ~b.wrap
+    options = torch.stack([theta, theta - 2 * math.pi, theta + 2 * math.pi])
+    beyond = torch.maximum(b.lower - options, options - b.upper).clamp_min(0.0)
+    pick = beyond.argmin(0, keepdim=True)  # ties to the first: inside, unmoved before moved down before up
+    return torch.where(rev, options.gather(0, pick)[0], theta)
 
 
 def branch_count(sibling_ok: Tensor, s: IKSettings) -> int:

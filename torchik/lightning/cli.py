@@ -46,6 +46,9 @@ def trainer_defaults() -> dict[str, Any]:
         "num_sanity_val_steps": 0,
         "log_every_n_steps": 1,
         "enable_progress_bar": True,
+        # A local model has no trainable parameters; the summary table is noise (and with ``rich`` installed,
+        # Lightning prints it to the console past the logging levels that quiet_framework sets).
+        "enable_model_summary": False,
         # Fresh instances per CLI: callbacks hold per-run state.
         "callbacks": [MSECurveCallback(), TimingCallback(), FigureCallback()],
     }

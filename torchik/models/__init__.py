@@ -13,6 +13,9 @@ trained full batch with Adam).
 
 All derive from :class:`LocalModel`: ``fit(x, theta) -> self``, ``forward(x)``, ``in_domain(x)``, and the
 step-wise ``start`` / ``step`` pair. Importing this package imports neither Lightning nor matplotlib.
+
+:mod:`torchik.models.metric` wraps any of them in a per-dimension input metric (``InputMetric``: standardized
+inputs times one weight per coordinate, ARD) and chooses the weights on validation data (``select_input_scale``).
 """
 
 from torchik.models.base import LocalModel

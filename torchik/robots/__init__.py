@@ -23,8 +23,12 @@ A fixed joint adds the end-effector link ``tool0``.
 Any other URDF loads too: revolute, continuous, prismatic and fixed joints along the chain from a base link (by
 default the root of its tree) to the end link; the rest of the tree, and any other tree of the file (an
 unconnected sensor tree, say), is ignored. :func:`load_robot` refuses what would give wrong kinematics (zero or
-non-finite axes, non-finite origins, limits that are non-finite or have lower > upper, mimic joints, XML
-entities) with a ``ValueError`` naming the file and the joint.
+non-finite axes, non-finite origins, limits that are non-finite or have lower > upper, mimic joints that cannot be
+followed, XML entities) with a ``ValueError`` naming the file and the joint.
+
+Mimic joints (``<mimic joint multiplier offset>``) on the chain are not degrees of freedom: ``theta`` holds the
+independent joints, forward kinematics and the Jacobian go through the coupling ``q = m q_leader + o``
+(:attr:`Robot.mimic`, :class:`MimicJoint`) and :meth:`Robot.full_joints` gives every joint's value.
 
 Precision: pytorch-kinematics parses URDF origins in float32. :func:`load_robot` replaces every joint offset
 and axis of the parsed chain with float64 values computed from the origins that yourdfpy parses (float64), so
@@ -40,10 +44,10 @@ end-effector orientation (:attr:`Robot.orientation`); see :data:`IK_BRANCHES`.
 """
 
 from torchik.robots.closed_form import BUILTIN_ROBOTS, IK_BRANCHES
-from torchik.robots.robot import Robot
+from torchik.robots.robot import MimicJoint, Robot
 from torchik.robots.urdf import JOINT_TYPES, builtin_urdf_path, load_robot, parse_urdf_xml, robot_from_urdf_text
 
 __all__ = [
-    "BUILTIN_ROBOTS", "IK_BRANCHES", "JOINT_TYPES", "Robot", "load_robot", "builtin_urdf_path", "parse_urdf_xml",
-    "robot_from_urdf_text",
+    "BUILTIN_ROBOTS", "IK_BRANCHES", "JOINT_TYPES", "MimicJoint", "Robot", "load_robot", "builtin_urdf_path",
+    "parse_urdf_xml", "robot_from_urdf_text",
 ]

@@ -54,6 +54,12 @@ class Kernel:
         - revolute: ``[dof, 1, 1]`` bool, or None when no joint is prismatic
         - continuous: ``[dof]`` bool, or None when no joint is continuous
         - names: base to tip, the URDF joint of each step
+        - coupling: ``[motions, dof]``, or None when each actuated joint of the chain is a joint of its own: with mimic
+          joints the chain's ``motions`` actuated joints take the values ``coupling @ theta + coupling_offset``
+          (a mimic joint ``q = m q_leader + o``: row ``m`` at its leader's column, offset ``o``); ``basis``,
+          ``const``, ``offsets``, ``axes`` and ``revolute`` then run over the motions and the Jacobian is the motions'
+          Jacobian times ``coupling`` (the leader's column gains ``m`` times the mimic's)
+        - coupling_offset: ``[motions]``, or None with ``coupling``
     """
 
     basis: torch.Tensor
@@ -66,6 +72,8 @@ class Kernel:
     revolute: torch.Tensor | None
     continuous: torch.Tensor | None
     names: tuple[str, ...]
+    coupling: torch.Tensor | None = None
+    coupling_offset: torch.Tensor | None = None
 
     def to(self, dtype: torch.dtype, device: torch.device) -> Kernel:
         def move(t):
@@ -82,6 +90,8 @@ class Kernel:
             revolute=move(self.revolute),
             continuous=move(self.continuous),
             names=self.names,
+            coupling=move(self.coupling),
+            coupling_offset=move(self.coupling_offset),
         )
 
     def with_origins(self, origins: torch.Tensor) -> Kernel:
@@ -92,8 +102,14 @@ class Kernel:
         return dataclasses.replace(self, offsets=origins[actuated], steps=steps)
 
 
-def kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> Kernel:
-    """Read offsets, axes and joint types of a float64 pytorch-kinematics serial chain into a :class:`Kernel`."""
+def kernel_from_chain(
+    chain: pk.SerialChain, joint_types: tuple[str, ...], coupling: tuple[torch.Tensor, torch.Tensor] | None = None
+) -> Kernel:
+    """Read offsets, axes and joint types of a float64 pytorch-kinematics serial chain into a :class:`Kernel`.
+
+    ``joint_types`` are the robot's joints' (its ``dof`` independent joints); ``coupling`` (``[motions, dof]`` and
+    ``[motions]``, float64) maps them to the chain's actuated joints where some mimic others (see :class:`Kernel`).
+    """
     f64 = torch.float64
     names = chain.get_joint_parameter_names()
     basis, const, offsets, axes, steps, step_names = [], [], [], [], [], []
@@ -126,7 +142,9 @@ def kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> Ke
         a[:3, 0] = k
         a[3, 1] = 1.0
         axes.append(a)
-    prismatic = torch.tensor([t == "prismatic" for t in joint_types])
+    # the chain's own joints move as their URDF type says (a mimic joint's motion is its own, not its leader's)
+    prismatic = torch.tensor([chain.find_frame(f).joint.joint_type == "prismatic"
+                              for f in chain.get_frame_names(exclude_fixed=True)])
     continuous = torch.tensor([t == "continuous" for t in joint_types])
     return Kernel(
         basis=torch.stack(basis),
@@ -139,6 +157,8 @@ def kernel_from_chain(chain: pk.SerialChain, joint_types: tuple[str, ...]) -> Ke
         revolute=(~prismatic).reshape(-1, 1, 1) if prismatic.any() else None,
         continuous=continuous if continuous.any() else None,
         names=tuple(step_names),
+        coupling=None if coupling is None else coupling[0].to(f64),
+        coupling_offset=None if coupling is None else coupling[1].to(f64),
     )
 
 
@@ -224,6 +244,10 @@ def _forward_wide(kernel: Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[
 
 def run_kernel(kernel: Kernel, theta: torch.Tensor, jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Unchecked kernel: end pose ``[B, 4, 4]`` and, if asked, geometric Jacobian ``[B, 6, dof]`` of ``theta [B, dof]``."""
+    if kernel.coupling is not None:
+        motions = torch.addmm(kernel.coupling_offset, theta, kernel.coupling.t())
+        pose, jac = run_kernel(dataclasses.replace(kernel, coupling=None, coupling_offset=None), motions, jacobian)
+        return pose, None if jac is None else jac @ kernel.coupling
     if theta.shape[0] > WIDE:
         return _forward_wide(kernel, theta, jacobian)
     return _forward_narrow(kernel, theta, jacobian)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,7 +24,50 @@ from torchik.robots.kinematics import CHUNK, run_kernel, Kernel, kernel_from_cha
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
 
-__all__ = ["Robot"]
+__all__ = ["MimicJoint", "Robot"]
+
+
+@dataclass(frozen=True)
+class MimicJoint:
+    """A joint of the chain that follows another (URDF ``<mimic joint multiplier offset>``): ``q = multiplier ·
+    q_leader + offset``, in radians or metres as each joint's type says.
+
+    Attributes:
+        name: The mimic joint (a joint of the chain; not one of :attr:`Robot.joint_names`).
+        leader: The joint it follows, one of :attr:`Robot.joint_names` (a mimic of a mimic is resolved to the first
+            joint that mimics none: the multipliers multiply and the offsets add up); it may lie off the chain, e.g.
+            the other finger of a gripper whose finger tip is the end link.
+        multiplier: ``m``.
+        offset: ``o``.
+    """
+
+    name: str
+    leader: str
+    multiplier: float
+    offset: float
+
+
+def _full_names(motions: list[str], joint_names: list[str], mimic: tuple[MimicJoint, ...]) -> tuple[str, ...]:
+    """:attr:`Robot.full_joint_names`: the chain's actuated joints, each off-chain leader before its first follower."""
+    follows = {m.name: m.leader for m in mimic}
+    out: list[str] = []
+    for name in motions:
+        leader = follows.get(name)
+        if leader is not None and leader not in motions and leader not in out:
+            out.append(leader)
+        out.append(name)
+    return tuple(out)
+
+
+def _motion(axis: np.ndarray, value: float, prismatic: bool) -> np.ndarray:
+    """The 4x4 motion of a joint about (rotation, Rodrigues) or along (translation) the unit ``axis`` by ``value``."""
+    out = np.eye(4)
+    if prismatic:
+        out[:3, 3] = value * axis
+        return out
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    out[:3, :3] = np.eye(3) + math.sin(value) * k + (1.0 - math.cos(value)) * (k @ k)
+    return out
 
 
 class Robot:
@@ -35,8 +79,8 @@ class Robot:
 
     Attributes:
         name: Robot name (``"planar2r"``, ``"puma560"``, ``"hp6"`` or the URDF's robot name, used as is).
-        dof: Number of actuated joints.
-        joint_names: Names of the actuated joints, base to tip.
+        dof: Number of actuated joints (mimic joints excluded: they follow others, see ``mimic``).
+        joint_names: Names of the actuated joints, base to tip (a mimic joint's leader where the chain first moves it).
         joint_types: Types of the actuated joints, base to tip: ``"revolute"``, ``"continuous"`` or
             ``"prismatic"``.
         joint_limits: Tensor ``[dof, 2]`` of (lower, upper) limits: radians for revolute joints (one turn,
@@ -52,6 +96,13 @@ class Robot:
             (columns: tool axes in the base frame), or ``None`` (planar arm, robots without closed-form IK).
         dtype: dtype of ``joint_limits`` and ``orientation``.
         device: device of ``joint_limits`` and ``orientation``.
+        mimic: The chain's mimic joints, base to tip, as :class:`MimicJoint` records (empty without): they are not
+            among the ``dof`` joints of ``theta``; forward kinematics and the Jacobian go through their coupling
+            (the leader's Jacobian column gains ``multiplier`` times the mimic joint's), every solver works on the
+            independent joints, and :meth:`full_joints` gives every joint's value.
+        full_joint_names: The joints that :meth:`full_joints` returns: the chain's actuated joints base to tip,
+            mimic joints included, with a leader that lies off the chain just before its first follower; equal to
+            ``joint_names`` without mimic joints.
     """
 
     def __init__(
@@ -71,6 +122,7 @@ class Robot:
         ik_solver: Callable[[torch.Tensor, torch.Tensor | None], tuple[torch.Tensor, torch.Tensor]] | None,
         dtype: torch.dtype,
         device: torch.device | str,
+        mimic: tuple[MimicJoint, ...] = (),
     ) -> None:
         self.name = name
         self.dof = len(joint_names)
@@ -86,9 +138,28 @@ class Robot:
         self.joint_limits = joint_limits.to(dtype=dtype, device=self.device)
         self.orientation = None if orientation is None else orientation.to(dtype=dtype, device=self.device)
         self._chain = chain
+        self.mimic = tuple(mimic)
+        motions = list(chain.get_joint_parameter_names())
+        self.full_joint_names = _full_names(motions, self.joint_names, self.mimic)
+        self._full = None
+        coupling = None
+        if self.mimic:
+            index = {n: i for i, n in enumerate(self.full_joint_names)}
+            full = torch.zeros(len(self.full_joint_names), self.dof, dtype=torch.float64)
+            offset = torch.zeros(len(self.full_joint_names), dtype=torch.float64)
+            follows = {m.name: m for m in self.mimic}
+            for j, n in enumerate(self.full_joint_names):
+                m = follows.get(n)
+                if m is None:
+                    full[j, self.joint_names.index(n)] = 1.0
+                else:
+                    full[j, self.joint_names.index(m.leader)], offset[j] = m.multiplier, m.offset
+            self._full = (full, offset)
+            rows = [index[n] for n in motions]
+            coupling = (full[rows], offset[rows])
         # float64 CPU master; per-(dtype, device) copies are cast from it, never from each other, so a float32
         # detour does not lose the float64 offsets.
-        master = kernel_from_chain(chain, self.joint_types)
+        master = kernel_from_chain(chain, self.joint_types, coupling)
         self._kernels: dict[tuple[torch.dtype, torch.device], Kernel] = {(torch.float64, torch.device("cpu")): master}
         self._chain_arrays: tuple | None = None
         self._ik_solver = ik_solver
@@ -119,7 +190,9 @@ class Robot:
     def chain(self) -> pk.SerialChain:
         """The pytorch-kinematics serial chain (float64, CPU, origins from yourdfpy) the kinematics is read from.
 
-        For comparisons and for pytorch-kinematics' own tools; copy it before changing it (``copy.deepcopy``).
+        For comparisons and for pytorch-kinematics' own tools; copy it before changing it (``copy.deepcopy``). With
+        mimic joints its joint parameters are the chain's actuated joints, mimic ones included (pytorch-kinematics
+        does not couple them): feed it :meth:`full_joints` without the leaders that lie off the chain.
         """
         return self._chain
 
@@ -165,6 +238,9 @@ class Robot:
                 f"Robot.{method}: theta must have shape [..., {self.dof}] for {self.name!r}, "
                 f"got {tuple(theta.shape)}"
             )
+        if check_finite and theta.device.type == "meta":
+            raise ValueError(f"Robot.{method}: theta is a 'meta' tensor, which holds no values to check; expected a "
+                             "CPU or CUDA tensor (or check_finite=False)")
         if check_finite and not bool(torch.isfinite(theta).all()):
             raise ValueError(f"Robot.{method}: theta must be finite, got NaN or inf")
 
@@ -196,20 +272,92 @@ class Robot:
         """
         if self._chain_arrays is None:
             master = self._kernels[(torch.float64, torch.device("cpu"))]
+            why = self._unexported()
+            if why:
+                raise ValueError(
+                    f"Robot.serial_chain_arrays: the chain of {self.name!r} cannot be exported: {why}; the arrays "
+                    "move each joint of theta once, about a unit axis. Its forward kinematics and Jacobian, and "
+                    "PoseIK with backend='torch', go through the coupling (see Robot.mimic)"
+                )
             origins = np.empty((len(master.steps), 4, 4))
             joint = np.full(len(master.steps), -1, dtype=np.int64)
+            motion_axis = master.axes[:, :3, 0].numpy()
+            axis = np.empty((self.dof, 3))
             for s, step in enumerate(master.steps):
                 if isinstance(step, int):
-                    origins[s], joint[s] = master.offsets[step].numpy(), step
+                    origins[s], joint[s], axis[joint[s]] = master.offsets[step].numpy(), step, motion_axis[step]
+                    if master.coupling is not None:  # a mimic joint with multiplier ±1: the offset joins the origin
+                        column = master.coupling[step].nonzero()[0, 0]
+                        m, o = float(master.coupling[step, column]), float(master.coupling_offset[step])
+                        origins[s] = origins[s] @ _motion(motion_axis[step], o, self._moves_along(step))
+                        joint[s], axis[column] = int(column), m * motion_axis[step]
                 else:
                     origins[s] = step[0].numpy()
-            axis = np.ascontiguousarray(master.axes[:, :3, 0].numpy())
             prismatic = np.array([t == "prismatic" for t in self.joint_types], dtype=np.bool_)
             arrays = (origins, joint, axis, prismatic)
             for a in arrays:
                 a.setflags(write=False)
             self._chain_arrays = arrays
         return self._chain_arrays
+
+    def _moves_along(self, motion: int) -> bool:
+        """Whether the chain's actuated joint ``motion`` is prismatic."""
+        revolute = self._kernels[(torch.float64, torch.device("cpu"))].revolute
+        return revolute is not None and not bool(revolute[motion, 0, 0])
+
+    def _unexported(self) -> str:
+        """Why :meth:`serial_chain_arrays` cannot express the chain ('' when it can): every mimic joint must be the
+        only motion of its leader, of the leader's kind (turning or sliding), with multiplier ±1."""
+        master = self._kernels[(torch.float64, torch.device("cpu"))]
+        if master.coupling is None:
+            return ""
+        c = master.coupling
+        for leader, count in zip(self.joint_names, (c != 0).sum(0).tolist()):
+            if count != 1:
+                return f"joint {leader!r} moves {count} joints of the chain (mimic joints {self._followers(leader)})"
+        for m in self.mimic:
+            k = self.step_names.index(m.name)
+            motion = master.steps[k]
+            kind = self.joint_types[self.joint_names.index(m.leader)] == "prismatic"
+            if abs(m.multiplier) != 1.0 or self._moves_along(motion) != kind:
+                return (f"mimic joint {m.name!r} follows {m.leader!r} with multiplier {m.multiplier} "
+                        f"({'the same' if self._moves_along(motion) == kind else 'another'} joint type)")
+        return ""
+
+    def _followers(self, leader: str) -> list[str]:
+        return [m.name for m in self.mimic if m.leader == leader]
+
+    @property
+    def exports_serial_chain(self) -> bool:
+        """Whether :meth:`serial_chain_arrays` can express the chain: always without mimic joints; with them, when
+        each mimic joint is the only joint of the chain that its leader moves, of the leader's type, with multiplier
+        ±1 (a gripper's mirrored finger). The compiled kernels read those arrays; where this is False, use
+        ``PoseIK(..., backend='torch')``."""
+        return not self._unexported()
+
+    def full_joints(self, theta: torch.Tensor) -> torch.Tensor:
+        """Every joint's value: ``theta`` with the mimic joints' ``multiplier · q_leader + offset`` added, in the
+        order of :attr:`full_joint_names` (for a ROS ``joint_states`` message, say).
+
+        Args:
+            theta: Values of the independent joints (:attr:`joint_names`).
+
+        Returns:
+            The values of :attr:`full_joint_names`; ``theta`` itself without mimic joints.
+
+        Shape:
+            - theta: ``[..., dof]``
+            - output: ``[..., len(full_joint_names)]``
+
+        Raises:
+            TypeError: If ``theta`` is not a floating-point tensor.
+            ValueError: If the last dimension of ``theta`` is not :attr:`dof`.
+        """
+        self._check_theta(theta, "full_joints", check_finite=False)
+        if self._full is None:
+            return theta
+        full, offset = self._full
+        return theta @ full.t().to(theta) + offset.to(theta)
 
     @property
     def step_names(self) -> tuple[str, ...]:

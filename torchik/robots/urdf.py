@@ -25,7 +25,7 @@ import torch
 
 from torchik._checks import check_float_dtype, resolve_device, warn
 from torchik.robots.closed_form import END_LINK, IK_SOLVERS, ORIENTATION, BUILTIN_ROBOTS
-from torchik.robots.robot import Robot
+from torchik.robots.robot import MimicJoint, Robot
 
 if TYPE_CHECKING:
     import pytorch_kinematics as pk
@@ -267,12 +267,80 @@ def _check_path_joints(path_joints: list, path: Path) -> None:
         where = f"load_robot: joint {joint.name!r} of URDF file {str(path)!r}"
         if joint.type not in (*JOINT_TYPES, "fixed"):
             raise ValueError(f"{where} has unsupported type {joint.type!r}; supported: {[*JOINT_TYPES, 'fixed']}")
-        if getattr(joint, "mimic", None) is not None:
-            raise ValueError(
-                f"{where} mimics joint {joint.mimic.joint!r}; mimic joints are not supported, make it independent"
-            )
         if joint.type == "prismatic" and (joint.limit is None or joint.limit.lower is None or joint.limit.upper is None):
             raise ValueError(f"{where} is prismatic without <limit lower=... upper=...>; its travel is needed")
+
+
+def _couplings(model: yourdfpy.URDF, path_joints: list, path: Path) -> tuple[list, list[MimicJoint]]:
+    """The independent joints that move the chain (each mimic joint's leader, resolved through mimics of mimics,
+    in the order the chain first moves them) and the chain's mimic joints as :class:`MimicJoint` records.
+
+    Raises:
+        ValueError: For a mimic joint whose leader is missing, not actuated, or part of a mimic loop; a non-finite
+            multiplier or offset; a continuous leader followed with a non-integer multiplier (its θ and θ + 2π would
+            no longer be one configuration). The message names the file and the joint.
+    """
+    by_name = {j.name: j for j in model.robot.joints}
+    independent: list = []
+    mimic: list[MimicJoint] = []
+    for joint in path_joints:
+        if joint.type == "fixed":
+            continue
+        leader, multiplier, offset, seen = joint, 1.0, 0.0, [joint.name]
+        while leader.mimic is not None:
+            where = f"load_robot: joint {leader.name!r} of URDF file {str(path)!r}"
+            m, o = leader.mimic.multiplier, leader.mimic.offset
+            m, o = (1.0 if m is None else float(m)), (0.0 if o is None else float(o))
+            if not (math.isfinite(m) and math.isfinite(o)):
+                raise ValueError(f"{where} has a non-finite <mimic multiplier={m} offset={o}>")
+            target = by_name.get(leader.mimic.joint)
+            if target is None:
+                raise ValueError(f"{where} mimics joint {leader.mimic.joint!r}, which is not in the file")
+            if target.type not in JOINT_TYPES:
+                raise ValueError(f"{where} mimics joint {target.name!r} of type {target.type!r}; it must be one of "
+                                 f"{list(JOINT_TYPES)}")
+            if target.name in seen:
+                raise ValueError(f"{where} is part of a mimic loop {seen + [target.name]}")
+            multiplier, offset = multiplier * m, multiplier * o + offset
+            seen.append(target.name)
+            leader = target
+        if leader is not joint:
+            if leader.type == "prismatic" and (leader.limit is None or leader.limit.lower is None
+                                               or leader.limit.upper is None):
+                raise ValueError(f"load_robot: joint {leader.name!r} of URDF file {str(path)!r} is prismatic without "
+                                 f"<limit lower=... upper=...>; its travel is needed (mimic joint {joint.name!r})")
+            if leader.type == "continuous" and multiplier != round(multiplier):
+                raise ValueError(
+                    f"load_robot: joint {joint.name!r} of URDF file {str(path)!r} follows continuous joint "
+                    f"{leader.name!r} with multiplier {multiplier}: a turn of the leader would not be one "
+                    "configuration; give the leader limits (type revolute)"
+                )
+            mimic.append(MimicJoint(joint.name, leader.name, multiplier, offset))
+        if leader not in independent:
+            independent.append(leader)
+    return independent, mimic
+
+
+def _coupled_limits(joint, mimic: list[MimicJoint], by_name: dict, path: Path) -> tuple[float, float]:
+    """A leader's limits narrowed by those of its followers (``lo ≤ m q + o ≤ hi`` for each follower with limits)."""
+    lower, upper = _limits(joint)
+    if joint.type == "continuous":
+        return lower, upper
+    for m in mimic:
+        follower = by_name[m.name]
+        limit = follower.limit
+        if m.leader != joint.name or follower.type == "continuous" or m.multiplier == 0 or limit is None:
+            continue
+        if limit.lower is None or limit.upper is None:
+            continue
+        a, b = sorted(((float(limit.lower) - m.offset) / m.multiplier, (float(limit.upper) - m.offset) / m.multiplier))
+        lower, upper = max(lower, a), min(upper, b)
+    if lower > upper:
+        raise ValueError(
+            f"load_robot: joint {joint.name!r} of URDF file {str(path)!r} has no value that keeps its mimic joints "
+            f"{[m.name for m in mimic if m.leader == joint.name]} within their limits"
+        )
+    return lower, upper
 
 
 def _reach(path_joints: list) -> float:
@@ -332,7 +400,8 @@ def load_robot(
         device: device of ``joint_limits`` and ``orientation``.
 
     Returns:
-        The :class:`Robot`.
+        The :class:`Robot`. Mimic joints on the chain follow their leaders (:attr:`Robot.mimic`): ``theta`` holds the
+        independent joints only, and a leader's limits are narrowed to keep its mimic joints within theirs.
 
     Warns:
         UserWarning: When the chain ends in a prismatic joint after three or more revolute ones (a gripper
@@ -342,7 +411,9 @@ def load_robot(
         TypeError: For arguments of the wrong type.
         ValueError: If the name is neither a shipped robot nor an existing file, the file is not valid XML or
             declares XML entities, the URDF is malformed (a joint with a zero or non-finite axis, a non-finite
-            origin, non-finite limits or lower > upper, a mimic or unsupported joint on the chain), the end
+            origin, non-finite limits or lower > upper, an unsupported joint on the chain, a mimic joint whose
+            leader is missing or not actuated, a mimic loop, a continuous leader followed with a non-integer
+            multiplier, limits that leave a leader no value within its mimic joints' limits), the end
             or base link is missing, ``base_link`` is not above ``end_link`` in one tree, no single leaf can
             serve as the end link (the message lists the leaves and, for a file with several trees, the
             roots), or ``device`` is not available. The message names the file and the joint or link.
@@ -441,7 +512,9 @@ def _robot_from_urdf(
             f"load_robot: joints of URDF file {str(path)!r} parsed inconsistently: {joint_names} vs "
             f"{[j.name for j in actuated]}"
         )
-    limits = torch.tensor([_limits(j) for j in actuated], dtype=torch.float64)
+    independent, mimic = _couplings(model, path_joints, path)
+    by_name = {j.name: j for j in model.robot.joints}
+    limits = torch.tensor([_coupled_limits(j, mimic, by_name, path) for j in independent], dtype=torch.float64)
     has_ik = builtin and end_link == END_LINK and base_link == "base_link"
     orientation = None
     if has_ik and name_str in ORIENTATION:
@@ -449,9 +522,10 @@ def _robot_from_urdf(
     return Robot(
         name=name_str if builtin else model.robot.name,
         chain=chain,
-        joint_names=joint_names,
-        joint_types=tuple(j.type for j in actuated),
+        joint_names=[j.name for j in independent],
+        joint_types=tuple(j.type for j in independent),
         joint_limits=limits,
+        mimic=tuple(mimic),
         reach=_reach(path_joints),
         task_dim=task_dim or (2 if name_str == "planar2r" else 3),
         base_link=base_link,

@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from torchik._numba import njit
-from torchik.geometry._kernels import pose_error, project, to_target_frame
+from torchik.geometry._kernels import axis_error, axis_rows, pose_error, project, rotation_mode, to_target_frame
 from torchik.ik._compiled.chain import forward, jacobian
 
 
@@ -34,12 +34,16 @@ class Params(NamedTuple):
 
 @njit(cache=True, nogil=True)
 def scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, tmp):
-    """The specification's error ``err [6]`` (scaled, masked) and its column view ``err2 [6, 1]`` (same memory)."""
+    """The specification's error ``err [6]`` (scaled; where ``partial``, in the target frame, masked, the swing or
+    twist of :func:`torchik.geometry.partial_error`) and its column view ``err2 [6, 1]`` (same memory)."""
     pose_error(goal, rot, pos, err)
     for i in range(3):
         err[i] *= inv_length
     if partial:
         to_target_frame(goal, mask, err2, tmp)
+        mode, axis = rotation_mode(mask)
+        if mode != 0:
+            axis_error(goal, rot, mode, axis, mask, err)
 
 
 @njit(cache=True, nogil=True)
@@ -67,6 +71,7 @@ class Work(NamedTuple):
     history: np.ndarray
     last: np.ndarray  # [2]: the squared position (m²) and rotation errors at the last pose evaluated
     inv: np.ndarray  # [6]: the Cholesky factor's inverse diagonal
+    rows: np.ndarray  # [6]: a swinging or twisting target's mask with its rotation entries 1 (its Jacobian's frame)
 
 
 @njit(cache=True, nogil=True)
@@ -76,7 +81,7 @@ def workspace(dof, max_iter):
     return Work(
         np.empty((3, 3)), np.empty(3), np.zeros((dof, 3)), np.zeros((dof, 3)), np.empty((6, dof)),
         err2[:, 0], err2, np.empty((6, 6)), np.empty(6), np.empty(dof), np.empty(3), np.empty(max_iter + 1), np.empty(2),
-        np.empty(6),
+        np.empty(6), np.empty(6),
     )
 
 
@@ -90,6 +95,10 @@ def lm(theta, goal, mask, partial, arm, params, work, stall):
     dof = theta.shape[0]
     inv_length = 1.0 / params.length
     window = params.stall_window
+    mode, axis = rotation_mode(mask) if partial else (0, 0)
+    if mode != 0:
+        for i in range(6):
+            work.rows[i] = mask[i] if i < 3 else 1.0
     for it in range(params.max_iter + 1):
         forward(theta, arm.links, arm.order, arm.prismatic, rot, pos, zs, ps)
         scaled_error(goal, rot, pos, mask, partial, inv_length, err, err2, work.tmp3)
@@ -124,7 +133,10 @@ def lm(theta, goal, mask, partial, arm, params, work, stall):
                 jac[3, q] *= c
                 jac[4, q] *= c
                 jac[5, q] *= c
-        if partial:
+        if mode != 0:
+            to_target_frame(goal, work.rows, jac, work.tmp3)
+            axis_rows(goal, rot, mode, axis, mask, jac)
+        elif partial:
             to_target_frame(goal, mask, jac, work.tmp3)
         for i in range(6):
             for j in range(i + 1):

@@ -9,7 +9,11 @@ from typing import NamedTuple
 import numpy as np
 
 from torchik._numba import njit
-from torchik.geometry._kernels import from_target_frame, pose_error, pose_feature, to_target_frame
+from torchik.geometry._kernels import SWING, TWIST, from_target_frame, pose_feature, rotation_mode
+from torchik.ik._compiled.lm import scaled_error
+
+FULL, POSITION = -1, -2
+"""Codes of :func:`_feature_kind` besides a swing's axis (0-2)."""
 
 
 class Tables(NamedTuple):
@@ -43,6 +47,35 @@ def _distances2(feat, cols, nf, lo, hi, out):
 
 
 @njit(cache=True, nogil=True)
+def _swing_distance(feat, tables, kind, length, i, limit):
+    """Prototype ``i``'s squared distance from ``feat`` for a swing about axis ``kind``: the axis part ``|feat[3:6] −
+    L r_k|²`` (the tool z axis from the stored poses: it is no feature column), then the position part, which is
+    skipped (``inf``) where the axis part alone exceeds ``limit``."""
+    d = 0.0
+    for r in range(3):
+        t = feat[3 + r] - (tables.cols[3 + 3 * kind + r, i] if kind < 2 else length * tables.pose[i, r, 2])
+        d += t * t
+    if d > limit:
+        return np.inf
+    for f in range(3):
+        t = feat[f] - tables.cols[f, i]
+        d += t * t
+    return d
+
+
+@njit(cache=True, nogil=True)
+def _feature_distances(feat, tables, kind, length, lo, hi, out):
+    """:func:`_distances2` over what a target of :func:`_feature_kind` ``kind`` compares (the torch backend's
+    ``features``): the 9-D feature, the position, or for a swing about axis ``k`` its axis ``length · r_k``
+    (``feat[3:6]``) and position (:func:`_swing_distance`)."""
+    if kind == FULL or kind == POSITION:
+        _distances2(feat, tables.cols, 9 if kind == FULL else 3, lo, hi, out)
+        return
+    for i in range(hi - lo):
+        out[i] = _swing_distance(feat, tables, kind, length, lo + i, np.inf)
+
+
+@njit(cache=True, nogil=True)
 def _insert(near, near_d, filled, i, d):
     """Insert prototype ``i`` at distance ``d`` into the sorted top list (ties: lower index first)."""
     top = near.shape[0]
@@ -57,17 +90,32 @@ def _insert(near, near_d, filled, i, d):
 
 
 @njit(cache=True, nogil=True)
-def _nearest(feat, tables, full, near, near_d, scratch):
+def _nearest_swing(feat, tables, kind, length, near, near_d):
+    """:func:`_nearest` for a swing about axis ``kind``: every prototype, its position part skipped where the axis part
+    alone already exceeds the current k-th distance (:func:`_swing_distance`)."""
+    top = near.shape[0]
+    filled = 0
+    for i in range(tables.cols.shape[1]):
+        d = _swing_distance(feat, tables, kind, length, i, near_d[top - 1] if filled == top else np.inf)
+        if d < np.inf:
+            filled = _insert(near, near_d, filled, i, d)
+
+
+@njit(cache=True, nogil=True)
+def _nearest(feat, tables, kind, length, near, near_d, scratch):
     """The ``near.shape[0]`` nearest prototypes (exact; ties to the lower index), nearest first.
 
     Full 9-D features use the groups: a group is skipped when its triangle-inequality bound
     ``(|x − centre| − radius)²`` exceeds the current k-th distance (the group of smallest bound is scanned first).
-    Position-only queries scan the position columns.
+    Position-only queries scan the position columns, swing queries every prototype (:func:`_nearest_swing`).
     """
     top = near.shape[0]
     cols = tables.cols
     filled = 0
-    if not full:
+    if kind >= 0:
+        _nearest_swing(feat, tables, kind, length, near, near_d)
+        return
+    if kind == POSITION:
         q = cols.shape[1]
         for lo in range(0, q, scratch.shape[0]):
             hi = min(q, lo + scratch.shape[0])
@@ -96,18 +144,33 @@ def _nearest(feat, tables, full, near, near_d, scratch):
 
 @njit(cache=True, nogil=True)
 def _proto_error(goal, tables, k, mask, partial, inv_length, err, err2, tmp):
-    """The scaled, masked error from prototype ``k``'s pose to ``goal``, rotated back into the base frame."""
-    pose_error(goal, tables.pose[k, :, :3], tables.pose[k, :, 3], err)
-    for i in range(3):
-        err[i] *= inv_length
+    """The scaled, masked error from prototype ``k``'s pose to ``goal`` (the specification's error, the swing or
+    twist included), rotated back into the base frame."""
+    scaled_error(goal, tables.pose[k, :, :3], tables.pose[k, :, 3], mask, partial, inv_length, err, err2, tmp)
     if partial:
-        to_target_frame(goal, mask, err2, tmp)
         from_target_frame(goal, mask, err2, tmp)
 
 
 @njit(cache=True, nogil=True)
-def _full_mask(mask):
-    return mask[3] != 0.0 and mask[4] != 0.0 and mask[5] != 0.0
+def _feature_kind(mask):
+    """What a target's seeds compare: :data:`FULL` (its whole rotation, or a twist), :data:`POSITION` (no rotation)
+    or, for a swing (:func:`torchik.geometry.rotation_mode`), the free axis ``k``."""
+    mode, axis = rotation_mode(mask)
+    if mode == SWING:
+        return axis
+    if mode == TWIST or (mask[3] != 0.0 and mask[4] != 0.0 and mask[5] != 0.0):
+        return FULL
+    return POSITION
+
+
+@njit(cache=True, nogil=True)
+def target_feature(goal, kind, length, feat):
+    """The target's feature ``feat [9]``: :func:`torchik.geometry._kernels.pose_feature`, with ``feat[3:6]`` the
+    swing axis ``length · r_k`` for a swing."""
+    pose_feature(goal, length, feat)
+    if kind >= 0:
+        for i in range(3):
+            feat[3 + i] = length * goal[i, kind]
 
 
 @njit(cache=True, nogil=True)
@@ -115,11 +178,12 @@ def prepare(goal, mask, partial, tables, params, feat, errs, order):
     """Nearest candidates and their correction order. Returns ``(near, nearest squared distance)``."""
     nq = tables.cols.shape[1]
     dof = tables.theta.shape[1]
-    pose_feature(goal, params.length, feat)
+    kind = _feature_kind(mask)
+    target_feature(goal, kind, params.length, feat)
     top = min(params.top_seeds, nq)
     near = np.empty(top, dtype=np.int64)
     near_d = np.empty(top)
-    _nearest(feat, tables, _full_mask(mask), near, near_d, np.empty(max(tables.largest, 64)))
+    _nearest(feat, tables, kind, params.length, near, near_d, np.empty(max(tables.largest, 64)))
     inv_length = 1.0 / params.length
     length2 = np.empty(top)
     e2 = np.empty((6, 1))
@@ -163,7 +227,7 @@ def seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, 
     else:
         if rank.shape[0] == 0:  # rare: a target that needs more seeds ranks all prototypes once
             dist = np.empty(nq)
-            _distances2(feat, tables.cols, 9 if _full_mask(mask) else 3, 0, nq, dist)
+            _feature_distances(feat, tables, _feature_kind(mask), params.length, 0, nq, dist)
             rank = np.argsort(dist, kind="mergesort")
         k = rank[attempt]
         _proto_error(goal, tables, k, mask, partial, 1.0 / params.length, e2[:, 0], e2, np.empty(3))
