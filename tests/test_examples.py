@@ -123,6 +123,7 @@ def test_hybrid_ik():
 #: tests check those). Every other line runs as written.
 README_SMALL = {
     "PoseIK(robot, seed=0)": "PoseIK(robot, prototypes=256, seed=0)",
+    "PoseIK(robot, collision=model, seed=0)": "PoseIK(robot, collision=model, prototypes=256, seed=0)",
     'quick=True))': 'quick=True, figures=False, tensorboard=False))',
 }
 
@@ -141,6 +142,7 @@ def test_readme_python_block_runs(index, tmp_path):
     if "PoseIK" in code and not hasattr(torchik.ik, "PoseIK"):
         pytest.skip("needs torchik.ik.PoseIK")
     (tmp_path / "urdf").symlink_to(ROOT / "urdf")           # the README's paths are relative to the repository
+    (tmp_path / "tests").symlink_to(ROOT / "tests")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=300)
