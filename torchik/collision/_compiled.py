@@ -71,8 +71,8 @@ def _frames(theta, m, rot, pos):
     p = np.zeros(3)
     for s in range(m.joint.shape[0]):
         o = m.origins[s]
-        p = p + r @ o[:3, 3]
-        r = r @ o[:3, :3]
+        p = p + r @ np.ascontiguousarray(o[:3, 3])  # contiguous operands: numba's fast matrix product
+        r = r @ np.ascontiguousarray(o[:3, :3])
         j = m.joint[s]
         if j >= 0:
             k = m.axis[j]
