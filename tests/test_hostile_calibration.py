@@ -358,10 +358,10 @@ def test_cli_refuses_millimetres_and_implausible_data_unless_forced(case, tmp_pa
 
 
 def test_cli_ctrl_c_is_one_line_exit_130_and_no_output(case, tmp_path):
-    """SIGINT while ``torchik calibrate`` runs (reading and fitting 3,000 samples with the residual search takes far
+    """SIGINT while ``torchik calibrate`` runs (reading and fitting 40,000 samples with the residual search takes far
     longer than the 8 s waited): one line, exit status 130, no output file and no temporary file."""
     nominal, real, _, _ = case
-    theta = uniform(nominal, 3000, 4)
+    theta = uniform(nominal, 40000, 4)
     write_measurements(tmp_path / "m.csv", nominal, theta, real.fk_pose(theta))
     out = tmp_path / "c.pt"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -73,6 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = run(lambda: _own(argv))
     if script and status == 130:
         _exit_interrupted()
+    if script:
+        # The command has finished and written its outputs: a Ctrl-C while the interpreter shuts down (which
+        # resets Python's handlers to the default action) would otherwise kill the finished process (status -2).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     return status
 
 
