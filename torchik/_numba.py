@@ -23,7 +23,7 @@ else:
     except ImportError:  # pragma: no cover - exercised by the fallback tests through each path's ENABLED
         numba = prange = None
 
-__all__ = ["AVAILABLE", "ENV_ENABLED", "keep_torch_threads", "njit", "numba", "prange", "set_threads", "threads"]
+__all__ = ["AVAILABLE", "BACKENDS", "ENV_ENABLED", "check_backend", "keep_torch_threads", "njit", "numba", "prange", "set_threads", "threads"]
 
 AVAILABLE = numba is not None
 """Whether numba could be imported (False, without importing it, when ``TORCHIK_NUMBA=0``)."""
@@ -94,3 +94,21 @@ def keep_torch_threads():
     finally:
         if torch.get_num_threads() != before:
             torch.set_num_threads(before)
+
+
+BACKENDS = ("auto", "compiled", "torch")
+"""The backend names of every part with a compiled path (pose IK, collision queries)."""
+
+
+def check_backend(owner: str, value: object) -> str:
+    """``value`` if it names a usable backend of :data:`BACKENDS`.
+
+    Raises:
+        ValueError: Naming ``owner``, for another name, or ``"compiled"`` without numba (or with ``TORCHIK_NUMBA=0``).
+    """
+    if value not in BACKENDS:
+        raise ValueError(f"{owner}: backend must be one of {BACKENDS}, got {value!r}")
+    if value == "compiled" and not ENV_ENABLED:
+        why = "numba is not installed" if not AVAILABLE else "TORCHIK_NUMBA=0 switches it off"
+        raise ValueError(f"{owner}: backend 'compiled' is unavailable ({why}); pip install 'torchik[fast]'")
+    return value

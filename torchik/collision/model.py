@@ -22,7 +22,7 @@ from torchik.robots import Robot
 
 __all__ = ["BACKENDS", "Closest", "CollisionModel"]
 
-BACKENDS = ("auto", "compiled", "torch")
+BACKENDS = _numba.BACKENDS
 """``"compiled"``: numba (float64, CPU); ``"torch"``: tensors (CPU or CUDA, autograd); ``"auto"``: compiled for
 float64 CPU queries without gradient when numba is installed and ``TORCHIK_NUMBA`` is not ``0``, else torch."""
 
@@ -145,7 +145,7 @@ class CollisionModel:
         budget = check_number(owner, "budget", budget)
         pair_samples = check_int(owner, "pair_samples", pair_samples, minimum=0)
         seed = check_seed(owner, "seed", seed)
-        backend = _check_backend(owner, backend)
+        backend = _numba.check_backend(owner, backend)
         if isinstance(package_dirs, (str, os.PathLike)):
             package_dirs = (package_dirs,)
         tree = read_tree(Path(urdf), tuple(Path(d) for d in package_dirs))
@@ -484,15 +484,6 @@ class CollisionModel:
                     d, _, _ = _torch.distances(arrays, None, _torch.world_spheres(arrays, chunk), len(index))
                     out[s:s + len(chunk), p] = d.amin(1) <= 0
         return out
-
-
-def _check_backend(owner: str, value: object) -> str:
-    if value not in BACKENDS:
-        raise ValueError(f"{owner}: backend must be one of {BACKENDS}, got {value!r}")
-    if value == "compiled" and not _numba.ENV_ENABLED:
-        why = "numba is not installed" if not _numba.AVAILABLE else "TORCHIK_NUMBA=0 switches it off"
-        raise ValueError(f"{owner}: backend 'compiled' is unavailable ({why}); pip install 'torchik[fast]'")
-    return value
 
 
 def _scene_size(scene: Scene) -> int:

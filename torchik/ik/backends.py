@@ -26,7 +26,7 @@ __all__ = ["BACKENDS", "Caches", "CompiledRecord", "candidates", "check_backend"
            "compiled_record", "full_compiled", "pad_slots", "refine_from", "sibling_tables", "solve", "solve_all_full",
            "solve_full", "use_compiled", "wants_siblings"]
 
-BACKENDS = ("auto", "compiled", "torch")
+BACKENDS = _numba.BACKENDS
 """``"compiled"``: numba kernels (float64, CPU); ``"torch"``: tensors (CPU or CUDA, float32/float64, autograd);
 ``"auto"``: compiled for float64 CPU targets when numba is installed and ``TORCHIK_NUMBA`` is not ``0``, else torch."""
 
@@ -53,12 +53,7 @@ def check_backend(value: object) -> str:
     Raises:
         ValueError: For another name, or ``"compiled"`` without numba (or with ``TORCHIK_NUMBA=0``).
     """
-    if value not in BACKENDS:
-        raise ValueError(f"PoseIK: backend must be one of {BACKENDS}, got {value!r}")
-    if value == "compiled" and not _numba.ENV_ENABLED:
-        why = "numba is not installed" if not _numba.AVAILABLE else "TORCHIK_NUMBA=0 switches it off"
-        raise ValueError(f"PoseIK: backend 'compiled' is unavailable ({why}); pip install 'torchik[fast]'")
-    return value
+    return _numba.check_backend("PoseIK", value)
 
 
 def use_compiled(backend: str, target: Tensor) -> bool:
