@@ -9,9 +9,12 @@ around one fixed test set; all selection on validation splits, never on the test
   per-coordinate weights). On validation data only: the weights by coordinate search
   (``select_input_scale``, factors 1/2 and 2, at most two rounds, one for the SOM models), then the width (RBFN,
   LMN, LWR) and ridge (RBFN, LMN) re-picked from a small grid around the tuned value at those weights, all scored
-  by the mean validation MS of runs 0 and 1; the tuned model itself is kept ("kept tuned") unless the weighted
-  one's validation MS is at most 0.9 times its own, so the variant is the tuned model or one that clearly beat
-  it on validation, and then also over the validation splits of all the runs (the fits of the table).
+  by the mean validation MS of runs 0 and 1, and the prototype count (RBFN and LMN centres: ½, 1 and 2 times the
+  tuned count, at most the training size; LLM and KSOM: the SOM's side one node smaller, as tuned, one larger)
+  re-picked with them; the tuned model itself is kept ("kept tuned") unless the weighted one's validation MS is
+  at most 0.9 times its own (for the SOM models, whose seeds move the error more than that, on each of the two
+  validation splits, not only on their mean), so the variant is the tuned model or one that clearly beat it on
+  validation, and then also over the validation splits of all the runs (the fits of the table).
 
 Both variants, the MLP (the study's baseline settings: full-batch L-BFGS) and the GP (ARD kernel, one GP per
 joint) are then fitted on each of ``--runs`` re-splits and scored on the fixed test set: the table shows the
@@ -48,9 +51,9 @@ from torchik import metrics
 from torchik._io import write_bytes, write_json
 from torchik.models import CP, GP, KSOM, LLM, LMN, LWR, MLP, RBFN
 from torchik.models.metric import InputMetric, select_input_scale
-from torchik.quantizers import SOMSchedule
 from torchik.robots import load_robot
 from torchik.study.config import StudyConfig
+from torchik.study.metric_variants import build_variant, near_singular
 from torchik.study.registry import BASELINES
 from torchik.study.splits import make_dataset, make_splits
 
@@ -86,9 +89,11 @@ TUNED = {
 }
 
 #: The settings re-picked on validation after the weights, as (name, factors on the tuned value).
-REPICK = {"RBFN": (("width_factor", (0.5, 1.0, 2.0)), ("ridge", (0.01, 1.0, 100.0))),
-          "LMN": (("width_factor", (0.5, 1.0, 2.0)), ("ridge", None)),
-          "LWR": (("bandwidth", (0.5, 0.75, 1.0, 1.5)),)}
+REPICK = {"RBFN": (("width_factor", (0.5, 1.0, 2.0)), ("ridge", (0.01, 1.0, 100.0)), ("n_centers", (0.5, 1.0, 2.0))),
+          "LMN": (("width_factor", (0.5, 1.0, 2.0)), ("ridge", None), ("n_centers", (0.5, 1.0, 2.0))),
+          "LWR": (("bandwidth", (0.5, 0.75, 1.0, 1.5)),),
+          "LLM": (("grid", (-1, 0, 1)),),
+          "KSOM": (("grid", (-1, 0, 1)),)}
 LMN_RIDGES = (0.0, 1e-12, 1e-9)
 #: The weighted variant replaces the tuned model only where its mean validation MS is at most this share of the
 #: tuned model's: smaller gains are within the split-to-split spread and did not carry over to the test set.
@@ -97,24 +102,9 @@ ACCEPT = 0.9
 SELECT_RUNS = 2
 #: Models trained by a SOM, whose fits cost seconds: one round of the weight search.
 SOM_MODELS = ("LLM", "KSOM", "CP")
-#: The share of the test points, those nearest a singular configuration, that make the "near-singular" region.
-NEAR_SINGULAR = 0.2
-
-
-def near_singular(robot, theta: torch.Tensor, m: int) -> torch.Tensor:
-    """Test points ``theta [N, n]`` whose position Jacobian's square block ``[m, m]`` has a singular value in the
-    lowest ``NEAR_SINGULAR`` quantile; a boolean mask ``[N]``."""
-    sigma = torch.linalg.svdvals(robot.position_jacobian(theta)[:, :m, :m])[:, -1]
-    return sigma <= torch.quantile(sigma, torch.tensor(NEAR_SINGULAR, dtype=sigma.dtype))
-
-
 def build(name: str, settings: dict, seed: int):
-    kwargs = dict(settings)
-    if "schedule" in kwargs:
-        kwargs["schedule"] = SOMSchedule(**kwargs["schedule"])
-    if "grid" in kwargs:
-        kwargs["grid"] = tuple(kwargs["grid"])
-    return CLASSES[name](**kwargs, seed=seed)
+    """The tuned model ``name`` with ``settings`` (as in :data:`TUNED`) and ``seed``, on the raw positions."""
+    return build_variant(name, {"settings": settings, "scale": None, "standardize": False}, seed)
 
 
 def test_ms(model, x, theta) -> tuple[float, torch.Tensor]:
@@ -123,17 +113,31 @@ def test_ms(model, x, theta) -> tuple[float, torch.Tensor]:
     return float(metrics.selection_metric(err.mean(0))), err
 
 
-def val_ms(make, splits, runs) -> float:
-    """Mean validation MS over the first ``runs`` re-splits of a model ``make(run)`` (inf where it cannot be
+def val_ms(make, splits, runs) -> list[float]:
+    """Validation MS on each of the first ``runs`` re-splits of a model ``make(run)`` (inf where it cannot be
     fitted)."""
-    total = 0.0
+    out = []
     for r in range(runs):
         try:
             model = make(r).fit(splits.train_x[r], splits.train_theta[r])
-            total += test_ms(model, splits.val_x[r], splits.val_theta[r])[0]
+            out.append(test_ms(model, splits.val_x[r], splits.val_theta[r])[0])
         except ValueError:
-            return float("inf")
-    return total / runs
+            out.append(float("inf"))
+    return out
+
+
+def repick_values(key: str, factors, settings: dict, name: str, n_train: int) -> tuple:
+    """The values of setting ``key`` re-picked around the tuned one: LMN's ridges; a SOM grid's side moved by
+    ``factors`` nodes; centre counts times ``factors``, at most ``n_train``; else the tuned value times
+    ``factors``."""
+    if (key, name) == ("ridge", "LMN"):
+        return LMN_RIDGES
+    value = settings.get(key, 0.0)
+    if key == "grid":
+        return tuple(list(side) for side in dict.fromkeys(tuple(max(2, g + f) for g in value) for f in factors))
+    if key == "n_centers":
+        return tuple(dict.fromkeys(min(n_train, max(2, round(value * f))) for f in factors))
+    return tuple(value * f for f in factors)
 
 
 def select(name: str, settings: dict, splits) -> dict:
@@ -147,27 +151,34 @@ def select(name: str, settings: dict, splits) -> dict:
                              splits.train_theta[:runs],
                              splits.val_x[:runs], splits.val_theta[:runs], factors=(0.5, 2.0),
                              rounds=1 if name in SOM_MODELS else 2)
-    best = (sel.val_ms, dict(settings))
+    n_train = min(int(x.shape[0]) for x in splits.train_x[:runs])
+    best = (sel.val_ms, dict(settings), None)
     fits = len(sel.trials) * runs
     combos = [{}]
     for key, factors in REPICK.get(name, ()):
-        values = LMN_RIDGES if (key, name) == ("ridge", "LMN") else tuple(settings.get(key, 0.0) * f for f in factors)
-        combos = [{**c, key: v} for c in combos for v in values]
+        combos = [{**c, key: v} for c in combos for v in repick_values(key, factors, settings, name, n_train)]
     for combo in combos:
         trial = {**settings, **combo}
         if combo and trial != settings:
-            ms = val_ms(lambda r: InputMetric(build(name, trial, r), sel.scale), splits, runs)
+            per_run = val_ms(lambda r: InputMetric(build(name, trial, r), sel.scale), splits, runs)
             fits += runs
-            if ms < best[0]:
-                best = (ms, trial)
+            if statistics.fmean(per_run) < best[0]:
+                best = (statistics.fmean(per_run), trial, per_run)
+    if best[2] is None:  # the searched weights at the tuned settings: their per-split scores
+        best = (best[0], best[1], val_ms(lambda r: InputMetric(build(name, settings, r), sel.scale), splits, runs))
+        fits += runs
     # LWR's tuned model is the unit-weight wrapper (its bandwidth reads in standardized units); the others' is the
     # model on the raw positions.
-    tuned_val = val_ms(lambda r: InputMetric(build(name, settings, r)) if name == "LWR" else build(name, settings, r),
-                       splits, runs)
+    tuned_runs = val_ms(lambda r: InputMetric(build(name, settings, r)) if name == "LWR" else build(name, settings, r),
+                        splits, runs)
+    tuned_val = statistics.fmean(tuned_runs)
     keep = best[0] > ACCEPT * tuned_val
+    if name in SOM_MODELS and not keep:  # a SOM's seed spread can fake a mean gain: it must win on every split
+        keep = not all(a < b for a, b in zip(best[2], tuned_runs))
     return {"scale": None if keep else list(sel.scale), "standardize": name == "LWR" or not keep,
             "settings": dict(settings) if keep else best[1], "val_ms": min(best[0], tuned_val),
-            "ard_val_ms": best[0], "tuned_val_ms": tuned_val, "kept_tuned": keep, "searched_scale": list(sel.scale),
+            "ard_val_ms": best[0], "tuned_val_ms": tuned_val, "ard_val_runs": best[2], "tuned_val_runs": tuned_runs,
+            "kept_tuned": keep, "searched_scale": list(sel.scale),
             "fits": fits + runs, "select_seconds": time.perf_counter() - start, "select_runs": runs}
 
 

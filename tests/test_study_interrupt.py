@@ -23,7 +23,7 @@ from torchik.study import backends
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = [sys.executable, "-m", "torchik.cli", "study", "--robot", "planar2r", "--quick", "--runs", "2",
-         "--no-baselines", "--no-tuned", "--no-progress"]
+         "--no-baselines", "--no-tuned", "--no-ard", "--no-progress"]
 
 
 class FakeRay(types.ModuleType):

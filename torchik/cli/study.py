@@ -67,6 +67,10 @@ def _parser() -> Parser:
     p.add_argument("--no-baselines", action="store_true", help="do not fit the GP and MLP baselines")
     p.add_argument("--no-tuned", action="store_true", help="do not run the tuned variants of the models (extended "
                    "grids, 3 runs per column; tiny grids with --quick)")
+    p.add_argument("--no-ard", action="store_true", help="do not fit the local models with the ARD input metric "
+                   "selected on validation (configs/tuned_ard.yaml), once each on run 0's split")
+    p.add_argument("--ard-selection", type=Path, default=None, help="the ARD selection file (default: the shipped "
+                   "one, configs/tuned_ard.yaml)")
     p.add_argument("--overwrite", action="store_true", help="replace the results of other settings in the robot's "
                    "folder under --out (default: refuse; the same settings resume)")
     return p
@@ -239,6 +243,7 @@ def _run(args, robots, models, runs, noise, jobs, backend) -> int:
             cfg = StudyConfig(robot=robot, models=models, runs=runs, quick=args.quick, seed=args.seed, out=args.out,
                               input_noise=noise, progress=not (args.no_progress or args.quiet), status=not args.quiet, jobs=jobs,
                               samples=args.samples, baselines=not args.no_baselines, tuned=not args.no_tuned,
+                              metric_variants=not args.no_ard, metric_selection=args.ard_selection,
                               joint_ranges=args.joint_ranges, end_link=args.end_link, backend=args.backend,
                               address=args.address, overwrite=args.overwrite)
             if robot not in BUILTIN_ROBOTS:

@@ -48,6 +48,12 @@ class StudyConfig:
         tuned: Also run the tuned variants of ``models`` (:data:`torchik.study.registry.TUNED`) through the same
             protocol on their extended grids and report them beside the study's models (``torchik study`` does
             unless ``--no-tuned``). The study's own columns and numbers do not change.
+        metric_variants: Also fit the local models with a per-dimension input metric (ARD weights) that
+            ``scripts/bench_local_vs_mlp.py`` selected on validation data (:mod:`torchik.study.metric_variants`)
+            once, on run 0's split, and report them beside the tuned variants (``torchik study`` does unless
+            ``--no-ard``). Only the study's own data sets of the robots the selection names get them.
+        metric_selection: The selection file (``None``: the shipped ``torchik/study/tuned_ard.yaml``, the same file
+            as ``configs/tuned_ard.yaml``).
         grid_override: Replaces the grid of the named models (tests use tiny grids).
         overwrite: Replace the results of other settings in the robot's folder instead of refusing to.
         on_cell: Called after every finished fit point as ``on_cell(model, key, cached)``; tests raise in it to
@@ -73,6 +79,8 @@ class StudyConfig:
     figures: bool = True
     baselines: bool = False
     tuned: bool = False
+    metric_variants: bool = False
+    metric_selection: Path | None = None
     grid_override: dict[str, list[FitPoint]] = field(default_factory=dict)
     overwrite: bool = False
     on_cell: Callable[[str, str, bool], None] | None = None

@@ -155,17 +155,18 @@ def _write_figures(root: Path, result: StudyResult) -> dict:
 DPI = 150
 """Resolution of the saved figures (dots per inch)."""
 
-_KIND_MARKER = {"protocol": "o", "tuned": "^", "baseline": "s"}
+_KIND_MARKER = {"protocol": "o", "tuned": "^", "tuned+ARD": "D", "baseline": "s"}
 
 
 def ms_vs_fit_time(results: dict, plt):
     """Test MS against fit time, log-log, for every model of ``results``: the study's models, their tuned
-    variants and the baselines (the figure ``ms_vs_fit_time``; ``None`` when nothing is finite and positive).
+    variants, those with the ARD input metric and the baselines (the figure ``ms_vs_fit_time``; ``None`` when
+    nothing is finite and positive).
 
     Left: one fit of the selected setting (a study model's selected cell's time per run; a baseline's whole
     fit, its own selection included). Right: the whole selection (every grid column and run; a baseline's one
-    fit). One colour per model, one marker per kind (circle: study protocol, triangle: tuned, square:
-    baseline); a line joins a model's protocol and tuned points; a dotted line marks the study's best
+    fit). One colour per model, one marker per kind (circle: study protocol, triangle: tuned, diamond: tuned
+    with ARD weights, square: baseline); a line joins a model's protocol and tuned points; a dotted line marks the study's best
     published test MS for the robot's own data set.
 
     Args:
@@ -200,7 +201,8 @@ def ms_vs_fit_time(results: dict, plt):
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], marker=m, ls="", color="k", mfc="none" if k == "protocol" else "k",
-                      label={"protocol": "study protocol", "tuned": "tuned", "baseline": "baseline"}[k])
+                      label={"protocol": "study protocol", "tuned": "tuned", "tuned+ARD": "tuned + ARD weights",
+                             "baseline": "baseline"}[k])
                for k, m in _KIND_MARKER.items() if any(r["kind"] == k for r in rows)]
     if study_best is not None:
         handles.append(Line2D([], [], color="k", ls=":", lw=0.8,

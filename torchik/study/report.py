@@ -402,6 +402,7 @@ def render_markdown(results: dict) -> str:
         lines.append("- Planar trajectory distances are compared in cm, the study's unit (ours are computed in m).")
     lines += _baseline_lines(results)
     lines += _tuned_lines(results)
+    lines += _metric_lines(results)
     lines += measured_gap_lines(results, ref_ms)
     lines += ["", "Figures: `figures/`; TensorBoard: `tensorboard/` (one `run_NNN` folder per invocation).", ""]
     return "\n".join(lines)
@@ -487,6 +488,52 @@ def _tuned_lines(results: dict) -> list[str]:
     return lines
 
 
+def _metric_lines(results: dict) -> list[str]:
+    """The local models with the ARD input metric (``results["metric_variants"]``) against the MLP: the table of
+    the selection, the best local model's ratio and, where it is above 3×, where its error lies."""
+    mv = results.get("metric_variants")
+    if mv is None:
+        return []
+    lines = ["", "## Local models with a per-dimension input metric (outside the study's protocol)", ""]
+    if not mv["variants"]:
+        return lines + [f"Not fitted: {mv.get('note', 'no variant selected')}."]
+    base = registry.RATIO_BASELINE
+    mlp = results.get("baselines", {}).get(base, {}).get("test_ms")
+    lines += [
+        f"The tuned settings with ARD weights on standardized inputs, selected on validation splits only by "
+        f"`scripts/bench_local_vs_mlp.py` (`{mv['source']}`); \"kept tuned\": the weighted model did not beat the "
+        f"tuned one on validation, and the entry is the tuned model. Fitted once on run 0's training split, like "
+        f"the baselines; test MS in rad²; near-singular share = the share of the model's squared test error on the "
+        f"fifth of the test points nearest a singular configuration (least singular value of the position "
+        f"Jacobian's square block).",
+        "",
+        f"| model | weights | settings | test MS (rad²) | test MS / {base}'s | near-singular share | fit (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, v in mv["variants"].items():
+        weights = "kept tuned" if v["kept_tuned"] else ", ".join(f"{w:g}" for w in v["scale"])
+        lines.append(f"| {name} | {weights} | {_hp(v['settings'])} | {_e(v['test_ms'])} | "
+                     f"{_ratio(v['test_ms'], mlp)} | {v['near_singular_share']:.0%} | {_secs(v['fit_seconds'])} |")
+    best_name = min(mv["variants"], key=lambda n: mv["variants"][n]["test_ms"])
+    best = mv["variants"][best_name]
+    if _finite(mlp) and mlp > 0:
+        ratio = best["test_ms"] / mlp
+        text = (f"Best of them: {best_name}, {ratio:.3g}× the {base}'s test MS ({best['test_ms']:.2e} against "
+                f"{mlp:.2e}); ")
+        if ratio <= 3:
+            text += "within 3× of it."
+        else:
+            text += (f"not within 3× of it. {best['near_singular_share']:.0%} of its squared error lies on the "
+                     f"near-singular fifth of the test points, where the inverse map's derivative is largest and "
+                     f"changes fastest: a weight per input coordinate, the same everywhere, cannot follow it there "
+                     f"(the measured frontier, over three re-splits: benchmarks/README.md, \"Local models against "
+                     f"the MLP\").")
+        if results.get("protocol", {}).get("quick"):
+            text += " This is a --quick run: the MLP was trained briefly, so this ratio shows the method only."
+        lines += ["", text]
+    return lines
+
+
 def _secs(v) -> str:
     return "—" if not _finite(v) else (f"{v:.2g}" if v < 0.1 else f"{v:.1f}")
 
@@ -509,6 +556,7 @@ def measured_gap_lines(results: dict, ref_ms: dict) -> list[str]:
     ratio = best["test_ms"] / study_ms
     kinds = sorted({r["kind"] for r in rows}, key=KINDS.index)
     what = {"protocol": "the six models under the study's rules", "tuned": "their tuned variants",
+            "tuned+ARD": "those with the ARD input metric",
             "baseline": "the " + " and ".join(r["model"] for r in rows if r["kind"] == "baseline") + " baselines"}
     n_train = results.get("split", {}).get("train")
     lines = ["", "## The study's best figure against everything measured here", ""]

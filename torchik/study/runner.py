@@ -40,6 +40,7 @@ from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
 from torchik.study.backends import Backend, CellTask, fit_task, make_backend
 from torchik.study.baselines import fit_baselines
+from torchik.study.metric_variants import fit_metric_variants
 from torchik.study.cells import cell_seeds, fit_cell
 from torchik.study.config import StudyConfig
 from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
@@ -503,6 +504,14 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
                                                             splits.test_theta]))
     if cfg.baselines:
         summary["baselines"] = fit_baselines(splits, quick=cfg.quick, seed=cfg.seed, status=say)
+    if cfg.metric_variants:
+        if summary["data_set"]["sampling"] == "grid":
+            summary["metric_variants"] = fit_metric_variants(robot, robot.name, splits, cfg.models, seed=cfg.seed,
+                                                             path=cfg.metric_selection, status=say)
+        else:
+            summary["metric_variants"] = {"source": str(cfg.metric_selection or "configs/tuned_ard.yaml"), "variants": {},
+                                          "note": "the weights were selected on the study's own data sets, not "
+                                                  "on this sampled one"}
     if tuned_names:
         summary["tuned"] = _tuned_summary(cfg, tuned_sel, tuned_tests)
     curves = {}
