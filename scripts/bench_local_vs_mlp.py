@@ -14,7 +14,8 @@ around one fixed test set; all selection on validation splits, never on the test
   re-picked with them; the tuned model itself is kept ("kept tuned") unless the weighted one's validation MS is
   at most 0.9 times its own (for the SOM models, whose seeds move the error more than that, on each of the two
   validation splits, not only on their mean), so the variant is the tuned model or one that clearly beat it on
-  validation, and then also over the validation splits of all the runs (the fits of the table).
+  validation, and then also over the validation splits of all the runs (the fits of the table; a SOM model on
+  each of them).
 
 Both variants, the MLP (the study's baseline settings: full-batch L-BFGS) and the GP (ARD kernel, one GP per
 joint) are then fitted on each of ``--runs`` re-splits and scored on the fixed test set: the table shows the
@@ -292,9 +293,12 @@ def main(argv: list[str] | None = None) -> int:
                 scale = tuple(choice["scale"])
                 candidate = evaluate(lambda r: InputMetric(build(name, choice["settings"], r), scale,
                                                            standardize=choice["standardize"]), splits, args.runs, near)
-                if shipped is None and candidate["mean_val_ms"] >= rows[name]["mean_val_ms"]:
+                worse = (candidate["mean_val_ms"] >= rows[name]["mean_val_ms"] or name in SOM_MODELS and any(
+                    a >= b for a, b in zip(candidate["val_ms"], rows[name]["val_ms"])))
+                if shipped is None and worse:
                     # Second check, still on validation only: over all the runs' validation splits the weighted
-                    # model must beat the tuned one too (a SOM's seed-to-seed spread can fake a gain on two).
+                    # model must beat the tuned one too, a SOM model on each of them (a SOM's seed-to-seed spread
+                    # can fake a gain on two).
                     choice.update(kept_tuned=True, scale=None, standardize=name == "LWR", settings=dict(settings),
                                   rejected_candidate=candidate)
                     rows[name + "+ARD"] = rows[name]

@@ -62,6 +62,7 @@ POS_TOL, ROT_TOL = 1e-5, 1e-4
 TRACIK_TIMEOUT_S, TRACIK_EPS = 0.005, 1e-5
 ROUNDS = 5  # solve_all and EAIK passes, in turn; the fastest of each is reported
 UNSEEN_LIMITS = (math.pi, 2 * math.pi, 2.5)  # the joint limits an unseen arm draws from (symmetric, rad)
+SETTINGS: dict = {}  # --settings: IKSettings overrides for every solver of the run (default: none)
 
 
 def unseen_6r_urdf(seed: int) -> str:
@@ -108,7 +109,7 @@ def first_near(robot, path: str, seed: int) -> dict:
     mid = robot.joint_limits.mean(dim=-1)[None]
     target = robot.fk_pose(mid + 0.1)
     start, cpu = time.perf_counter(), time.process_time()
-    solver = PoseIK(robot, seed=seed).fit()
+    solver = PoseIK(robot, seed=seed, **SETTINGS).fit()
     fit_s, fit_cpu = time.perf_counter() - start, time.process_time() - cpu
     solver.solve(target, near=mid)
     row = {"fit_s": fit_s, "fit_cpu_s": fit_cpu, "fit_and_first_near_s": time.perf_counter() - start,
@@ -171,7 +172,7 @@ def _mean_us(fn, queries) -> float:
 def bench_torchik(robot, target: torch.Tensor, single: int, seed: int, parallel: int) -> tuple[dict, PoseIK]:
     """Each backend of one fitted solver: success, time at batch 1 and batch n, and agreement with the compiled one."""
     start = time.perf_counter()
-    solver = PoseIK(robot, seed=seed).fit()
+    solver = PoseIK(robot, seed=seed, **SETTINGS).fit()
     fit_s = time.perf_counter() - start
     s = solver.settings
     row = {"fit_s": fit_s, "prototypes": int(solver.feature_.shape[0]), "tol_m": s.tol, "rot_tol_rad": s.rot_tol}
@@ -405,8 +406,13 @@ def main() -> None:
         "--parallel", type=int, default=2, help="threads of torchik's extra batch column (default 2; 0 or 1: skip)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the fit; the poses use seed + 1")
+    parser.add_argument("--settings", default="", help="IKSettings overrides for every solver, e.g. "
+                        "twin_radius=0,all_seeds=4 (default: the defaults)")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench_pose_ik.json"))
     args = parser.parse_args()
+    for item in filter(None, args.settings.split(",")):
+        key, _, value = item.partition("=")
+        SETTINGS[key.strip()] = json.loads(value) if value.strip() not in ("True", "False") else value.strip() == "True"
     parts = set(args.parts.split(","))
     if parts - set(PARTS):
         parser.error(f"--parts: expected some of {','.join(PARTS)}, got {args.parts!r}")
@@ -421,6 +427,7 @@ def main() -> None:
         "numba": None if _numba.numba is None else _numba.numba.__version__,
         "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"),
+        "settings": SETTINGS,
         "arms": {},
     }
     import tempfile
@@ -448,7 +455,7 @@ def main() -> None:
             entry.update(torchik=row, tracik=bench_tracik(robot, text, target),
                          pk=bench_pk(robot, text, target, args.single))
         elif "solve_all" in parts:
-            solver = PoseIK(robot, seed=args.seed).fit()
+            solver = PoseIK(robot, seed=args.seed, **SETTINGS).fit()
         if "solve_all" in parts and name.split("_")[0] in EAIK_ARMS:
             entry["solve_all"] = eaik_recall(robot, text, solver, target)
         results["arms"][name] = entry

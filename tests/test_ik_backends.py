@@ -325,12 +325,13 @@ def test_solve_all_fail_streak_ends_only_an_even_count(solvers, backend):
 def test_solve_all_skip_radius_skips_seeds_near_an_answer(solvers, backend):
     """``skip_radius``: a seed that starts within it of an answer found (every joint, modulo 2π) is not refined. At
     π or more every seed after the first answer starts within it (a wrapped difference is at most π): one solution,
-    from the seeds up to the first converged one, whereas at 0 every seed is refined."""
+    from the seeds up to the first converged one, whereas at 0 every seed is refined. (Twin seeds, which start near
+    their answer by design, are never skipped: off here.)"""
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=12, seed=46).theta)
-    none, every = _solve_all_with(solver, target, 8, dict(skip_radius=0.0, fail_streak=0),
-                                  dict(skip_radius=4.0, fail_streak=0))
+    none, every = _solve_all_with(solver, target, 8, dict(skip_radius=0.0, fail_streak=0, twin_radius=0.0),
+                                  dict(skip_radius=4.0, fail_streak=0, twin_radius=0.0))
     assert (every.converged.sum(-1) == 1).all() and (none.converged.sum(-1) > 1).all()
     assert (every.seeds[:, 0] < none.seeds[:, 0]).all()
     assert torch.allclose(every.theta[:, 0], none.theta[:, 0], rtol=0, atol=1e-12)  # the first answer is the same

@@ -359,7 +359,7 @@ def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
 
 def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
-    every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 6 by default) the search stops after
+    every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 10 by default) the search stops after
     that many failures in a row and keeps what it found; with 0 it tries every source."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 120, seed=62)

@@ -338,7 +338,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     bsz, dof = goal.shape[0], t.theta.shape[1]
     n = min(s.sibling_sources, c.by_distance.shape[1])
     slots = t.sibling.shape[1]
-    total = n * slots + s.all_seeds
+    twins = s.twin_radius > 0 and n > 0 and dof <= 6 and slots > 0  # a redundant arm has no isolated answers
+    total = (n + twins) * slots + s.all_seeds
     dev = goal.device
     theta = goal.new_zeros(bsz, total, dof)
     ok = torch.zeros(bsz, total, dtype=torch.bool, device=dev)
@@ -352,14 +353,14 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     free = lifted(b)
     first = slots if n else 0  # the first source's slots
 
-    def refine_slot(m: int, run: Tensor) -> None:
+    def refine_slot(m: int, run: Tensor, skip: bool = True) -> None:
         start = theta[:, m]
         run = run & (kept < limit)
         if cap:  # a partial target has a continuum of solutions, not branches
             run = run & ((answers < cap) | partial)
         if s.fail_streak:  # an odd number of answers is not all of them
             run = run & ((failed < s.fail_streak) | (answers % 2 == 1))
-        if m:
+        if m and skip:
             gap = joint_difference(start[:, None], theta[:, :m], b.angular).abs().amax(-1)
             run = run & ~((gap <= s.skip_radius) & new[:, :m]).any(-1)
         if not bool(run.any()):
@@ -388,8 +389,20 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         theta[:, m0 : m0 + slots] = sib
         for j in range(slots):
             refine_slot(m0 + j, run[:, j])
+    m0 = n * slots
+    if twins:  # the first `slots` answers found, in the order found, each with its twin across a fold
+        front = torch.sort((~new[:, :m0]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]
+        has = new[:, :m0].gather(1, front)
+        base = theta[:, :m0].gather(1, front[..., None].expand(-1, -1, dof))
+        seed, use = twin_seeds(robot, base.reshape(-1, dof), goal.repeat_interleave(base.shape[1], 0), free,
+                               s.twin_radius)
+        width = base.shape[1]
+        theta[:, m0 : m0 + width] = seed.reshape(bsz, width, dof)
+        use = use.reshape(bsz, width) & has & ~partial[:, None] & reachable[:, None]
+        for j in range(width):
+            refine_slot(m0 + j, use[:, j], skip=False)
+        m0 += slots
     if s.all_seeds:
-        m0 = n * slots
         every = torch.arange(bsz, device=dev)
         theta[:, m0:] = seeds_at(c, every, 0, s.all_seeds, goal, mask, partial, t, b, s, {})
         for j in range(s.all_seeds):
@@ -408,6 +421,32 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         pos_err[rows, cols], rot_err[rows, cols] = final_error(robot, picked[rows, cols], goal[rows], mask[rows], pt, b,
                                                                bool(pt.any()))
     return picked, valid, iters, pos_err, rot_err, refined, steps.sum(-1), c.nearest_d2
+
+
+TWIN_STEP = 1e-3
+"""ε of the twin seeds' second difference (:func:`torchik.ik._compiled.branches.twin_seed`, the same rule)."""
+
+
+def twin_seeds(robot, theta: Tensor, goal: Tensor, b: Bounds, radius: float) -> tuple[Tensor, Tensor]:
+    """The twin seed of each answer ``theta [N, dof]`` of ``goal [N, 4, 4]`` (the spec's solve_all, Twins; the rule
+    of :func:`torchik.ik._compiled.branches.twin_seed`) and whether it is to be tried (``|δ| <= radius``):
+    ``(seed [N, dof], use [N])``."""
+    pose, jac = robot.pose_and_jacobian(theta, check_finite=False)
+    jac = torch.cat([jac[:, :3] / b.length, jac[:, 3:]], dim=1) * b.colscale
+    values, vectors = torch.linalg.eigh(jac.transpose(-1, -2) @ jac)
+    v = vectors[..., 0]
+    sigma = values[:, 0].clamp_min(0.0).sqrt()
+    w = v * b.colscale
+    ones = torch.ones(theta.shape[0], 6, dtype=theta.dtype, device=theta.device)
+    plain = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device)
+    h = torch.zeros_like(ones)
+    for sign in (1.0, -1.0):
+        p = robot.fk_pose(theta + sign * TWIN_STEP * w, check_finite=False)
+        h = h - scaled_error(p[:, :3, :3], p[:, :3, 3], goal, ones, plain, b, False) / (TWIN_STEP * TWIN_STEP)
+    uh = ((jac @ v[..., None])[..., 0] / sigma[:, None] * h).sum(-1)
+    use = (sigma > 0) & (uh.abs() * radius >= 2.0 * sigma)
+    delta = torch.where(use, -2.0 * sigma / torch.where(use, uh, 1.0), 0.0)
+    return theta + delta[:, None] * w, use
 
 
 def match(found_theta: Tensor, found: Tensor, sibling: Tensor, valid: Tensor, b: Bounds) -> Tensor:

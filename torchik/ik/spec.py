@@ -74,8 +74,13 @@ more than ``sibling_margin`` beyond its limits.
 The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
 far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints, prismatic joints
 in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once; only the unmatched
-siblings are refined (the others lie on branches already solved). Then come the first ``all_seeds`` seeds of the
-ordinary order, projected. Every seed, in this order, is skipped when it starts within ``skip_radius`` of an answer
+siblings are refined (the others lie on branches already solved). Then, for a full-pose target of an arm with
+at most 6 joints, the *twins*: near a fold of the inverse map two solutions lie close together, and a seed between
+or beside them converges to the one found, so each of the first ``S`` answers found so far (in the order found)
+gets one seed on the far side of its fold, ``θ + δ w`` (:func:`torchik.ik._compiled.branches.twin_seed`: ``w``
+the least singular direction of the scaled Jacobian, ``δ`` the other root of the pose's second-order model along
+it), tried when ``|δ| <= twin_radius`` and never skipped. Then come the first ``all_seeds`` seeds of the
+ordinary order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
 found (every joint, modulo 2π for angular joints); otherwise it is refined with the limits lifted and moved into the
 limits. A converged answer distinct from those found (``separation``) is added to them, inside the limits or not (a
 branch that leaves the limits at the target is solved too: later sources need not try it again); it is a solution when
@@ -112,7 +117,7 @@ _INTS = {"max_iter": 0, "stall_window": 1, "top_seeds": 1, "max_seeds": 1, "rest
          "sibling_sources": 0, "sibling_neighbours": 0, "fail_streak": 0, "branches": 0, "posture_steps": 0}
 _POSITIVE = ("tol", "rot_tol", "separation", "jump")
 _NON_NEGATIVE = ("damping", "error_damping", "rank_damping", "seed_damping", "near_accept", "skip_radius",
-                 "sibling_margin", "posture_tol")
+                 "sibling_margin", "posture_tol", "twin_radius")
 
 
 @dataclass(frozen=True)
@@ -159,6 +164,11 @@ class IKSettings:
             PUMA 560 8): ``solve_all`` stops once it has found this many answers, inside the limits or not. 0: the
             most siblings that at least 1 % of the prototypes hold (8 on the UR5 and the PUMA). Where the limits
             exclude some answers (the PUMA), this ends the search that ``max_solutions`` cannot.
+        twin_radius: ``solve_all``'s twin seeds (see Twins above): an answer's twin across a fold is tried when
+            it lies at most this far along the least singular direction (rad, scaled joint units). 0: no twins.
+            Measured on two random 6R arms with a spherical wrist (``scripts/bench_pose_ik.py --unseen``, 300
+            poses): half of the analytic solutions that the siblings miss lie within 0.5 rad of another solution
+            of the same pose.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -190,13 +200,14 @@ class IKSettings:
     top_seeds: int = 8
     max_seeds: int = 64
     restarts: int = 64
-    all_seeds: int = 4
+    all_seeds: int = 0
     siblings: int = 16
     sibling_sources: int = 8
     sibling_neighbours: int = 8
     sibling_margin: float = 0.5
-    fail_streak: int = 6
+    fail_streak: int = 10
     branches: int = 0
+    twin_radius: float = 1.0
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2

@@ -6,7 +6,8 @@
 # weighted model did not beat the tuned one on validation, and the entry is the tuned model itself (raw inputs;
 # LWR: standardized inputs, whose ``bandwidth`` is the factor on each coordinate's standard deviation).
 # Replay without the selection: python scripts/bench_local_vs_mlp.py --from-config configs/tuned_ard.yaml
-# These are not the study's protocol settings: `torchik study` neither reads nor changes them.
+# These are not the study's protocol settings, which they do not change: `torchik study` fits each entry once on
+# run 0's split, beside the baselines (report.md, "Local models with a per-dimension input metric"; --no-ard: not).
 planar2r:
   RBFN:
     settings: {n_centers: 640, normalized: false, trend: 2, width_factor: 2.0, ridge: 1.0e-10}
@@ -14,7 +15,7 @@ planar2r:
     standardize: false
     kept_tuned: true
   LMN:
-    settings: {n_centers: 200, fitting: global, width_factor: 1.0, ridge: 1.0e-09}
+    settings: {n_centers: 400, fitting: global, width_factor: 2.0, ridge: 1.0e-09}
     scale: [1.0, 1.0]
     standardize: true
     kept_tuned: false
@@ -27,9 +28,9 @@ planar2r:
     settings:
       grid: [8, 8]
       degree: 2
-    scale: [2.0, 1.0]
-    standardize: true
-    kept_tuned: false
+    scale: null
+    standardize: false
+    kept_tuned: true
   KSOM:
     settings:
       grid: [25, 25]
@@ -48,7 +49,7 @@ planar2r:
     kept_tuned: true
 puma560:
   RBFN:
-    settings: {n_centers: 640, normalized: false, trend: 4, width_factor: 4.0, ridge: 1.0e-08}
+    settings: {n_centers: 320, normalized: false, trend: 4, width_factor: 4.0, ridge: 1.0e-10}
     scale: [1.0, 0.5, 1.0]
     standardize: true
     kept_tuned: false
@@ -66,9 +67,9 @@ puma560:
     settings:
       grid: [4, 4]
       degree: 2
-    scale: [1.0, 1.0, 1.0]
-    standardize: true
-    kept_tuned: false
+    scale: null
+    standardize: false
+    kept_tuned: true
   KSOM:
     settings:
       grid: [25, 25]

@@ -1,5 +1,6 @@
 """The compiled backend's ``solve_all`` (the spec's solve_all): the sources' siblings matched to the answers found,
-the unmatched ones and the first ordinary seeds refined with the limits lifted, the search's stopping rules."""
+the unmatched ones, the twins of the answers near a fold and the first ordinary seeds refined with the limits lifted,
+the search's stopping rules."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import numpy as np
 
 from torchik._numba import njit
 from torchik.geometry._kernels import close, project, wrap
-from torchik.ik._compiled.chain import into_limits
-from torchik.ik._compiled.lm import lm, workspace
+from torchik.ik._compiled.chain import forward, into_limits, jacobian
+from torchik.ik._compiled.lm import lm, scaled_error, workspace
 from torchik.ik._compiled.seeds import prepare, seed
 
 
@@ -103,6 +104,62 @@ def _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separ
     tally[2] += 1
 
 
+TWIN_STEP = 1e-3
+"""ε of the twin seeds' second difference (scaled joint units; see the spec's solve_all)."""
+
+
+@njit(cache=True, nogil=True)
+def twin_seed(theta, goal, arm, params, work, out):
+    """The twin seed of an answer ``theta`` (the spec's solve_all, Twins) into ``out``; whether it is to be tried.
+
+    With the LM's scaled Jacobian ``J`` (positions over ``L``, prismatic columns times ``L``), ``v`` the unit
+    eigenvector of ``JᵀJ``'s least eigenvalue ``σ²``, ``u = J v / σ`` and ``w = colscale · v``, the second
+    difference ``h = −(e(θ + εw) + e(θ − εw)) / ε²`` of the scaled error ``e`` estimates the pose's curvature
+    along ``w``; the other solution of ``σ δ + ½ δ² (u · h) = 0`` is ``δ = −2σ / (u · h)``, and the seed
+    ``θ + δ w`` is tried when ``|δ| <= twin_radius``."""
+    dof = theta.shape[0]
+    inv_length = 1.0 / params.length
+    rot, pos, zs, ps, jac, err = work.rot, work.pos, work.zs, work.ps, work.jac, work.err
+    forward(theta, arm.links, arm.order, arm.prismatic, rot, pos, zs, ps)
+    jacobian(pos, zs, ps, arm.prismatic, jac)
+    for q in range(dof):
+        c = arm.colscale[q]
+        for i in range(6):
+            jac[i, q] *= c * inv_length if i < 3 else c
+    gram = np.empty((dof, dof))
+    for a in range(dof):
+        for b in range(dof):
+            acc = 0.0
+            for i in range(6):
+                acc += jac[i, a] * jac[i, b]
+            gram[a, b] = acc
+    values, vectors = np.linalg.eigh(gram)
+    sigma = math.sqrt(max(values[0], 0.0))
+    if not sigma > 0.0:
+        return False
+    mask = np.ones(6)
+    h = np.zeros(6)
+    for sign in (1.0, -1.0):
+        for q in range(dof):
+            out[q] = theta[q] + sign * TWIN_STEP * arm.colscale[q] * vectors[q, 0]
+        forward(out, arm.links, arm.order, arm.prismatic, rot, pos, zs, ps)
+        scaled_error(goal, rot, pos, mask, False, inv_length, err, work.err2, work.tmp3)
+        for i in range(6):
+            h[i] -= err[i] / (TWIN_STEP * TWIN_STEP)
+    uh = 0.0
+    for i in range(6):
+        ui = 0.0
+        for q in range(dof):
+            ui += jac[i, q] * vectors[q, 0]
+        uh += ui / sigma * h[i]
+    if not abs(uh) * params.twin_radius >= 2.0 * sigma:
+        return False
+    delta = -2.0 * sigma / uh
+    for q in range(dof):
+        out[q] = theta[q] + delta * arm.colscale[q] * vectors[q, 0]
+    return True
+
+
 @njit(cache=True, nogil=True)
 def _searching(tally, limit, cap, params):
     """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept, fewer than ``cap`` answers found (0: no
@@ -176,6 +233,15 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
             _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m,
                         c > 0 and not partial, cand, found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
     m = sources * slots
+    if params.twin_radius > 0.0 and not partial and dof <= 6:  # twins: a redundant arm has no isolated answers
+        for f in range(min(tally[0], slots)):
+            if not _searching(tally, limit, cap, params):
+                break
+            theta = cand[m + f]
+            if twin_seed(cand[found[f]], goal, free, params, work, theta):
+                _refine_all(theta, goal, mask, partial, arm, free, params, work, -1.0, separation, m + f, True, cand,
+                            found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
+        m += slots
     rank = np.empty(0, dtype=np.int64)
     for attempt in range(params.all_seeds):
         if not _searching(tally, limit, cap, params):

@@ -30,6 +30,7 @@ class Params(NamedTuple):
     all_seeds: int
     fail_streak: int
     branches: int  # resolved from the sibling table (:func:`torchik.ik.tables.branch_count`)
+    twin_radius: float
 
 
 @njit(cache=True, nogil=True)
