@@ -140,8 +140,9 @@ class IKSettings:
         max_seeds: Prototype seeds tried at most per target by ``solve``.
         restarts: Uniform joint vectors tried after the prototypes (the rare target no prototype reaches, e.g. a
             PUMA pose with θ1 9 mrad from its limit: 1 in 1000).
-        all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings (UR5 / PUMA, 300 poses:
-            recall 99.1 / 98.0 % with none, 99.3 / 98.2 % with 4).
+        all_seeds: Seeds of the ordinary order that ``solve_all`` refines after the siblings and twins (``near``
+            compares all of them too). 0: with the twins and ``fail_streak=10``, 4 gave the same recall on the UR5
+            (99.3 against 99.3 %, 300 poses) and the unseen 6R arm of seed 0 (92.9 %) for 2-10 % more time.
         siblings: S, the sibling slots per prototype: the other solutions of the prototype's own pose
             (:func:`torchik.ik.tables.sibling_table`), one per branch.
         sibling_sources: The nearest prototypes whose siblings seed ``solve_all``, at most ``top_seeds`` (UR5 / PUMA,
@@ -159,16 +160,18 @@ class IKSettings:
             never all of them. Where the target has fewer solutions than its nearest prototypes (a UR5 pose with 4
             against their 8), every later source's unmatched siblings fail. UR5, 1000 poses, ``solve_all`` recall
             of EAIK's solutions and time per pose: 99.0 % at 0; 98.8 / 98.6 / 98.4 % at 10 / 8 / 6, for 12 / 17 /
-            24 % fewer LM steps (6: 18-19x EAIK's time instead of 23-26x).
+            24 % fewer LM steps (6: 18-19x EAIK's time instead of 23-26x). With the twins and no ordinary seeds
+            (300 poses): UR5 99.3 % at 8 and 10; the unseen 6R arm of seed 0 92.0 % at 8, 92.9 % at 10 (+2 % time).
         branches: The most distinct solutions a full pose can have without limits (a 6R arm at most 16; a UR5 or a
             PUMA 560 8): ``solve_all`` stops once it has found this many answers, inside the limits or not. 0: the
             most siblings that at least 1 % of the prototypes hold (8 on the UR5 and the PUMA). Where the limits
             exclude some answers (the PUMA), this ends the search that ``max_solutions`` cannot.
         twin_radius: ``solve_all``'s twin seeds (see Twins above): an answer's twin across a fold is tried when
             it lies at most this far along the least singular direction (rad, scaled joint units). 0: no twins.
-            Measured on two random 6R arms with a spherical wrist (``scripts/bench_pose_ik.py --unseen``, 300
-            poses): half of the analytic solutions that the siblings miss lie within 0.5 rad of another solution
-            of the same pose.
+            On two random 6R arms with a spherical wrist (``scripts/bench_pose_ik.py --unseen``, 300 poses), half
+            of the analytic solutions that the siblings miss lie within 0.5 rad of another solution of the same
+            pose; recall 88.8 / 95.2 % without twins, 91.2 / 96.5 % at 0.6, 92.1 / 96.9 % at 1.0 (UR5: 98.8, 98.9,
+            99.1 %), for 6-15 % more time.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
