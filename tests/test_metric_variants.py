@@ -130,3 +130,14 @@ def test_a_study_reports_the_variants_and_no_ard_leaves_them_out(tmp_path):
     plain = runner.run_study(config.StudyConfig(out=tmp_path / "b", **common))
     assert "metric_variants" not in plain.summary
     assert "per-dimension input metric" not in render_markdown(plain.summary)
+
+
+def test_the_cli_refuses_a_bad_selection_file_before_fitting(tmp_path):
+    from torchik.cli import study
+
+    bad = tmp_path / "sel.yaml"
+    bad.write_text("puma560: {RBFN: {settings: {}, scale: [-1], standardize: true, kept_tuned: false}}")
+    args = ["--robot", "planar2r", "--quick", "--runs", "1", "--quiet", "--no-baselines", "--no-tuned",
+            "--out", str(tmp_path / "out"), "--ard-selection", str(bad)]
+    assert study.main(args) == 2
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("results.json"))

@@ -40,7 +40,7 @@ from torchik.study import report
 from torchik.study.cache import cell_meta, load_cell, save_cell
 from torchik.study.backends import Backend, CellTask, fit_task, make_backend
 from torchik.study.baselines import fit_baselines
-from torchik.study.metric_variants import fit_metric_variants
+from torchik.study.metric_variants import fit_metric_variants, load_selection
 from torchik.study.cells import cell_seeds, fit_cell
 from torchik.study.config import StudyConfig
 from torchik.study.diagnostics import boundary_shares, finite_or_none, test_ms
@@ -455,6 +455,8 @@ def run_study(cfg: StudyConfig, backend: Backend | None = None) -> StudyResult:
         OSError: If the output folder cannot be written.
     """
     robot = load_robot(cfg.robot, end_link=cfg.end_link)
+    if cfg.metric_variants:
+        load_selection(cfg.metric_selection)  # a bad selection file is refused before the grids are fitted
     folder = robot_folder(robot, builtin=cfg.robot == robot.name and cfg.end_link is None, end_link=cfg.end_link)
     root = study_root(cfg.out, folder)
     claim(root, settings_of(cfg, folder), overwrite=cfg.overwrite)
