@@ -528,6 +528,8 @@ def _metric_lines(results: dict) -> list[str]:
                      f"changes fastest: a weight per input coordinate, the same everywhere, cannot follow it there "
                      f"(the measured frontier, over three re-splits: benchmarks/README.md, \"Local models against "
                      f"the MLP\").")
+        text += (f" One split: the {base}'s own test MS varies 2–5× between re-splits, so the ratio does too; the "
+                 "means over three re-splits are in benchmarks/README.md (\"Local models against the MLP\").")
         if results.get("protocol", {}).get("quick"):
             text += " This is a --quick run: the MLP was trained briefly, so this ratio shows the method only."
         lines += ["", text]
