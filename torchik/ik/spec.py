@@ -171,7 +171,8 @@ class IKSettings:
             On two random 6R arms with a spherical wrist (``scripts/bench_pose_ik.py --unseen``, 300 poses), half
             of the analytic solutions that the siblings miss lie within 0.5 rad of another solution of the same
             pose; recall 88.8 / 95.2 % without twins, 91.2 / 96.5 % at 0.6, 92.1 / 96.9 % at 1.0 (UR5: 98.8, 98.9,
-            99.1 %), for 6-15 % more time.
+            99.1 %), for 6-15 % more time; with ``all_seeds=0, fail_streak=10``, 92.9 / 96.5 % at 1.0 and 94.1 /
+            96.8 % at 2.0 for the same time (UR5 99.3 and 99.4 %, PUMA 560 99.5 % both).
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -210,7 +211,7 @@ class IKSettings:
     sibling_margin: float = 0.5
     fail_streak: int = 10
     branches: int = 0
-    twin_radius: float = 1.0
+    twin_radius: float = 2.0
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
