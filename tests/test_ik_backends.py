@@ -311,8 +311,8 @@ def test_solve_all_fail_streak_ends_only_an_even_count(solvers, backend):
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=60, seed=64).theta)
-    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, branches=1000),
-                                   dict(fail_streak=1, branches=1000))
+    weak = dict(branches=1000, wrist_flips=False, twin_radius=0.0)  # more searches end short of all the answers
+    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, **weak), dict(fail_streak=1, **weak))
     count = short.converged.sum(-1)
     early = short.seeds[:, 0] < every.seeds[:, 0]
     assert early.sum() >= 10  # the streak ends many searches

@@ -5,7 +5,7 @@ Every case runs the same float64 targets on both backends of one small solver an
 solution by solution: the same convergence, the same number of seeds refined, the same LM steps, and the same joints
 (1e-9 rad or m: the two backends round differently, the branch and the iterates do not). The grid covers full,
 position-only and partial masks, ``branches`` (automatic, a cap of 2, none), ``fail_streak`` (0, 1, the default),
-``max_solutions``, ``skip_radius``, fewer sources and seeds, twins (none, the default radius, every one), a redundant arm (``solve``), and ``near`` (the posture
+``max_solutions``, ``skip_radius``, fewer sources and seeds, twins (none, the default radius, every one), wrist flips (on, off), a redundant arm (``solve``), and ``near`` (the posture
 on a redundant target).
 """
 
@@ -121,6 +121,8 @@ SOLVE_ALL_GRID = [
     ("ur5", "full", dict(sibling_sources=2, all_seeds=0), 8),
     ("ur5", "full", dict(twin_radius=0.0, all_seeds=4), 8),  # no twins, ordinary seeds after the siblings
     ("ur5", "full", dict(twin_radius=3.0, fail_streak=0), 16),  # every twin tried
+    ("ur5", "full", dict(wrist_flips=False, sibling_sources=2), 8),
+    ("ur5", "full", dict(twin_radius=0.0, sibling_sources=1, fail_streak=0), 16),  # flips without twins
     ("ur5", "position", {}, 4),
     ("ur5", "partial", dict(fail_streak=1, branches=2), 8),  # neither rule applies to a partial target
     ("ur5_continuous", "full", dict(fail_streak=1), 8),

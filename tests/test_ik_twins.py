@@ -1,4 +1,5 @@
-"""``solve_all``'s twin seeds (the spec's solve_all, Twins): near a fold of the inverse map, the answer's twin.
+"""``solve_all``'s twin seeds (the spec's solve_all, Twins): near a fold of the inverse map, the answer's twin; and
+its flip seeds (Flips): the wrist's other solution.
 
 The arm: a base joint about z, shoulder and elbow about y with links of 0.4 and 0.35 m along x, and an XYX wrist
 whose axes meet at the forearm's end. Nearly stretched (a small elbow angle θ3), the elbow-up and elbow-down
@@ -143,3 +144,45 @@ def test_solve_all_finds_the_twin_near_the_fold(arm, backend):
     for ref in (THETA, _twin(THETA)):
         gap = np.abs(np.mod(mine - ref + np.pi, 2 * np.pi) - np.pi).max(-1)
         assert (gap < 1e-5).any(), (backend, ref)
+
+
+def test_the_flip_is_the_wrists_other_solution(arm):
+    # Rx(a + π) Ry(−b) Rx(c + π) = Rx(a) Ry(b) Rx(c): Rx(π) Ry(−b) = Ry(b) Rx(π), and Rx(π) Rx(c + π) = Rx(c)
+    from torchik.ik._compiled.branches import flipped
+
+    flip = THETA.copy()
+    flip[3:] = THETA[3] + math.pi, -THETA[4], THETA[5] + math.pi
+    np.testing.assert_allclose(_fk(flip), _fk(THETA), atol=1e-12)
+    out = np.empty(6)
+    flipped(THETA.copy(), out)
+    np.testing.assert_allclose(out, flip, atol=0)
+
+
+@pytest.mark.parametrize("backend", ["torch", "compiled"])
+@pytest.mark.parametrize("flips", [True, False])
+def test_solve_all_seeds_the_first_answers_flip(arm, backend, flips):
+    """With one sibling slot (each prototype's own θ) and one source, the search finds one answer; its flip, a solution
+    here, is found through the flip seed only (within the limits: every joint's range is (−3.1, 3.1))."""
+    if backend == "compiled" and not _numba.ENV_ENABLED:
+        pytest.skip("numba is not installed")
+    solver = PoseIK(arm, seed=0, backend=backend, wrist_flips=flips, siblings=1, sibling_sources=1,
+                    twin_radius=0.0, branches=16).fit()  # one slot would make the branch count 1
+    rng = np.random.default_rng(1)
+    theta = rng.uniform(-1.2, 1.2, (8, 6))
+    goal = torch.from_numpy(np.stack([_fk(q) for q in theta]))
+    found = solver.solve_all(goal, max_solutions=16)
+    checked = 0
+    for b in range(len(theta)):
+        mine = found.theta[b][found.converged[b]].numpy()
+        if not len(mine):
+            continue
+        flip = mine[0].copy()
+        flip[3:] = mine[0][3] + math.pi, -mine[0][4], mine[0][5] + math.pi
+        flip = np.mod(flip + math.pi, 2 * math.pi) - math.pi
+        if np.abs(flip).max() >= 3.1:
+            continue  # outside the limits: not a solution to return
+        checked += 1
+        np.testing.assert_allclose(_fk(flip), goal[b].numpy(), atol=1e-5)  # the answer is within the tolerances
+        gap = np.abs(np.mod(mine - flip + np.pi, 2 * np.pi) - np.pi).max(-1)
+        assert bool((gap < 1e-4).any()) == flips, (b, mine)
+    assert checked >= 4

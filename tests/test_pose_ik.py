@@ -347,7 +347,8 @@ def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
     of 1, every search that ends with an odd count ran to its last seed: it returns what the unbounded one does."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 150, seed=64)
-    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0), dict(fail_streak=1))
+    weak = dict(wrist_flips=False, twin_radius=0.0)  # without them more searches end short of all the answers
+    every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, **weak), dict(fail_streak=1, **weak))
     count = short.converged.sum(-1)
     odd = count % 2 == 1
     assert (short.seeds[:, 0] < every.seeds[:, 0]).sum() >= 20  # the streak ends many searches

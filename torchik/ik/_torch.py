@@ -339,7 +339,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     n = min(s.sibling_sources, c.by_distance.shape[1])
     slots = t.sibling.shape[1]
     twins = s.twin_radius > 0 and n > 0 and dof <= 6 and slots > 0  # a redundant arm has no isolated answers
-    total = (n + twins) * slots + s.all_seeds
+    flips = s.wrist_flips and n > 0 and 3 <= dof <= 6 and slots > 0 and bool(b.angular[-3:].all())
+    total = (n + (s.twin_radius > 0) + s.wrist_flips) * slots + s.all_seeds
     dev = goal.device
     theta = goal.new_zeros(bsz, total, dof)
     ok = torch.zeros(bsz, total, dtype=torch.bool, device=dev)
@@ -401,6 +402,21 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         use = use.reshape(bsz, width) & has & ~partial[:, None] & reachable[:, None]
         for j in range(width):
             refine_slot(m0 + j, use[:, j], skip=False)
+    if s.twin_radius > 0:
+        m0 += slots
+    if flips:  # the first `slots` answers found, each with its wrist flipped
+        front = torch.sort((~new[:, :m0]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]
+        has = new[:, :m0].gather(1, front)
+        seed = theta[:, :m0].gather(1, front[..., None].expand(-1, -1, dof)).clone()
+        seed[..., -3] += math.pi
+        seed[..., -2] = -seed[..., -2]
+        seed[..., -1] += math.pi
+        width = seed.shape[1]
+        theta[:, m0 : m0 + width] = seed
+        use = has & ~partial[:, None] & reachable[:, None]
+        for j in range(width):
+            refine_slot(m0 + j, use[:, j])
+    if s.wrist_flips:
         m0 += slots
     if s.all_seeds:
         every = torch.arange(bsz, device=dev)

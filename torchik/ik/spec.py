@@ -79,8 +79,12 @@ at most 6 joints, the *twins*: near a fold of the inverse map two solutions lie 
 or beside them converges to the one found, so each of the first ``S`` answers found so far (in the order found)
 gets one seed on the far side of its fold, ``θ + δ w`` (:func:`torchik.ik._compiled.branches.twin_seed`: ``w``
 the least singular direction of the scaled Jacobian, ``δ`` the other root of the pose's second-order model along
-it), tried when ``|δ| <= twin_radius`` and never skipped. Then come the first ``all_seeds`` seeds of the
-ordinary order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
+it), tried when ``|δ| <= twin_radius`` and never skipped. Then the *flips*, for a full-pose target of an arm of 3
+to 6 joints whose last three are angular (``wrist_flips``): each of the first ``S`` answers found so far, with its
+last three joints ``(a, b, c)`` turned to ``(a + π, −b, c + π)``
+(:func:`torchik.ik._compiled.branches.flipped`), the exact other solution of a wrist whose three axes meet in
+one point at right angles (PUMA-type arms) and a seed near it for a wrist close to that. Then come the first
+``all_seeds`` seeds of the ordinary order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
 found (every joint, modulo 2π for angular joints); otherwise it is refined with the limits lifted and moved into the
 limits. A converged answer distinct from those found (``separation``) is added to them, inside the limits or not (a
 branch that leaves the limits at the target is solved too: later sources need not try it again); it is a solution when
@@ -173,6 +177,10 @@ class IKSettings:
             pose; recall 88.8 / 95.2 % without twins, 91.2 / 96.5 % at 0.6, 92.1 / 96.9 % at 1.0 (UR5: 98.8, 98.9,
             99.1 %), for 6-15 % more time; with ``all_seeds=0, fail_streak=10``, 92.9 / 96.5 % at 1.0 and 94.1 /
             96.8 % at 2.0 for the same time (UR5 99.3 and 99.4 %, PUMA 560 99.5 % both).
+        wrist_flips: ``solve_all``'s flip seeds (see Flips above): each answer with its last three joints turned to
+            ``(a + π, −b, c + π)``. Measured with the twins (300 poses): recall 94.1 → 96.3 % and 96.8 → 98.8 % on
+            the two unseen 6R arms, 99.5 → 99.7 % on the PUMA 560 and 99.4 → 99.7 % on the UR5 (whose wrist axes do
+            not meet, so its flips are seeds only), for 5-13 % more time.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -212,6 +220,7 @@ class IKSettings:
     fail_streak: int = 10
     branches: int = 0
     twin_radius: float = 2.0
+    wrist_flips: bool = True
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
@@ -244,8 +253,9 @@ class IKSettings:
                 raise ValueError(f"IKSettings: {name} must be a finite number >= 0, got {value!r}")
         if not 0 < self.stall_factor <= 1:
             raise ValueError(f"IKSettings: stall_factor must be in (0, 1], got {self.stall_factor!r}")
-        if not isinstance(self.relative, bool):
-            raise TypeError(f"IKSettings: relative must be a bool, got {type(self.relative).__name__}")
+        for name in ("relative", "wrist_flips"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"IKSettings: {name} must be a bool, got {type(getattr(self, name)).__name__}")
 
     def __hash__(self) -> int:
         # computed once: solvers key their compiled records by the settings on every call

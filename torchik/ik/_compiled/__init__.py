@@ -105,8 +105,8 @@ def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, 
     nearest squared feature distance [B])``."""
     b = goals.shape[0]
     top = min(params.top_seeds, tables.cols.shape[1])
-    twins = tables.sibling.shape[1] if params.twin_radius > 0 else 0
-    total = (min(params.sibling_sources, top) + (twins > 0)) * tables.sibling.shape[1] + params.all_seeds
+    stages = min(params.sibling_sources, top) + (params.twin_radius > 0) + bool(params.wrist_flips)
+    total = stages * tables.sibling.shape[1] + params.all_seeds
     s = max(1, min(int(limit), total))
     sol = np.full((b, s, tables.theta.shape[1]), np.nan)
     sol_ok = np.zeros((b, s), dtype=np.bool_)

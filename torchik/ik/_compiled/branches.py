@@ -1,6 +1,6 @@
 """The compiled backend's ``solve_all`` (the spec's solve_all): the sources' siblings matched to the answers found,
-the unmatched ones, the twins of the answers near a fold and the first ordinary seeds refined with the limits lifted,
-the search's stopping rules."""
+the unmatched ones, the twins of the answers near a fold, their wrist flips and the first ordinary seeds refined with
+the limits lifted, the search's stopping rules."""
 
 from __future__ import annotations
 
@@ -161,6 +161,26 @@ def twin_seed(theta, goal, arm, params, work, out):
 
 
 @njit(cache=True, nogil=True)
+def flips(params, arm, partial, dof):
+    """Whether ``solve_all`` seeds the wrist flips (the spec's solve_all, Flips): a full-pose target of an arm of 3 to
+    6 joints whose last three are angular, with ``wrist_flips`` on."""
+    return (params.wrist_flips and not partial and 3 <= dof <= 6 and arm.angular[dof - 3] and arm.angular[dof - 2]
+            and arm.angular[dof - 1])
+
+
+@njit(cache=True, nogil=True)
+def flipped(theta, out):
+    """``theta`` with its wrist flipped into ``out``: the last three joints ``(a + π, −b, c + π)``, the other
+    solution of a wrist whose last three axes meet at right angles in one point (a seed near it otherwise)."""
+    dof = theta.shape[0]
+    for q in range(dof):
+        out[q] = theta[q]
+    out[dof - 3] += math.pi
+    out[dof - 2] = -out[dof - 2]
+    out[dof - 1] += math.pi
+
+
+@njit(cache=True, nogil=True)
 def _searching(tally, limit, cap, params):
     """Whether ``solve_all`` goes on: fewer than ``limit`` solutions kept, fewer than ``cap`` answers found (0: no
     cap) and, while the answers found are even in number, fewer than ``fail_streak`` later seeds failed in a row."""
@@ -241,6 +261,15 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
             if twin_seed(cand[found[f]], goal, free, params, work, theta):
                 _refine_all(theta, goal, mask, partial, arm, free, params, work, -1.0, separation, m + f, True, cand,
                             found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
+        m += slots
+    if flips(params, arm, partial, dof):  # each answer's wrist flipped
+        for f in range(min(tally[0], slots)):
+            if not _searching(tally, limit, cap, params):
+                break
+            theta = cand[m + f]
+            flipped(cand[found[f]], theta)
+            _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m + f, True, cand,
+                        found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
         m += slots
     rank = np.empty(0, dtype=np.int64)
     for attempt in range(params.all_seeds):

@@ -31,6 +31,7 @@ class Params(NamedTuple):
     fail_streak: int
     branches: int  # resolved from the sibling table (:func:`torchik.ik.tables.branch_count`)
     twin_radius: float
+    wrist_flips: bool
 
 
 @njit(cache=True, nogil=True)
