@@ -455,7 +455,8 @@ def twin_seeds(robot, theta: Tensor, goal: Tensor, b: Bounds, radius: float) -> 
     w = v * b.colscale
     ones = torch.ones(theta.shape[0], 6, dtype=theta.dtype, device=theta.device)
     plain = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device)
-    h = torch.zeros_like(ones)
+    # e(θ) is within the tolerances, not zero: at ε = 1e-3 its 2 e(θ) / ε² would bias h by up to 2
+    h = 2.0 * scaled_error(pose[:, :3, :3], pose[:, :3, 3], goal, ones, plain, b, False) / (TWIN_STEP * TWIN_STEP)
     for sign in (1.0, -1.0):
         p = robot.fk_pose(theta + sign * TWIN_STEP * w, check_finite=False)
         h = h - scaled_error(p[:, :3, :3], p[:, :3, 3], goal, ones, plain, b, False) / (TWIN_STEP * TWIN_STEP)

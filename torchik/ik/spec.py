@@ -176,11 +176,12 @@ class IKSettings:
             of the analytic solutions that the siblings miss lie within 0.5 rad of another solution of the same
             pose; recall 88.8 / 95.2 % without twins, 91.2 / 96.5 % at 0.6, 92.1 / 96.9 % at 1.0 (UR5: 98.8, 98.9,
             99.1 %), for 6-15 % more time; with ``all_seeds=0, fail_streak=10``, 92.9 / 96.5 % at 1.0 and 94.1 /
-            96.8 % at 2.0 for the same time (UR5 99.3 and 99.4 %, PUMA 560 99.5 % both).
+            96.8 % at 2.0 for the same time (UR5 99.3 and 99.4 %, PUMA 560 99.5 % both); with the second difference
+            corrected for the error at the answer (``e(θ)``), 97.5 / 97.1 % at 2.0 (200 poses).
         wrist_flips: ``solve_all``'s flip seeds (see Flips above): each answer with its last three joints turned to
-            ``(a + π, −b, c + π)``. Measured with the twins (300 poses): recall 94.1 → 96.3 % and 96.8 → 98.8 % on
-            the two unseen 6R arms, 99.5 → 99.7 % on the PUMA 560 and 99.4 → 99.7 % on the UR5 (whose wrist axes do
-            not meet, so its flips are seeds only), for 5-13 % more time.
+            ``(a + π, −b, c + π)``. Measured with the twins (``scripts/bench_pose_ik.py``, 200 poses): recall 97.5 →
+            97.9 % and 97.1 → 98.9 % on the two unseen 6R arms, 99.5 → 99.6 % on the PUMA 560 and 99.6 → 99.8 % on
+            the UR5 (whose wrist axes do not meet, so its flips are seeds only), for 0-7 % more time.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.

@@ -114,7 +114,7 @@ def twin_seed(theta, goal, arm, params, work, out):
 
     With the LM's scaled Jacobian ``J`` (positions over ``L``, prismatic columns times ``L``), ``v`` the unit
     eigenvector of ``JᵀJ``'s least eigenvalue ``σ²``, ``u = J v / σ`` and ``w = colscale · v``, the second
-    difference ``h = −(e(θ + εw) + e(θ − εw)) / ε²`` of the scaled error ``e`` estimates the pose's curvature
+    difference ``h = −(e(θ + εw) + e(θ − εw) − 2 e(θ)) / ε²`` of the scaled error ``e`` estimates the pose's curvature
     along ``w``; the other solution of ``σ δ + ½ δ² (u · h) = 0`` is ``δ = −2σ / (u · h)``, and the seed
     ``θ + δ w`` is tried when ``|δ| <= twin_radius``."""
     dof = theta.shape[0]
@@ -139,6 +139,9 @@ def twin_seed(theta, goal, arm, params, work, out):
         return False
     mask = np.ones(6)
     h = np.zeros(6)
+    scaled_error(goal, rot, pos, mask, False, inv_length, err, work.err2, work.tmp3)  # at θ: within the tolerances
+    for i in range(6):
+        h[i] = 2.0 * err[i] / (TWIN_STEP * TWIN_STEP)
     for sign in (1.0, -1.0):
         for q in range(dof):
             out[q] = theta[q] + sign * TWIN_STEP * arm.colscale[q] * vectors[q, 0]
