@@ -186,3 +186,15 @@ def test_solve_all_seeds_the_first_answers_flip(arm, backend, flips):
         gap = np.abs(np.mod(mine - flip + np.pi, 2 * np.pi) - np.pi).max(-1)
         assert bool((gap < 1e-4).any()) == flips, (b, mine)
     assert checked >= 4
+
+
+def test_the_twin_seed_does_not_move_with_an_answers_error_within_the_tolerances(arm):
+    """An answer is only within the tolerances (1e-6) of its pose: the second difference must subtract its error,
+    which divided by ε² = 1e-6 would otherwise bias the curvature by up to 2 and move the seed by tenths of a rad."""
+    goal = torch.from_numpy(_fk(THETA))
+    b = _torch.lifted(_torch.bounds(arm, torch.float64, torch.device("cpu")))
+    exact, _ = _torch.twin_seeds(arm, torch.from_numpy(THETA)[None], goal[None], b, 1.0)
+    off = torch.from_numpy(THETA + 1e-6 * np.array([1.0, -1.0, 0.5, 0.3, -0.7, 0.2]))[None]
+    near, use = _torch.twin_seeds(arm, off, goal[None], b, 1.0)
+    assert bool(use[0])
+    assert (near - exact).abs().max() < 1e-3
