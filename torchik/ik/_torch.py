@@ -391,10 +391,13 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         for j in range(slots):
             refine_slot(m0 + j, run[:, j])
     m0 = n * slots
-    if twins:  # the first `slots` answers found, in the order found, each with its twin across a fold
-        front = torch.sort((~new[:, :m0]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]
-        has = new[:, :m0].gather(1, front)
-        base = theta[:, :m0].gather(1, front[..., None].expand(-1, -1, dof))
+    def first_answers(end: int) -> tuple[Tensor, Tensor]:
+        """The first `slots` answers among seeds [0, end), in the order found: (whether there is one, θ)."""
+        front = torch.sort((~new[:, :end]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]
+        return new[:, :end].gather(1, front), theta[:, :end].gather(1, front[..., None].expand(-1, -1, dof))
+
+    if twins:  # each of the first answers with its twin across a fold
+        has, base = first_answers(m0)
         seed, use = twin_seeds(robot, base.reshape(-1, dof), goal.repeat_interleave(base.shape[1], 0), free,
                                s.twin_radius)
         width = base.shape[1]
@@ -404,10 +407,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
             refine_slot(m0 + j, use[:, j], skip=False)
     if s.twin_radius > 0:
         m0 += slots
-    if flips:  # the first `slots` answers found, each with its wrist flipped
-        front = torch.sort((~new[:, :m0]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]
-        has = new[:, :m0].gather(1, front)
-        seed = theta[:, :m0].gather(1, front[..., None].expand(-1, -1, dof)).clone()
+    if flips:  # each of the first answers with its wrist flipped
+        has, seed = first_answers(m0)
         seed[..., -3] += math.pi
         seed[..., -2] = -seed[..., -2]
         seed[..., -1] += math.pi
