@@ -162,11 +162,12 @@ def test_the_flip_is_the_wrists_other_solution(arm):
 @pytest.mark.parametrize("flips", [True, False])
 def test_solve_all_seeds_the_first_answers_flip(arm, backend, flips):
     """With one sibling slot (each prototype's own θ) and one source, the search finds one answer; its flip, a solution
-    here, is found through the flip seed only (within the limits: every joint's range is (−3.1, 3.1))."""
+    here, is found through the flip seed only (within the limits: every joint's range is (−3.1, 3.1)). The
+    decoupling is off: it would find every solution of this spherical wrist first."""
     if backend == "compiled" and not _numba.ENV_ENABLED:
         pytest.skip("numba is not installed")
     solver = PoseIK(arm, seed=0, backend=backend, wrist_flips=flips, siblings=1, sibling_sources=1,
-                    twin_radius=0.0, branches=16).fit()  # one slot would make the branch count 1
+                    twin_radius=0.0, branches=16, decouple=False).fit()  # one slot: a branch count of 1
     rng = np.random.default_rng(1)
     theta = rng.uniform(-1.2, 1.2, (8, 6))
     goal = torch.from_numpy(np.stack([_fk(q) for q in theta]))

@@ -321,10 +321,11 @@ def test_solve_all_stops_at_the_arms_branch_count(pose_ik_512):
     with its wrist flip θ4 + π, −θ5, θ6 + π). ``solve_all`` stops once it has found ``branches`` answers, inside the
     limits or not (0: the most siblings that 1 % of the prototypes hold, 8 here). Within the PUMA's limits fewer than
     8 are solutions, so ``max_solutions`` alone rarely ends the search: the cap gives the same solutions from fewer
-    seeds."""
+    seeds. The decoupling is off: it ends the search of this spherical wrist with its own closed-form seeds."""
     robot, solver = pose_ik_512("puma560")
     _, target = _random_poses(robot, 100, seed=63)
-    capped, every, two = _solve_all_with(solver, target, 8, dict(branches=0), dict(branches=1000), dict(branches=2))
+    capped, every, two = _solve_all_with(solver, target, 8, dict(branches=0, decouple=False),
+                                         dict(branches=1000, decouple=False), dict(branches=2, decouple=False))
     # the wrist flip of a solution reaches the same pose: 8 answers at most, so the cap misses nothing
     theta = every.theta[every.converged]
     flip = theta + torch.tensor([0.0, 0.0, 0.0, math.pi, 0.0, math.pi], dtype=theta.dtype)

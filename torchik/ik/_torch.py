@@ -17,6 +17,7 @@ from torch import Tensor
 
 from torchik import geometry
 from torchik.geometry import TWO_PI, joint_difference, partial_error, partial_jacobian, pose_error
+from torchik.ik import decoupled
 from torchik.ik.spec import IKSettings
 
 CHUNK = 4096
@@ -340,7 +341,9 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     slots = t.sibling.shape[1]
     twins = s.twin_radius > 0 and n > 0 and dof <= 6 and slots > 0  # a redundant arm has no isolated answers
     flips = s.wrist_flips and n > 0 and 3 <= dof <= 6 and slots > 0 and bool(b.angular[-3:].all())
-    total = (n + (s.twin_radius > 0) + s.wrist_flips) * slots + s.all_seeds
+    links, order, wrist = decoupled.geometry(robot) if s.decouple else (None, None, decoupled.no_wrist())
+    lead = decoupled.SEEDS if wrist.used else 0
+    total = lead + (n + (s.twin_radius > 0) + s.wrist_flips) * slots + s.all_seeds
     dev = goal.device
     theta = goal.new_zeros(bsz, total, dof)
     ok = torch.zeros(bsz, total, dtype=torch.bool, device=dev)
@@ -352,11 +355,12 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     answers = torch.zeros(bsz, dtype=torch.long, device=dev)  # distinct answers found, inside the limits or not
     reachable = goal[:, :3, 3].norm(dim=-1) <= b.length
     free = lifted(b)
-    first = slots if n else 0  # the first source's slots
+    first = lead + (slots if n else 0)  # the decoupled seeds and the first source's slots
+    done = torch.zeros(bsz, dtype=torch.bool, device=dev)  # every solution found (the exact decoupling)
 
     def refine_slot(m: int, run: Tensor, skip: bool = True) -> None:
         start = theta[:, m]
-        run = run & (kept < limit)
+        run = run & (kept < limit) & ~done
         if cap:  # a partial target has a continuum of solutions, not branches
             run = run & ((answers < cap) | partial)
         if s.fail_streak:  # an odd number of answers is not all of them
@@ -380,9 +384,17 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         if m >= first:  # a later source's sibling or an ordinary seed, of a full-pose target
             failed[run] = torch.where(r.converged | partial[run], 0, failed[run] + 1)
 
+    if wrist.used:  # the wrist-centre decoupling's closed-form seeds, never skipped (two may lie close)
+        seed, use = decoupled.seeds(goal, links, order, wrist)
+        theta[:, :lead] = seed
+        use = use & ~partial[:, None] & reachable[:, None]
+        for j in range(lead):
+            refine_slot(j, use[:, j], skip=False)
+        if wrist.exact:  # every solution of a full pose: nothing else to search
+            done = ~partial
     for ci in range(n):
         k = c.by_distance[:, ci]
-        m0 = ci * slots
+        m0 = lead + ci * slots
         sib = t.sibling[k]
         run = t.sibling_ok[k] & reachable[:, None]
         if ci:
@@ -390,7 +402,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         theta[:, m0 : m0 + slots] = sib
         for j in range(slots):
             refine_slot(m0 + j, run[:, j])
-    m0 = n * slots
+    m0 = lead + n * slots
+
     def first_answers(end: int) -> tuple[Tensor, Tensor]:
         """The first `slots` answers among seeds [0, end), in the order found: (whether there is one, θ)."""
         front = torch.sort((~new[:, :end]).to(torch.uint8), dim=1, stable=True).indices[:, :slots]

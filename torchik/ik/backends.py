@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from torchik import _numba
-from torchik.ik import _torch, tables
+from torchik.ik import _torch, decoupled, tables
 from torchik.ik.checks import RIGID_TOL, check_pose_targets
 from torchik.ik.solution import IKSolution
 from torchik.ik.spec import IKSettings
@@ -92,6 +92,7 @@ class CompiledRecord(NamedTuple):
     params: object  # _compiled.Params
     entry: list  # [the serial solve kernel's compiled entry point for these tables], see _compiled.solve
     radius2: float  # squared domain radius of full-pose targets
+    wrist: object  # torchik.ik.decoupled.Wrist
 
 
 def compiled_record(robot: Robot, t: _torch.Tables, settings: IKSettings, radius2: float) -> CompiledRecord:
@@ -109,7 +110,7 @@ def compiled_record(robot: Robot, t: _torch.Tables, settings: IKSettings, radius
     )
     arm, params = compiled_arm(robot, settings)
     params = params._replace(branches=tables.branch_count(t.sibling_ok, settings))
-    return CompiledRecord(records, arm, params, [None], radius2)
+    return CompiledRecord(records, arm, params, [None], radius2, decoupled.robot_wrist(robot, arm.links, arm.angular))
 
 
 def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
@@ -129,6 +130,7 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
         int(s.max_iter), float(tol * tol), float(s.rot_tol**2), float(s.damping), float(s.error_damping),
         int(s.stall_window), float(s.stall_factor), length, int(s.top_seeds), int(s.max_seeds), int(s.sibling_sources),
         int(s.all_seeds), int(s.fail_streak), int(s.branches), float(s.twin_radius), bool(s.wrist_flips),
+        bool(s.decouple),
     )
     return arm, params
 
@@ -266,7 +268,7 @@ def solve_all_full(ik, target: Tensor, slots: int) -> IKSolution:
     rec = ik._record()
     masks, partials = ik._caches.masks(n)
     theta, ok, steps, pe, re, used, _, d2 = c.solve_all(g, masks, partials, *rec[:3], ik.settings.skip_radius,
-                                                        ik.settings.separation, slots)
+                                                        ik.settings.separation, slots, rec.wrist)
     theta, ok, steps, pe, re = pad_slots(slots, *map(torch.from_numpy, (theta, ok, steps, pe, re)))
     inside = np.repeat((d2 <= rec.radius2)[:, None], slots, 1)
     t = torch.from_numpy
@@ -332,11 +334,12 @@ def candidates(ik, goal: Tensor, mask: Tensor, partial: Tensor, limit: int, stre
     s = ik.settings
     if use_compiled(ik.backend, goal):
         c = compiled_kernels()
-        records, arm, params = ik._record()[:3]
+        rec = ik._record()
+        records, arm, params = rec[:3]
         g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
         mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
         out = c.solve_all(g, mk, partial.cpu().numpy(), records, arm, params if streak else params._replace(fail_streak=0),
-                          s.skip_radius, s.separation, limit)
+                          s.skip_radius, s.separation, limit, rec.wrist)
         return tuple(torch.from_numpy(a) for a in out)
     t, b = ik._torch_tables(goal.dtype, goal.device)
     cap = tables.branch_count(t.sibling_ok, s)

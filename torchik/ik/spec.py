@@ -70,8 +70,14 @@ Each sibling is then moved *into the limits*: a revolute joint outside its limit
 lands inside, else by the one of 0, −2π, +2π that lies the least beyond them. It is kept when no joint then lies
 more than ``sibling_margin`` beyond its limits.
 
-**solve_all** takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the other.
-The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
+**solve_all** first tries, for a full-pose target of a 6R arm whose last three axes meet in one point (``decouple``),
+the *decoupled* seeds (:mod:`torchik.ik.decoupled`): the wrist centre, fixed in the fourth joint's frame and in the
+tool frame, gives a position problem of the first three joints, whose solutions are the roots of one trigonometric
+polynomial of ``q2`` (bracketed on a grid of 64 points and refined; where the first two axes meet, one sinusoid in
+``q2`` and one in ``q1``), each with the wrist's two solutions: every solution of the pose, in closed form, in a fixed
+order. They are refined like the others but never skipped. Where the axes meet within 1e-9 reaches the search ends
+there; where they only come within 1e-3 reaches, it goes on as follows. Then it takes the ``sibling_sources`` nearest
+prototypes (by distance, at most ``top_seeds``) one after the other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
 far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints, prismatic joints
 in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once; only the unmatched
 siblings are refined (the others lie on branches already solved). Then, for a full-pose target of an arm with
@@ -182,6 +188,10 @@ class IKSettings:
             ``(a + π, −b, c + π)``. Measured with the twins (``scripts/bench_pose_ik.py``, 200 poses): recall 97.5 →
             97.9 % and 97.1 → 98.9 % on the two unseen 6R arms, 99.5 → 99.6 % on the PUMA 560 and 99.6 → 99.8 % on
             the UR5 (whose wrist axes do not meet, so its flips are seeds only), for 0-7 % more time.
+        decouple: ``solve_all``'s decoupled seeds (see solve_all above) on 6R arms whose last three axes meet in a
+            point; where they meet within 1e-9 reaches, the search ends with them. ``scripts/bench_pose_ik.py``, 200
+            poses, recall of EAIK's solutions and time per pose: PUMA 560 99.6 → 100 %, two unseen 6R arms 97.9 /
+            98.9 → 100 %, for 3.5-4x EAIK's time instead of 10-25x. No effect on other arms.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
@@ -222,6 +232,7 @@ class IKSettings:
     branches: int = 0
     twin_radius: float = 2.0
     wrist_flips: bool = True
+    decouple: bool = True
     skip_radius: float = 0.2
     rank_damping: float = 1e-3
     seed_damping: float = 1e-2
@@ -254,7 +265,7 @@ class IKSettings:
                 raise ValueError(f"IKSettings: {name} must be a finite number >= 0, got {value!r}")
         if not 0 < self.stall_factor <= 1:
             raise ValueError(f"IKSettings: stall_factor must be in (0, 1], got {self.stall_factor!r}")
-        for name in ("relative", "wrist_flips"):
+        for name in ("relative", "wrist_flips", "decouple"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"IKSettings: {name} must be a bool, got {type(getattr(self, name)).__name__}")
 

@@ -14,6 +14,8 @@ from torchik.geometry._kernels import close, project, wrap
 from torchik.ik._compiled.chain import forward, into_limits, jacobian
 from torchik.ik._compiled.lm import lm, scaled_error, workspace
 from torchik.ik._compiled.seeds import prepare, seed
+from torchik.ik._compiled.wrist import decoupled
+from torchik.ik.decoupled import SEEDS
 
 
 @njit(cache=True, nogil=True)
@@ -205,6 +207,7 @@ class _AllWork(NamedTuple):
     best: np.ndarray  # [M]
     arg: np.ndarray  # [M]
     tally: np.ndarray  # [5]
+    dok: np.ndarray  # [SEEDS]: the decoupled seeds written
 
 
 @njit(cache=True, nogil=True)
@@ -215,12 +218,12 @@ def _all_work(tables, params, total):
     return _AllWork(np.empty(9), np.empty((top, 6)), np.empty(top, dtype=np.int64), np.empty((total, dof)),
                     np.empty(total, dtype=np.int64), np.zeros(slots, dtype=np.bool_), np.empty((total, slots)),
                     np.empty(slots, dtype=np.int64), np.empty(total), np.empty(total, dtype=np.int64),
-                    np.zeros(5, dtype=np.int64))
+                    np.zeros(5, dtype=np.int64), np.zeros(SEEDS, dtype=np.bool_))
 
 
 @njit(cache=True, nogil=True)
 def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, sol, sol_ok,
-             sol_steps, sol_pos, sol_rot, used, spent, nearest):
+             sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist):
     """``solve_all`` of target ``b`` (the spec's solve_all): its first ``limit`` solutions in the order found into
     ``sol[b] [limit, dof]`` with ``sol_ok``, their steps and errors, the number of seeds refined and the LM steps
     spent on them."""
@@ -237,6 +240,18 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
         return  # unreachable: nothing refined
     out_b, ok_b, steps_b, pos_b, rot_b = sol[b], sol_ok[b], sol_steps[b], sol_pos[b], sol_rot[b]
     cap = 0 if partial else params.branches  # a partial target has a continuum of solutions, not branches
+    base = 0
+    if params.decouple and wrist.used and not partial:  # the wrist-centre decoupling's closed-form seeds
+        n = decoupled(goal, arm.links, arm.order, wrist, cand[:SEEDS], aw.dok)
+        for j in range(n):
+            if not _searching(tally, limit, cap, params):
+                break
+            _refine_all(cand[j], goal, mask, partial, arm, free, params, work, -1.0, separation, j, False, cand,
+                        found, tally, out_b, ok_b, steps_b, pos_b, rot_b)  # never skipped: two may lie close
+        base = SEEDS
+        if wrist.exact:  # every solution of the pose: nothing else to search
+            used[b], spent[b] = tally[1], tally[4]
+            return
     for c in range(sources):
         if not _searching(tally, limit, cap, params):
             break
@@ -249,13 +264,13 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
                 continue
             if not _searching(tally, limit, cap, params):
                 break
-            m = c * slots + j
+            m = base + c * slots + j
             theta = cand[m]
             for q in range(dof):
                 theta[q] = tables.sibling[k, j, q]
             _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m,
                         c > 0 and not partial, cand, found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
-    m = sources * slots
+    m = base + sources * slots
     if params.twin_radius > 0.0 and not partial and dof <= 6:  # twins: a redundant arm has no isolated answers
         for f in range(min(tally[0], slots)):
             if not _searching(tally, limit, cap, params):
@@ -289,11 +304,11 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
 
 @njit(cache=True, nogil=True)
 def all_serial(goals, masks, partials, tables, arm, free, params, skip, separation, limit, total, sol, sol_ok,
-               sol_steps, sol_pos, sol_rot, used, spent, nearest):
+               sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist):
     """``solve_all`` of every target of ``goals [B, 4, 4]``, one after the other (see
     :func:`torchik.ik._compiled.solve_all`)."""
     aw = _all_work(tables, params, total)
     work = workspace(tables.theta.shape[1], params.max_iter)
     for b in range(goals.shape[0]):
         _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, sol, sol_ok,
-                 sol_steps, sol_pos, sol_rot, used, spent, nearest)
+                 sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist)

@@ -32,6 +32,7 @@ class Params(NamedTuple):
     branches: int  # resolved from the sibling table (:func:`torchik.ik.tables.branch_count`)
     twin_radius: float
     wrist_flips: bool
+    decouple: bool
 
 
 @njit(cache=True, nogil=True)
