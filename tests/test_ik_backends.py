@@ -288,11 +288,13 @@ def _solve_all_with(solver, target, slots, *changes):
 def test_solve_all_branch_cap_ends_the_search(solvers, backend):
     """``branches``: a full pose's search stops once that many answers are found. The UR5's limits (±2π) exclude no
     answer, so with a cap of 2 (and no failure streak) each target keeps the first min(2, all) of the uncapped
-    search's solutions, found from fewer seeds wherever there are more than 2."""
+    search's solutions, found from fewer seeds wherever there are more than 2. (The decoupled seeds, which no cap
+    limits, are off.)"""
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=24, seed=45).theta)
-    every, two = _solve_all_with(solver, target, 8, dict(branches=1000, fail_streak=0), dict(branches=2, fail_streak=0))
+    off = dict(fail_streak=0, decouple=False)
+    every, two = _solve_all_with(solver, target, 8, dict(branches=1000, **off), dict(branches=2, **off))
     count = every.converged.sum(-1)
     assert (count > 2).sum() >= 12
     assert torch.equal(two.converged.sum(-1), count.clamp(max=2))
@@ -307,11 +309,12 @@ def test_solve_all_fail_streak_ends_only_an_even_count(solvers, backend):
     """A failure streak ends a search only while the answers found are even in number (a generic 6R pose has an even
     number of solutions; the UR5's limits exclude none, so answers and solutions agree). With a streak of 1 and no
     other stop (no cap, room for 16), a search that ends before the full one's end holds an even count; one that
-    ends odd ran to its last seed and found what the full one finds."""
+    ends odd ran to its last seed and found what the full one finds. (The decoupling, which solves the UR5 in closed
+    form, is off.)"""
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=60, seed=64).theta)
-    weak = dict(branches=1000, wrist_flips=False, twin_radius=0.0)  # more searches end short of all the answers
+    weak = dict(branches=1000, wrist_flips=False, twin_radius=0.0, decouple=False)  # more searches end short
     every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, **weak), dict(fail_streak=1, **weak))
     count = short.converged.sum(-1)
     early = short.seeds[:, 0] < every.seeds[:, 0]
@@ -326,12 +329,12 @@ def test_solve_all_skip_radius_skips_seeds_near_an_answer(solvers, backend):
     """``skip_radius``: a seed that starts within it of an answer found (every joint, modulo 2π) is not refined. At
     π or more every seed after the first answer starts within it (a wrapped difference is at most π): one solution,
     from the seeds up to the first converged one, whereas at 0 every seed is refined. (Twin seeds, which start near
-    their answer by design, are never skipped: off here.)"""
+    their answer by design, are never skipped: off here, like the decoupled seeds.)"""
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=12, seed=46).theta)
-    none, every = _solve_all_with(solver, target, 8, dict(skip_radius=0.0, fail_streak=0, twin_radius=0.0),
-                                  dict(skip_radius=4.0, fail_streak=0, twin_radius=0.0))
+    off = dict(fail_streak=0, twin_radius=0.0, decouple=False)
+    none, every = _solve_all_with(solver, target, 8, dict(skip_radius=0.0, **off), dict(skip_radius=4.0, **off))
     assert (every.converged.sum(-1) == 1).all() and (none.converged.sum(-1) > 1).all()
     assert (every.seeds[:, 0] < none.seeds[:, 0]).all()
     assert torch.allclose(every.theta[:, 0], none.theta[:, 0], rtol=0, atol=1e-12)  # the first answer is the same

@@ -1,10 +1,11 @@
-"""``solve_all``'s wrist-centre decoupling (the spec's solve_all, Decoupling; :mod:`torchik.ik.decoupled`).
+"""``solve_all``'s decoupled seeds (the spec's solve_all; :mod:`torchik.ik.decoupled`).
 
 Two arms whose last three axes meet in one point: the PUMA 560 of ``urdf/`` (its first two axes meet too) and a 6R
-arm written here whose first three axes are skew and tilted (no two parallel, none meeting). The references are the
-definitions: the wrist centre does not move with the last three joints, every seed reaches the pose (forward
-kinematics of pytorch-kinematics), the joints a pose was made from are among its seeds, and the PUMA's wrist flip
-``(a + π, −b, c + π)`` of a seed is a seed.
+arm written here whose first three axes are skew and tilted (no two parallel, none meeting). Two arms whose second,
+third and fourth axes are parallel: the UR5 of ``urdf/`` and one written here with offsets along every axis and no
+right angles. The references are the definitions: the wrist centre does not move with the last three joints, every
+seed reaches the pose (forward kinematics of pytorch-kinematics), the joints a pose was made from are among its
+seeds, and the PUMA's wrist flip ``(a + π, −b, c + π)`` of a seed is a seed.
 """
 
 from __future__ import annotations
@@ -23,14 +24,14 @@ from torchik.robots import load_robot
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _skew_urdf(wrist_offset: float = 0.0, third: str = "revolute") -> str:
+def _skew_urdf(wrist_offset: float = 0.0, third: str = "revolute", kind: str = "revolute") -> str:
     joints = [
-        ("0 0 0.3", "0 0 0", "revolute"),
-        ("0.1 0.05 0.2", "1.4 0.2 0", "revolute"),
+        ("0 0 0.3", "0 0 0", kind),
+        ("0.1 0.05 0.2", "1.4 0.2 0", kind),
         ("0.35 0.02 0.03", "0.1 0 0.4", third),
-        ("0.05 0.3 0", "1.2 0.3 0.1", "revolute"),
-        (f"0 {wrist_offset} 0", "1.5708 0 0", "revolute"),
-        ("0 0 0", "-1.3 0 0", "revolute"),
+        ("0.05 0.3 0", "1.2 0.3 0.1", kind),
+        (f"0 {wrist_offset} 0", "1.5708 0 0", kind),
+        ("0 0 0", "-1.3 0 0", kind),
     ]
     parts = ['<?xml version="1.0"?>', '<robot name="skew6r">'] + [f'  <link name="l{i}"/>' for i in range(8)]
     for i, (xyz, rpy, kind) in enumerate(joints):
@@ -42,6 +43,33 @@ def _skew_urdf(wrist_offset: float = 0.0, third: str = "revolute") -> str:
     parts.append('  <joint name="tool" type="fixed"><parent link="l6"/><child link="l7"/>'
                  '<origin xyz="0 0 0.1"/></joint>')
     return "\n".join(parts + ["</robot>", ""])
+
+
+def _parallel_urdf(tilt: float = 0.0) -> str:
+    joints = [
+        ("0 0 0.1", "0 0 0"), ("0.05 0.02 0.09", "1.3 0 0.2"), ("-0.4 0.01 0.03", f"{tilt} 0 0.3"),
+        ("-0.35 0.02 0.05", "0 0 -0.5"), ("0.01 0 0.11", "1.4 0.1 0"), ("0 0.02 0.09", "-1.2 0 0.3"),
+    ]
+    parts = ['<?xml version="1.0"?>', '<robot name="parallel6r">'] + [f'  <link name="l{i}"/>' for i in range(8)]
+    for i, (xyz, rpy) in enumerate(joints):
+        parts.append(f'  <joint name="j{i + 1}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>'
+                     f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="0 0 1"/>'
+                     '<limit lower="-6.28" upper="6.28" effort="1" velocity="1"/></joint>')
+    parts.append('  <joint name="tool" type="fixed"><parent link="l6"/><child link="l7"/>'
+                 '<origin xyz="0 0 0.08"/></joint>')
+    return "\n".join(parts + ["</robot>", ""])
+
+
+@pytest.fixture(scope="module")
+def parallel(tmp_path_factory):
+    path = tmp_path_factory.mktemp("parallel") / "parallel6r.urdf"
+    path.write_text(_parallel_urdf())
+    return load_robot(path)
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return load_robot(ROOT / "urdf" / "ur5.urdf")
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +97,7 @@ def _gap(a, b):
 
 
 def _compiled_seeds(goal, links, order, wrist):
-    from torchik.ik._compiled.wrist import decoupled as kernel
+    from torchik.ik._compiled.decoupled import decoupled as kernel
 
     out = np.zeros((decoupled.SEEDS, 6))
     ok = np.zeros(decoupled.SEEDS, dtype=np.bool_)
@@ -94,7 +122,7 @@ def _seeds(backend, goal, robot):
 def test_the_wrist_centre_does_not_move_with_the_last_three_joints(name, request):
     robot = request.getfixturevalue(name)
     links, _, wrist = decoupled.geometry(robot)
-    assert wrist.used and wrist.exact and wrist.intersecting == (name == "puma")
+    assert wrist.kind == decoupled.SPHERICAL and wrist.exact and wrist.intersecting == (name == "puma")
     theta, pose = _poses(robot, 20, seed=1)
     centre = (pose[:, :3, :3] @ torch.from_numpy(wrist.tool))+ pose[:, :3, 3]
     moved = theta.clone()
@@ -107,7 +135,7 @@ def test_the_wrist_centre_does_not_move_with_the_last_three_joints(name, request
 
 
 @pytest.mark.parametrize("backend", _backends())
-@pytest.mark.parametrize("name", ["puma", "skew"])
+@pytest.mark.parametrize("name", ["puma", "skew", "ur5", "parallel"])
 def test_every_seed_reaches_the_pose_and_the_pose_s_own_joints_are_among_them(name, backend, request):
     robot = request.getfixturevalue(name)
     theta, pose = _poses(robot, 60, seed=2)
@@ -117,7 +145,7 @@ def test_every_seed_reaches_the_pose_and_the_pose_s_own_joints_are_among_them(na
         assert len(seeds) % 2 == 0  # a generic pose: two wrists per position
         assert _gap(seeds, theta[b].numpy()).min() < 1e-9
         reached = robot.fk_pose(torch.from_numpy(seeds))
-        torch.testing.assert_close(reached, pose[b].expand_as(reached), atol=1e-10, rtol=0)
+        torch.testing.assert_close(reached, pose[b].expand_as(reached), atol=1e-9, rtol=0)
         for i in range(len(seeds)):  # distinct
             assert (_gap(np.delete(seeds, i, 0), seeds[i]) > 1e-6).all()
         if name == "puma":  # the flip of each seed is a seed: Rx(a + π) Ry(−b) Rx(c + π) = Rx(a) Ry(b) Rx(c)
@@ -130,7 +158,7 @@ def test_every_seed_reaches_the_pose_and_the_pose_s_own_joints_are_among_them(na
 
 
 @pytest.mark.skipif(not _numba.ENV_ENABLED, reason="numba is not installed")
-@pytest.mark.parametrize("name", ["puma", "skew"])
+@pytest.mark.parametrize("name", ["puma", "skew", "ur5", "parallel"])
 def test_both_backends_give_the_same_seeds_in_the_same_order(name, request):
     robot = request.getfixturevalue(name)
     _, pose = _poses(robot, 40, seed=3)
@@ -203,17 +231,23 @@ def test_the_decoupling_is_refused_where_it_does_not_hold(tmp_path, puma):
     assert near.used and not near.exact  # seeds first, then the search
     assert not wrist_of(_skew_urdf(third="prismatic")).used
     assert wrist_of(_skew_urdf(third="continuous")).exact
-    for name in ("ur5", "iiwa14", "planar2r"):  # wrist axes that do not meet; 7 joints; 2 joints
+    assert wrist_of(_parallel_urdf()).kind == decoupled.PARALLEL and wrist_of(_parallel_urdf()).exact
+    assert not wrist_of(_parallel_urdf(tilt=0.01)).used  # the third axis 10 mrad off the second
+    near = wrist_of(_parallel_urdf(tilt=1e-5))
+    assert near.used and not near.exact
+    assert decoupled.geometry(load_robot(ROOT / "urdf" / "ur5.urdf"))[2].kind == decoupled.PARALLEL
+    for name in ("iiwa14", "planar2r"):  # 7 joints; 2 joints
         assert not decoupled.geometry(load_robot(ROOT / "urdf" / f"{name}.urdf"))[2].used
     with pytest.raises(TypeError, match="decouple"):
         PoseIK(puma, decouple=1)
 
 
 @pytest.mark.parametrize("backend", _backends())
-def test_solve_all_ends_with_the_decoupled_solutions(pose_ik_512, backend):
-    """On the PUMA (exact) the search refines at most the 16 decoupled seeds and returns every one of the 8 that lies
-    inside the limits; without the decoupling it returns none that the decoupling misses."""
-    robot, solver = pose_ik_512("puma560")
+@pytest.mark.parametrize("name", ["puma560", "ur5"])
+def test_solve_all_ends_with_the_decoupled_solutions(pose_ik_512, backend, name):
+    """On the PUMA and the UR5 (both exact) the search refines at most the 16 decoupled seeds and returns every one
+    that lies inside the limits; without the decoupling it returns none that the decoupling misses."""
+    robot, solver = pose_ik_512(name)
     solver.backend = backend
     theta, pose = _poses(robot, 40, seed=5)
     settings = solver.settings
@@ -239,3 +273,70 @@ def test_solve_all_ends_with_the_decoupled_solutions(pose_ik_512, backend):
         other = searched.theta[b][searched.converged[b]].numpy()
         for s in other:  # LM's answers lie within the tolerances: near a wrist singularity 1e-3 rad apart
             assert _gap(mine, s).min() < 1e-2
+
+
+@pytest.mark.parametrize("backend", _backends())
+def test_solve_all_keeps_every_decoupled_solution_of_continuous_joints(tmp_path, backend):
+    """Continuous joints (the Kinova Jaco's) are wrapped into their window: a decoupled seed that converges in 0
+    steps with a joint at, say, −3.3 rad is the solution at 2.98, not one outside the limits."""
+    path = tmp_path / "continuous.urdf"
+    path.write_text(_skew_urdf(kind="continuous", third="continuous"))
+    robot = load_robot(path)
+    assert decoupled.geometry(robot)[2].exact
+    solver = PoseIK(robot, prototypes=256, samples=2000, seed=0, backend=backend).fit()
+    theta, pose = _poses(robot, 30, seed=6)
+    found = solver.solve_all(pose, max_solutions=16)
+    for b in range(30):
+        mine = found.theta[b][found.converged[b]].numpy()
+        assert len(mine) == len(_seeds("torch", pose[b : b + 1], robot)[0])  # no limits: every seed is a solution
+        assert _gap(mine, theta[b].numpy()).min() < 1e-6
+        assert (np.abs(mine) <= math.pi).all()
+
+
+VENDOR = ROOT / "tests" / "data" / "vendor"
+
+
+def _eaik_solutions(robot, pose):
+    """EAIK's closed-form solutions of ``pose [4, 4]`` that are not least-squares approximations, each moved by 2π
+    into the limits where one representative lies inside (the others dropped)."""
+    eaik = pytest.importorskip("eaik.IK_Homogeneous")
+    origins, joint, axis, _ = robot.serial_chain_arrays()
+    frame, frames = np.eye(4), []
+    for step in range(len(joint)):
+        frame = frame @ origins[step]
+        if joint[step] >= 0:  # EAIK turns each joint about its frame's z axis
+            z = axis[joint[step]] / np.linalg.norm(axis[joint[step]])
+            x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+            x /= np.linalg.norm(x)
+            turn = np.eye(4)
+            turn[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+            frames.append(frame @ turn)
+    result = eaik.HomogeneousRobot(np.stack(frames + [frame])).IK(pose)
+    lo, hi = (t.numpy() for t in robot.joint_limits.unbind(-1))
+    out = []
+    for q, ls in zip(result.Q, result.is_LS):
+        rep = lo + np.mod(np.asarray(q) - lo, 2 * np.pi)
+        if not ls and (rep <= hi).all():
+            out.append(rep)
+    return out
+
+
+@pytest.mark.parametrize("backend", _backends())
+@pytest.mark.parametrize("name, end, intersecting", [("irb120", "tool0", True), ("lrmate200id", "tool0", False),
+                                                     ("j2s6s200", "j2s6s200_end_effector", True)])
+def test_vendor_arms_get_every_analytic_solution_within_the_limits(name, end, intersecting, backend):
+    """ABB, Fanuc and Kinova arms (trees, axes turning about −x, continuous joints, limits that exclude 0): on 25
+    poses ``solve_all`` returns each of EAIK's in-limit solutions, and nothing else, from the decoupling alone."""
+    robot = load_robot(VENDOR / f"{name}.urdf", end_link=end)
+    dec = decoupled.geometry(robot)[2]
+    assert dec.kind == decoupled.SPHERICAL and dec.exact and dec.intersecting == intersecting
+    solver = PoseIK(robot, prototypes=256, samples=2000, seed=0, backend=backend).fit()
+    theta, pose = _poses(robot, 25, seed=7)
+    found = solver.solve_all(pose, max_solutions=16)
+    assert (found.seeds[:, 0] <= decoupled.SEEDS).all()
+    for b in range(25):
+        mine = found.theta[b][found.converged[b]].numpy()
+        reference = _eaik_solutions(robot, pose[b].numpy())
+        assert len(mine) == len(reference), b
+        for q in reference:
+            assert _gap(mine, q).min() < 1e-5, b

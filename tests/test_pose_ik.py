@@ -345,10 +345,11 @@ def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
     """A generic pose of a 6R arm has an even number of solutions without limits (the real roots of a polynomial
     whose complex roots come in conjugate pairs); the UR5's limits (±2π) exclude none. An odd count is therefore
     not all of them: a failure streak ends a search only while the answers found are even in number. With a streak
-    of 1, every search that ends with an odd count ran to its last seed: it returns what the unbounded one does."""
+    of 1, every search that ends with an odd count ran to its last seed: it returns what the unbounded one does. The
+    decoupling is off: it solves the UR5 (three parallel axes) in closed form, with no search to end."""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 150, seed=64)
-    weak = dict(wrist_flips=False, twin_radius=0.0)  # without them more searches end short of all the answers
+    weak = dict(wrist_flips=False, twin_radius=0.0, decouple=False)  # more searches end short of all the answers
     every, short = _solve_all_with(solver, target, 16, dict(fail_streak=0, **weak), dict(fail_streak=1, **weak))
     count = short.converged.sum(-1)
     odd = count % 2 == 1
@@ -362,10 +363,12 @@ def test_solve_all_fail_streak_never_ends_on_an_odd_count(pose_ik_512):
 def test_solve_all_fail_streak_ends_a_barren_search(pose_ik_512):
     """A UR5 pose with 4 solutions (wrist centre beyond the reach of one elbow pair) whose nearest prototypes have 8:
     every later source's unmatched siblings fail. With ``fail_streak`` (8 here; 10 by default) the search stops after
-    that many failures in a row and keeps what it found; with 0 it tries every source."""
+    that many failures in a row and keeps what it found; with 0 it tries every source. (The decoupling, which solves
+    the UR5 in closed form, is off.)"""
     robot, solver = pose_ik_512("ur5")
     _, target = _random_poses(robot, 120, seed=62)
-    every, short = _solve_all_with(solver, target, 8, dict(fail_streak=0), dict(fail_streak=8))
+    every, short = _solve_all_with(solver, target, 8, dict(fail_streak=0, decouple=False),
+                                   dict(fail_streak=8, decouple=False))
     assert (short.seeds <= every.seeds).all()
     saved = every.seeds[:, 0] - short.seeds[:, 0]
     assert (saved > 0).sum() >= 10 and saved.sum() >= 100  # the barren searches end early (22 and 416 measured)

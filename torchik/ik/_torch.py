@@ -341,8 +341,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     slots = t.sibling.shape[1]
     twins = s.twin_radius > 0 and n > 0 and dof <= 6 and slots > 0  # a redundant arm has no isolated answers
     flips = s.wrist_flips and n > 0 and 3 <= dof <= 6 and slots > 0 and bool(b.angular[-3:].all())
-    links, order, wrist = decoupled.geometry(robot) if s.decouple else (None, None, decoupled.no_wrist())
-    lead = decoupled.SEEDS if wrist.used else 0
+    links, order, dec = decoupled.geometry(robot) if s.decouple else (None, None, decoupled.no_decoupling())
+    lead = decoupled.SEEDS if dec.used else 0
     total = lead + (n + (s.twin_radius > 0) + s.wrist_flips) * slots + s.all_seeds
     dev = goal.device
     theta = goal.new_zeros(bsz, total, dof)
@@ -358,10 +358,10 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
     first = lead + (slots if n else 0)  # the decoupled seeds and the first source's slots
     done = torch.zeros(bsz, dtype=torch.bool, device=dev)  # every solution found (the exact decoupling)
 
-    def refine_slot(m: int, run: Tensor, skip: bool = True) -> None:
+    def refine_slot(m: int, run: Tensor, skip: bool = True, capped: bool = True) -> None:
         start = theta[:, m]
         run = run & (kept < limit) & ~done
-        if cap:  # a partial target has a continuum of solutions, not branches
+        if cap and capped:  # a partial target has a continuum of solutions, not branches
             run = run & ((answers < cap) | partial)
         if s.fail_streak:  # an odd number of answers is not all of them
             run = run & ((failed < s.fail_streak) | (answers % 2 == 1))
@@ -384,13 +384,13 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         if m >= first:  # a later source's sibling or an ordinary seed, of a full-pose target
             failed[run] = torch.where(r.converged | partial[run], 0, failed[run] + 1)
 
-    if wrist.used:  # the wrist-centre decoupling's closed-form seeds, never skipped (two may lie close)
-        seed, use = decoupled.seeds(goal, links, order, wrist)
-        theta[:, :lead] = seed
+    if dec.used:  # the decoupling's closed-form seeds, never skipped (two may lie close)
+        seed, use = decoupled.seeds(goal, links, order, dec)
+        theta[:, :lead] = project(seed, free)  # wrapped: a joint at 0 steps stays as seeded
         use = use & ~partial[:, None] & reachable[:, None]
-        for j in range(lead):
-            refine_slot(j, use[:, j], skip=False)
-        if wrist.exact:  # every solution of a full pose: nothing else to search
+        for j in range(lead):  # no cap: the count of a table's siblings can fall short of the pose's answers
+            refine_slot(j, use[:, j], skip=False, capped=False)
+        if dec.exact:  # every solution of a full pose: nothing else to search
             done = ~partial
     for ci in range(n):
         k = c.by_distance[:, ci]
@@ -426,7 +426,7 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         seed[..., -2] = -seed[..., -2]
         seed[..., -1] += math.pi
         width = seed.shape[1]
-        theta[:, m0 : m0 + width] = seed
+        theta[:, m0 : m0 + width] = project(seed, free)  # a + π may lie past a continuous joint's window
         use = has & ~partial[:, None] & reachable[:, None]
         for j in range(width):
             refine_slot(m0 + j, use[:, j])

@@ -92,7 +92,7 @@ class CompiledRecord(NamedTuple):
     params: object  # _compiled.Params
     entry: list  # [the serial solve kernel's compiled entry point for these tables], see _compiled.solve
     radius2: float  # squared domain radius of full-pose targets
-    wrist: object  # torchik.ik.decoupled.Wrist
+    decoupling: object  # torchik.ik.decoupled.Decoupling
 
 
 def compiled_record(robot: Robot, t: _torch.Tables, settings: IKSettings, radius2: float) -> CompiledRecord:
@@ -110,7 +110,7 @@ def compiled_record(robot: Robot, t: _torch.Tables, settings: IKSettings, radius
     )
     arm, params = compiled_arm(robot, settings)
     params = params._replace(branches=tables.branch_count(t.sibling_ok, settings))
-    return CompiledRecord(records, arm, params, [None], radius2, decoupled.robot_wrist(robot, arm.links, arm.angular))
+    return CompiledRecord(records, arm, params, [None], radius2, decoupled.robot_decoupling(robot, arm.links, arm.angular))
 
 
 def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
@@ -268,7 +268,7 @@ def solve_all_full(ik, target: Tensor, slots: int) -> IKSolution:
     rec = ik._record()
     masks, partials = ik._caches.masks(n)
     theta, ok, steps, pe, re, used, _, d2 = c.solve_all(g, masks, partials, *rec[:3], ik.settings.skip_radius,
-                                                        ik.settings.separation, slots, rec.wrist)
+                                                        ik.settings.separation, slots, rec.decoupling)
     theta, ok, steps, pe, re = pad_slots(slots, *map(torch.from_numpy, (theta, ok, steps, pe, re)))
     inside = np.repeat((d2 <= rec.radius2)[:, None], slots, 1)
     t = torch.from_numpy
@@ -339,7 +339,7 @@ def candidates(ik, goal: Tensor, mask: Tensor, partial: Tensor, limit: int, stre
         g = np.ascontiguousarray(goal.cpu().numpy(), dtype=np.float64)
         mk = np.ascontiguousarray(mask.cpu().numpy(), dtype=np.float64)
         out = c.solve_all(g, mk, partial.cpu().numpy(), records, arm, params if streak else params._replace(fail_streak=0),
-                          s.skip_radius, s.separation, limit, rec.wrist)
+                          s.skip_radius, s.separation, limit, rec.decoupling)
         return tuple(torch.from_numpy(a) for a in out)
     t, b = ik._torch_tables(goal.dtype, goal.device)
     cap = tables.branch_count(t.sibling_ok, s)

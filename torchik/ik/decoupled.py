@@ -13,8 +13,9 @@ puts it at ``T · tool``.
   * Skew first two axes: for a given ``q2`` each of the two is linear in ``(cos q1, sin q1)``. That 2×2 system gives
     ``(cos q1, sin q1)``, and ``g(q2) = nc² + ns² − det²`` (``|(cos q1, sin q1)|² − 1`` cleared of the determinant,
     a trigonometric polynomial of degree 4 in ``q2``) vanishes at every solution. Its roots are bracketed on
-    :data:`GRID` points and refined by the Illinois rule. A local minimum of ``|g|`` with no sign change beside it
-    is checked for two roots between the same grid points (a target beside a fold).
+    :data:`GRID` points and refined by the Illinois rule. A cell whose ends have ``g`` of one sign but ``g'`` of
+    opposite signs, turning towards zero, holds two roots where ``g`` changes sign at the extremum (a target beside a
+    fold).
   * First two axes that meet (the PUMA): with ``P`` their common point the distance fixes ``q2`` (one sinusoid) and
     the height then ``q1`` (another).
   * Then ``q0`` turns the point onto ``c'``.
@@ -36,8 +37,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["EXACT_TOL", "GRID", "ILLINOIS_STEPS", "NEAR_TOL", "ROOTS", "ROOT_TOL", "SEEDS", "TANGENT_STEPS", "Wrist",
-           "chain_links", "geometry", "no_wrist", "robot_wrist", "seeds", "spherical_wrist"]
+__all__ = ["EXACT_TOL", "GRID", "ILLINOIS_STEPS", "NEAR_TOL", "PARALLEL", "ROOTS", "ROOT_TOL", "SEEDS", "SPHERICAL",
+           "Decoupling", "chain_links", "decoupling", "geometry", "no_decoupling", "robot_decoupling",
+           "seeds"]
 
 GRID = 64
 """Points of ``g(q2)`` over one turn on which its roots are bracketed."""
@@ -49,9 +51,6 @@ ILLINOIS_STEPS = 40
 """The most Illinois steps per bracketed root (each stops once its bracket is below :data:`ROOT_TOL`)."""
 ROOT_TOL = 1e-13
 """Bracket width (rad) at which a root of ``g`` is taken."""
-TANGENT_STEPS = 30
-"""Golden-section steps that find the extremum of ``g`` near a local minimum of ``|g|`` (two roots may lie
-between grid points there: a target near a fold)."""
 EXACT_TOL = 1e-9
 """The last three axes meet in a point when each lies within this many reaches of it: the decoupling is exact and
 ``solve_all`` ends with it."""
@@ -59,20 +58,30 @@ NEAR_TOL = 1e-3
 """Within this many reaches the decoupled seeds come first and the rest of the search follows."""
 
 
-class Wrist(NamedTuple):
-    """The decoupling's geometry (:func:`spherical_wrist`): ``used`` says whether it applies."""
-
-    used: bool
-    exact: bool  # the axes meet within EXACT_TOL reaches: solve_all ends with the decoupling
-    intersecting: bool  # the first two axes meet (within EXACT_TOL reaches), in the point at height `shift` of the first
-    shift: float  # the height along the first axis (its joint's frame) of the point distances are taken from
-    centre: np.ndarray  # [3]: the wrist centre in the fourth joint's frame (before its motion), on its axis
-    tool: np.ndarray  # [3]: the same point in the tool frame
+SPHERICAL, PARALLEL = 1, 2
+"""The decoupled families: the last three axes meet in a point; the second, third and fourth axes are parallel."""
 
 
-def no_wrist() -> Wrist:
+class Decoupling(NamedTuple):
+    """The decoupling's geometry (:func:`decoupling`): ``kind`` 0 where it does not apply."""
+
+    kind: int  # 0, SPHERICAL or PARALLEL
+    exact: bool  # the axes meet (are parallel) within EXACT_TOL: solve_all ends with the decoupling
+    intersecting: bool  # SPHERICAL: the first two axes meet, in the point at height `shift` of the first
+    shift: float  # SPHERICAL: the height along the first axis (its joint's frame) of the point distances are taken from
+    centre: np.ndarray  # [3] SPHERICAL: the wrist centre in the fourth joint's frame (before its motion), on its axis
+    tool: np.ndarray  # [3] SPHERICAL: the same point in the tool frame
+    rho: np.ndarray  # [3] PARALLEL: the parallel axes' direction in the fifth joint's frame, (R2 R3 R4)ᵀ e_z
+    height: float  # PARALLEL: the fifth joint's origin's height along them, plus k1 · t1 (see _parallel_rows)
+
+    @property
+    def used(self) -> bool:
+        return self.kind != 0
+
+
+def no_decoupling() -> Decoupling:
     """The record of an arm the decoupling does not apply to."""
-    return Wrist(False, False, False, 0.0, np.zeros(3), np.zeros(3))
+    return Decoupling(0, False, False, 0.0, np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
 
 
 def _z_frame(k: np.ndarray) -> np.ndarray:
@@ -121,15 +130,14 @@ def _homogeneous(link: np.ndarray) -> np.ndarray:
     return out
 
 
-def spherical_wrist(links: np.ndarray, angular: np.ndarray, length: float) -> Wrist:
-    """The decoupling's geometry of a chain (:func:`chain_links`), or :func:`no_wrist` where it does not apply.
+def _spherical(links: np.ndarray, length: float) -> Decoupling:
+    """The decoupling of a chain (:func:`chain_links`) of six angular joints by its wrist centre, or
+    :func:`no_decoupling`.
 
-    It applies to six angular joints whose last three axes meet within :data:`NEAR_TOL` reaches ``length`` of one
+    It applies where the last three axes meet within :data:`NEAR_TOL` reaches ``length`` of one
     point (the least-squares point of the three lines), whose first two axes are not parallel (the distances from the
     first axis would then not fix the second joint; that case is not decoupled) and whose fifth axis is not parallel
     to the fourth. The first two axes meet when they pass within :data:`EXACT_TOL` reaches of each other."""
-    if links.shape[0] != 7 or not bool(np.all(angular)):
-        return no_wrist()
     r4, t4 = links[4][:, :3], links[4][:, 3]
     r5, t5 = links[5][:, :3], links[5][:, 3]
     points = [np.zeros(3), t4, t4 + r4 @ t5]
@@ -141,7 +149,7 @@ def spherical_wrist(links: np.ndarray, angular: np.ndarray, length: float) -> Wr
         gram += proj
         rhs += proj @ p
     if np.linalg.cond(gram) > 1e8:  # parallel wrist axes: no single point
-        return no_wrist()
+        return no_decoupling()
     centre = np.linalg.solve(gram, rhs)
     off = max(float(np.linalg.norm((np.eye(3) - np.outer(d, d)) @ (centre - p))) for p, d in zip(points, dirs))
     wrist_ok = math.hypot(r4[2, 0] * r5[0, 2] + r4[2, 1] * r5[1, 2], r4[2, 1] * r5[0, 2] - r4[2, 0] * r5[1, 2]) > 1e-9
@@ -149,7 +157,7 @@ def spherical_wrist(links: np.ndarray, angular: np.ndarray, length: float) -> Wr
     t1, d1 = links[1][:, 3], links[1][:, 2]
     normal = np.cross([0.0, 0.0, 1.0], d1)
     if off > NEAR_TOL * length or np.linalg.norm(normal) < 1e-9 or not wrist_ok:
-        return no_wrist()
+        return no_decoupling()
     gap = abs(float(t1 @ normal)) / float(np.linalg.norm(normal))  # the distance between the first two axes
     intersecting = gap <= EXACT_TOL * length
     shift = 0.0
@@ -158,23 +166,49 @@ def spherical_wrist(links: np.ndarray, angular: np.ndarray, length: float) -> Wr
         shift = float(shift)
     tail = _homogeneous(links[4]) @ _homogeneous(links[5]) @ _homogeneous(links[6])  # q3 = q4 = q5 = 0
     tool = np.linalg.solve(tail, np.append(centre, 1.0))[:3]
-    return Wrist(True, off <= EXACT_TOL * length, intersecting, shift, centre, tool)
+    return Decoupling(SPHERICAL, off <= EXACT_TOL * length, intersecting, shift, centre, tool, np.zeros(3), 0.0)
 
 
-def robot_wrist(robot, links: np.ndarray | None = None, angular: np.ndarray | None = None) -> Wrist:
-    """:func:`spherical_wrist` of ``robot``'s chain (``links``: its :func:`chain_links`, computed when None; none for a
+def _parallel(links: np.ndarray) -> Decoupling:
+    """The decoupling of a chain of six angular joints whose second, third and fourth axes are parallel (the UR
+    family), or :func:`no_decoupling`: within :data:`NEAR_TOL` rad, exact within :data:`EXACT_TOL`. The first axis
+    must not be parallel to them."""
+    r1, r2, r3, r4 = (links[i][:, :3] for i in range(1, 5))
+    t1, t2, t3, t4 = (links[i][:, 3] for i in range(1, 5))
+    tilt = max(math.hypot(r[0, 2], r[1, 2]) for r in (r2, r3))  # R e_z = ±e_z when parallel
+    k1 = r1[:, 2]
+    if tilt > NEAR_TOL or math.hypot(k1[0], k1[1]) < 1e-9 or np.linalg.norm(t3) < 1e-9:
+        return no_decoupling()
+    rho = (r2 @ r3 @ r4)[2].copy()
+    height = float((t2 + r2 @ (t3 + r3 @ t4))[2] + k1 @ t1)
+    return Decoupling(PARALLEL, tilt <= EXACT_TOL, False, 0.0, np.zeros(3), np.zeros(3), rho, height)
+
+
+def decoupling(links: np.ndarray, angular: np.ndarray, length: float) -> Decoupling:
+    """The decoupling of a chain (:func:`chain_links`; ``length`` its reach), or :func:`no_decoupling`: six angular
+    joints, whose last three axes meet in a point (:func:`_spherical`) or whose second, third and fourth axes are
+    parallel (:func:`_parallel`), the first that applies (an exact one before a near one)."""
+    if links.shape[0] != 7 or not bool(np.all(angular)):
+        return no_decoupling()
+    found = [d for d in (_spherical(links, length), _parallel(links)) if d.used]
+    found.sort(key=lambda d: not d.exact)
+    return found[0] if found else no_decoupling()
+
+
+def robot_decoupling(robot, links: np.ndarray | None = None, angular: np.ndarray | None = None) -> Decoupling:
+    """:func:`decoupling` of ``robot``'s chain (``links``: its :func:`chain_links`, computed when None; none for a
     chain that :meth:`torchik.robots.Robot.serial_chain_arrays` cannot export)."""
     if not robot.exports_serial_chain or robot.dof != 6:
-        return no_wrist()
+        return no_decoupling()
     if links is None:
         links = chain_links(*robot.serial_chain_arrays()[:3])[0]
     if angular is None:
         angular = np.array([t in ("revolute", "continuous") for t in robot.joint_types])
-    return spherical_wrist(links, angular, float(robot.reach))
+    return decoupling(links, angular, float(robot.reach))
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# The torch backend's seeds (the compiled kernels compute the same in torchik.ik._compiled.wrist)
+# The torch backend's seeds (torchik.ik._compiled.decoupled computes the same, in the same order)
 
 
 def _rz(q: Tensor) -> Tensor:
@@ -183,38 +217,60 @@ def _rz(q: Tensor) -> Tensor:
     return torch.stack([torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)], -2)
 
 
-class _Problem(NamedTuple):
-    v: Tensor  # [3]: the centre in the third joint's frame (after its motion)
-    r2: Tensor  # [3, 3]
-    t2: Tensor  # [3]
-    k: Tensor  # [3]: R1ᵀ e_z
-    m: Tensor  # [3]: R1ᵀ t1
-    c1: Tensor  # [B]: c'_z − t1_z
-    c2: Tensor  # [B]: (|c'|² − |t1|²) / 2
-
-
-def _g(q: Tensor, p: _Problem) -> tuple[Tensor, ...]:
-    """``g(q2)`` at ``q [B, N]`` and what follows from it: ``(g, nc, ns, det, w [B, N, 3])``."""
+def _parts(q: Tensor, coef: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """The seven coefficients at ``q [B, N]`` (``coef [B, 7, 5]``: 1, cos q, sin q, cos 2q, sin 2q parts) and their
+    derivatives."""
     c, s = torch.cos(q), torch.sin(q)
-    v = p.v
-    local = torch.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2].expand_as(q)], -1)
-    w = p.t2 + local @ p.r2.T
-    k, m = p.k, p.m
-    a = k[0] * w[..., 0] + k[1] * w[..., 1]
-    b = k[1] * w[..., 0] - k[0] * w[..., 1]
-    cc = p.c1[:, None] - k[2] * w[..., 2]
-    d = m[0] * w[..., 0] + m[1] * w[..., 1]
-    e = m[1] * w[..., 0] - m[0] * w[..., 1]
-    f = p.c2[:, None] - 0.5 * (w * w).sum(-1) - m[2] * w[..., 2]
+    c2, s2 = c * c - s * s, 2.0 * s * c
+    col = [coef[:, :, j, None] for j in range(5)]
+    v = [col[0][:, i] + col[1][:, i] * c + col[2][:, i] * s + col[3][:, i] * c2 + col[4][:, i] * s2 for i in range(7)]
+    dv = [col[2][:, i] * c - col[1][:, i] * s + 2.0 * (col[4][:, i] * c2 - col[3][:, i] * s2) for i in range(7)]
+    return v, dv
+
+
+def _g(q: Tensor, coef: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``g(q) = nc² + ns² − det² r²`` of the 2×2 system at ``q [B, N]``: ``(g, nc, ns, det)``
+    (:func:`torchik.ik._compiled.decoupled._g`)."""
+    (a, b, cc, d, e, f, r2), _ = _parts(q, coef)
     det = a * e - b * d
     nc = cc * e - b * f
     ns = a * f - cc * d
-    return nc * nc + ns * ns - det * det, nc, ns, det, w
+    return nc * nc + ns * ns - det * det * r2, nc, ns, det
 
 
-def _illinois(lo: Tensor, hi: Tensor, glo: Tensor, ghi: Tensor, p: _Problem) -> Tensor:
-    """A root of ``g`` in each bracket ``lo < hi`` (``g(lo)``, ``g(hi)`` of opposite signs): the Illinois rule (regula
-    falsi, the end kept twice in a row with its value halved), the last point evaluated."""
+def _slope(q: Tensor, coef: Tensor) -> Tensor:
+    """``g'(q)`` (:func:`_g`)."""
+    (a, b, cc, d, e, f, r2), (da, db, dcc, dd, de, df, dr2) = _parts(q, coef)
+    det, nc, ns = a * e - b * d, cc * e - b * f, a * f - cc * d
+    ddet = da * e + a * de - db * d - b * dd
+    dnc = dcc * e + cc * de - db * f - b * df
+    dns = da * f + a * df - dcc * d - cc * dd
+    return 2.0 * (nc * dnc + ns * dns - det * ddet * r2) - det * det * dr2
+
+
+def _quarters(like: Tensor) -> Tensor:
+    """``[0, π/2, π]`` in ``like``'s dtype and device."""
+    return torch.tensor([0.0, 0.5 * math.pi, math.pi], dtype=like.dtype, device=like.device)
+
+
+def _affine(row: Tensor) -> Tensor:
+    """The 1, cos, sin parts ``[B, K, 3]`` of functions affine in ``(cos q, sin q)`` from their values ``[B, 3, K]`` at
+    q = 0, π/2, π."""
+    mid = 0.5 * (row[:, 0] + row[:, 2])
+    return torch.stack([mid, 0.5 * (row[:, 0] - row[:, 2]), row[:, 1] - mid], -1)
+
+
+def _fit(row: Tensor) -> Tensor:
+    """``coef [B, 7, 5]``: rows 0-5 affine from their values ``[B, 3, >= 6]`` at q = 0, π/2, π; row 6 (r²) 1."""
+    coef = row.new_zeros(row.shape[0], 7, 5)
+    coef[:, :6, :3] = _affine(row[..., :6])
+    coef[:, 6, 0] = 1.0
+    return coef
+
+
+def _illinois(lo: Tensor, hi: Tensor, glo: Tensor, ghi: Tensor, coef: Tensor, slope: bool = False) -> Tensor:
+    """A root of ``g`` (``g'`` where ``slope``) in each bracket ``lo < hi`` (its values there of opposite signs): the
+    Illinois rule (regula falsi, the end kept twice in a row with its value halved), the last point evaluated."""
     side = torch.zeros_like(lo)
     x = 0.5 * (lo + hi)
     live = torch.ones_like(lo, dtype=torch.bool)
@@ -225,7 +281,7 @@ def _illinois(lo: Tensor, hi: Tensor, glo: Tensor, ghi: Tensor, p: _Problem) -> 
         nx = (lo * ghi - hi * glo) / torch.where(live, ghi - glo, 1.0)
         nx = torch.where((nx > lo) & (nx < hi), nx, 0.5 * (lo + hi))
         x = torch.where(live, nx, x)
-        gx = _g(x, p)[0]
+        gx = _slope(x, coef) if slope else _g(x, coef)[0]
         zero = live & (gx == 0)
         right = live & ~zero & (gx * ghi > 0)  # the root lies in [lo, x]: x replaces hi
         left = live & ~zero & ~right  # in [x, hi]: x replaces lo
@@ -238,14 +294,14 @@ def _illinois(lo: Tensor, hi: Tensor, glo: Tensor, ghi: Tensor, p: _Problem) -> 
     return x
 
 
-def _sinusoid(a: Tensor, b: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The solutions of ``a cos x + b sin x = c``: ``(φ + acos, φ − acos, whether there are any)`` (a tangency within
-    1e-9 as a double root; :func:`torchik.ik._compiled.wrist._sinusoid`)."""
+def _sinusoid(a: Tensor, b: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """The solutions of ``a cos x + b sin x = c``: ``([..., 2] (φ + acos, φ − acos), whether there are any)`` (a
+    tangency within 1e-9 as a double root; :func:`torchik.ik._compiled.decoupled._sinusoid`)."""
     rho = torch.hypot(a, b)
     x = c / torch.where(rho > 0, rho, 1.0)
     ok = (rho > 0) & (x.abs() <= 1.0 + 1e-9)
     phi, spread = torch.atan2(b, a), torch.acos(x.clamp(-1.0, 1.0))
-    return phi + spread, phi - spread, ok
+    return torch.stack([phi + spread, phi - spread], -1), ok
 
 
 def _front(valid: Tensor, width: int, *fields: Tensor) -> tuple[Tensor, ...]:
@@ -262,123 +318,157 @@ def _front(valid: Tensor, width: int, *fields: Tensor) -> tuple[Tensor, ...]:
     return tuple(out)
 
 
-def _golden(lo: Tensor, hi: Tensor, sign: Tensor, p: _Problem) -> tuple[Tensor, Tensor]:
-    """The minimum of ``sign · g`` on each ``[lo, hi]`` by golden sections: ``(q, g(q))``."""
-    golden = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    x1, x2 = b - golden * (b - a), a + golden * (b - a)
-    f1, f2 = sign * _g(x1, p)[0], sign * _g(x2, p)[0]
-    for _ in range(TANGENT_STEPS):
-        left = f1 < f2
-        a, b = torch.where(left, a, x1), torch.where(left, x2, b)
-        x1, x2, f1, f2 = torch.where(left, b - golden * (b - a), x2), torch.where(left, x1, a + golden * (b - a)), \
-            torch.where(left, 0.0, f2), torch.where(left, f1, 0.0)
-        new = sign * _g(torch.where(left, x1, x2), p)[0]
-        f1, f2 = torch.where(left, new, f1), torch.where(left, f2, new)
-    x = 0.5 * (a + b)
-    return x, _g(x, p)[0]
-
-
-def _skew(p: _Problem, bsz: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The positions of skew first two axes (:func:`torchik.ik._compiled.wrist._skew`): ``(valid, q2, q1)``,
-    ``[B, ROOTS]`` each, in increasing ``q2``."""
-    dt, dev = p.c1.dtype, p.c1.device
+def _roots(coef: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The roots of ``g`` (:func:`torchik.ik._compiled.decoupled._roots`): ``(valid, q, p)``, ``[B, ROOTS]`` each,
+    in increasing ``q``, with ``p = atan2(ns / det, nc / det)``."""
+    bsz, dt, dev = coef.shape[0], coef.dtype, coef.device
     step = 2.0 * math.pi / GRID
     qs = -math.pi + torch.arange(GRID + 1, dtype=dt, device=dev) * step
-    grid = _g(qs.expand(bsz, -1), p)[0]
-    ga, gb = grid[:, :-1], grid[:, 1:]
-    before = torch.cat([grid[:, GRID - 1 : GRID], grid[:, : GRID - 1]], 1)
+    grid, slopes = _g(qs.expand(bsz, -1), coef)[0], _slope(qs.expand(bsz, -1), coef)
+    ga, gb, sa, sb = grid[:, :-1], grid[:, 1:], slopes[:, :-1], slopes[:, 1:]
     lo, hi = qs[:-1].expand(bsz, -1), qs[1:].expand(bsz, -1)
     zero = ga == 0
     change = ~zero & (ga * gb < 0)
-    tangent = ~zero & ~change & (ga.abs() < before.abs()) & (ga.abs() < gb.abs()) & (before * ga > 0)
-    sign = torch.where(ga > 0, 1.0, -1.0).to(dt)
-    q, gq = _golden(lo - step, hi, sign, p)
-    pair = tangent & (sign * gq < 0)
+    turn = ~zero & ~change & (sa * sb < 0) & (sa * ga < 0)  # g turns towards zero inside the cell
+    q = _illinois(lo, torch.where(turn, hi, lo), sa, sb, coef, slope=True)  # the extremum
+    gq = _g(q, coef)[0]
+    pair = turn & (gq * ga < 0)
     # two root slots per cell: the cell's root (or the first of a pair), the second of a pair
-    b_lo = torch.stack([torch.where(pair, lo - step, lo), q], -1)
+    b_lo = torch.stack([lo, q], -1)
     b_hi = torch.stack([torch.where(pair, q, torch.where(zero, lo, hi)), hi], -1)
-    b_glo = torch.stack([torch.where(pair, before, ga), gq], -1)
+    b_glo = torch.stack([ga, gq], -1)
     b_ghi = torch.stack([torch.where(pair, gq, gb), gb], -1)
     valid = torch.stack([zero | change | pair, pair], -1)
-    valid, b_lo, b_hi, b_glo, b_ghi = _front(valid.reshape(bsz, -1), ROOTS, *(x.reshape(bsz, -1) for x in
-                                                                         (b_lo, b_hi, b_glo, b_ghi)))
+    valid, b_lo, b_hi, b_glo, b_ghi = _front(valid.reshape(bsz, -1), ROOTS,
+                                             *(x.reshape(bsz, -1) for x in (b_lo, b_hi, b_glo, b_ghi)))
     b_hi = torch.where(valid, b_hi, b_lo)
-    root = _illinois(b_lo, b_hi, b_glo, b_ghi, p)
-    _, nc, ns, det, _ = _g(root, p)
+    root = _illinois(b_lo, b_hi, b_glo, b_ghi, coef)
+    _, nc, ns, det = _g(root, coef)
     valid = valid & (det != 0)
     safe = torch.where(det != 0, det, 1.0)
     return _front(valid, ROOTS, root, torch.atan2(ns / safe, nc / safe))
 
 
-def _meeting(p: _Problem, bsz: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The positions of first two axes that meet (:func:`torchik.ik._compiled.wrist._meeting`): ``(valid, q2, q1)``,
-    ``[B, ROOTS]`` each."""
-    dt, dev = p.c1.dtype, p.c1.device
-    at = torch.tensor([0.0, 0.5 * math.pi, math.pi], dtype=dt, device=dev).expand(bsz, -1)
-    w = _g(at, p)[4]
-    f = p.c2[:, None] - 0.5 * (w * w).sum(-1) - p.m[2] * w[..., 2]
-    mid = 0.5 * (f[:, 0] + f[:, 2])
-    up, down, ok2 = _sinusoid(0.5 * (f[:, 0] - f[:, 2]), f[:, 1] - mid, -mid)
-    q2 = torch.stack([up, down], -1)  # [B, 2]
-    w = _g(q2, p)[4]
-    k = p.k
-    a = k[0] * w[..., 0] + k[1] * w[..., 1]
-    b = k[1] * w[..., 0] - k[0] * w[..., 1]
-    up1, down1, ok1 = _sinusoid(a, b, p.c1[:, None] - k[2] * w[..., 2])
-    q1 = torch.stack([up1, down1], -1)  # [B, 2, 2]
-    valid = (ok2[:, None] & ok1)[..., None].expand(-1, -1, 2)
-    q2 = q2[..., None].expand(-1, -1, 2)
-    return _front(valid.reshape(bsz, -1), ROOTS, q2.reshape(bsz, -1), q1.reshape(bsz, -1))
+def _vec(m: Tensor, x: Tensor) -> Tensor:
+    """``m x`` for ``m [..., 3, 3]``, ``x [..., 3]``."""
+    return (m @ x[..., None])[..., 0]
 
 
-def seeds(goal: Tensor, links: np.ndarray, order: np.ndarray, wrist: Wrist) -> tuple[Tensor, Tensor]:
-    """The decoupled seeds of full poses ``goal [B, 4, 4]`` (:func:`torchik.ik._compiled.wrist.decoupled`, the same
-    order): ``(seeds [B, SEEDS, 6] by joint, ok [B, SEEDS])``, for each position in increasing ``q2`` the wrist with
-    ``q4 = φ + acos`` then ``φ − acos``."""
-    dt, dev = goal.dtype, goal.device
-    bsz = goal.shape[0]
-    lk = torch.as_tensor(links, dtype=dt, device=dev)
-    rr, tt = lk[:, :, :3], lk[:, :, 3]
-    centre = torch.as_tensor(wrist.centre, dtype=dt, device=dev)
-    tool = torch.as_tensor(wrist.tool, dtype=dt, device=dev)
-    cstar = (goal[:, :3, :3] @ tool[:, None])[..., 0] + goal[:, :3, 3]
-    cp = (cstar - tt[0]) @ rr[0]  # R0ᵀ (c − t0)
-    shift = torch.tensor([0.0, 0.0, wrist.shift], dtype=dt, device=dev)
+def _spherical_seeds(goal: Tensor, rr: Tensor, tt: Tensor, dec: Decoupling) -> tuple[Tensor, Tensor]:
+    """``(theta [B, 2 ROOTS, 6] in chain order, valid)`` of :func:`torchik.ik._compiled.decoupled._spherical`."""
+    bsz, dt, dev = goal.shape[0], goal.dtype, goal.device
+    centre = torch.as_tensor(dec.centre, dtype=dt, device=dev)
+    tool = torch.as_tensor(dec.tool, dtype=dt, device=dev)
+    shift = torch.tensor([0.0, 0.0, dec.shift], dtype=dt, device=dev)
+    cp = (_vec(goal[:, :3, :3], tool) + goal[:, :3, 3] - tt[0]) @ rr[0] - shift  # R0ᵀ (c − t0) − P
     m = (tt[1] - shift) @ rr[1]  # R1ᵀ (t1 − P)
-    cp = cp - shift
-    c1 = cp[:, 2] - tt[1, 2] + wrist.shift
+    k = rr[1][2]
+    v = _vec(rr[3], centre) + tt[3]
+    c1 = cp[:, 2] - tt[1, 2] + dec.shift
     c2 = 0.5 * ((cp * cp).sum(-1) - (m * m).sum())
-    p = _Problem(rr[3] @ centre + tt[3], rr[2], tt[2], rr[1][2].clone(), m, c1, c2)
-    valid, q2, q1 = (_meeting if wrist.intersecting else _skew)(p, bsz)
-    w = _g(q2, p)[4]
-    rw = (_rz(q1) @ w[..., None])[..., 0]
-    u = tt[1] + rw @ rr[1].T
+
+    def w_of(q):  # w(q2) = t2 + R2 Rz(q2) v
+        return tt[2] + _vec(rr[2], _vec(_rz(q), v))
+
+    def rows(q):  # the equations in u = conj(W e^{i q1}), then w_z and |w|² [B, N, 8]
+        w = w_of(q.expand(bsz, -1) if q.ndim == 1 else q)
+        one = torch.ones_like(w[..., 0])
+        ww = (w * w).sum(-1)
+        return torch.stack([k[0] * one, -k[1] * one, c1[:, None] - k[2] * w[..., 2], m[0] * one, -m[1] * one,
+                            c2[:, None] - 0.5 * ww - m[2] * w[..., 2], w[..., 2], ww], -1)
+
+    if dec.intersecting:  # the distance from P fixes q2 (a sinusoid), the height then q1
+        f = rows(_quarters(goal))[..., 5]
+        mid = 0.5 * (f[:, 0] + f[:, 2])
+        q2, ok2 = _sinusoid(0.5 * (f[:, 0] - f[:, 2]), f[:, 1] - mid, -mid)  # [B, 2]
+        w = w_of(q2)
+        q1, ok1 = _sinusoid(k[0] * w[..., 0] + k[1] * w[..., 1], k[1] * w[..., 0] - k[0] * w[..., 1],
+                            c1[:, None] - k[2] * w[..., 2])  # [B, 2, 2]
+        valid = (ok2[:, None] & ok1)[..., None].expand(-1, -1, 2).reshape(bsz, -1)
+        valid, q2, q1 = _front(valid, ROOTS, q2[..., None].expand(-1, -1, 2).reshape(bsz, -1), q1.reshape(bsz, -1))
+    else:  # |u|² = |W|² = |w|² − w_z²: degree 2 in q2
+        row = rows(_quarters(goal))
+        coef = _fit(row)
+        z0, zc, zs = _affine(row[..., 6:7])[:, 0].unbind(-1)
+        n0, nc, ns = _affine(row[..., 7:8])[:, 0].unbind(-1)
+        coef[:, 6] = torch.stack([n0 - z0 * z0 - 0.5 * (zc * zc + zs * zs), nc - 2.0 * z0 * zc, ns - 2.0 * z0 * zs,
+                                  -0.5 * (zc * zc - zs * zs), -zc * zs], -1)
+        valid, q2, arg_u = _roots(coef)
+        w = w_of(q2)
+        q1 = -arg_u - torch.atan2(w[..., 1], w[..., 0])  # e^{i q1} = conj(u) / W
+    w = w_of(q2)
+    u = tt[1] + _vec(rr[1], _vec(_rz(q1), w))
     q0 = torch.atan2(cp[:, 1], cp[:, 0])[:, None] - torch.atan2(u[..., 1], u[..., 0])
     rot = rr[0] @ _rz(q0) @ rr[1] @ _rz(q1) @ rr[2] @ _rz(q2) @ rr[3]  # [B, R, 3, 3]
     mm = rot.transpose(-1, -2) @ goal[:, None, :3, :3] @ rr[6].T
     r4, r5 = rr[4], rr[5]
     ux, uy, uz = r5[0, 2], r5[1, 2], r5[2, 2]
-    alpha = r4[2, 0] * ux + r4[2, 1] * uy
-    beta = r4[2, 1] * ux - r4[2, 0] * uy
-    up, down, okw = _sinusoid(alpha.expand_as(q0), beta.expand_as(q0), mm[..., 2, 2] - r4[2, 2] * uz)
-    q4 = torch.stack([up, down], -1)  # [B, R, 2]
+    alpha = (r4[2, 0] * ux + r4[2, 1] * uy).expand_as(q0)
+    beta = (r4[2, 1] * ux - r4[2, 0] * uy).expand_as(q0)
+    q4, okw = _sinusoid(alpha, beta, mm[..., 2, 2] - r4[2, 2] * uz)  # [B, R, 2]
     y = (r4 @ _rz(q4) @ r5[:, 2:3])[..., 0]
     q3 = torch.atan2(mm[..., 1, 2], mm[..., 0, 2])[..., None] - torch.atan2(y[..., 1], y[..., 0])
-    tmp = _rz(q3) @ r4 @ _rz(q4) @ r5
-    n = tmp.transpose(-1, -2) @ mm[:, :, None]
+    n = (_rz(q3) @ r4 @ _rz(q4) @ r5).transpose(-1, -2) @ mm[:, :, None]
     q5 = torch.atan2(n[..., 1, 0], n[..., 0, 0])
-    chain = torch.stack([x.expand_as(q4) for x in (q0[..., None], q1[..., None], q2[..., None])] + [q3, q4, q5], -1)
+    theta = torch.stack([x[..., None].expand_as(q4) for x in (q0, q1, q2)] + [q3, q4, q5], -1)
+    return theta.reshape(bsz, -1, 6), (valid & okw)[..., None].expand(-1, -1, 2).reshape(bsz, -1)
+
+
+def _parallel_seeds(goal: Tensor, rr: Tensor, tt: Tensor, dec: Decoupling) -> tuple[Tensor, Tensor]:
+    """``(theta [B, 2 ROOTS, 6] in chain order, valid)`` of :func:`torchik.ik._compiled.decoupled._parallel`."""
+    bsz, dt, dev = goal.shape[0], goal.dtype, goal.device
+    rho = torch.as_tensor(dec.rho, dtype=dt, device=dev)
+    qm = rr[0].T @ goal[:, :3, :3] @ rr[6].T  # Q = R0ᵀ R R6ᵀ [B, 3, 3]
+    base = (goal[:, :3, 3] - tt[0]) @ rr[0]
+    g5 = -(tt[5] @ rr[5])  # −R5ᵀ t5
+    r5z, k1 = rr[5][2], rr[1][:, 2]
+
+    def yz(q):  # y(q5), z(q5) [B, N, 3]
+        rz = _rz(-q)
+        y = _vec(qm[:, None], _vec(rz, r5z))
+        z = base[:, None] + _vec(qm[:, None], _vec(rz, g5) - tt[6])
+        return y, z
+
+    def rows(q):
+        y, z = yz(q.expand(bsz, -1) if q.ndim == 1 else q)
+        return torch.stack([y[..., 0] * k1[0] + y[..., 1] * k1[1], y[..., 1] * k1[0] - y[..., 0] * k1[1],
+                            rho[2] - y[..., 2] * k1[2], z[..., 0] * k1[0] + z[..., 1] * k1[1],
+                            z[..., 1] * k1[0] - z[..., 0] * k1[1], dec.height - z[..., 2] * k1[2]], -1)
+
+    valid, q5, q0 = _roots(_fit(rows(_quarters(goal))))
+    _, z = yz(q5)
+    b = _vec(rr[5] @ _rz(q5) @ qm[:, None].transpose(-1, -2) @ _rz(q0), k1)
+    q4 = torch.atan2(rho[1], rho[0]) - torch.atan2(b[..., 1], b[..., 0])
+    pr = rr[1].T @ _rz(-q0) @ qm[:, None] @ _rz(-q5) @ rr[5].T @ _rz(-q4)  # [B, R, 3, 3]
+    o3 = _vec(pr, -(tt[4] @ rr[4])) + _vec(rr[1].T, _vec(_rz(-q0), z) - tt[1])
+    m2, t2, t3 = tt[2] @ rr[2], tt[2], tt[3]
+    alpha = (m2[0] * t3[0] + m2[1] * t3[1]).expand_as(q0)
+    beta = (m2[1] * t3[0] - m2[0] * t3[1]).expand_as(q0)
+    gamma = 0.5 * ((o3 * o3).sum(-1) - t2 @ t2 - t3 @ t3) - m2[2] * t3[2]
+    q2, ok2 = _sinusoid(alpha, beta, gamma)  # [B, R, 2]
+    u = t2 + _vec(rr[2], _vec(_rz(q2), t3))
+    q1 = torch.atan2(o3[..., 1], o3[..., 0])[..., None] - torch.atan2(u[..., 1], u[..., 0])
+    n = (_rz(q1) @ rr[2] @ _rz(q2) @ rr[3]).transpose(-1, -2) @ (pr @ rr[4].T)[:, :, None]
+    q3 = torch.atan2(n[..., 1, 0], n[..., 0, 0])
+    theta = torch.stack([q0[..., None].expand_as(q2), q1, q2, q3] + [x[..., None].expand_as(q2) for x in (q4, q5)], -1)
+    return theta.reshape(bsz, -1, 6), (valid & ok2)[..., None].expand(-1, -1, 2).reshape(bsz, -1)
+
+
+def seeds(goal: Tensor, links: np.ndarray, order: np.ndarray, dec: Decoupling) -> tuple[Tensor, Tensor]:
+    """The decoupled seeds of full poses ``goal [B, 4, 4]`` (:func:`torchik.ik._compiled.decoupled.decoupled`, the
+    same order): ``(seeds [B, SEEDS, 6] by joint, ok [B, SEEDS])``. In increasing ``q2`` (``q5`` for
+    :data:`PARALLEL`), each position with its two wrists (elbows), ``+acos`` first."""
+    lk = torch.as_tensor(links, dtype=goal.dtype, device=goal.device)
+    chain, ok = (_spherical_seeds if dec.kind == SPHERICAL else _parallel_seeds)(goal, lk[:, :, :3], lk[:, :, 3], dec)
     theta = torch.empty_like(chain)
-    theta[..., torch.as_tensor(order, device=dev)] = chain
-    ok = (valid & okw)[..., None].expand(-1, -1, 2)
-    return _front(ok.reshape(bsz, -1), SEEDS, theta.reshape(bsz, -1, 6))[::-1]
+    theta[..., torch.as_tensor(order, device=goal.device)] = chain
+    return _front(ok, SEEDS, theta)[::-1]
 
 
-def geometry(robot) -> tuple[np.ndarray, np.ndarray, Wrist]:
-    """``(links, order, wrist)`` of ``robot`` for :func:`seeds` (``wrist`` :func:`no_wrist` where the decoupling
-    does not apply; the links are then empty)."""
+def geometry(robot) -> tuple[np.ndarray, np.ndarray, Decoupling]:
+    """``(links, order, decoupling)`` of ``robot`` for :func:`seeds` (:func:`no_decoupling` where it does not apply;
+    the links are then empty)."""
     if not robot.exports_serial_chain or robot.dof != 6:
-        return np.zeros((0, 3, 4)), np.zeros(0, dtype=np.int64), no_wrist()
+        return np.zeros((0, 3, 4)), np.zeros(0, dtype=np.int64), no_decoupling()
     links, order = chain_links(*robot.serial_chain_arrays()[:3])
-    return links, order, robot_wrist(robot, links)
+    return links, order, robot_decoupling(robot, links)

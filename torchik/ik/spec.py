@@ -70,13 +70,17 @@ Each sibling is then moved *into the limits*: a revolute joint outside its limit
 lands inside, else by the one of 0, −2π, +2π that lies the least beyond them. It is kept when no joint then lies
 more than ``sibling_margin`` beyond its limits.
 
-**solve_all** first tries, for a full-pose target of a 6R arm whose last three axes meet in one point (``decouple``),
-the *decoupled* seeds (:mod:`torchik.ik.decoupled`): the wrist centre, fixed in the fourth joint's frame and in the
-tool frame, gives a position problem of the first three joints, whose solutions are the roots of one trigonometric
-polynomial of ``q2`` (bracketed on a grid of 64 points and refined; where the first two axes meet, one sinusoid in
-``q2`` and one in ``q1``), each with the wrist's two solutions: every solution of the pose, in closed form, in a fixed
-order. They are refined like the others but never skipped. Where the axes meet within 1e-9 reaches the search ends
-there; where they only come within 1e-3 reaches, it goes on as follows. Then it takes the ``sibling_sources`` nearest
+**solve_all** first tries, for a full-pose target of a 6R arm whose last three axes meet in one point or whose
+second, third and fourth axes are parallel (``decouple``), the *decoupled* seeds (:mod:`torchik.ik.decoupled`), every
+solution of the pose in closed form, in a fixed order. With a wrist centre, fixed in the fourth joint's frame and in
+the tool frame, the first three joints solve a position problem: the roots of one trigonometric polynomial of ``q2``
+of degree 2, or where the first two axes meet one sinusoid in ``q2`` and one in ``q1``; the wrist then has two
+solutions. With three parallel axes, the direction of the parallel axes and the height along them of the fifth
+joint's origin fix ``q0`` and ``q5`` (the roots of one trigonometric polynomial of ``q5``), then ``q4``, and a planar
+elbow has two solutions. Roots are bracketed on a grid of 64 points, with a cell whose ends agree in sign checked
+at its extremum, and refined by the Illinois rule. The decoupled seeds are wrapped into the lifted limits, refined
+like the others but never skipped or capped. Where the axes meet (are parallel) within 1e-9 reaches (rad) the search
+ends there; where they only come within 1e-3, it goes on as follows. Then it takes the ``sibling_sources`` nearest
 prototypes (by distance, at most ``top_seeds``) one after the other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
 far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints, prismatic joints
 in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once; only the unmatched
@@ -88,8 +92,8 @@ the least singular direction of the scaled Jacobian, ``δ`` the other root of th
 it), tried when ``|δ| <= twin_radius`` and never skipped. Then the *flips*, for a full-pose target of an arm of 3
 to 6 joints whose last three are angular (``wrist_flips``): each of the first ``S`` answers found so far, with its
 last three joints ``(a, b, c)`` turned to ``(a + π, −b, c + π)``
-(:func:`torchik.ik._compiled.branches.flipped`), the exact other solution of a wrist whose three axes meet in
-one point at right angles (PUMA-type arms) and a seed near it for a wrist close to that. Then come the first
+(:func:`torchik.ik._compiled.branches.flipped`, wrapped into the lifted limits), the exact other solution of a wrist
+whose three axes meet in one point at right angles (PUMA-type arms) and a seed near it for a wrist close to that. Then come the first
 ``all_seeds`` seeds of the ordinary order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
 found (every joint, modulo 2π for angular joints); otherwise it is refined with the limits lifted and moved into the
 limits. A converged answer distinct from those found (``separation``) is added to them, inside the limits or not (a
@@ -189,7 +193,8 @@ class IKSettings:
             97.9 % and 97.1 → 98.9 % on the two unseen 6R arms, 99.5 → 99.6 % on the PUMA 560 and 99.6 → 99.8 % on
             the UR5 (whose wrist axes do not meet, so its flips are seeds only), for 0-7 % more time.
         decouple: ``solve_all``'s decoupled seeds (see solve_all above) on 6R arms whose last three axes meet in a
-            point; where they meet within 1e-9 reaches, the search ends with them. ``scripts/bench_pose_ik.py``, 200
+            point or whose second, third and fourth axes are parallel; where that holds within 1e-9, the search ends
+            with them. ``scripts/bench_pose_ik.py``, 200
             poses, recall of EAIK's solutions and time per pose: PUMA 560 99.6 → 100 %, two unseen 6R arms 97.9 /
             98.9 → 100 %, for 3.5-4x EAIK's time instead of 10-25x. No effect on other arms.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every

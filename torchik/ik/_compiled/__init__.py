@@ -32,7 +32,7 @@ from torchik.ik._compiled.branches import all_serial
 from torchik.ik._compiled.chain import Arm, arm, fk_jacobian, lifted
 from torchik.ik._compiled.lm import Params, refine_serial
 from torchik.ik._compiled.seeds import Tables
-from torchik.ik.decoupled import SEEDS, no_wrist
+from torchik.ik.decoupled import SEEDS, no_decoupling
 
 __all__ = ["PARALLEL_MIN", "Arm", "Params", "Tables", "arm", "fk_jacobian", "refine", "rigid_ok", "solve", "solve_all"]
 
@@ -100,17 +100,17 @@ def solve(goals, masks, partials, tables: Tables, arm: Arm, params: Params, entr
 
 
 def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, skip: float, separation: float,
-              limit: int, wrist=None):
-    """``solve_all``'s first ``limit`` solutions (at most the number of seeds) in the order found (``wrist``: the
-    decoupling's :class:`torchik.ik.decoupled.Wrist`, default none): ``(theta [B, S,
+              limit: int, dec=None):
+    """``solve_all``'s first ``limit`` solutions (at most the number of seeds) in the order found (``dec``: the
+    :class:`torchik.ik.decoupled.Decoupling`, default none): ``(theta [B, S,
     dof] (NaN past the solutions), valid [B, S], steps, pos_err, rot_err [B, S], seeds refined [B], LM steps spent [B],
     nearest squared feature distance [B])``."""
     b = goals.shape[0]
     top = min(params.top_seeds, tables.cols.shape[1])
     stages = min(params.sibling_sources, top) + (params.twin_radius > 0) + bool(params.wrist_flips)
-    if wrist is None:
-        wrist = no_wrist()
-    total = stages * tables.sibling.shape[1] + params.all_seeds + (SEEDS if wrist.used and params.decouple else 0)
+    if dec is None:
+        dec = no_decoupling()
+    total = stages * tables.sibling.shape[1] + params.all_seeds + (SEEDS if dec.used and params.decouple else 0)
     s = max(1, min(int(limit), total))
     sol = np.full((b, s, tables.theta.shape[1]), np.nan)
     sol_ok = np.zeros((b, s), dtype=np.bool_)
@@ -119,7 +119,7 @@ def solve_all(goals, masks, partials, tables: Tables, arm: Arm, params: Params, 
     used, spent = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
     nearest = np.empty(b)
     _run(all_serial, b, (goals, masks, partials, tables, arm, lifted(arm), params, float(skip), float(separation),
-                          int(limit), total, sol, sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist),
+                          int(limit), total, sol, sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest, dec),
          (0, 1, 2, 11, 12, 13, 14, 15, 16, 17, 18))
     return sol, sol_ok, sol_steps, sol_pos, sol_rot, used, spent, nearest
 

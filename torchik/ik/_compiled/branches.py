@@ -13,8 +13,8 @@ from torchik._numba import njit
 from torchik.geometry._kernels import close, project, wrap
 from torchik.ik._compiled.chain import forward, into_limits, jacobian
 from torchik.ik._compiled.lm import lm, scaled_error, workspace
-from torchik.ik._compiled.seeds import prepare, seed
-from torchik.ik._compiled.wrist import decoupled
+from torchik.ik._compiled.seeds import nearest_distance, prepare, seed
+from torchik.ik._compiled.decoupled import decoupled
 from torchik.ik.decoupled import SEEDS
 
 
@@ -223,14 +223,18 @@ def _all_work(tables, params, total):
 
 @njit(cache=True, nogil=True)
 def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, sol, sol_ok,
-             sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist):
+             sol_steps, sol_pos, sol_rot, used, spent, nearest, dec):
     """``solve_all`` of target ``b`` (the spec's solve_all): its first ``limit`` solutions in the order found into
     ``sol[b] [limit, dof]`` with ``sol_ok``, their steps and errors, the number of seeds refined and the LM steps
     spent on them."""
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
-    near, nearest[b] = prepare(goal, mask, partial, tables, params, aw.feat, aw.errs, aw.order)
+    closed = params.decouple and dec.kind != 0 and dec.exact and not partial  # the decoupling ends the search
+    if closed:  # no candidates to order
+        near, nearest[b] = np.empty(0, dtype=np.int64), nearest_distance(goal, mask, tables, params, aw.feat)
+    else:
+        near, nearest[b] = prepare(goal, mask, partial, tables, params, aw.feat, aw.errs, aw.order)
     slots = tables.sibling.shape[1]
     sources = min(params.sibling_sources, top)
     cand, found, claimed, tally = aw.cand, aw.found, aw.claimed, aw.tally
@@ -241,15 +245,16 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     out_b, ok_b, steps_b, pos_b, rot_b = sol[b], sol_ok[b], sol_steps[b], sol_pos[b], sol_rot[b]
     cap = 0 if partial else params.branches  # a partial target has a continuum of solutions, not branches
     base = 0
-    if params.decouple and wrist.used and not partial:  # the wrist-centre decoupling's closed-form seeds
-        n = decoupled(goal, arm.links, arm.order, wrist, cand[:SEEDS], aw.dok)
-        for j in range(n):
-            if not _searching(tally, limit, cap, params):
+    if params.decouple and dec.kind != 0 and not partial:  # the decoupling's closed-form seeds
+        n = decoupled(goal, arm.links, arm.order, dec, cand[:SEEDS], aw.dok)
+        for j in range(n):  # no cap: the count of a table's siblings can fall short of the pose's answers
+            if not _searching(tally, limit, 0, params):
                 break
+            project(cand[j], free.lower, free.upper, free.wrap)  # wrapped: a joint at 0 steps stays as seeded
             _refine_all(cand[j], goal, mask, partial, arm, free, params, work, -1.0, separation, j, False, cand,
                         found, tally, out_b, ok_b, steps_b, pos_b, rot_b)  # never skipped: two may lie close
         base = SEEDS
-        if wrist.exact:  # every solution of the pose: nothing else to search
+        if closed:  # every solution of the pose: nothing else to search
             used[b], spent[b] = tally[1], tally[4]
             return
     for c in range(sources):
@@ -286,6 +291,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
                 break
             theta = cand[m + f]
             flipped(cand[found[f]], theta)
+            project(theta, free.lower, free.upper, free.wrap)  # a + π may lie past a continuous joint's window
             _refine_all(theta, goal, mask, partial, arm, free, params, work, skip, separation, m + f, True, cand,
                         found, tally, out_b, ok_b, steps_b, pos_b, rot_b)
         m += slots
@@ -304,11 +310,11 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
 
 @njit(cache=True, nogil=True)
 def all_serial(goals, masks, partials, tables, arm, free, params, skip, separation, limit, total, sol, sol_ok,
-               sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist):
+               sol_steps, sol_pos, sol_rot, used, spent, nearest, dec):
     """``solve_all`` of every target of ``goals [B, 4, 4]``, one after the other (see
     :func:`torchik.ik._compiled.solve_all`)."""
     aw = _all_work(tables, params, total)
     work = workspace(tables.theta.shape[1], params.max_iter)
     for b in range(goals.shape[0]):
         _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separation, limit, aw, work, sol, sol_ok,
-                 sol_steps, sol_pos, sol_rot, used, spent, nearest, wrist)
+                 sol_steps, sol_pos, sol_rot, used, spent, nearest, dec)

@@ -207,6 +207,17 @@ def prepare(goal, mask, partial, tables, params, feat, errs, order):
 
 
 @njit(cache=True, nogil=True)
+def nearest_distance(goal, mask, tables, params, feat):
+    """The squared feature distance of ``goal``'s nearest prototype (what :func:`prepare` returns second, without
+    ordering the candidates)."""
+    kind = _feature_kind(mask)
+    target_feature(goal, kind, params.length, feat)
+    near, near_d = np.empty(1, dtype=np.int64), np.empty(1)
+    _nearest(feat, tables, kind, params.length, near, near_d, np.empty(max(tables.largest, 64)))
+    return near_d[0]
+
+
+@njit(cache=True, nogil=True)
 def seed(attempt, goal, mask, partial, tables, params, feat, near, errs, order, rank, theta):
     """Seed number ``attempt`` of the specification's order into ``theta`` (projected by the caller)."""
     nq = tables.cols.shape[1]
