@@ -340,3 +340,22 @@ def test_vendor_arms_get_every_analytic_solution_within_the_limits(name, end, in
         assert len(mine) == len(reference), b
         for q in reference:
             assert _gap(mine, q).min() < 1e-5, b
+
+
+def test_a_wrist_that_nearly_meets_seeds_first_and_searches_on(tmp_path):
+    """Last three axes 10 µm apart (1e-5 of the reach, within 1e-3): the decoupled seeds are close, not exact, so LM
+    refines them and the search goes on after them (more seeds than the 16 decoupled ones on some targets)."""
+    path = tmp_path / "near.urdf"
+    path.write_text(_skew_urdf(wrist_offset=1e-5))
+    robot = load_robot(path)
+    dec = decoupled.geometry(robot)[2]
+    assert dec.used and not dec.exact
+    solver = PoseIK(robot, prototypes=256, samples=2000, seed=0).fit()
+    theta, pose = _poses(robot, 20, seed=8)
+    found = solver.solve_all(pose, max_solutions=16)
+    assert (found.seeds[:, 0] > decoupled.SEEDS).any()
+    for b in range(20):
+        mine = found.theta[b][found.converged[b]].numpy()
+        assert _gap(mine, theta[b].numpy()).min() < 1e-3  # LM's tolerances, not 0: the seeds are not exact
+        reached = robot.fk_pose(torch.from_numpy(mine))
+        assert (reached[:, :3, 3] - pose[b, :3, 3]).norm(dim=-1).max() < 1e-5

@@ -8,8 +8,9 @@ tries its seeds one after the other, in the order of the specification, and stop
 
 The kernels, by job: :mod:`~torchik.ik._compiled.chain` (the arm record, forward kinematics and the Jacobian, the
 limits lifted), :mod:`~torchik.ik._compiled.lm` (the error and the LM step), :mod:`~torchik.ik._compiled.seeds`
-(the nearest prototypes and the seed order), :mod:`~torchik.ik._compiled.answer` (``solve``) and
-:mod:`~torchik.ik._compiled.branches` (``solve_all``), on the geometry of :mod:`torchik.geometry._kernels`. This
+(the nearest prototypes and the seed order), :mod:`~torchik.ik._compiled.answer` (``solve``),
+:mod:`~torchik.ik._compiled.branches` (``solve_all``) and :mod:`~torchik.ik._compiled.decoupled` (its closed-form
+seeds), on the geometry of :mod:`torchik.geometry._kernels`. This
 module runs them over a batch. numba's cache of a kernel is invalidated when the kernel's own file changes, not when
 a kernel it calls in another file does: after editing one of these files, delete their ``__pycache__`` ``*.nbi`` /
 ``*.nbc`` files (an installed release changes every file at once).

@@ -1,6 +1,6 @@
-"""The compiled backend's ``solve_all`` (the spec's solve_all): the sources' siblings matched to the answers found,
-the unmatched ones, the twins of the answers near a fold, their wrist flips and the first ordinary seeds refined with
-the limits lifted, the search's stopping rules."""
+"""The compiled backend's ``solve_all`` (the spec's solve_all): the decoupled seeds where the arm has them, the
+sources' siblings matched to the answers found, the unmatched ones, the twins of the answers near a fold, their wrist
+flips and the first ordinary seeds refined with the limits lifted, the search's stopping rules."""
 
 from __future__ import annotations
 

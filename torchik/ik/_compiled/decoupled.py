@@ -11,6 +11,9 @@ import numpy as np
 from torchik._numba import njit
 from torchik.ik.decoupled import GRID, ILLINOIS_STEPS, PARALLEL, ROOT_TOL, ROOTS, SPHERICAL
 
+_GRID_COS = np.cos(-math.pi + np.arange(GRID + 1) * (2.0 * math.pi / GRID))
+_GRID_SIN = np.sin(-math.pi + np.arange(GRID + 1) * (2.0 * math.pi / GRID))
+
 
 # ---------------------------------------------------------------------------------------------------------------
 # Two equations a x + b y = c, d x + e y = f in (x, y) with x² + y² = r², whose seven coefficients (r² the last) are
@@ -48,24 +51,37 @@ def _fit(at0, at90, at180, coef):
 
 
 @njit(cache=True, nogil=True)
-def _slope(q, coef):
-    """``g'(q)`` (:func:`_g`)."""
-    c, s = math.cos(q), math.sin(q)
+def _both(c, s, coef):
+    """``(g, g')`` at the angle of cosine ``c`` and sine ``s`` (:func:`_g`)."""
     c2, s2 = c * c - s * s, 2.0 * s * c
-    v = np.empty(7)
-    dv = np.empty(7)
-    for i in range(7):
-        v[i] = coef[i, 0] + coef[i, 1] * c + coef[i, 2] * s + coef[i, 3] * c2 + coef[i, 4] * s2
-        dv[i] = coef[i, 2] * c - coef[i, 1] * s + 2.0 * (coef[i, 4] * c2 - coef[i, 3] * s2)
-    a, b, cc, d, e, f, r2 = v[0], v[1], v[2], v[3], v[4], v[5], v[6]
-    da, db, dcc, dd, de, df, dr2 = dv[0], dv[1], dv[2], dv[3], dv[4], dv[5], dv[6]
+    a = coef[0, 0] + coef[0, 1] * c + coef[0, 2] * s + coef[0, 3] * c2 + coef[0, 4] * s2
+    b = coef[1, 0] + coef[1, 1] * c + coef[1, 2] * s + coef[1, 3] * c2 + coef[1, 4] * s2
+    cc = coef[2, 0] + coef[2, 1] * c + coef[2, 2] * s + coef[2, 3] * c2 + coef[2, 4] * s2
+    d = coef[3, 0] + coef[3, 1] * c + coef[3, 2] * s + coef[3, 3] * c2 + coef[3, 4] * s2
+    e = coef[4, 0] + coef[4, 1] * c + coef[4, 2] * s + coef[4, 3] * c2 + coef[4, 4] * s2
+    f = coef[5, 0] + coef[5, 1] * c + coef[5, 2] * s + coef[5, 3] * c2 + coef[5, 4] * s2
+    r2 = coef[6, 0] + coef[6, 1] * c + coef[6, 2] * s + coef[6, 3] * c2 + coef[6, 4] * s2
+    da = coef[0, 2] * c - coef[0, 1] * s + 2.0 * (coef[0, 4] * c2 - coef[0, 3] * s2)
+    db = coef[1, 2] * c - coef[1, 1] * s + 2.0 * (coef[1, 4] * c2 - coef[1, 3] * s2)
+    dcc = coef[2, 2] * c - coef[2, 1] * s + 2.0 * (coef[2, 4] * c2 - coef[2, 3] * s2)
+    dd = coef[3, 2] * c - coef[3, 1] * s + 2.0 * (coef[3, 4] * c2 - coef[3, 3] * s2)
+    de = coef[4, 2] * c - coef[4, 1] * s + 2.0 * (coef[4, 4] * c2 - coef[4, 3] * s2)
+    df = coef[5, 2] * c - coef[5, 1] * s + 2.0 * (coef[5, 4] * c2 - coef[5, 3] * s2)
+    dr2 = coef[6, 2] * c - coef[6, 1] * s + 2.0 * (coef[6, 4] * c2 - coef[6, 3] * s2)
     det = a * e - b * d
     nc = cc * e - b * f
     ns = a * f - cc * d
     ddet = da * e + a * de - db * d - b * dd
     dnc = dcc * e + cc * de - db * f - b * df
     dns = da * f + a * df - dcc * d - cc * dd
-    return 2.0 * (nc * dnc + ns * dns - det * ddet * r2) - det * det * dr2
+    return (nc * nc + ns * ns - det * det * r2,
+            2.0 * (nc * dnc + ns * dns - det * ddet * r2) - det * det * dr2)
+
+
+@njit(cache=True, nogil=True)
+def _slope(q, coef):
+    """``g'(q)`` (:func:`_g`)."""
+    return _both(math.cos(q), math.sin(q), coef)[1]
 
 
 @njit(cache=True, nogil=True)
@@ -107,8 +123,7 @@ def _roots(coef, roots, others):
     step = 2.0 * math.pi / GRID
     grid, slopes = np.empty(GRID + 1), np.empty(GRID + 1)
     for i in range(GRID + 1):
-        grid[i] = _g(-math.pi + i * step, coef)[0]
-        slopes[i] = _slope(-math.pi + i * step, coef)
+        grid[i], slopes[i] = _both(_GRID_COS[i], _GRID_SIN[i], coef)
     found = np.empty(ROOTS)
     nroots = 0
     for i in range(GRID):  # cell i: [q_i, q_{i+1}]
