@@ -55,8 +55,13 @@ ARMS = {
     "puma560": builtin_urdf_path("puma560"),
     "hp6": builtin_urdf_path("hp6"),
     "iiwa14": ROOT / "urdf" / "iiwa14.urdf",
+    "irb120": ROOT / "tests" / "data" / "vendor" / "irb120.urdf",
+    "lrmate200id": ROOT / "tests" / "data" / "vendor" / "lrmate200id.urdf",
+    "j2s6s200": ROOT / "tests" / "data" / "vendor" / "j2s6s200.urdf",
 }
-EAIK_ARMS = ("ur5", "puma560", "unseen6r")
+END_LINKS = {"irb120": "tool0", "lrmate200id": "tool0", "j2s6s200": "j2s6s200_end_effector"}
+"""The tip of the arms whose URDF is a tree (tests/data/vendor: kinematics only)."""
+EAIK_ARMS = ("ur5", "puma560", "unseen6r", "irb120", "lrmate200id", "j2s6s200")
 PARTS = ("solve", "solve_all", "first_near")
 POS_TOL, ROT_TOL = 1e-5, 1e-4
 TRACIK_TIMEOUT_S, TRACIK_EPS = 0.005, 1e-5
@@ -99,7 +104,7 @@ def unseen_6r_urdf(seed: int) -> str:
     return "\n".join(parts + ["</robot>", ""])
 
 
-def first_near(robot, path: str, seed: int) -> dict:
+def first_near(robot, path: str, seed: int, end_link: str | None = None) -> dict:
     """Seconds to the first ``near`` answer: fit (default settings) plus the first ``solve(T, near=q)``, and a fresh
     process's load plus its first ``near`` (wall and CPU; the fresh process's imports not counted)."""
     import subprocess
@@ -123,7 +128,7 @@ def first_near(robot, path: str, seed: int) -> dict:
             "torch.set_num_threads(1)\n"
             "from torchik.ik import PoseIK\n"
             "from torchik.robots import load_robot\n"
-            f"robot = load_robot({str(path)!r})\n"
+            f"robot = load_robot({str(path)!r}, end_link={end_link!r})\n"
             "mid = robot.joint_limits.mean(dim=-1)[None]\n"
             "target = robot.fk_pose(mid + 0.1)\n"
             "start, cpu = time.perf_counter(), time.process_time()\n"
@@ -360,6 +365,12 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
     near = solver.solve(target, near=q)
     near_us = (time.perf_counter() - start) / target.shape[0] * 1e6
     nearest_ok = counted = 0
+    continuous = np.array([t == "continuous" for t in robot.joint_types])
+
+    def distance(a, b):  # the solver's: Euclidean, continuous joints wrapped (θ and θ ± 2π are one configuration)
+        d = np.asarray(a) - np.asarray(b)
+        return float(np.linalg.norm(np.where(continuous, np.mod(d + np.pi, 2 * np.pi) - np.pi, d)))
+
     for i, res in enumerate(results):
         best = math.inf
         for sol, ls in zip(res.Q, res.is_LS):
@@ -370,10 +381,10 @@ def eaik_recall(robot, urdf_text: str, solver, target: torch.Tensor) -> dict:
             cand = np.where(cand < lo, cand + 2 * np.pi, cand)
             if ((cand < lo) | (cand > hi)).any() or not bool(success(robot, torch.from_numpy(cand)[None], target[i : i + 1])[0]):
                 continue
-            best = min(best, float(np.linalg.norm(cand - q[i].numpy())))
+            best = min(best, distance(cand, q[i].numpy()))
         if best < math.inf:
             counted += 1
-            mine = float((near.theta[i] - q[i]).norm())
+            mine = distance(near.theta[i].numpy(), q[i].numpy())
             nearest_ok += bool(near.converged[i]) and mine <= best + 1e-6
     return {
         "near_is_nearest": nearest_ok / max(counted, 1),
@@ -443,13 +454,13 @@ def main() -> None:
         else:
             arms[name] = ARMS[name]
     for name, path in arms.items():
-        robot = load_robot(path)
+        robot = load_robot(path, end_link=END_LINKS.get(name))
         text = Path(path).read_text()
         theta = make_dataset(robot, sampling="joint", n=args.n, seed=args.seed + 1).theta
         target = robot.fk_pose(theta)
         entry = {}
         if "first_near" in parts:
-            entry["first_near"] = first_near(robot, str(path), args.seed)
+            entry["first_near"] = first_near(robot, str(path), args.seed, END_LINKS.get(name))
         if "solve" in parts:
             row, solver = bench_torchik(robot, target, args.single, args.seed, args.parallel)
             entry.update(torchik=row, tracik=bench_tracik(robot, text, target),

@@ -194,9 +194,9 @@ class IKSettings:
             the UR5 (whose wrist axes do not meet, so its flips are seeds only), for 0-7 % more time.
         decouple: ``solve_all``'s decoupled seeds (see solve_all above) on 6R arms whose last three axes meet in a
             point or whose second, third and fourth axes are parallel; where that holds within 1e-9, the search ends
-            with them. ``scripts/bench_pose_ik.py``, 200
-            poses, recall of EAIK's solutions and time per pose: PUMA 560 99.6 → 100 %, two unseen 6R arms 97.9 /
-            98.9 → 100 %, for 3.5-4x EAIK's time instead of 10-25x. No effect on other arms.
+            with them. ``scripts/bench_pose_ik.py``, 200 poses, recall of EAIK's in-limit solutions and CPU time per
+            pose against EAIK's: UR5 99.8 → 100 % and 17.0x → 4.0x, PUMA 560 99.6 → 100 % and 10.8x → 4.0x, two
+            unseen 6R arms 97.9 / 98.9 → 100 % and 27.2 / 21.5x → 4.1 / 3.9x. No effect on other arms.
         skip_radius: ``solve_all`` refines its seeds in order and skips one that starts within this distance (every
             joint, rad or m, modulo 2π for angular joints) of an answer already found: it would converge to it.
             0 refines every seed.
