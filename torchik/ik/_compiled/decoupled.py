@@ -21,22 +21,39 @@ _GRID_SIN = np.sin(-math.pi + np.arange(GRID + 1) * (2.0 * math.pi / GRID))
 
 
 @njit(cache=True, nogil=True)
-def _g(q, coef):
-    """``g(q) = nc² + ns² − det² r²`` of the 2×2 system at ``q``: ``(g, nc, ns, det)``, with ``(x, y) = (nc, ns) /
-    det`` where ``g = 0``."""
-    c, s = math.cos(q), math.sin(q)
+def _at(i, coef, c, s, c2, s2):
+    """Coefficient ``i`` at the angle of ``(cos q, sin q, cos 2q, sin 2q) = (c, s, c2, s2)``, and its derivative."""
+    return (coef[i, 0] + coef[i, 1] * c + coef[i, 2] * s + coef[i, 3] * c2 + coef[i, 4] * s2,
+            coef[i, 2] * c - coef[i, 1] * s + 2.0 * (coef[i, 4] * c2 - coef[i, 3] * s2))
+
+
+@njit(cache=True, nogil=True)
+def _both(c, s, coef):
+    """``(g, g', nc, ns, det)`` at the angle of cosine ``c`` and sine ``s`` (:func:`_g`)."""
     c2, s2 = c * c - s * s, 2.0 * s * c
-    a = coef[0, 0] + coef[0, 1] * c + coef[0, 2] * s + coef[0, 3] * c2 + coef[0, 4] * s2
-    b = coef[1, 0] + coef[1, 1] * c + coef[1, 2] * s + coef[1, 3] * c2 + coef[1, 4] * s2
-    cc = coef[2, 0] + coef[2, 1] * c + coef[2, 2] * s + coef[2, 3] * c2 + coef[2, 4] * s2
-    d = coef[3, 0] + coef[3, 1] * c + coef[3, 2] * s + coef[3, 3] * c2 + coef[3, 4] * s2
-    e = coef[4, 0] + coef[4, 1] * c + coef[4, 2] * s + coef[4, 3] * c2 + coef[4, 4] * s2
-    f = coef[5, 0] + coef[5, 1] * c + coef[5, 2] * s + coef[5, 3] * c2 + coef[5, 4] * s2
-    r2 = coef[6, 0] + coef[6, 1] * c + coef[6, 2] * s + coef[6, 3] * c2 + coef[6, 4] * s2
+    a, da = _at(0, coef, c, s, c2, s2)
+    b, db = _at(1, coef, c, s, c2, s2)
+    cc, dcc = _at(2, coef, c, s, c2, s2)
+    d, dd = _at(3, coef, c, s, c2, s2)
+    e, de = _at(4, coef, c, s, c2, s2)
+    f, df = _at(5, coef, c, s, c2, s2)
+    r2, dr2 = _at(6, coef, c, s, c2, s2)
     det = a * e - b * d
     nc = cc * e - b * f
     ns = a * f - cc * d
-    return nc * nc + ns * ns - det * det * r2, nc, ns, det
+    ddet = da * e + a * de - db * d - b * dd
+    dnc = dcc * e + cc * de - db * f - b * df
+    dns = da * f + a * df - dcc * d - cc * dd
+    g = nc * nc + ns * ns - det * det * r2
+    return g, 2.0 * (nc * dnc + ns * dns - det * ddet * r2) - det * det * dr2, nc, ns, det
+
+
+@njit(cache=True, nogil=True)
+def _g(q, coef):
+    """``g(q) = nc² + ns² − det² r²`` of the 2×2 system at ``q``: ``(g, nc, ns, det)``, with ``(x, y) = (nc, ns) /
+    det`` where ``g = 0``."""
+    g, _, nc, ns, det = _both(math.cos(q), math.sin(q), coef)
+    return g, nc, ns, det
 
 
 @njit(cache=True, nogil=True)
@@ -48,34 +65,6 @@ def _fit(at0, at90, at180, coef):
         coef[i, 0], coef[i, 1], coef[i, 2], coef[i, 3], coef[i, 4] = mid, 0.5 * (at0[i] - at180[i]), at90[i] - mid, \
             0.0, 0.0
     coef[6, 0], coef[6, 1], coef[6, 2], coef[6, 3], coef[6, 4] = 1.0, 0.0, 0.0, 0.0, 0.0
-
-
-@njit(cache=True, nogil=True)
-def _both(c, s, coef):
-    """``(g, g')`` at the angle of cosine ``c`` and sine ``s`` (:func:`_g`)."""
-    c2, s2 = c * c - s * s, 2.0 * s * c
-    a = coef[0, 0] + coef[0, 1] * c + coef[0, 2] * s + coef[0, 3] * c2 + coef[0, 4] * s2
-    b = coef[1, 0] + coef[1, 1] * c + coef[1, 2] * s + coef[1, 3] * c2 + coef[1, 4] * s2
-    cc = coef[2, 0] + coef[2, 1] * c + coef[2, 2] * s + coef[2, 3] * c2 + coef[2, 4] * s2
-    d = coef[3, 0] + coef[3, 1] * c + coef[3, 2] * s + coef[3, 3] * c2 + coef[3, 4] * s2
-    e = coef[4, 0] + coef[4, 1] * c + coef[4, 2] * s + coef[4, 3] * c2 + coef[4, 4] * s2
-    f = coef[5, 0] + coef[5, 1] * c + coef[5, 2] * s + coef[5, 3] * c2 + coef[5, 4] * s2
-    r2 = coef[6, 0] + coef[6, 1] * c + coef[6, 2] * s + coef[6, 3] * c2 + coef[6, 4] * s2
-    da = coef[0, 2] * c - coef[0, 1] * s + 2.0 * (coef[0, 4] * c2 - coef[0, 3] * s2)
-    db = coef[1, 2] * c - coef[1, 1] * s + 2.0 * (coef[1, 4] * c2 - coef[1, 3] * s2)
-    dcc = coef[2, 2] * c - coef[2, 1] * s + 2.0 * (coef[2, 4] * c2 - coef[2, 3] * s2)
-    dd = coef[3, 2] * c - coef[3, 1] * s + 2.0 * (coef[3, 4] * c2 - coef[3, 3] * s2)
-    de = coef[4, 2] * c - coef[4, 1] * s + 2.0 * (coef[4, 4] * c2 - coef[4, 3] * s2)
-    df = coef[5, 2] * c - coef[5, 1] * s + 2.0 * (coef[5, 4] * c2 - coef[5, 3] * s2)
-    dr2 = coef[6, 2] * c - coef[6, 1] * s + 2.0 * (coef[6, 4] * c2 - coef[6, 3] * s2)
-    det = a * e - b * d
-    nc = cc * e - b * f
-    ns = a * f - cc * d
-    ddet = da * e + a * de - db * d - b * dd
-    dnc = dcc * e + cc * de - db * f - b * df
-    dns = da * f + a * df - dcc * d - cc * dd
-    return (nc * nc + ns * ns - det * det * r2,
-            2.0 * (nc * dnc + ns * dns - det * ddet * r2) - det * det * dr2)
 
 
 @njit(cache=True, nogil=True)
@@ -123,7 +112,7 @@ def _roots(coef, roots, others):
     step = 2.0 * math.pi / GRID
     grid, slopes = np.empty(GRID + 1), np.empty(GRID + 1)
     for i in range(GRID + 1):
-        grid[i], slopes[i] = _both(_GRID_COS[i], _GRID_SIN[i], coef)
+        grid[i], slopes[i] = _both(_GRID_COS[i], _GRID_SIN[i], coef)[:2]
     found = np.empty(ROOTS)
     nroots = 0
     for i in range(GRID):  # cell i: [q_i, q_{i+1}]
