@@ -359,3 +359,10 @@ def test_a_wrist_that_nearly_meets_seeds_first_and_searches_on(tmp_path):
         assert _gap(mine, theta[b].numpy()).min() < 1e-3  # LM's tolerances, not 0: the seeds are not exact
         reached = robot.fk_pose(torch.from_numpy(mine))
         assert (reached[:, :3, 3] - pose[b, :3, 3]).norm(dim=-1).max() < 1e-5
+
+
+def test_the_geometry_is_kept_per_robot(puma, skew):
+    """The torch backend asks for it on every call: computed once per robot, each robot its own."""
+    first = decoupled.geometry(puma)
+    assert decoupled.geometry(puma) is first
+    assert decoupled.geometry(skew)[2].intersecting is False and first[2].intersecting is True

@@ -31,6 +31,7 @@ kernels.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import NamedTuple
 
 import numpy as np
@@ -465,10 +466,27 @@ def seeds(goal: Tensor, links: np.ndarray, order: np.ndarray, dec: Decoupling) -
     return _front(ok, SEEDS, theta)[::-1]
 
 
+_GEOMETRY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+"""robot -> (its chain arrays, :func:`geometry`'s answer): the torch backend asks on every ``solve_all`` call (1 ms
+to compute on a UR5)."""
+
+
 def geometry(robot) -> tuple[np.ndarray, np.ndarray, Decoupling]:
     """``(links, order, decoupling)`` of ``robot`` for :func:`seeds` (:func:`no_decoupling` where it does not apply;
-    the links are then empty)."""
+    the links are then empty), kept per robot while its chain arrays are the same objects."""
     if not robot.exports_serial_chain or robot.dof != 6:
         return np.zeros((0, 3, 4)), np.zeros(0, dtype=np.int64), no_decoupling()
-    links, order = chain_links(*robot.serial_chain_arrays()[:3])
-    return links, order, robot_decoupling(robot, links)
+    arrays = robot.serial_chain_arrays()
+    try:
+        hit = _GEOMETRY.get(robot)
+    except TypeError:  # not weakly referenceable: computed each time
+        hit = None
+    if hit is not None and hit[0] is arrays:
+        return hit[1]
+    links, order = chain_links(*arrays[:3])
+    out = (links, order, robot_decoupling(robot, links))
+    try:
+        _GEOMETRY[robot] = (arrays, out)
+    except TypeError:
+        pass
+    return out

@@ -381,6 +381,10 @@ class PoseIK(nn.Module):
                   margin: float = 0.0) -> IKSolution:
         """Distinct solutions of every target, from its seed list (:mod:`torchik.ik.spec`, Siblings) refined seed by seed.
 
+        On a 6R arm whose last three axes meet in a point, or whose second, third and fourth axes are parallel (most
+        industrial arms, the UR family), a full pose's seed list starts with its solutions in closed form and, where
+        that geometry is exact, ends there (``decouple``; :mod:`torchik.ik.decoupled`).
+
         Two solutions are distinct when some joint differs by more than ``separation`` (modulo 2π for revolute and
         continuous joints: the same arm configuration).
 
