@@ -288,21 +288,22 @@ def _solve_all_with(solver, target, slots, *changes):
 def test_solve_all_branch_cap_ends_the_search(solvers, backend):
     """``branches``: a full pose's search stops once that many answers are found. The UR5's limits (±2π) exclude no
     answer, so with a cap of 2 (and no failure streak) each target keeps the first min(2, all) of the uncapped
-    search's solutions, found from fewer seeds wherever there are more than 2. (The decoupled seeds, which no cap
-    limits, are off.)"""
+    search's solutions, found from fewer seeds wherever there are more than 2: with the decoupled seeds (a set cap
+    ends them too) and without."""
     robot, solver = solvers["ur5"]
     solver.backend = backend
     target = _pk_pose(robot, make_dataset(robot, sampling="joint", n=24, seed=45).theta)
-    off = dict(fail_streak=0, decouple=False)
-    every, two = _solve_all_with(solver, target, 8, dict(branches=1000, **off), dict(branches=2, **off))
-    count = every.converged.sum(-1)
-    assert (count > 2).sum() >= 12
-    assert torch.equal(two.converged.sum(-1), count.clamp(max=2))
-    for i in range(24):
-        k = int(two.converged[i].sum())
-        assert torch.allclose(two.theta[i, :k], every.theta[i, :k], rtol=0, atol=1e-12)
-    more = count > 2
-    assert (two.seeds[more, 0] < every.seeds[more, 0]).all() and (two.seeds[:, 0] <= every.seeds[:, 0]).all()
+    for decouple in (True, False):
+        off = dict(fail_streak=0, decouple=decouple)
+        every, two = _solve_all_with(solver, target, 8, dict(branches=1000, **off), dict(branches=2, **off))
+        count = every.converged.sum(-1)
+        assert (count > 2).sum() >= 12
+        assert torch.equal(two.converged.sum(-1), count.clamp(max=2))
+        for i in range(24):
+            k = int(two.converged[i].sum())
+            assert torch.allclose(two.theta[i, :k], every.theta[i, :k], rtol=0, atol=1e-12)
+        more = count > 2
+        assert (two.seeds[more, 0] < every.seeds[more, 0]).all() and (two.seeds[:, 0] <= every.seeds[:, 0]).all()
 
 
 def test_solve_all_fail_streak_ends_only_an_even_count(solvers, backend):

@@ -388,8 +388,8 @@ def solve_all(robot, goal, mask, partial, t: Tables, b: Bounds, s: IKSettings, l
         seed, use = decoupled.seeds(goal, links, order, dec)
         theta[:, :lead] = project(seed, free)  # wrapped: a joint at 0 steps stays as seeded
         use = use & ~partial[:, None] & reachable[:, None]
-        for j in range(lead):  # no cap: the count of a table's siblings can fall short of the pose's answers
-            refine_slot(j, use[:, j], skip=False, capped=False)
+        for j in range(lead):  # only a set cap: the count of a table's siblings can fall short of the pose's answers
+            refine_slot(j, use[:, j], skip=False, capped=s.branches > 0)
         if dec.exact:  # every solution of a full pose: nothing else to search
             done = ~partial
     for ci in range(n):

@@ -130,7 +130,7 @@ def compiled_arm(robot: Robot, s: IKSettings) -> tuple:
         int(s.max_iter), float(tol * tol), float(s.rot_tol**2), float(s.damping), float(s.error_damping),
         int(s.stall_window), float(s.stall_factor), length, int(s.top_seeds), int(s.max_seeds), int(s.sibling_sources),
         int(s.all_seeds), int(s.fail_streak), int(s.branches), float(s.twin_radius), bool(s.wrist_flips),
-        bool(s.decouple),
+        bool(s.decouple), int(s.branches),
     )
     return arm, params
 

@@ -70,38 +70,40 @@ Each sibling is then moved *into the limits*: a revolute joint outside its limit
 lands inside, else by the one of 0, −2π, +2π that lies the least beyond them. It is kept when no joint then lies
 more than ``sibling_margin`` beyond its limits.
 
-**solve_all** first tries, for a full-pose target of a 6R arm whose last three axes meet in one point or whose
-second, third and fourth axes are parallel (``decouple``), the *decoupled* seeds (:mod:`torchik.ik.decoupled`), every
-solution of the pose in closed form, in a fixed order. With a wrist centre, fixed in the fourth joint's frame and in
-the tool frame, the first three joints solve a position problem: the roots of one trigonometric polynomial of ``q2``
-of degree 2, or where the first two axes meet one sinusoid in ``q2`` and one in ``q1``; the wrist then has two
-solutions. With three parallel axes, the direction of the parallel axes and the height along them of the fifth
-joint's origin fix ``q0`` and ``q5`` (the roots of one trigonometric polynomial of ``q5``), then ``q4``, and a planar
-elbow has two solutions. Roots are bracketed on a grid of 64 points, with a cell whose ends agree in sign checked
-at its extremum, and refined by the Illinois rule. The decoupled seeds are wrapped into the lifted limits, refined
-like the others but never skipped or capped. Where the axes meet (are parallel) within 1e-9 reaches (rad) the search
-ends there; where they only come within 1e-3, it goes on as follows. Then it takes the ``sibling_sources`` nearest
-prototypes (by distance, at most ``top_seeds``) one after the other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers found so
-far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints, prismatic joints
-in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once; only the unmatched
-siblings are refined (the others lie on branches already solved). Then, for a full-pose target of an arm with
-at most 6 joints, the *twins*: near a fold of the inverse map two solutions lie close together, and a seed between
-or beside them converges to the one found, so each of the first ``S`` answers found so far (in the order found)
-gets one seed on the far side of its fold, ``θ + δ w`` (:func:`torchik.ik._compiled.branches.twin_seed`: ``w``
-the least singular direction of the scaled Jacobian, ``δ`` the other root of the pose's second-order model along
-it), tried when ``|δ| <= twin_radius`` and never skipped. Then the *flips*, for a full-pose target of an arm of 3
-to 6 joints whose last three are angular (``wrist_flips``): each of the first ``S`` answers found so far, with its
-last three joints ``(a, b, c)`` turned to ``(a + π, −b, c + π)``
-(:func:`torchik.ik._compiled.branches.flipped`, wrapped into the lifted limits), the exact other solution of a wrist
-whose three axes meet in one point at right angles (PUMA-type arms) and a seed near it for a wrist close to that. Then come the first
-``all_seeds`` seeds of the ordinary order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
+**solve_all** first tries, for a full-pose target of a 6R arm whose last three axes meet in one point or whose second,
+third and fourth axes are parallel (``decouple``), the *decoupled* seeds (:mod:`torchik.ik.decoupled`), every solution
+of the pose in closed form, in a fixed order. With a wrist centre, fixed in the fourth joint's frame and in the tool
+frame, the first three joints solve a position problem: the roots of one trigonometric polynomial of ``q2`` of degree
+2, or where the first two axes meet one sinusoid in ``q2`` and one in ``q1``; the wrist then has two solutions. With
+three parallel axes, the direction of the parallel axes and the height along them of the fifth joint's origin fix
+``q0`` and ``q5`` (the roots of one trigonometric polynomial of ``q5``), then ``q4``, and a planar elbow has two
+solutions. Roots are bracketed on a grid of 64 points, with a cell whose ends agree in sign checked at its extremum,
+and refined by the Illinois rule. The decoupled seeds are wrapped into the lifted limits, refined like the others but
+never skipped, and capped only by a ``branches`` that is set (not by the count from the table). Where the axes meet
+(are parallel) within 1e-9 reaches (rad) the search ends there; where they only come within 1e-3, it goes on as
+follows. Then it takes the ``sibling_sources`` nearest prototypes (by distance, at most ``top_seeds``) one after the
+other. The first one's siblings are all refined. A later source's siblings are first *matched* to the distinct answers
+found so far: the (answer, sibling) pair at the smallest squared joint distance (modulo 2π for angular joints,
+prismatic joints in reaches) is matched first, then the closest pair of the rest, each answer and each sibling once;
+only the unmatched siblings are refined (the others lie on branches already solved). Then, for a full-pose target of
+an arm with at most 6 joints, the *twins*: near a fold of the inverse map two solutions lie close together, and a seed
+between or beside them converges to the one found, so each of the first ``S`` answers found so far (in the order
+found) gets one seed on the far side of its fold, ``θ + δ w`` (:func:`torchik.ik._compiled.branches.twin_seed`: ``w``
+the least singular direction of the scaled Jacobian, ``δ`` the other root of the pose's second-order model along it),
+tried when ``|δ| <= twin_radius`` and never skipped. Then the *flips*, for a full-pose target of an arm of 3 to 6
+joints whose last three are angular (``wrist_flips``): each of the first ``S`` answers found so far, with its last
+three joints ``(a, b, c)`` turned to ``(a + π, −b, c + π)`` (:func:`torchik.ik._compiled.branches.flipped`, wrapped
+into the lifted limits), the exact other solution of a wrist whose three axes meet in one point at right angles
+(PUMA-type arms) and a seed near it for a wrist close to that. Then come the first ``all_seeds`` seeds of the ordinary
+order, projected. Every seed but a twin, in this order, is skipped when it starts within ``skip_radius`` of an answer
 found (every joint, modulo 2π for angular joints); otherwise it is refined with the limits lifted and moved into the
 limits. A converged answer distinct from those found (``separation``) is added to them, inside the limits or not (a
 branch that leaves the limits at the target is solved too: later sources need not try it again); it is a solution when
-it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or, for a full-pose target, once
-``branches`` answers are found (inside the limits or not: a pose has no more), or once ``fail_streak`` seeds after the
-first source's have failed to converge in a row while the answers found are even in number (an odd count is not all of
-them). The lifted limits let LM follow a branch that the prototype has just beyond a limit and the target just inside.
+it lies inside the limits. The search stops once ``max_solutions`` solutions are found, or, for a full-pose target,
+once ``branches`` answers are found (inside the limits or not: a pose has no more), or once ``fail_streak`` seeds
+after the first source's have failed to converge in a row while the answers found are even in number (an odd count is
+not all of them). The lifted limits let LM follow a branch that the prototype has just beyond a limit and the target
+just inside.
 
 Every seed of the ordinary order is projected first (a sibling starts as stored). :meth:`PoseIK.solve` answers with the
 first seed, in this order, that converges; when none does, with the first seed's last iterate. Targets farther from the
@@ -179,7 +181,8 @@ class IKSettings:
         branches: The most distinct solutions a full pose can have without limits (a 6R arm at most 16; a UR5 or a
             PUMA 560 8): ``solve_all`` stops once it has found this many answers, inside the limits or not. 0: the
             most siblings that at least 1 % of the prototypes hold (8 on the UR5 and the PUMA). Where the limits
-            exclude some answers (the PUMA), this ends the search that ``max_solutions`` cannot.
+            exclude some answers (the PUMA), this ends the search that ``max_solutions`` cannot. The decoupled seeds
+            stop at a set value only, not at the table's count (which the limits can make smaller than a pose's).
         twin_radius: ``solve_all``'s twin seeds (see Twins above): an answer's twin across a fold is tried when
             it lies at most this far along the least singular direction (rad, scaled joint units). 0: no twins.
             On two random 6R arms with a spherical wrist (``scripts/bench_pose_ik.py --unseen``, 300 poses), half

@@ -247,8 +247,8 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     base = 0
     if params.decouple and dec.kind != 0 and not partial:  # the decoupling's closed-form seeds
         n = decoupled(goal, arm.links, arm.order, dec, cand[:SEEDS], aw.dok)
-        for j in range(n):  # no cap: the count of a table's siblings can fall short of the pose's answers
-            if not _searching(tally, limit, 0, params):
+        for j in range(n):  # only a set cap: the count of a table's siblings can fall short of the pose's answers
+            if not _searching(tally, limit, params.set_branches, params):
                 break
             project(cand[j], free.lower, free.upper, free.wrap)  # wrapped: a joint at 0 steps stays as seeded
             _refine_all(cand[j], goal, mask, partial, arm, free, params, work, -1.0, separation, j, False, cand,

@@ -33,6 +33,7 @@ class Params(NamedTuple):
     twin_radius: float
     wrist_flips: bool
     decouple: bool
+    set_branches: int  # the setting itself (0: resolved from the table): the cap of the decoupled seeds
 
 
 @njit(cache=True, nogil=True)
