@@ -1,31 +1,34 @@
-"""The wrist-centre decoupling of ``solve_all`` (the spec's solve_all, the decoupled seeds): for a 6R arm whose last
-three axes meet in one point (Pieper's case), every solution of a full pose in closed form, from a position problem of
-the first three joints and a wrist with at most two solutions.
+"""The decoupled seeds of ``solve_all`` (the spec's solve_all): every solution of a full pose in closed form, for a 6R
+arm whose last three axes meet in one point (Pieper's case) or whose second, third and fourth axes are parallel (the
+UR family).
 
-The chain is read as :func:`chain_links` writes it (each joint frame turned so that its axis is z): the pose is
-``links[0] Rz(q0) links[1] ... Rz(q5) links[6]``, ``links[i] = [R_i | t_i]``. The wrist centre ``c`` lies on the last
-three axes, so it is fixed in the fourth joint's frame (``centre``) and in the tool frame (``tool``): a target ``T``
-puts it at ``T · tool``.
+The chain is read as :func:`torchik.ik.links.chain_links` writes it (each joint frame turned so that its axis is z):
+the pose is ``links[0] Rz(q0) links[1] ... Rz(q5) links[6]``, ``links[i] = [R_i | t_i]``.
 
-* **Position**: ``Rz(q0) (t1 + R1 Rz(q1) w(q2)) = c'``, with ``w(q2) = t2 + R2 Rz(q2) (links[3] · centre)`` and
+* **Last three axes meeting** (:data:`SPHERICAL`). The wrist centre ``c`` lies on the last three axes, so it is fixed
+  in the fourth joint's frame (``centre``) and in the tool frame (``tool``): a target ``T`` puts it at ``T · tool``.
+  The position is ``Rz(q0) (t1 + R1 Rz(q1) w(q2)) = c'``, with ``w(q2) = t2 + R2 Rz(q2) (links[3] · centre)`` and
   ``c'`` the centre in the first joint's frame. Neither the height of ``c'`` along the first axis nor its distance
   from a point ``P`` of that axis depends on ``q0``.
-  * Skew first two axes: for a given ``q2`` each of the two is linear in ``(cos q1, sin q1)``. That 2×2 system gives
-    ``(cos q1, sin q1)``, and ``g(q2) = nc² + ns² − det²`` (``|(cos q1, sin q1)|² − 1`` cleared of the determinant,
-    a trigonometric polynomial of degree 4 in ``q2``) vanishes at every solution. Its roots are bracketed on
-    :data:`GRID` points and refined by the Illinois rule. A cell whose ends have ``g`` of one sign but ``g'`` of
-    opposite signs, turning towards zero, holds two roots where ``g`` changes sign at the extremum (a target beside a
-    fold).
+
+  * Skew first two axes: with ``W = w_x + i w_y`` and ``u = conj(W e^{i q1})`` the two equations are a constant 2×2
+    system in ``u``, and ``|u|² = |W|²`` gives ``g(q2)``, a trigonometric polynomial of degree 2.
   * First two axes that meet (the PUMA): with ``P`` their common point the distance fixes ``q2`` (one sinusoid) and
     the height then ``q1`` (another).
-  * Then ``q0`` turns the point onto ``c'``.
-* **Wrist**: ``M = R_3ᵀ R R6ᵀ = Rz(q3) R4 Rz(q4) R5 Rz(q5)``. The z component of ``R4 Rz(q4) (R5 e_z) = Rz(−q3) M e_z``
-  does not depend on ``q3``: a sinusoid in ``q4`` with two solutions (one double root at a tangency). ``q3`` and ``q5``
-  then follow by one rotation each.
+  * Then ``q0`` turns the point onto ``c'``, and the wrist: with ``M = R_3ᵀ R R6ᵀ = Rz(q3) R4 Rz(q4) R5 Rz(q5)``,
+    the z component of ``R4 Rz(q4) (R5 e_z) = Rz(−q3) M e_z`` does not depend on ``q3``: a sinusoid in ``q4`` with
+    two solutions, then ``q3`` and ``q5`` by one rotation each.
+* **Three parallel axes** (:data:`PARALLEL`). The parallel axes' direction, seen from the fifth joint's frame, and
+  the height along them of the fifth joint's origin (``rho`` and ``height``) do not depend on ``q1``-``q3``: two
+  equations in ``(cos q0, sin q0)`` whose coefficients are affine in ``(cos q5, sin q5)``, so ``g(q5)``. Then ``q4``
+  by a turn, a planar elbow with two solutions (``q2``, then ``q1``) and ``q3`` closing the rotation.
 
-This module finds the geometry (:func:`spherical_wrist`, NumPy) and computes the seeds on the torch backend
-(:func:`seeds`, batched). :mod:`torchik.ik._compiled.wrist` computes the same seeds, in the same order, in the compiled
-kernels.
+Roots of ``g`` (``nc² + ns² − det² r²`` of the 2×2 system) are bracketed on :data:`GRID` points and refined by the
+Illinois rule; a cell whose ends have ``g`` of one sign but ``g'`` of opposite signs, turning towards zero, holds two
+roots where ``g`` changes sign at the extremum (a target beside a fold).
+
+This module finds the geometry (:func:`decoupling`, NumPy) and computes the seeds on the torch backend (:func:`seeds`,
+batched). :mod:`torchik.ik._compiled.decoupled` computes the same seeds, in the same order, in the compiled kernels.
 """
 
 from __future__ import annotations
@@ -38,14 +41,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchik.ik.links import chain_links
+
 __all__ = ["EXACT_TOL", "GRID", "ILLINOIS_STEPS", "NEAR_TOL", "PARALLEL", "ROOTS", "ROOT_TOL", "SEEDS", "SPHERICAL",
-           "Decoupling", "chain_links", "decoupling", "geometry", "no_decoupling", "robot_decoupling",
+           "Decoupling", "decoupling", "geometry", "no_decoupling", "robot_decoupling",
            "seeds"]
 
 GRID = 64
 """Points of ``g(q2)`` over one turn on which its roots are bracketed."""
 ROOTS = 8
-"""The most roots of ``g`` kept (a trigonometric polynomial of degree 4 has at most 8 in a turn)."""
+"""The most roots of ``g`` kept (a trigonometric polynomial of degree 4, the parallel family's, has at most 8 in a
+turn)."""
 SEEDS = 2 * ROOTS
 """The most seeds of the decoupling: two wrists per position."""
 ILLINOIS_STEPS = 40
@@ -85,46 +91,6 @@ def no_decoupling() -> Decoupling:
     return Decoupling(0, False, False, 0.0, np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
 
 
-def _z_frame(k: np.ndarray) -> np.ndarray:
-    """A rotation ``A [3, 3]`` with ``A e_z = k`` (a signed permutation when ``k`` is a coordinate axis)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(k)))]  # the coordinate axis least aligned with k
-    u = np.cross(helper, k)
-    u /= np.linalg.norm(u)
-    if np.abs(k).max() == 1.0:  # exact for the axes URDFs use: u, v, k coordinate axes up to sign
-        u = np.round(u)
-    return np.stack([u, np.cross(k, u), k], axis=1)
-
-
-def chain_links(origins: np.ndarray, joint: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The chain of :meth:`torchik.robots.Robot.serial_chain_arrays` with fixed steps multiplied into the next joint's
-    origin and each joint frame turned so that its axis is z: ``(links [dof + 1, 3, 4], order [dof])``.
-
-    With ``A e_z = k``, a rotation (translation) about (along) ``k`` is ``A Rz(q) Aᵀ`` (``A Tz(q) Aᵀ``), so
-    ``links[i] = A_{i−1}ᵀ · (steps from joint i − 1 to joint i) · A_i`` and the pose is
-    ``links[0] M_0(q) links[1] ... M_{dof−1}(q) links[dof]`` with ``M`` a rotation about or a translation along z;
-    ``order[i]`` is the actuated joint that ``M_i`` moves.
-    """
-    dof = axis.shape[0]
-    links = np.empty((dof + 1, 3, 4))
-    order = np.empty(dof, dtype=np.int64)
-    carry = np.eye(4)
-    i = 0
-    for s in range(origins.shape[0]):
-        carry = carry @ origins[s]
-        q = int(joint[s])
-        if q >= 0:
-            k = np.asarray(axis[q], dtype=np.float64)
-            frame = np.eye(4)
-            frame[:3, :3] = _z_frame(k / np.linalg.norm(k))
-            links[i], order[i] = (carry @ frame)[:3], q
-            carry = frame.T
-            i += 1
-    links[dof] = carry[:3]
-    if i != dof:
-        raise ValueError(f"the chain moves {i} joints, expected {dof}")
-    return links, order
-
-
 def _homogeneous(link: np.ndarray) -> np.ndarray:
     out = np.eye(4)
     out[:3] = link
@@ -132,7 +98,7 @@ def _homogeneous(link: np.ndarray) -> np.ndarray:
 
 
 def _spherical(links: np.ndarray, length: float) -> Decoupling:
-    """The decoupling of a chain (:func:`chain_links`) of six angular joints by its wrist centre, or
+    """The decoupling of a chain (:func:`torchik.ik.links.chain_links`) of six angular joints by its wrist centre, or
     :func:`no_decoupling`.
 
     It applies where the last three axes meet within :data:`NEAR_TOL` reaches ``length`` of one
@@ -186,7 +152,7 @@ def _parallel(links: np.ndarray) -> Decoupling:
 
 
 def decoupling(links: np.ndarray, angular: np.ndarray, length: float) -> Decoupling:
-    """The decoupling of a chain (:func:`chain_links`; ``length`` its reach), or :func:`no_decoupling`: six angular
+    """The decoupling of a chain (:func:`torchik.ik.links.chain_links`; ``length`` its reach), or :func:`no_decoupling`: six angular
     joints, whose last three axes meet in a point (:func:`_spherical`) or whose second, third and fourth axes are
     parallel (:func:`_parallel`), the first that applies (an exact one before a near one)."""
     if links.shape[0] != 7 or not bool(np.all(angular)):
@@ -197,7 +163,7 @@ def decoupling(links: np.ndarray, angular: np.ndarray, length: float) -> Decoupl
 
 
 def robot_decoupling(robot, links: np.ndarray | None = None, angular: np.ndarray | None = None) -> Decoupling:
-    """:func:`decoupling` of ``robot``'s chain (``links``: its :func:`chain_links`, computed when None; none for a
+    """:func:`decoupling` of ``robot``'s chain (``links``: its :func:`~torchik.ik.links.chain_links`, computed when None; none for a
     chain that :meth:`torchik.robots.Robot.serial_chain_arrays` cannot export)."""
     if not robot.exports_serial_chain or robot.dof != 6:
         return no_decoupling()

@@ -230,7 +230,8 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     goal, mask, partial = goals[b], masks[b], partials[b]
     dof = tables.theta.shape[1]
     top = min(params.top_seeds, tables.cols.shape[1])
-    closed = params.decouple and dec.kind != 0 and dec.exact and not partial  # the decoupling ends the search
+    decoupling = params.decouple and dec.kind != 0 and not partial  # closed-form seeds first
+    closed = decoupling and dec.exact  # ... that end the search
     if closed:  # no candidates to order
         near, nearest[b] = np.empty(0, dtype=np.int64), nearest_distance(goal, mask, tables, params, aw.feat)
     else:
@@ -245,7 +246,7 @@ def _all_one(b, goals, masks, partials, tables, arm, free, params, skip, separat
     out_b, ok_b, steps_b, pos_b, rot_b = sol[b], sol_ok[b], sol_steps[b], sol_pos[b], sol_rot[b]
     cap = 0 if partial else params.branches  # a partial target has a continuum of solutions, not branches
     base = 0
-    if params.decouple and dec.kind != 0 and not partial:  # the decoupling's closed-form seeds
+    if decoupling:
         n = decoupled(goal, arm.links, arm.order, dec, cand[:SEEDS], aw.dok)
         for j in range(n):  # only a set cap: the count of a table's siblings can fall short of the pose's answers
             if not _searching(tally, limit, params.set_branches, params):

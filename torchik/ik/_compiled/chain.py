@@ -10,7 +10,7 @@ import numpy as np
 
 from torchik._numba import njit
 from torchik.geometry._kernels import TWO_PI
-from torchik.ik.decoupled import chain_links
+from torchik.ik.links import chain_links
 
 
 class Arm(NamedTuple):
@@ -30,7 +30,7 @@ class Arm(NamedTuple):
 def arm(origins: np.ndarray, joint: np.ndarray, axis: np.ndarray, prismatic: np.ndarray, lower, upper, wrap, colscale,
         angular) -> Arm:
     """The kernels' chain from :meth:`torchik.robots.Robot.serial_chain_arrays`: fixed steps multiplied into the
-    next joint's origin and each joint frame turned so that its axis is z (:func:`torchik.ik.decoupled.chain_links`)."""
+    next joint's origin and each joint frame turned so that its axis is z (:func:`torchik.ik.links.chain_links`)."""
     links, order = chain_links(origins, joint, axis)
     return Arm(links, order, np.asarray(prismatic, dtype=np.bool_), lower, upper, wrap, colscale, angular)
 
